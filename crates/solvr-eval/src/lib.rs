@@ -1,0 +1,1 @@
+//! solvr-eval: see ARCHITECTURE.md.

@@ -1,0 +1,1 @@
+//! solvr-io: see ARCHITECTURE.md.

@@ -1,0 +1,1 @@
+//! solvr-net: see ARCHITECTURE.md.

@@ -1,0 +1,1 @@
+//! solvr-place: see ARCHITECTURE.md.

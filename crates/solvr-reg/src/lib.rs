@@ -1,0 +1,1 @@
+//! solvr-reg: see ARCHITECTURE.md.

@@ -1,0 +1,1 @@
+//! solvr-sim: see ARCHITECTURE.md.

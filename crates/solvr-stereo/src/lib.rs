@@ -1,0 +1,1 @@
+//! solvr-stereo: see ARCHITECTURE.md.

@@ -1,0 +1,1 @@
+//! solvr-submap: see ARCHITECTURE.md.

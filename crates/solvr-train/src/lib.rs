@@ -1,0 +1,1 @@
+//! solvr-train: see ARCHITECTURE.md.

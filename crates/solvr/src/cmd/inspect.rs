@@ -1,0 +1,8 @@
+//! `solvr inspect` — not built yet.
+
+#[derive(clap::Args)]
+pub struct Args {}
+
+pub fn run(_args: Args) -> anyhow::Result<()> {
+    anyhow::bail!("`solvr inspect` is not built yet")
+}

@@ -1,0 +1,14 @@
+pub mod config;
+pub mod demo;
+pub mod depth;
+pub mod describe;
+pub mod eval;
+pub mod export_ply;
+pub mod index;
+pub mod inspect;
+pub mod localize;
+pub mod register;
+pub mod simulate;
+pub mod stereo_eval;
+pub mod submaps;
+pub mod train;

@@ -1,0 +1,8 @@
+//! `solvr simulate` — not built yet.
+
+#[derive(clap::Args)]
+pub struct Args {}
+
+pub fn run(_args: Args) -> anyhow::Result<()> {
+    anyhow::bail!("`solvr simulate` is not built yet")
+}
