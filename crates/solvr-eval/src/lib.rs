@@ -1,1 +1,16 @@
-//! solvr-eval: see ARCHITECTURE.md.
+//! solvr-eval: the evaluation protocol of SPEC §6 (Recall@N at 5/20 m, Top-1 and Comprehensive
+//! registration, success vs distance, ablation, timing), the tables and plots, and the
+//! localisation pipeline that the protocol drives.
+//!
+//! - [`protocol`]: the rules as pure functions (hand-checked in tests).
+//! - [`table`], [`report`], [`plot`]: what a user reads — aligned text, Markdown, CSV, JSON, PNG.
+
+pub mod plot;
+pub mod protocol;
+pub mod report;
+pub mod table;
+
+pub use plot::Outcome;
+pub use protocol::{Geometry, PairResult, Recall, RegSummary};
+pub use report::{EvalReport, Timings, write_outputs};
+pub use table::Table;

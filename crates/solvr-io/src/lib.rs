@@ -1,1 +1,167 @@
-//! solvr-io: see ARCHITECTURE.md.
+//! Dataset readers (KITTI odometry, KITTI-360, KITTI raw) behind one [`Sequence`], and writers
+//! (PLY, PCD, KITTI `.bin`, KITTI/TUM trajectories, PNG). Frames are read lazily: [`open`]
+//! reads the calibration, the timestamps, the poses and the folder listings, never the images
+//! or scans themselves.
+
+pub mod bin;
+pub mod kitti;
+pub mod pcd;
+pub mod ply;
+pub mod png;
+pub mod raw;
+mod seq;
+pub mod summary;
+mod text;
+pub mod trajectory;
+#[cfg(test)]
+mod testutil;
+
+use solvr_core::{Calibration, Error, Gray8, Iso3, PointCloud, Result};
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+pub use summary::{Summary, summarize};
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub enum Format {
+    #[serde(rename = "kitti")]
+    KittiOdometry,
+    #[serde(rename = "kitti360")]
+    Kitti360,
+    #[serde(rename = "kitti-raw")]
+    KittiRaw,
+}
+
+impl fmt::Display for Format {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Format::KittiOdometry => "kitti",
+            Format::Kitti360 => "kitti360",
+            Format::KittiRaw => "kitti-raw",
+        })
+    }
+}
+
+impl std::str::FromStr for Format {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        Ok(match s.to_ascii_lowercase().replace('_', "-").as_str() {
+            "kitti" | "kitti-odometry" | "odometry" => Format::KittiOdometry,
+            "kitti360" | "kitti-360" => Format::Kitti360,
+            "kitti-raw" | "raw" => Format::KittiRaw,
+            _ => {
+                return Err(Error::invalid(format!(
+                    "unknown dataset format `{s}` (kitti, kitti360, kitti-raw)"
+                )));
+            }
+        })
+    }
+}
+
+/// A sequence of frames: calibration, per-frame timestamp and pose, stereo pair and LiDAR scan.
+/// Indices run over the frames that have a pose; [`Sequence::frame_id`] gives the file number.
+pub trait Sequence: Send + Sync {
+    /// e.g. "kitti/06", "kitti-raw/2011_09_26_drive_0005_sync".
+    fn name(&self) -> &str;
+    /// Frames exposed (frames without a pose are skipped, and said in `notes()`).
+    fn len(&self) -> usize;
+    fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+    fn calib(&self) -> &Calibration;
+    /// Seconds (from the sequence's first frame for KITTI raw / KITTI-360).
+    fn timestamp(&self, i: usize) -> f64;
+    /// Pose of the rectified left camera.
+    fn world_from_cam(&self, i: usize) -> Iso3;
+    fn world_from_velo(&self, i: usize) -> Iso3 {
+        self.world_from_cam(i) * self.calib().cam_from_velo
+    }
+    fn has_lidar(&self, i: usize) -> bool;
+    /// Rectified left and right images, read now.
+    fn stereo(&self, i: usize) -> Result<(Gray8, Gray8)>;
+    /// The scan in the LiDAR frame (intensity = reflectance); `None` when the frame has none.
+    fn lidar(&self, i: usize) -> Result<Option<PointCloud>>;
+    /// What the reader wants said once (missing scans, default calibration, skipped frames).
+    fn notes(&self) -> &[String];
+
+    fn format(&self) -> Format;
+    /// The dataset's own frame number (file name) of frame `i`.
+    fn frame_id(&self, i: usize) -> usize {
+        i
+    }
+    /// Frames found on disk, with or without a pose (`len() / frames_found()` = pose coverage).
+    fn frames_found(&self) -> usize {
+        self.len()
+    }
+    /// Points in the scan of frame `i` without reading it, where the format allows.
+    fn lidar_points(&self, i: usize) -> Result<Option<usize>> {
+        Ok(self.lidar(i)?.map(|c| c.len()))
+    }
+    /// Files of the stereo pair, for messages and tools.
+    fn image_paths(&self, _i: usize) -> Option<(PathBuf, PathBuf)> {
+        None
+    }
+}
+
+/// Opens a dataset folder. `format` overrides detection; `seq` picks the sequence (KITTI
+/// odometry `06`) or drive (KITTI raw `0005` or its full folder name; KITTI-360 likewise).
+pub fn open(path: &Path, seq: Option<&str>, format: Option<Format>) -> Result<Box<dyn Sequence>> {
+    if !path.exists() {
+        return Err(Error::file(path, "no such folder"));
+    }
+    if !path.is_dir() {
+        return Err(Error::file(path, "not a folder (a dataset is a folder)"));
+    }
+    let format = match format {
+        Some(f) => f,
+        None => detect(path)?,
+    };
+    Ok(match format {
+        Format::KittiOdometry => Box::new(kitti::open_odometry(path, seq)?),
+        Format::KittiRaw => Box::new(raw::open_raw(path, seq)?),
+        Format::Kitti360 => {
+            return Err(Error::file(path, format!("{format} reader not built yet")));
+        }
+    })
+}
+
+/// Tells the format from the folder's contents, as KISS-ICP's loaders do.
+pub fn detect(path: &Path) -> Result<Format> {
+    let has = |p: &str| path.join(p).exists();
+    if has("sequences") || (has("calib.txt") && has("image_0")) {
+        return Ok(Format::KittiOdometry);
+    }
+    if has("data_2d_raw") || has("calibration/perspective.txt") || has("data_poses") {
+        return Ok(Format::Kitti360);
+    }
+    if has("calib_cam_to_cam.txt") || has("oxts") {
+        return Ok(Format::KittiRaw);
+    }
+    // A folder holding one date folder of KITTI raw.
+    if let Ok(rd) = std::fs::read_dir(path) {
+        for e in rd.flatten() {
+            if e.path().join("calib_cam_to_cam.txt").is_file() {
+                return Ok(Format::KittiRaw);
+            }
+        }
+    }
+    Err(Error::file(
+        path,
+        "cannot tell the dataset format (expected sequences/ for KITTI odometry, calib_cam_to_cam.txt \
+         for KITTI raw, data_2d_raw/ for KITTI-360); use --format",
+    ))
+}
+
+/// Reads a point cloud by extension: `.bin` (KITTI), `.ply`, `.pcd`.
+pub fn read_cloud(path: &Path) -> Result<PointCloud> {
+    let ext = path
+        .extension()
+        .map(|e| e.to_string_lossy().to_ascii_lowercase())
+        .unwrap_or_default();
+    match ext.as_str() {
+        "bin" => bin::read_bin(path),
+        "ply" => ply::read_ply(path),
+        "pcd" => pcd::read_pcd(path),
+        _ => Err(Error::file(path, "unknown point-cloud extension (.bin, .ply, .pcd)")),
+    }
+}

@@ -1,1 +1,253 @@
-//! solvr-net: see ARCHITECTURE.md.
+//! solvr-net: a pure-Rust sparse 3-D convolution engine on candle and the EgoNN-style network
+//! of SPEC §3 (two branches — submaps and LiDAR scans — of one design with separate weights).
+//!
+//! - [`sparse`]: coordinate sets (batch index + 3 integer coordinates, a tensor stride), hashed,
+//!   with cached kernel maps; [`conv`]: the fused sparse convolution (a candle `CustomOp2` with a
+//!   hand-written backward), and the stock-op reference; [`layers`]: BN over active sites, ECA,
+//!   GeM, MLPs, residual blocks; [`quant`]: ground removal, radius crop, cylindrical quantisation.
+//! - [`Model`]: `new`, `forward` (autograd, for training), `describe` (inference), `save`/`load`.
+//!
+//! Everything runs on the CPU in f32 (the kernels also run in f64, for gradient checks).
+
+pub mod conv;
+pub mod layers;
+pub mod model;
+pub mod quant;
+pub mod sparse;
+
+pub use model::ModelConfig;
+pub use quant::Quantisation;
+
+use candle_core::{DType, Device, Tensor, Var};
+use candle_nn::VarMap;
+use layers::{ParamBuilder, ce};
+use serde::{Deserialize, Serialize};
+use solvr_core::{Error, PointCloud, Result};
+use std::path::{Path, PathBuf};
+
+/// Which branch (set of weights) to run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Branch {
+    Submap,
+    Lidar,
+}
+
+impl std::str::FromStr for Branch {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "submap" => Ok(Branch::Submap),
+            "lidar" => Ok(Branch::Lidar),
+            _ => Err(Error::invalid(format!("unknown branch {s:?} (submap or lidar)"))),
+        }
+    }
+}
+
+impl std::fmt::Display for Branch {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Branch::Submap => "submap",
+            Branch::Lidar => "lidar",
+        })
+    }
+}
+
+/// The inference result for one cloud.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Description {
+    /// The global descriptor (`global_dim`, 256), not normalised.
+    pub global: Vec<f32>,
+    /// Keypoints in the cloud's frame, the `num_keypoints` with the smallest σ, σ ascending.
+    pub keypoints: Vec<[f32; 3]>,
+    /// K×desc_dim (128) row-major, unit rows.
+    pub descriptors: Vec<f32>,
+    pub sigma: Vec<f32>,
+}
+
+/// The differentiable outputs of a batch (candle tensors of the model's graph).
+pub struct BatchOutput {
+    /// B×global_dim.
+    pub global: Tensor,
+    /// Per cloud K_b×3 keypoints (Cartesian, the cloud's frame); K_b = active stride-8 cells.
+    pub keypoints: Vec<Tensor>,
+    /// Per cloud K_b×desc_dim, L2-normalised rows.
+    pub descriptors: Vec<Tensor>,
+    /// Per cloud K_b, σ ≥ 0 (small = salient).
+    pub sigma: Vec<Tensor>,
+    /// Per cloud the lowest corner of each keypoint's stride-8 cell (cylindrical base-voxel units).
+    pub cells: Vec<Vec<[i32; 3]>>,
+    /// Per cloud the points the network saw: after dropping invalid points, the ground and the
+    /// radius crop, one point per cylindrical cell.
+    pub inputs: Vec<Vec<[f32; 3]>>,
+}
+
+/// Version of the weight files' layout; bumped whenever parameter names or shapes change.
+pub const FORMAT_VERSION: u32 = 1;
+const FORMAT_NAME: &str = "solvr-net";
+
+#[derive(Serialize, Deserialize)]
+struct SavedConfig {
+    format: String,
+    version: u32,
+    config: ModelConfig,
+}
+
+/// Both branches, separate weights in one [`VarMap`] (names `submap.*` and `lidar.*`).
+pub struct Model {
+    config: ModelConfig,
+    varmap: VarMap,
+    branches: model::Branches,
+}
+
+/// The JSON file written beside a weight file: `model.safetensors` → `model.json`.
+pub fn config_path(weights: &Path) -> PathBuf {
+    weights.with_extension("json")
+}
+
+impl Model {
+    /// A seeded random initialisation.
+    pub fn new(config: ModelConfig, seed: u64) -> Result<Model> {
+        model::check_config(&config)?;
+        let varmap = VarMap::new();
+        let branches = {
+            let mut pb = ParamBuilder::new(&varmap, seed, DType::F32);
+            model::Branches::new(&mut pb, &config)?
+        };
+        Ok(Model {
+            config,
+            varmap,
+            branches,
+        })
+    }
+
+    pub fn config(&self) -> &ModelConfig {
+        &self.config
+    }
+
+    pub fn varmap(&self) -> &VarMap {
+        &self.varmap
+    }
+
+    /// The variables the optimiser should update (everything except BN running statistics,
+    /// which are updated by `forward(.., train = true)` itself).
+    pub fn trainable_vars(&self) -> Vec<Var> {
+        let data = self.varmap.data().lock().expect("varmap lock");
+        let mut named: Vec<(&String, &Var)> = data
+            .iter()
+            .filter(|(k, _)| !k.contains("running_"))
+            .collect();
+        // Sorted so that optimiser state (and so training) is deterministic.
+        named.sort_by(|a, b| a.0.cmp(b.0));
+        named.into_iter().map(|(_, v)| v.clone()).collect()
+    }
+
+    /// Number of scalar parameters (trainable ones).
+    pub fn num_params(&self) -> usize {
+        self.trainable_vars().iter().map(|v| v.elem_count()).sum()
+    }
+
+    /// Runs a batch through one branch with autograd. `train` uses batch statistics in BN (and
+    /// updates the running ones); `false` uses the running statistics.
+    pub fn forward(&self, clouds: &[PointCloud], branch: Branch, train: bool) -> Result<BatchOutput> {
+        self.branches.forward(&self.config, clouds, branch, train)
+    }
+
+    /// Inference on one cloud in its (virtual) LiDAR frame.
+    pub fn describe(&self, cloud: &PointCloud, branch: Branch) -> Result<Description> {
+        let out = self.forward(std::slice::from_ref(cloud), branch, false)?;
+        let f = || -> candle_core::Result<Description> {
+            let global: Vec<f32> = out.global.detach().get(0)?.to_vec1()?;
+            let xyz: Vec<[f32; 3]> = out.keypoints[0]
+                .detach()
+                .to_vec2::<f32>()?
+                .into_iter()
+                .map(|r| [r[0], r[1], r[2]])
+                .collect();
+            let desc: Vec<Vec<f32>> = out.descriptors[0].detach().to_vec2()?;
+            let sigma: Vec<f32> = out.sigma[0].detach().to_vec1()?;
+            let mut order: Vec<usize> = (0..sigma.len()).collect();
+            order.sort_by(|&a, &b| sigma[a].total_cmp(&sigma[b]).then(a.cmp(&b)));
+            order.truncate(self.config.num_keypoints);
+            Ok(Description {
+                global,
+                keypoints: order.iter().map(|&i| xyz[i]).collect(),
+                descriptors: order.iter().flat_map(|&i| desc[i].iter().copied()).collect(),
+                sigma: order.iter().map(|&i| sigma[i]).collect(),
+            })
+        };
+        f().map_err(ce)
+    }
+
+    /// Writes the weights (safetensors) and, beside them, the config with the format version
+    /// ([`config_path`]); both atomically.
+    pub fn save(&self, path: &Path) -> Result<()> {
+        let tensors: std::collections::HashMap<String, Tensor> = self
+            .varmap
+            .data()
+            .lock()
+            .expect("varmap lock")
+            .iter()
+            .map(|(k, v)| (k.clone(), v.as_tensor().clone()))
+            .collect();
+        let name = path
+            .file_name()
+            .ok_or_else(|| Error::file(path, "not a file name"))?
+            .to_string_lossy()
+            .into_owned();
+        let tmp = path.with_file_name(format!(".{name}.tmp{}", std::process::id()));
+        candle_core::safetensors::save(&tensors, &tmp).map_err(|e| {
+            let _ = std::fs::remove_file(&tmp);
+            Error::file(path, format!("writing weights: {e}"))
+        })?;
+        std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))?;
+        let saved = SavedConfig {
+            format: FORMAT_NAME.into(),
+            version: FORMAT_VERSION,
+            config: self.config.clone(),
+        };
+        let json = serde_json::to_vec_pretty(&saved).map_err(|e| Error::invalid(e.to_string()))?;
+        solvr_core::atomic::write_atomic(config_path(path), &json)
+    }
+
+    /// Reads weights written by [`Model::save`]; refuses a missing or mismatching config,
+    /// another format version, and missing, extra or mis-shaped tensors.
+    pub fn load(path: &Path) -> Result<Model> {
+        let cpath = config_path(path);
+        let text = std::fs::read(&cpath).map_err(|e| Error::io(&cpath, e))?;
+        let saved: SavedConfig = serde_json::from_slice(&text)
+            .map_err(|e| Error::parse(&cpath, e.line(), e.to_string()))?;
+        if saved.format != FORMAT_NAME || saved.version != FORMAT_VERSION {
+            return Err(Error::file(
+                &cpath,
+                format!(
+                    "format {} version {} (this build reads {FORMAT_NAME} version {FORMAT_VERSION})",
+                    saved.format, saved.version
+                ),
+            ));
+        }
+        let model = Model::new(saved.config, 0).map_err(|e| Error::file(&cpath, e.to_string()))?;
+        let tensors = candle_core::safetensors::load(path, &Device::Cpu)
+            .map_err(|e| Error::file(path, format!("reading weights: {e}")))?;
+        {
+            let data = model.varmap.data().lock().expect("varmap lock");
+            for (name, var) in data.iter() {
+                let t = tensors
+                    .get(name)
+                    .ok_or_else(|| Error::file(path, format!("tensor {name} missing")))?;
+                if t.dims() != var.dims() {
+                    return Err(Error::file(
+                        path,
+                        format!("tensor {name} has shape {:?}, the config wants {:?}", t.dims(), var.dims()),
+                    ));
+                }
+                let t = t.to_dtype(var.dtype()).map_err(ce)?;
+                var.set(&t).map_err(|e| Error::file(path, format!("tensor {name}: {e}")))?;
+            }
+            if let Some(extra) = tensors.keys().find(|k| !data.contains_key(*k)) {
+                return Err(Error::file(path, format!("unexpected tensor {extra}")));
+            }
+        }
+        Ok(model)
+    }
+}

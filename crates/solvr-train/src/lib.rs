@@ -1,1 +1,26 @@
-//! solvr-train: see ARCHITECTURE.md.
+//! solvr-train: training tuples by inlier ratio (two thresholds), the four losses, and the
+//! deterministic, resumable trainer of SPEC §4.
+//!
+//! - [`inlier`]: the inlier ratio of a (submap, scan) pair and the cached table of a sequence;
+//! - [`tuples`]: place-recognition / registration positives and negatives ([`tuples::Thresholds`],
+//!   `Thresholds::single` for EgoNN's baseline);
+//! - [`losses`]: batch-hard triplet, descriptor, probabilistic chamfer, point-to-point;
+//! - [`augment`]: EgoNN's augmentation, seeded; [`adam`]: Adam with L2 decay and exposed moments;
+//! - [`trainer::train`]: the loop, [`checkpoint`]: atomic per-epoch state, [`recall`]: Recall@1;
+//! - [`synthetic`]: a toy world (not the simulator) for tests and smoke training.
+
+pub mod adam;
+pub mod augment;
+pub mod checkpoint;
+pub mod config;
+pub mod dataset;
+pub mod inlier;
+pub mod losses;
+pub mod recall;
+pub mod synthetic;
+pub mod trainer;
+pub mod tuples;
+
+pub use config::TrainConfig;
+pub use dataset::{Place, TrainSet};
+pub use trainer::{Event, Summary, train};

@@ -1,8 +1,111 @@
-//! `solvr train` — not built yet.
+//! `solvr train --config FILE [--resume] [--json]`: trains both branches (solvr-train).
+
+use anyhow::Context;
+use std::path::PathBuf;
 
 #[derive(clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// Training configuration (TOML), e.g. configs/train-small.toml.
+    #[arg(long)]
+    config: PathBuf,
+    /// Continue from the latest checkpoint in the config's output folder.
+    #[arg(long)]
+    resume: bool,
+    /// Print the summary as JSON.
+    #[arg(long)]
+    json: bool,
+    /// Override the number of epochs.
+    #[arg(long)]
+    epochs: Option<usize>,
+    /// Override the output folder.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// EgoNN's single-threshold baseline: use this α for both positives (the ablation).
+    #[arg(long)]
+    single_threshold: Option<f32>,
+}
 
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("`solvr train` is not built yet")
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let mut cfg = solvr_train::TrainConfig::load(&args.config)?;
+    if let Some(e) = args.epochs {
+        cfg.epochs = e;
+    }
+    if let Some(o) = args.out {
+        cfg.out = o;
+    }
+    if let Some(a) = args.single_threshold {
+        cfg.thresholds = solvr_train::tuples::Thresholds {
+            negative_dist: cfg.thresholds.negative_dist,
+            ..solvr_train::tuples::Thresholds::single(a)
+        };
+    }
+    cfg.validate()?;
+    let (train, val) = solvr_train::dataset::from_config(&cfg);
+    let mut bar: Option<indicatif::ProgressBar> = None;
+    let json = args.json;
+    let mut on_event = |ev: solvr_train::Event| match ev {
+        solvr_train::Event::Start {
+            start_epoch,
+            epochs,
+            batches_per_epoch,
+            untrained_recall,
+        } => {
+            let total = ((epochs - start_epoch.min(epochs)) * batches_per_epoch) as u64;
+            bar = Some(crate::progress::bar(total, "train"));
+            if !json {
+                eprintln!(
+                    "epochs {start_epoch}..{epochs}, {batches_per_epoch} batches each; untrained R@1 {}",
+                    fmt_recall(untrained_recall)
+                );
+            }
+        }
+        solvr_train::Event::Batch { epoch, losses, .. } => {
+            if let Some(b) = &bar {
+                b.inc(1);
+                b.set_message(format!(
+                    "ep {epoch} L {:.3} (trip {:.3} desc {:.3} pc {:.3} p2p {:.3})",
+                    losses.total, losses.triplet, losses.descriptor, losses.chamfer, losses.point_to_point
+                ));
+            }
+        }
+        solvr_train::Event::Epoch(r) => {
+            let line = format!(
+                "epoch {:>3}  lr {:.0e}  loss {:.4}  triplet {:.4}  desc {:.4}  chamfer {:.4}  p2p {:.4}  R@1 {}  {:.1} s",
+                r.epoch,
+                r.lr,
+                r.losses.total,
+                r.losses.triplet,
+                r.losses.descriptor,
+                r.losses.chamfer,
+                r.losses.point_to_point,
+                fmt_recall(r.recall_at_1),
+                r.seconds
+            );
+            match &bar {
+                Some(b) if !json => b.println(line),
+                _ if !json => eprintln!("{line}"),
+                _ => {}
+            }
+        }
+    };
+    let summary = solvr_train::train(&cfg, train, val, args.resume, &mut on_event)
+        .with_context(|| format!("training with {}", args.config.display()))?;
+    if let Some(b) = bar {
+        b.finish_and_clear();
+    }
+    if json {
+        println!("{}", serde_json::to_string_pretty(&summary)?);
+    } else {
+        println!("weights   {}", summary.weights.display());
+        println!("summary   {}", cfg.out.join("summary.json").display());
+        println!("untrained R@1 {}", fmt_recall(summary.untrained_recall_at_1));
+        if let Some(last) = summary.history.last() {
+            println!("final     loss {:.4}  R@1 {}", last.losses.total, fmt_recall(last.recall_at_1));
+        }
+    }
+    Ok(())
+}
+
+fn fmt_recall(r: Option<f64>) -> String {
+    r.map_or("n/a".into(), |v| format!("{:.1} %", 100.0 * v))
 }

@@ -1,0 +1,314 @@
+//! The localisation pipeline, one call into a crate per stage, in the spirit of KISS-ICP's
+//! `RegisterFrame`:
+//!
+//! ```text
+//! stereo pairs ──depth (solvr-stereo)──fuse (solvr-submap)──▶ Submap
+//! Submap ──describe (Describer)──retrieve (solvr-place)──register (solvr-reg)──▶ Localization
+//! ```
+//!
+//! Descriptors sit behind [`Describer`]: [`Classical`] (ScanContext + FPFH keypoints) before a
+//! trained model exists, [`Learned`] (`solvr_net::Model::describe`) afterwards. Nothing
+//! downstream knows which one it got.
+
+use crate::report::Timings;
+use serde::{Deserialize, Serialize};
+use solvr_core::{Calibration, Iso3, PointCloud, Result};
+use solvr_io::Sequence;
+use solvr_place::{DescriptorKind, Keypoints, MapDb, MapEntry, Query, ScanContext, ScanContextConfig};
+use solvr_reg::fpfh::FpfhConfig;
+use solvr_reg::{RansacConfig, RegResult, SpectralConfig};
+use solvr_stereo::DepthEstimator;
+use solvr_submap::{Submap, SubmapConfig};
+use std::time::Instant;
+
+/// Which sensor a cloud comes from (the learned model has one branch each).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Source {
+    Submap,
+    Lidar,
+}
+
+/// What retrieval and registration need of one cloud.
+#[derive(Clone, Debug)]
+pub struct Place {
+    pub query: Query,
+    pub keypoints: Keypoints,
+}
+
+pub trait Describer: Send + Sync {
+    fn kind(&self) -> DescriptorKind;
+    /// One line for the user: which descriptors these are.
+    fn describe_self(&self) -> String;
+    fn describe(&self, cloud: &PointCloud, source: Source) -> Result<Place>;
+}
+
+/// ScanContext for retrieval, FPFH keypoints for registration: no training needed.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+#[serde(default)]
+pub struct Classical {
+    pub scancontext: ScanContextConfig,
+    pub fpfh: FpfhConfig,
+}
+
+impl Describer for Classical {
+    fn kind(&self) -> DescriptorKind {
+        DescriptorKind::ScanContext
+    }
+    fn describe_self(&self) -> String {
+        "classical: ScanContext (20 rings × 60 sectors, 80 m) + FPFH keypoints".into()
+    }
+    fn describe(&self, cloud: &PointCloud, _source: Source) -> Result<Place> {
+        let sc = ScanContext::new(cloud, &self.scancontext);
+        let kp = solvr_reg::fpfh::fpfh_keypoints(cloud, &self.fpfh);
+        Ok(Place {
+            query: Query {
+                global: sc.ring_key(),
+                scancontext: Some(sc),
+            },
+            keypoints: Keypoints {
+                xyz: kp.xyz,
+                desc: kp.desc,
+                dim: kp.dim,
+                sigma: kp.sigma,
+            },
+        })
+    }
+}
+
+/// The trained network (both branches).
+pub struct Learned {
+    pub model: solvr_net::Model,
+    pub weights: std::path::PathBuf,
+}
+
+impl Learned {
+    pub fn load(weights: &std::path::Path) -> Result<Self> {
+        Ok(Self {
+            model: solvr_net::Model::load(weights)?,
+            weights: weights.to_path_buf(),
+        })
+    }
+}
+
+impl Describer for Learned {
+    fn kind(&self) -> DescriptorKind {
+        DescriptorKind::Learned
+    }
+    fn describe_self(&self) -> String {
+        format!("learned: {}", self.weights.display())
+    }
+    fn describe(&self, cloud: &PointCloud, source: Source) -> Result<Place> {
+        let branch = match source {
+            Source::Submap => solvr_net::Branch::Submap,
+            Source::Lidar => solvr_net::Branch::Lidar,
+        };
+        let d = self.model.describe(cloud, branch)?;
+        let dim = if d.keypoints.is_empty() {
+            0
+        } else {
+            d.descriptors.len() / d.keypoints.len()
+        };
+        Ok(Place {
+            query: Query {
+                global: d.global,
+                scancontext: None,
+            },
+            keypoints: Keypoints {
+                xyz: d.keypoints,
+                desc: d.descriptors,
+                dim,
+                sigma: Some(d.sigma),
+            },
+        })
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Method {
+    Spectral,
+    Ransac,
+}
+
+impl std::fmt::Display for Method {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Method::Spectral => "spectral",
+            Method::Ransac => "ransac",
+        })
+    }
+}
+
+impl std::str::FromStr for Method {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        match s.to_ascii_lowercase().as_str() {
+            "spectral" => Ok(Method::Spectral),
+            "ransac" => Ok(Method::Ransac),
+            o => Err(format!("unknown registration {o:?} (spectral|ransac)")),
+        }
+    }
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(default)]
+pub struct RegistrationConfig {
+    pub method: Method,
+    /// Mutual nearest neighbours in descriptor space (SPEC §5: optional). On by default: FPFH's
+    /// one-way matches are mostly outliers across modalities.
+    pub mutual: bool,
+    pub spectral: SpectralConfig,
+    pub ransac: RansacConfig,
+    pub seed: u64,
+}
+
+impl Default for RegistrationConfig {
+    fn default() -> Self {
+        Self {
+            method: Method::Spectral,
+            mutual: true,
+            spectral: SpectralConfig::default(),
+            ransac: RansacConfig::default(),
+            seed: 0,
+        }
+    }
+}
+
+fn to_reg(k: &Keypoints) -> solvr_reg::Keypoints {
+    solvr_reg::Keypoints {
+        xyz: k.xyz.clone(),
+        desc: k.desc.clone(),
+        dim: k.dim,
+        sigma: k.sigma.clone(),
+    }
+}
+
+impl RegistrationConfig {
+    /// `target_from_source` from descriptor correspondences (SPEC §5).
+    pub fn register(&self, source: &Keypoints, target: &Keypoints) -> Result<RegResult> {
+        let t = Instant::now();
+        let (s, d) = (to_reg(source), to_reg(target));
+        let pairs = solvr_reg::correspondences(&s, &d, self.mutual);
+        let (a, b) = solvr_reg::paired_points(&s, &d, &pairs);
+        let mut r = match self.method {
+            Method::Spectral => solvr_reg::spectral(&a, &b, &self.spectral)?,
+            Method::Ransac => solvr_reg::ransac(&a, &b, &self.ransac, self.seed)?,
+        };
+        // Correspondence search is part of registration time, as in the paper's figure.
+        r.ms = t.elapsed().as_secs_f64() * 1e3;
+        Ok(r)
+    }
+}
+
+/// depth → fuse: the complete submaps of frames `first..first + n` of a sequence. Frame indices
+/// in the result are the sequence's.
+pub fn query_submaps(
+    seq: &dyn Sequence,
+    frames: std::ops::Range<usize>,
+    depth: &dyn DepthEstimator,
+    config: &SubmapConfig,
+    progress: &dyn Fn(usize),
+) -> Result<Vec<Submap>> {
+    let calib: Calibration = seq.calib().clone();
+    let first = frames.start;
+    let n = frames.len();
+    let poses: Vec<Iso3> = frames.clone().map(|i| seq.world_from_cam(i)).collect();
+    let mut depth_of = |i: usize| {
+        let (l, r) = seq.stereo(first + i)?;
+        depth.estimate(&l, &r, &calib)
+    };
+    let mut subs = solvr_submap::build_submaps(&mut depth_of, n, &poses, &calib, config, progress)?;
+    for s in &mut subs {
+        s.ref_frame += first;
+        s.frames = s.frames.start + first..s.frames.end + first;
+    }
+    Ok(subs)
+}
+
+/// Builds the map database from the LiDAR scans of `frames`, skipping scans closer than
+/// `min_spacing_m` to the previously kept one (EgoNN's rule) and frames without a scan.
+pub fn build_map(
+    seq: &dyn Sequence,
+    frames: impl IntoIterator<Item = usize>,
+    describer: &dyn Describer,
+    min_spacing_m: f64,
+    progress: &dyn Fn(usize),
+) -> Result<MapDb> {
+    let mut db = MapDb::new(describer.kind(), seq.name(), &ScanContextConfig::default());
+    let mut last: Option<nalgebra::Vector3<f64>> = None;
+    for (k, i) in frames.into_iter().enumerate() {
+        progress(k);
+        if !seq.has_lidar(i) {
+            continue;
+        }
+        let pose = seq.world_from_velo(i);
+        if last.is_some_and(|p| (p - pose.translation.vector).norm() < min_spacing_m) {
+            continue;
+        }
+        let Some(cloud) = seq.lidar(i)? else { continue };
+        let place = describer.describe(&cloud, Source::Lidar)?;
+        db.push(MapEntry {
+            frame: i,
+            timestamp: seq.timestamp(i),
+            world_from_velo: pose,
+            global: place.query.global,
+            scancontext: place.query.scancontext,
+            keypoints: place.keypoints,
+        })?;
+        last = Some(pose.translation.vector);
+    }
+    Ok(db)
+}
+
+/// The result of localising one submap.
+#[derive(Clone, Debug)]
+pub struct Localization {
+    /// Map entries by descriptor distance, nearest first.
+    pub ranked: Vec<(usize, f32)>,
+    /// The map entry registered to (the top-1), if the map is not empty.
+    pub retrieved: Option<usize>,
+    /// `velo_retrieved_from_vvelo`, or the registration error.
+    pub registration: Option<std::result::Result<RegResult, String>>,
+    /// Estimated `world_from_vvelo` and `world_from_cam` of the submap's reference frame.
+    pub world_from_vvelo: Option<Iso3>,
+    pub world_from_cam: Option<Iso3>,
+    pub place: Place,
+    pub timings: Timings,
+}
+
+/// describe → retrieve → register against one map.
+pub struct Localizer<'a> {
+    pub db: &'a MapDb,
+    pub describer: &'a dyn Describer,
+    pub registration: &'a RegistrationConfig,
+    /// How many entries retrieval ranks (the Recall@N curve needs 25).
+    pub top_k: usize,
+    pub cam_from_velo: Iso3,
+}
+
+impl Localizer<'_> {
+    pub fn localize(&self, submap: &Submap) -> Result<Localization> {
+        let mut timings = Timings::default();
+        let place = timings.time("describe", || self.describer.describe(&submap.cloud, Source::Submap))?;
+        let ranked = timings.time("retrieve", || self.db.retrieve(&place.query, self.top_k));
+        let retrieved = ranked.first().map(|r| r.0);
+        let registration = retrieved.map(|j| {
+            let r = self.registration.register(&place.keypoints, &self.db.keypoints(j));
+            timings.add("register", r.as_ref().map_or(0.0, |r| r.ms));
+            r.map_err(|e| e.to_string())
+        });
+        let world_from_vvelo = match (retrieved, &registration) {
+            (Some(j), Some(Ok(r))) => Some(self.db.world_from_velo(j) * r.target_from_source),
+            _ => None,
+        };
+        Ok(Localization {
+            ranked,
+            retrieved,
+            world_from_cam: world_from_vvelo.map(|p| p * self.cam_from_velo.inverse()),
+            world_from_vvelo,
+            registration,
+            place,
+            timings,
+        })
+    }
+}

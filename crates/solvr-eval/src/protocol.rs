@@ -1,0 +1,242 @@
+//! The evaluation protocol of SPEC §6 as pure functions over positions, rankings and registration
+//! results, so that each rule can be checked on hand-computed cases.
+
+use nalgebra::Vector3;
+use serde::Serialize;
+use solvr_core::{Iso3, se3};
+
+/// SPEC §5: a registration succeeds with RRE ≤ 5° and RTE ≤ 2 m.
+pub const SUCCESS_RRE_DEG: f64 = 5.0;
+pub const SUCCESS_RTE_M: f64 = 2.0;
+
+/// Positions of queries and map scans, with the world's vertical for ground-plane distances.
+///
+/// The world frame differs by dataset (KITTI odometry: cam0 of frame 0, y down; KITTI raw and the
+/// simulator: z up), so the vertical is taken as the mean LiDAR z axis of the map poses: the LiDAR
+/// is mounted level, whatever the world convention.
+#[derive(Clone, Debug)]
+pub struct Geometry {
+    pub up: Vector3<f64>,
+    pub query_xyz: Vec<Vector3<f64>>,
+    pub db_xyz: Vec<Vector3<f64>>,
+}
+
+impl Geometry {
+    pub fn new(world_from_query: &[Iso3], world_from_db: &[Iso3]) -> Self {
+        let sum: Vector3<f64> = world_from_db
+            .iter()
+            .map(|p| p.rotation * Vector3::z())
+            .sum();
+        let up = if sum.norm() > 1e-9 {
+            sum.normalize()
+        } else {
+            Vector3::z()
+        };
+        Self {
+            up,
+            query_xyz: world_from_query
+                .iter()
+                .map(|p| p.translation.vector)
+                .collect(),
+            db_xyz: world_from_db.iter().map(|p| p.translation.vector).collect(),
+        }
+    }
+
+    /// Distance in the ground plane between query `q` and map scan `j`.
+    pub fn distance(&self, q: usize, j: usize) -> f64 {
+        let d = self.query_xyz[q] - self.db_xyz[j];
+        (d - self.up * d.dot(&self.up)).norm()
+    }
+
+    /// Map scans within `radius_m` of query `q`.
+    pub fn within(&self, q: usize, radius_m: f64) -> Vec<usize> {
+        (0..self.db_xyz.len())
+            .filter(|&j| self.distance(q, j) <= radius_m)
+            .collect()
+    }
+}
+
+/// Recall@1..N at one radius.
+#[derive(Clone, Debug, Serialize)]
+pub struct Recall {
+    pub radius_m: f64,
+    /// Queries with at least one map scan within the radius (the others are not evaluated).
+    pub evaluated: usize,
+    /// `at[n-1]` = Recall@n; `None` when no query was evaluated.
+    pub at: Vec<Option<f64>>,
+}
+
+impl Recall {
+    pub fn at_n(&self, n: usize) -> Option<f64> {
+        self.at.get(n.checked_sub(1)?).copied().flatten()
+    }
+}
+
+/// Recall@n for n = 1..=max_n: the fraction of evaluated queries for which at least one of the
+/// first n retrieved entries lies within `radius_m`. `ranked[q]` is the retrieval order of query q.
+pub fn recall(geo: &Geometry, ranked: &[Vec<usize>], radius_m: f64, max_n: usize) -> Recall {
+    let mut hits = vec![0usize; max_n];
+    let mut evaluated = 0;
+    for (q, r) in ranked.iter().enumerate() {
+        if geo.within(q, radius_m).is_empty() {
+            continue;
+        }
+        evaluated += 1;
+        if let Some(first) = r.iter().position(|&j| geo.distance(q, j) <= radius_m) {
+            for h in hits.iter_mut().skip(first) {
+                *h += 1;
+            }
+        }
+    }
+    Recall {
+        radius_m,
+        evaluated,
+        at: hits
+            .into_iter()
+            .map(|h| (evaluated > 0).then(|| h as f64 / evaluated as f64))
+            .collect(),
+    }
+}
+
+/// Top-1 setup: (query, its top-1 scan) for queries whose top-1 retrieval is within `radius_m`.
+pub fn top1_pairs(geo: &Geometry, ranked: &[Vec<usize>], radius_m: f64) -> Vec<(usize, usize)> {
+    ranked
+        .iter()
+        .enumerate()
+        .filter_map(|(q, r)| {
+            let j = *r.first()?;
+            (geo.distance(q, j) <= radius_m).then_some((q, j))
+        })
+        .collect()
+}
+
+/// Comprehensive setup: every (query, scan) pair within `radius_m`, whatever was retrieved.
+pub fn comprehensive_pairs(geo: &Geometry, radius_m: f64) -> Vec<(usize, usize)> {
+    (0..geo.query_xyz.len())
+        .flat_map(|q| geo.within(q, radius_m).into_iter().map(move |j| (q, j)))
+        .collect()
+}
+
+/// One registration of a query to a map scan, scored against ground truth.
+#[derive(Clone, Debug, Serialize)]
+pub struct PairResult {
+    pub query: usize,
+    pub db: usize,
+    pub distance_m: f64,
+    pub rre_deg: f64,
+    pub rte_m: f64,
+    pub success: bool,
+    pub inliers: usize,
+    pub ms: f64,
+    /// The registration returned an error (too few correspondences, degenerate); it is scored as
+    /// the identity estimate, so it counts as a failure with the full ground-truth offset as error.
+    pub failed: bool,
+}
+
+/// Scores `est` against `gt` (both `velo_j_from_vvelo`).
+pub fn score(
+    query: usize,
+    db: usize,
+    distance_m: f64,
+    est: Option<(&Iso3, usize, f64)>,
+    gt: &Iso3,
+) -> PairResult {
+    let id = Iso3::identity();
+    let (e, inliers, ms) = est.unwrap_or((&id, 0, 0.0));
+    let rre_deg = se3::rre_deg(
+        e.rotation.to_rotation_matrix().matrix(),
+        gt.rotation.to_rotation_matrix().matrix(),
+    );
+    let rte_m = se3::rte(&e.translation.vector, &gt.translation.vector);
+    PairResult {
+        query,
+        db,
+        distance_m,
+        rre_deg,
+        rte_m,
+        success: est.is_some() && rre_deg <= SUCCESS_RRE_DEG && rte_m <= SUCCESS_RTE_M,
+        inliers,
+        ms,
+        failed: est.is_none(),
+    }
+}
+
+/// Accuracy and mean errors of a set of registrations.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct RegSummary {
+    pub pairs: usize,
+    pub successes: usize,
+    pub acc: Option<f64>,
+    pub rre_deg: Option<f64>,
+    pub rte_m: Option<f64>,
+    pub ms: Option<f64>,
+}
+
+fn mean(v: impl Iterator<Item = f64>) -> Option<f64> {
+    let (s, n) = v.fold((0.0, 0usize), |(s, n), x| (s + x, n + 1));
+    (n > 0).then(|| s / n as f64)
+}
+
+fn summarise(pairs: &[PairResult], errors_over_successes_only: bool) -> RegSummary {
+    let successes = pairs.iter().filter(|p| p.success).count();
+    let pick = |p: &&PairResult| !errors_over_successes_only || p.success;
+    RegSummary {
+        pairs: pairs.len(),
+        successes,
+        acc: (!pairs.is_empty()).then(|| successes as f64 / pairs.len() as f64),
+        rre_deg: mean(pairs.iter().filter(pick).map(|p| p.rre_deg)),
+        rte_m: mean(pairs.iter().filter(pick).map(|p| p.rte_m)),
+        ms: mean(pairs.iter().filter(|p| !p.failed).map(|p| p.ms)),
+    }
+}
+
+/// Top-1 setup: accuracy over the registered pairs; RRE and RTE over the successes only.
+pub fn top1_summary(pairs: &[PairResult]) -> RegSummary {
+    summarise(pairs, true)
+}
+
+/// Comprehensive setup: accuracy, RRE and RTE over all pairs, successful or not.
+pub fn comprehensive_summary(pairs: &[PairResult]) -> RegSummary {
+    summarise(pairs, false)
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct DistanceBin {
+    pub lo_m: f64,
+    pub hi_m: f64,
+    pub pairs: usize,
+    pub successes: usize,
+    pub acc: Option<f64>,
+    pub rre_deg: Option<f64>,
+    pub rte_m: Option<f64>,
+}
+
+/// Pairs binned by query–scan distance: [0, w), [w, 2w), … up to `max_m` (the last bin closed).
+pub fn success_by_distance(pairs: &[PairResult], width_m: f64, max_m: f64) -> Vec<DistanceBin> {
+    let n = (max_m / width_m).ceil().max(1.0) as usize;
+    (0..n)
+        .map(|b| {
+            let (lo, hi) = (b as f64 * width_m, (b + 1) as f64 * width_m);
+            let inside: Vec<&PairResult> = pairs
+                .iter()
+                .filter(|p| {
+                    p.distance_m >= lo && (p.distance_m < hi || (b == n - 1 && p.distance_m <= hi))
+                })
+                .collect();
+            let successes = inside.iter().filter(|p| p.success).count();
+            DistanceBin {
+                lo_m: lo,
+                hi_m: hi,
+                pairs: inside.len(),
+                successes,
+                acc: (!inside.is_empty()).then(|| successes as f64 / inside.len() as f64),
+                rre_deg: mean(inside.iter().map(|p| p.rre_deg)),
+                rte_m: mean(inside.iter().map(|p| p.rte_m)),
+            }
+        })
+        .collect()
+}
+
+#[cfg(test)]
+#[path = "protocol_tests.rs"]
+mod tests;

@@ -1,0 +1,327 @@
+//! The result of one evaluation, the paper's tables built from it, and the files written.
+
+use crate::plot::{self, Outcome};
+use crate::protocol::{DistanceBin, PairResult, Recall, RegSummary};
+use crate::table::{Table, num, pct};
+use serde::Serialize;
+use solvr_core::{Error, Result};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// Wall time per pipeline stage.
+#[derive(Clone, Debug, Default)]
+pub struct Timings {
+    samples: BTreeMap<String, Vec<f64>>,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct StageTime {
+    pub count: usize,
+    pub mean_ms: f64,
+    pub median_ms: f64,
+    pub total_s: f64,
+}
+
+impl Timings {
+    pub fn add(&mut self, stage: &str, ms: f64) {
+        self.samples.entry(stage.to_string()).or_default().push(ms);
+    }
+    /// Runs `f`, recording its wall time under `stage`.
+    pub fn time<T>(&mut self, stage: &str, f: impl FnOnce() -> T) -> T {
+        let t = std::time::Instant::now();
+        let out = f();
+        self.add(stage, t.elapsed().as_secs_f64() * 1e3);
+        out
+    }
+    pub fn merge(&mut self, other: &Timings) {
+        for (k, v) in &other.samples {
+            self.samples.entry(k.clone()).or_default().extend(v);
+        }
+    }
+    pub fn summary(&self) -> BTreeMap<String, StageTime> {
+        self.samples
+            .iter()
+            .map(|(k, v)| {
+                let mut s = v.clone();
+                s.sort_by(f64::total_cmp);
+                let total: f64 = s.iter().sum();
+                let median = if s.is_empty() { 0.0 } else { s[s.len() / 2] };
+                (
+                    k.clone(),
+                    StageTime {
+                        count: s.len(),
+                        mean_ms: if s.is_empty() { 0.0 } else { total / s.len() as f64 },
+                        median_ms: median,
+                        total_s: total / 1e3,
+                    },
+                )
+            })
+            .collect()
+    }
+}
+
+/// The `recall` object of `solvr eval --json`.
+#[derive(Clone, Debug, Serialize)]
+pub struct RecallReport {
+    pub r1_5m: Option<f64>,
+    pub r5_5m: Option<f64>,
+    pub r1_20m: Option<f64>,
+    pub r5_20m: Option<f64>,
+    pub evaluated_5m: usize,
+    pub evaluated_20m: usize,
+    pub curve_5m: Vec<Option<f64>>,
+    pub curve_20m: Vec<Option<f64>>,
+}
+
+impl RecallReport {
+    pub fn new(r5: &Recall, r20: &Recall) -> Self {
+        Self {
+            r1_5m: r5.at_n(1),
+            r5_5m: r5.at_n(5),
+            r1_20m: r20.at_n(1),
+            r5_20m: r20.at_n(5),
+            evaluated_5m: r5.evaluated,
+            evaluated_20m: r20.evaluated,
+            curve_5m: r5.at.clone(),
+            curve_20m: r20.at.clone(),
+        }
+    }
+    fn curve(&self, radius_m: f64) -> Recall {
+        let (at, evaluated) = if radius_m < 10.0 {
+            (self.curve_5m.clone(), self.evaluated_5m)
+        } else {
+            (self.curve_20m.clone(), self.evaluated_20m)
+        };
+        Recall {
+            radius_m,
+            evaluated,
+            at,
+        }
+    }
+}
+
+/// Per query: where it is (ground plane), what was retrieved, what happened.
+#[derive(Clone, Debug, Serialize)]
+pub struct QueryRow {
+    pub query: usize,
+    pub ref_frame: usize,
+    pub ground_xy: [f64; 2],
+    pub top1_db: Option<usize>,
+    pub top1_distance_m: Option<f64>,
+    pub outcome: Outcome,
+}
+
+/// Everything one run of the protocol produced. Serialises to the object `solvr eval --json` prints.
+#[derive(Clone, Debug, Serialize)]
+pub struct EvalReport {
+    pub map: String,
+    pub query: String,
+    pub descriptors: String,
+    pub registration: String,
+    pub mode: String,
+    pub window: usize,
+    /// Query submaps evaluated.
+    pub queries: usize,
+    /// Map scans (retrieval candidates) in the database.
+    pub candidates: usize,
+    pub recall: RecallReport,
+    pub top1: RegSummary,
+    pub comprehensive: RegSummary,
+    pub by_distance: Vec<DistanceBin>,
+    pub timing_ms: BTreeMap<String, StageTime>,
+    pub notes: Vec<String>,
+    #[serde(skip)]
+    pub map_xy: Vec<[f64; 2]>,
+    #[serde(skip)]
+    pub query_rows: Vec<QueryRow>,
+    #[serde(skip)]
+    pub top1_pairs: Vec<PairResult>,
+    #[serde(skip)]
+    pub comprehensive_pairs: Vec<PairResult>,
+}
+
+impl EvalReport {
+    fn label(&self) -> String {
+        format!("{} / {} / {}", self.mode, self.descriptors, self.registration)
+    }
+}
+
+pub fn place_table(reports: &[&EvalReport]) -> Table {
+    let mut t = Table::new(
+        "Place recognition (recall %, positives within 5 m / 20 m in the ground plane)",
+        &["mode / descriptors / registration", "queries", "map", "R@1 5m", "R@5 5m", "R@1 20m", "R@5 20m"],
+    );
+    for r in reports {
+        t.row(vec![
+            r.label(),
+            r.queries.to_string(),
+            r.candidates.to_string(),
+            pct(r.recall.r1_5m),
+            pct(r.recall.r5_5m),
+            pct(r.recall.r1_20m),
+            pct(r.recall.r5_20m),
+        ]);
+    }
+    t
+}
+
+fn reg_table(title: &str, reports: &[&EvalReport], pick: fn(&EvalReport) -> &RegSummary) -> Table {
+    let mut t = Table::new(
+        title,
+        &["mode / descriptors / registration", "pairs", "success %", "RRE °", "RTE m", "reg ms"],
+    );
+    for r in reports {
+        let s = pick(r);
+        t.row(vec![
+            r.label(),
+            s.pairs.to_string(),
+            pct(s.acc),
+            num(s.rre_deg, 2),
+            num(s.rte_m, 2),
+            num(s.ms, 2),
+        ]);
+    }
+    t
+}
+
+pub fn top1_table(reports: &[&EvalReport]) -> Table {
+    reg_table(
+        "Registration, Top-1 setup (queries whose top-1 is within 20 m; RRE/RTE over successes)",
+        reports,
+        |r| &r.top1,
+    )
+}
+
+pub fn comprehensive_table(reports: &[&EvalReport]) -> Table {
+    reg_table(
+        "Registration, Comprehensive setup (every map scan within 20 m; RRE/RTE over all pairs)",
+        reports,
+        |r| &r.comprehensive,
+    )
+}
+
+pub fn ablation_table(reports: &[&EvalReport]) -> Table {
+    let mut t = Table::new(
+        "Ablation (submap mode × registration)",
+        &["mode", "descriptors", "registration", "R@1 5m", "R@1 20m", "Top-1 %", "Compr. %", "RRE °", "RTE m"],
+    );
+    for r in reports {
+        t.row(vec![
+            r.mode.clone(),
+            r.descriptors.clone(),
+            r.registration.clone(),
+            pct(r.recall.r1_5m),
+            pct(r.recall.r1_20m),
+            pct(r.top1.acc),
+            pct(r.comprehensive.acc),
+            num(r.comprehensive.rre_deg, 2),
+            num(r.comprehensive.rte_m, 2),
+        ]);
+    }
+    t
+}
+
+pub fn distance_table(r: &EvalReport) -> Table {
+    let mut t = Table::new(
+        &format!("Success vs distance, Comprehensive ({})", r.label()),
+        &["distance m", "pairs", "success %", "RRE °", "RTE m"],
+    );
+    for b in &r.by_distance {
+        t.row(vec![
+            format!("{:.0}–{:.0}", b.lo_m, b.hi_m),
+            b.pairs.to_string(),
+            pct(b.acc),
+            num(b.rre_deg, 2),
+            num(b.rte_m, 2),
+        ]);
+    }
+    t
+}
+
+pub fn timing_table(r: &EvalReport) -> Table {
+    let mut t = Table::new(
+        &format!("Time per stage ({})", r.label()),
+        &["stage", "count", "mean ms", "median ms", "total s"],
+    );
+    for (k, s) in &r.timing_ms {
+        t.row(vec![
+            k.clone(),
+            s.count.to_string(),
+            format!("{:.2}", s.mean_ms),
+            format!("{:.2}", s.median_ms),
+            format!("{:.2}", s.total_s),
+        ]);
+    }
+    t
+}
+
+/// All tables for a set of runs (the first is the main one; several make an ablation).
+pub fn tables(reports: &[EvalReport]) -> Vec<(&'static str, Table)> {
+    let refs: Vec<&EvalReport> = reports.iter().collect();
+    let mut out = vec![
+        ("place_recognition", place_table(&refs)),
+        ("top1", top1_table(&refs)),
+        ("comprehensive", comprehensive_table(&refs)),
+    ];
+    if reports.len() > 1 {
+        out.push(("ablation", ablation_table(&refs)));
+    }
+    if let Some(main) = reports.first() {
+        out.push(("success_vs_distance", distance_table(main)));
+        out.push(("timing", timing_table(main)));
+    }
+    out
+}
+
+/// Writes tables (Markdown, CSV), the JSON report(s) and the plots into `dir`; returns the paths.
+pub fn write_outputs(dir: &Path, reports: &[EvalReport]) -> Result<Vec<PathBuf>> {
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    let mut written = Vec::new();
+    let tabs = tables(reports);
+    let mut md = String::from("# solvr evaluation\n\n");
+    for (name, t) in &tabs {
+        md += &t.to_markdown();
+        md.push('\n');
+        let p = dir.join(format!("{name}.csv"));
+        solvr_core::atomic::write_atomic(&p, t.to_csv().as_bytes())?;
+        written.push(p);
+    }
+    let p = dir.join("tables.md");
+    solvr_core::atomic::write_atomic(&p, md.as_bytes())?;
+    written.push(p);
+    let json = if reports.len() == 1 {
+        serde_json::to_string_pretty(&reports[0])
+    } else {
+        serde_json::to_string_pretty(reports)
+    }
+    .map_err(|e| Error::invalid(format!("report to JSON: {e}")))?;
+    let p = dir.join("report.json");
+    solvr_core::atomic::write_atomic(&p, json.as_bytes())?;
+    written.push(p);
+    let pairs_json = serde_json::to_string(&reports.iter().map(|r| &r.comprehensive_pairs).collect::<Vec<_>>())
+        .map_err(|e| Error::invalid(format!("pairs to JSON: {e}")))?;
+    let p = dir.join("pairs.json");
+    solvr_core::atomic::write_atomic(&p, pairs_json.as_bytes())?;
+    written.push(p);
+
+    if let Some(main) = reports.first() {
+        let labels: Vec<String> = reports.iter().map(|r| r.label()).collect();
+        let series: Vec<(&str, &[DistanceBin])> = reports
+            .iter()
+            .zip(&labels)
+            .map(|(r, l)| (l.as_str(), r.by_distance.as_slice()))
+            .collect();
+        let p = dir.join("success_vs_distance.png");
+        plot::success_vs_distance(&p, &series)?;
+        written.push(p);
+        let (c5, c20) = (main.recall.curve(5.0), main.recall.curve(20.0));
+        let p = dir.join("recall_at_n.png");
+        plot::recall_curve(&p, &[("within 5 m", &c5), ("within 20 m", &c20)])?;
+        written.push(p);
+        let q: Vec<([f64; 2], Outcome)> = main.query_rows.iter().map(|r| (r.ground_xy, r.outcome)).collect();
+        let p = dir.join("top_view.png");
+        plot::top_view(&p, &main.map_xy, &q)?;
+        written.push(p);
+    }
+    Ok(written)
+}

@@ -1,0 +1,128 @@
+//! The one in-memory form every reader produces: per-frame paths and poses, read lazily.
+
+use crate::{Format, Sequence};
+use solvr_core::{Calibration, Error, Gray8, Iso3, PointCloud, Result};
+use std::path::PathBuf;
+
+pub(crate) struct FrameSeq {
+    pub format: Format,
+    pub name: String,
+    pub calib: Calibration,
+    /// File number of each exposed frame (equals the index unless frames were skipped).
+    pub ids: Vec<usize>,
+    pub times: Vec<f64>,
+    pub world_from_cam: Vec<Iso3>,
+    pub left: Vec<PathBuf>,
+    pub right: Vec<PathBuf>,
+    pub lidar: Vec<Option<PathBuf>>,
+    pub frames_found: usize,
+    pub notes: Vec<String>,
+}
+
+impl FrameSeq {
+    /// Checks that the per-frame vectors agree (a reader bug otherwise, not bad input).
+    pub fn finish(self) -> Result<Self> {
+        let n = self.ids.len();
+        debug_assert!(
+            [self.times.len(), self.world_from_cam.len(), self.left.len(), self.right.len(), self.lidar.len()]
+                .iter()
+                .all(|&l| l == n)
+        );
+        self.calib.validate()?;
+        Ok(self)
+    }
+
+    fn check(&self, i: usize) -> Result<()> {
+        if i >= self.ids.len() {
+            return Err(Error::invalid(format!(
+                "{}: frame {i} out of range ({} frames)",
+                self.name,
+                self.ids.len()
+            )));
+        }
+        Ok(())
+    }
+
+    fn read_image(&self, p: &std::path::Path) -> Result<Gray8> {
+        let img = crate::png::read_gray8(p)?;
+        if img.width != self.calib.width || img.height != self.calib.height {
+            return Err(Error::file(
+                p,
+                format!(
+                    "image is {}x{}, the sequence's calibration says {}x{}",
+                    img.width, img.height, self.calib.width, self.calib.height
+                ),
+            ));
+        }
+        Ok(img)
+    }
+}
+
+impl Sequence for FrameSeq {
+    fn name(&self) -> &str {
+        &self.name
+    }
+    fn len(&self) -> usize {
+        self.ids.len()
+    }
+    fn calib(&self) -> &Calibration {
+        &self.calib
+    }
+    fn timestamp(&self, i: usize) -> f64 {
+        self.times[i]
+    }
+    fn world_from_cam(&self, i: usize) -> Iso3 {
+        self.world_from_cam[i]
+    }
+    fn has_lidar(&self, i: usize) -> bool {
+        self.lidar.get(i).is_some_and(Option::is_some)
+    }
+    fn stereo(&self, i: usize) -> Result<(Gray8, Gray8)> {
+        self.check(i)?;
+        Ok((self.read_image(&self.left[i])?, self.read_image(&self.right[i])?))
+    }
+    fn lidar(&self, i: usize) -> Result<Option<PointCloud>> {
+        self.check(i)?;
+        match &self.lidar[i] {
+            None => Ok(None),
+            Some(p) => crate::bin::read_bin(p).map(Some),
+        }
+    }
+    fn notes(&self) -> &[String] {
+        &self.notes
+    }
+    fn format(&self) -> Format {
+        self.format
+    }
+    fn frame_id(&self, i: usize) -> usize {
+        self.ids[i]
+    }
+    fn frames_found(&self) -> usize {
+        self.frames_found
+    }
+    fn lidar_points(&self, i: usize) -> Result<Option<usize>> {
+        self.check(i)?;
+        match &self.lidar[i] {
+            None => Ok(None),
+            Some(p) => crate::bin::bin_point_count(p).map(Some),
+        }
+    }
+    fn image_paths(&self, i: usize) -> Option<(PathBuf, PathBuf)> {
+        Some((self.left.get(i)?.clone(), self.right.get(i)?.clone()))
+    }
+}
+
+/// "frames 5–90" style list of frame numbers, compressed into ranges.
+pub(crate) fn ranges(ids: &[usize]) -> String {
+    let mut out: Vec<String> = Vec::new();
+    let mut i = 0;
+    while i < ids.len() {
+        let mut j = i;
+        while j + 1 < ids.len() && ids[j + 1] == ids[j] + 1 {
+            j += 1;
+        }
+        out.push(if i == j { ids[i].to_string() } else { format!("{}–{}", ids[i], ids[j]) });
+        i = j + 1;
+    }
+    out.join(", ")
+}

@@ -1,0 +1,395 @@
+//! Network layers on sparse tensors. The sparse convolutions go through the fused op of
+//! [`crate::conv`]; everything else is stock candle ops, so autograd covers it.
+
+use crate::conv::sparse_conv;
+use crate::sparse::{CoordSet, SparseTensor};
+use candle_core::{D, DType, Device, Tensor, Var};
+use candle_nn::VarMap;
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use solvr_core::{Error, Result};
+use std::sync::Arc;
+
+pub(crate) fn ce(e: candle_core::Error) -> Error {
+    Error::invalid(format!("network: {e}"))
+}
+
+/// Creates the named variables of a model in a [`VarMap`] from a seeded generator (candle's own
+/// `randn` is not reproducible across runs).
+pub struct ParamBuilder<'a> {
+    pub varmap: &'a VarMap,
+    rng: ChaCha8Rng,
+    prefix: Vec<String>,
+    pub dtype: DType,
+    pub device: Device,
+}
+
+pub enum Init {
+    /// Uniform in ±√(6 / fan_in): He initialisation for ReLU networks.
+    He(usize),
+    Const(f64),
+}
+
+impl<'a> ParamBuilder<'a> {
+    pub fn new(varmap: &'a VarMap, seed: u64, dtype: DType) -> Self {
+        ParamBuilder {
+            varmap,
+            rng: ChaCha8Rng::seed_from_u64(seed),
+            prefix: Vec::new(),
+            dtype,
+            device: Device::Cpu,
+        }
+    }
+
+    pub fn push(&mut self, p: impl Into<String>) {
+        self.prefix.push(p.into());
+    }
+
+    pub fn pop(&mut self) {
+        self.prefix.pop();
+    }
+
+    pub fn var(&mut self, name: &str, shape: &[usize], init: Init) -> Result<Tensor> {
+        let n: usize = shape.iter().product();
+        let data: Vec<f64> = match init {
+            Init::He(fan_in) => {
+                let bound = (6.0 / fan_in.max(1) as f64).sqrt();
+                (0..n)
+                    .map(|_| self.rng.random_range(-bound..bound))
+                    .collect()
+            }
+            Init::Const(v) => vec![v; n],
+        };
+        let t = Tensor::from_vec(data, shape, &self.device)
+            .and_then(|t| t.to_dtype(self.dtype))
+            .map_err(ce)?;
+        let var = Var::from_tensor(&t).map_err(ce)?;
+        let mut full = self.prefix.join(".");
+        if !full.is_empty() {
+            full.push('.');
+        }
+        full.push_str(name);
+        let tensor = var.as_tensor().clone();
+        let mut data = self.varmap.data().lock().expect("varmap lock");
+        if data.insert(full.clone(), var).is_some() {
+            return Err(Error::invalid(format!("parameter {full} defined twice")));
+        }
+        Ok(tensor)
+    }
+
+    /// A running statistic: a variable (so it is saved) that the optimiser never sees a
+    /// gradient for.
+    pub fn stat(&mut self, name: &str, shape: &[usize], v: f64) -> Result<Var> {
+        self.var(name, shape, Init::Const(v))?;
+        let mut full = self.prefix.join(".");
+        full.push('.');
+        full.push_str(name);
+        Ok(self.varmap.data().lock().expect("varmap lock")[&full].clone())
+    }
+}
+
+/// Batch normalisation over the active sites of the whole batch.
+pub struct BatchNorm {
+    gamma: Tensor,
+    beta: Tensor,
+    running_mean: Var,
+    running_var: Var,
+    momentum: f64,
+    eps: f64,
+}
+
+impl BatchNorm {
+    pub fn new(pb: &mut ParamBuilder, name: &str, c: usize) -> Result<Self> {
+        pb.push(name);
+        let bn = BatchNorm {
+            gamma: pb.var("weight", &[c], Init::Const(1.0))?,
+            beta: pb.var("bias", &[c], Init::Const(0.0))?,
+            running_mean: pb.stat("running_mean", &[c], 0.0)?,
+            running_var: pb.stat("running_var", &[c], 1.0)?,
+            momentum: 0.1,
+            eps: 1e-5,
+        };
+        pb.pop();
+        Ok(bn)
+    }
+
+    pub fn forward(&self, x: &Tensor, train: bool) -> Result<Tensor> {
+        let f = || -> candle_core::Result<Tensor> {
+            let (mean, var) = if train {
+                let mean = x.mean_keepdim(0)?;
+                let centred = x.broadcast_sub(&mean)?;
+                let var = centred.sqr()?.mean_keepdim(0)?;
+                let m = self.momentum;
+                let rm = ((self.running_mean.as_tensor() * (1.0 - m))?
+                    + (mean.squeeze(0)?.detach() * m)?)?;
+                let rv = ((self.running_var.as_tensor() * (1.0 - m))?
+                    + (var.squeeze(0)?.detach() * m)?)?;
+                self.running_mean.set(&rm)?;
+                self.running_var.set(&rv)?;
+                (mean, var)
+            } else {
+                (
+                    self.running_mean.as_tensor().detach().unsqueeze(0)?,
+                    self.running_var.as_tensor().detach().unsqueeze(0)?,
+                )
+            };
+            let xn = x
+                .broadcast_sub(&mean)?
+                .broadcast_div(&(var + self.eps)?.sqrt()?)?;
+            xn.broadcast_mul(&self.gamma)?.broadcast_add(&self.beta)
+        };
+        f().map_err(ce)
+    }
+}
+
+/// Per-cloud mean over active sites: N×C → B×C.
+pub fn segment_mean(x: &Tensor, coords: &CoordSet) -> candle_core::Result<Tensor> {
+    let (_, c) = x.dims2()?;
+    let b = coords.batch_size();
+    let idx = Tensor::new(coords.batch_index().as_slice(), x.device())?;
+    let sums = Tensor::zeros((b, c), x.dtype(), x.device())?.index_add(&idx, x, 0)?;
+    let counts: Vec<f64> = coords
+        .batch_ranges
+        .iter()
+        .map(|r| 1.0 / r.len().max(1) as f64)
+        .collect();
+    let inv = Tensor::from_vec(counts, (b, 1), x.device())?.to_dtype(x.dtype())?;
+    sums.broadcast_mul(&inv)
+}
+
+/// Broadcasts a per-cloud B×C tensor back to the N active sites.
+pub fn per_site(v: &Tensor, coords: &CoordSet) -> candle_core::Result<Tensor> {
+    let idx = Tensor::new(coords.batch_index().as_slice(), v.device())?;
+    v.index_select(&idx, 0)
+}
+
+pub fn sigmoid(x: &Tensor) -> candle_core::Result<Tensor> {
+    (x.neg()?.exp()? + 1.0)?.recip()
+}
+
+/// ln(1 + eˣ), written to stay finite for large |x|.
+pub fn softplus(x: &Tensor) -> candle_core::Result<Tensor> {
+    x.relu()? + (x.abs()?.neg()?.exp()? + 1.0)?.log()?
+}
+
+/// ECA kernel size: t = ⌊(log₂C + 1)/2⌋, made odd.
+pub fn eca_kernel(c: usize) -> usize {
+    let t = (((c as f64).log2() + 1.0) / 2.0).floor() as usize;
+    if t % 2 == 1 { t } else { t + 1 }
+}
+
+/// Efficient channel attention: per-cloud channel means → 1-D conv across channels → sigmoid.
+pub struct Eca {
+    w: Tensor,
+    k: usize,
+}
+
+impl Eca {
+    pub fn new(pb: &mut ParamBuilder, name: &str, c: usize) -> Result<Self> {
+        let k = eca_kernel(c);
+        pb.push(name);
+        let w = pb.var("weight", &[k], Init::He(k))?;
+        pb.pop();
+        Ok(Eca { w, k })
+    }
+
+    pub fn forward(&self, x: &SparseTensor) -> Result<Tensor> {
+        eca(&x.feats, &self.w, self.k, &x.coords).map_err(ce)
+    }
+}
+
+pub fn eca(x: &Tensor, w: &Tensor, k: usize, coords: &CoordSet) -> candle_core::Result<Tensor> {
+    let (_, c) = x.dims2()?;
+    let mean = segment_mean(x, coords)?;
+    let h = (k - 1) / 2;
+    let padded = mean.pad_with_zeros(1, h, h)?;
+    let mut y = padded.narrow(1, 0, c)?.broadcast_mul(&w.narrow(0, 0, 1)?)?;
+    for j in 1..k {
+        y = (y + padded.narrow(1, j, c)?.broadcast_mul(&w.narrow(0, j, 1)?)?)?;
+    }
+    x * per_site(&sigmoid(&y)?, coords)?
+}
+
+/// Generalised-mean pooling per cloud with a learnable exponent p: (mean xᵖ)^(1/p).
+pub fn gem(x: &Tensor, p: &Tensor, eps: f64, coords: &CoordSet) -> candle_core::Result<Tensor> {
+    let xp = x.maximum(eps)?.log()?.broadcast_mul(p)?.exp()?;
+    segment_mean(&xp, coords)?
+        .log()?
+        .broadcast_div(p)?
+        .exp()
+}
+
+/// A fully connected layer with bias.
+pub struct Linear {
+    w: Tensor,
+    b: Tensor,
+}
+
+impl Linear {
+    pub fn new(pb: &mut ParamBuilder, name: &str, cin: usize, cout: usize) -> Result<Self> {
+        pb.push(name);
+        let l = Linear {
+            w: pb.var("weight", &[cin, cout], Init::He(cin))?,
+            b: pb.var("bias", &[cout], Init::Const(0.0))?,
+        };
+        pb.pop();
+        Ok(l)
+    }
+
+    pub fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
+        x.matmul(&self.w)?.broadcast_add(&self.b)
+    }
+}
+
+/// Linear → ReLU → Linear.
+pub struct Mlp {
+    a: Linear,
+    b: Linear,
+}
+
+impl Mlp {
+    pub fn new(pb: &mut ParamBuilder, name: &str, dims: [usize; 3]) -> Result<Self> {
+        pb.push(name);
+        let m = Mlp {
+            a: Linear::new(pb, "0", dims[0], dims[1])?,
+            b: Linear::new(pb, "1", dims[1], dims[2])?,
+        };
+        pb.pop();
+        Ok(m)
+    }
+
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        self.a
+            .forward(x)
+            .and_then(|h| h.relu())
+            .and_then(|h| self.b.forward(&h))
+            .map_err(ce)
+    }
+}
+
+/// The kinds of sparse convolution the model uses.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ConvKind {
+    /// Submanifold, stride 1, odd kernel size.
+    Sub(u32),
+    /// Kernel 2, stride 2, onto the coarser coordinates it creates.
+    Down,
+    /// Transposed kernel 2, stride 2, onto an existing finer coordinate set.
+    Up,
+    /// 1×1: a per-site matrix product.
+    Pointwise,
+}
+
+/// A sparse convolution without bias; weights K×C_in×C_out (C_in×C_out for 1×1).
+pub struct SparseConv {
+    w: Tensor,
+    kind: ConvKind,
+}
+
+impl SparseConv {
+    pub fn new(
+        pb: &mut ParamBuilder,
+        name: &str,
+        kind: ConvKind,
+        cin: usize,
+        cout: usize,
+    ) -> Result<Self> {
+        let vol = match kind {
+            ConvKind::Sub(k) => (k * k * k) as usize,
+            ConvKind::Down | ConvKind::Up => 8,
+            ConvKind::Pointwise => 1,
+        };
+        pb.push(name);
+        let w = if kind == ConvKind::Pointwise {
+            pb.var("kernel", &[cin, cout], Init::He(cin))?
+        } else {
+            pb.var("kernel", &[vol, cin, cout], Init::He(cin * vol))?
+        };
+        pb.pop();
+        Ok(SparseConv { w, kind })
+    }
+
+    /// Applies the convolution; `Up` needs the finer target set.
+    pub fn forward(&self, x: &SparseTensor, target: Option<&Arc<CoordSet>>) -> Result<SparseTensor> {
+        match self.kind {
+            ConvKind::Pointwise => Ok(x.with_feats(x.feats.matmul(&self.w).map_err(ce)?)),
+            ConvKind::Sub(k) => {
+                let map = x.coords.submanifold_map(k)?;
+                Ok(x.with_feats(sparse_conv(&x.feats, &self.w, &map).map_err(ce)?))
+            }
+            ConvKind::Down => {
+                let (coarse, map) = x.coords.downsample();
+                let f = sparse_conv(&x.feats, &self.w, &map).map_err(ce)?;
+                SparseTensor::new(coarse, f)
+            }
+            ConvKind::Up => {
+                let fine = target
+                    .ok_or_else(|| Error::invalid("transposed convolution needs a target set"))?;
+                let (coarse, map) = fine.downsample();
+                if !Arc::ptr_eq(&coarse, &x.coords) {
+                    return Err(Error::invalid(
+                        "transposed convolution: the input is not the coarser set of the target",
+                    ));
+                }
+                let map = Arc::new(map.transposed());
+                SparseTensor::new(
+                    fine.clone(),
+                    sparse_conv(&x.feats, &self.w, &map).map_err(ce)?,
+                )
+            }
+        }
+    }
+}
+
+/// conv 3³ → BN → ReLU → conv 3³ → BN → ECA → + shortcut → ReLU; the shortcut is a 1×1 conv
+/// with BN when the channel count changes.
+pub struct ResBlock {
+    conv1: SparseConv,
+    bn1: BatchNorm,
+    conv2: SparseConv,
+    bn2: BatchNorm,
+    eca: Eca,
+    shortcut: Option<(SparseConv, BatchNorm)>,
+}
+
+impl ResBlock {
+    pub fn new(pb: &mut ParamBuilder, name: &str, cin: usize, cout: usize) -> Result<Self> {
+        pb.push(name);
+        let b = ResBlock {
+            conv1: SparseConv::new(pb, "conv1", ConvKind::Sub(3), cin, cout)?,
+            bn1: BatchNorm::new(pb, "bn1", cout)?,
+            conv2: SparseConv::new(pb, "conv2", ConvKind::Sub(3), cout, cout)?,
+            bn2: BatchNorm::new(pb, "bn2", cout)?,
+            eca: Eca::new(pb, "eca", cout)?,
+            shortcut: if cin != cout {
+                Some((
+                    SparseConv::new(pb, "shortcut", ConvKind::Pointwise, cin, cout)?,
+                    BatchNorm::new(pb, "shortcut_bn", cout)?,
+                ))
+            } else {
+                None
+            },
+        };
+        pb.pop();
+        Ok(b)
+    }
+
+    pub fn forward(&self, x: &SparseTensor, train: bool) -> Result<SparseTensor> {
+        let h = self.conv1.forward(x, None)?;
+        let h = h.with_feats(self.bn1.forward(&h.feats, train)?.relu().map_err(ce)?);
+        let h = self.conv2.forward(&h, None)?;
+        let h = h.with_feats(self.bn2.forward(&h.feats, train)?);
+        let h = self.eca.forward(&h)?;
+        let s = match &self.shortcut {
+            Some((conv, bn)) => bn.forward(&conv.forward(x, None)?.feats, train)?,
+            None => x.feats.clone(),
+        };
+        Ok(x.with_feats((h + s).and_then(|t| t.relu()).map_err(ce)?))
+    }
+}
+
+/// Sum of squares of the last dimension, kept: for L2 normalisation.
+pub fn l2_normalise(x: &Tensor) -> candle_core::Result<Tensor> {
+    let n = x.sqr()?.sum_keepdim(D::Minus1)?.sqrt()?.maximum(1e-12)?;
+    x.broadcast_div(&n)
+}

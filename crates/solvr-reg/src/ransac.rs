@@ -1,0 +1,188 @@
+//! RANSAC over given correspondences, as Open3D's `registration_ransac_based_on_correspondence`
+//! (and the feature-matching variant EgoNN uses) does it: 3-point samples, an edge-length
+//! checker and a distance checker, best hypothesis by inlier count (ties by RMSE), an adaptive
+//! iteration count from the confidence, and a final least-squares refit on the inliers.
+
+use crate::kabsch::{kabsch_indexed, kabsch_sample};
+use crate::{RegResult, check_pairs};
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use solvr_core::{Iso3, Result};
+use std::time::Instant;
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct RansacConfig {
+    pub max_iters: usize,
+    /// Open3D's early stop: iterations ≥ log(1 − c)/log(1 − w³) for inlier fraction w.
+    /// 1.0 runs every iteration (the paper's fixed "RANSAC-10k").
+    pub confidence: f64,
+    /// A correspondence is an inlier when ‖T s − t‖ < this (m).
+    pub inlier_dist: f32,
+    /// Edge-length checker: every sampled pair must satisfy ℓ_s ≥ s·ℓ_t and ℓ_t ≥ s·ℓ_s.
+    pub edge_similarity: Option<f32>,
+    /// Distance checker: every sampled correspondence must itself be an inlier of its hypothesis.
+    pub distance_check: bool,
+}
+
+impl Default for RansacConfig {
+    fn default() -> Self {
+        Self { max_iters: 10_000, confidence: 0.999, inlier_dist: 0.5, edge_similarity: Some(0.8), distance_check: true }
+    }
+}
+
+struct Soa {
+    x: Vec<f32>,
+    y: Vec<f32>,
+    z: Vec<f32>,
+}
+
+fn soa(p: &[[f32; 3]]) -> Soa {
+    Soa { x: p.iter().map(|p| p[0]).collect(), y: p.iter().map(|p| p[1]).collect(), z: p.iter().map(|p| p[2]).collect() }
+}
+
+/// Inlier count and summed squared residual of the inliers under `t` (vectorisable f32 loop).
+fn evaluate(t: &Iso3, s: &Soa, d: &Soa, thr2: f32) -> (usize, f64) {
+    let m = t.to_homogeneous().cast::<f32>();
+    let (r00, r01, r02, r10, r11, r12, r20, r21, r22) =
+        (m[(0, 0)], m[(0, 1)], m[(0, 2)], m[(1, 0)], m[(1, 1)], m[(1, 2)], m[(2, 0)], m[(2, 1)], m[(2, 2)]);
+    let (tx, ty, tz) = (m[(0, 3)], m[(1, 3)], m[(2, 3)]);
+    let n = s.x.len();
+    let (sx, sy, sz, dx, dy, dz) = (&s.x[..n], &s.y[..n], &s.z[..n], &d.x[..n], &d.y[..n], &d.z[..n]);
+    let (mut count, mut sse) = (0u32, 0.0f32);
+    for k in 0..n {
+        let ex = r00 * sx[k] + r01 * sy[k] + r02 * sz[k] + tx - dx[k];
+        let ey = r10 * sx[k] + r11 * sy[k] + r12 * sz[k] + ty - dy[k];
+        let ez = r20 * sx[k] + r21 * sy[k] + r22 * sz[k] + tz - dz[k];
+        let e2 = ex * ex + ey * ey + ez * ez;
+        let inl = e2 < thr2;
+        count += inl as u32;
+        sse += if inl { e2 } else { 0.0 };
+    }
+    (count as usize, sse as f64)
+}
+
+fn dist(a: &[f32; 3], b: &[f32; 3]) -> f32 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+}
+
+/// Twice the triangle area below this fraction of the longest edge squared: too thin to fix a rotation.
+const THIN_SAMPLE: f32 = 1e-6;
+
+fn collinear(p: &[[f32; 3]], idx: &[usize; 3]) -> bool {
+    let (a, b, c) = (p[idx[0]], p[idx[1]], p[idx[2]]);
+    let u = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
+    let v = [c[0] - a[0], c[1] - a[1], c[2] - a[2]];
+    let cr = [u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]];
+    let area2 = cr[0] * cr[0] + cr[1] * cr[1] + cr[2] * cr[2];
+    let l2 = (u[0] * u[0] + u[1] * u[1] + u[2] * u[2]).max(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]);
+    !(area2 > THIN_SAMPLE * l2 * l2)
+}
+
+/// RANSAC over paired correspondences `src[i] ↔ dst[i]`, reproducible for a given `seed`.
+pub fn ransac(src: &[[f32; 3]], dst: &[[f32; 3]], cfg: &RansacConfig, seed: u64) -> Result<RegResult> {
+    let t0 = Instant::now();
+    check_pairs(src, dst)?;
+    let n = src.len();
+    let (s, d) = (soa(src), soa(dst));
+    let thr2 = cfg.inlier_dist * cfg.inlier_dist;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut best: Option<(usize, f64, Iso3)> = None;
+    let mut est_k = cfg.max_iters;
+    let mut it = 0;
+    while it < est_k.min(cfg.max_iters) {
+        it += 1;
+        let i0 = rng.random_range(0..n);
+        let mut i1 = rng.random_range(0..n - 1);
+        i1 += (i1 >= i0) as usize;
+        let mut i2 = rng.random_range(0..n - 2);
+        let (lo, hi) = (i0.min(i1), i0.max(i1));
+        i2 += (i2 >= lo) as usize;
+        i2 += (i2 >= hi) as usize;
+        let idx = [i0, i1, i2];
+        if let Some(sim) = cfg.edge_similarity {
+            let ok = [(0, 1), (0, 2), (1, 2)].iter().all(|&(a, b)| {
+                let ls = dist(&src[idx[a]], &src[idx[b]]);
+                let lt = dist(&dst[idx[a]], &dst[idx[b]]);
+                ls >= sim * lt && lt >= sim * ls
+            });
+            if !ok {
+                continue;
+            }
+        }
+        if collinear(src, &idx) || collinear(dst, &idx) {
+            continue;
+        }
+        let Ok(t) = kabsch_sample(src, dst, &idx) else { continue };
+        if cfg.distance_check {
+            let m = t.to_homogeneous().cast::<f32>();
+            let ok = idx.iter().all(|&i| {
+                let p = m.transform_point(&nalgebra::Point3::from(src[i]));
+                dist(&[p.x, p.y, p.z], &dst[i]) < cfg.inlier_dist
+            });
+            if !ok {
+                continue;
+            }
+        }
+        let (count, sse) = evaluate(&t, &s, &d, thr2);
+        let better = match &best {
+            None => count > 0,
+            Some((bc, bsse, _)) => count > *bc || (count == *bc && sse < *bsse),
+        };
+        if better {
+            best = Some((count, sse, t));
+            if cfg.confidence < 1.0 {
+                let w = count as f64 / n as f64;
+                let k = (1.0 - cfg.confidence).ln() / (1.0 - w * w * w).ln();
+                if k.is_finite() && k >= 0.0 {
+                    est_k = est_k.min(k.ceil() as usize);
+                }
+            }
+        }
+    }
+    let Some((count, _, t)) = best else {
+        solvr_core::invalid!("ransac: no hypothesis passed the checkers in {it} iterations ({n} correspondences)");
+    };
+    if count < 3 {
+        solvr_core::invalid!("ransac: the best hypothesis has {count} inliers, at least 3 are needed");
+    }
+    let m = t.to_homogeneous().cast::<f32>();
+    let inliers: Vec<usize> = (0..n)
+        .filter(|&i| {
+            let p = m.transform_point(&nalgebra::Point3::from(src[i]));
+            let e = [p.x - dst[i][0], p.y - dst[i][1], p.z - dst[i][2]];
+            e[0] * e[0] + e[1] * e[1] + e[2] * e[2] < thr2
+        })
+        .collect();
+    // The refit can only fail on a degenerate inlier set; the sample's transform stands then.
+    let refit = kabsch_indexed(src, dst, &inliers).unwrap_or(t);
+    let (final_count, _) = evaluate(&refit, &s, &d, thr2);
+    let target_from_source = if final_count >= count { refit } else { t };
+    Ok(RegResult {
+        target_from_source,
+        inliers: final_count.max(count),
+        ms: t0.elapsed().as_secs_f64() * 1e3,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sampling_draws_three_distinct_indices_and_errors_are_values() {
+        let c = RansacConfig::default();
+        let p = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]];
+        // n = 3: every sample is the whole set; a wrong draw would be collinear/degenerate.
+        let r = ransac(&p, &p, &c, 1).unwrap();
+        assert_eq!(r.inliers, 3);
+        assert!(ransac(&p[..2], &p[..2], &c, 1).is_err());
+        assert!(ransac(&p, &p[..2], &c, 1).is_err());
+        let line: Vec<[f32; 3]> = (0..10).map(|i| [i as f32, 0.0, 0.0]).collect();
+        assert!(ransac(&line, &line, &c, 1).is_err());
+        let mut nan = p;
+        nan[0][2] = f32::NAN;
+        assert!(ransac(&nan, &p, &c, 1).is_err());
+    }
+}

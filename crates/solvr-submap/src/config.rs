@@ -1,0 +1,204 @@
+//! Configuration of the submap stage (SPEC §2). Defaults are supereight2's outdoor values where
+//! the spec names them; the voxel size and crop radius were chosen by measurement
+//! (docs/bench/solvr-submap.md).
+
+use serde::{Deserialize, Serialize};
+use solvr_core::{Error, Result, invalid};
+
+/// The paper's ablation.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Mode {
+    /// The depth projection of the reference frame alone (voxel-downsampled).
+    Single,
+    /// All depth projections of the window, concatenated in the world (voxel-downsampled).
+    Naive,
+    /// The occupancy map; the cloud is its occupied (surface) voxel centres.
+    #[default]
+    Bayes,
+}
+
+impl std::str::FromStr for Mode {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s.to_ascii_lowercase().as_str() {
+            "single" => Ok(Mode::Single),
+            "naive" => Ok(Mode::Naive),
+            "bayes" => Ok(Mode::Bayes),
+            _ => Err(Error::invalid(format!(
+                "unknown submap mode {s:?} (expected single, naive or bayes)"
+            ))),
+        }
+    }
+}
+
+impl std::fmt::Display for Mode {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Mode::Single => "single",
+            Mode::Naive => "naive",
+            Mode::Bayes => "bayes",
+        })
+    }
+}
+
+/// Where a voxel update takes the measurement's σ from.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SigmaSource {
+    /// σ = clamp(k_σ·z, σ_min, σ_max) (supereight2).
+    #[default]
+    Linear,
+    /// The stereo σ_z of SPEC §1, clamped to the same bounds.
+    Stereo,
+}
+
+/// The sensor model of the occupancy update. Bounds are in voxels, as supereight2 states them.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct SensorModel {
+    pub near: f32,
+    /// Depths beyond this are ignored (they should already be invalid from the stereo stage).
+    pub max_depth: f32,
+    pub k_sigma: f32,
+    pub sigma_min_vox: f32,
+    pub sigma_max_vox: f32,
+    pub k_tau: f32,
+    pub tau_min_vox: f32,
+    pub tau_max_vox: f32,
+    pub sigma_source: SigmaSource,
+}
+
+impl Default for SensorModel {
+    fn default() -> Self {
+        Self {
+            near: 0.8,
+            max_depth: 40.0,
+            k_sigma: 0.05,
+            sigma_min_vox: 1.0,
+            sigma_max_vox: 3.0,
+            k_tau: 0.05,
+            tau_min_vox: 3.0,
+            tau_max_vox: 12.0,
+            sigma_source: SigmaSource::Linear,
+        }
+    }
+}
+
+impl SensorModel {
+    /// (σ, τ) for a measured depth `z` with stereo uncertainty `sigma_z`.
+    #[inline]
+    pub fn sigma_tau(&self, z: f32, sigma_z: f32, voxel: f32) -> (f32, f32) {
+        let raw = match self.sigma_source {
+            SigmaSource::Linear => self.k_sigma * z,
+            SigmaSource::Stereo => sigma_z,
+        };
+        let sigma = raw.clamp(self.sigma_min_vox * voxel, self.sigma_max_vox * voxel);
+        let tau = (self.k_tau * z).clamp(self.tau_min_vox * voxel, self.tau_max_vox * voxel);
+        (sigma, tau)
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct SubmapConfig {
+    pub mode: Mode,
+    /// Voxel edge (m) of the occupancy map and of every mode's downsampling.
+    pub voxel: f32,
+    /// Partial submaps per complete submap (odd; the paper's 7).
+    pub window: usize,
+    /// Crop radius (m, in the xy plane of the virtual LiDAR frame).
+    pub radius: f32,
+    /// Rule (a): a partial submap takes at least this many frames.
+    pub min_partial_frames: usize,
+    /// Rule (b): a frame joins while its volumetric intersection with the previous partial
+    /// submap is above this fraction.
+    pub min_intersection: f32,
+    /// Bayes output: only the surface layer of the occupied voxels (those touching observed free
+    /// space) instead of every occupied voxel.
+    pub surface_only: bool,
+    pub sensor: SensorModel,
+}
+
+impl Default for SubmapConfig {
+    fn default() -> Self {
+        Self {
+            mode: Mode::Bayes,
+            voxel: 0.1,
+            window: 7,
+            radius: 40.0,
+            min_partial_frames: 10,
+            min_intersection: 0.2,
+            surface_only: true,
+            sensor: SensorModel::default(),
+        }
+    }
+}
+
+impl SubmapConfig {
+    pub fn validate(&self) -> Result<()> {
+        if !(self.voxel.is_finite() && self.voxel > 0.0) {
+            invalid!("voxel size must be positive, got {}", self.voxel);
+        }
+        if self.window == 0 || self.window % 2 == 0 {
+            invalid!(
+                "window must be an odd number of partial submaps (1, 3, 5, 7, ...), got {}",
+                self.window
+            );
+        }
+        if !(self.radius.is_finite() && self.radius > 0.0) {
+            invalid!("crop radius must be positive, got {}", self.radius);
+        }
+        if self.min_partial_frames == 0 {
+            invalid!("min_partial_frames must be at least 1");
+        }
+        let s = &self.sensor;
+        if !(s.near > 0.0 && s.max_depth > s.near) {
+            invalid!(
+                "sensor range must satisfy 0 < near < max_depth, got near {} max_depth {}",
+                s.near,
+                s.max_depth
+            );
+        }
+        if !(s.sigma_min_vox > 0.0 && s.sigma_max_vox >= s.sigma_min_vox)
+            || !(s.tau_min_vox > 0.0 && s.tau_max_vox >= s.tau_min_vox)
+        {
+            invalid!("sensor model bounds must be positive and ordered (min ≤ max)");
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn mode_parses_and_round_trips() {
+        for m in [Mode::Single, Mode::Naive, Mode::Bayes] {
+            assert_eq!(m.to_string().parse::<Mode>().unwrap(), m);
+        }
+        assert!(
+            "fancy"
+                .parse::<Mode>()
+                .unwrap_err()
+                .to_string()
+                .contains("single, naive or bayes")
+        );
+        let c = SubmapConfig {
+            window: 4,
+            ..Default::default()
+        };
+        assert!(c.validate().unwrap_err().to_string().contains("odd"));
+        assert!(SubmapConfig::default().validate().is_ok());
+    }
+
+    #[test]
+    fn sigma_tau_clamps() {
+        let m = SensorModel::default();
+        let (s, t) = m.sigma_tau(1.0, 0.0, 0.1);
+        assert!((s - 0.1).abs() < 1e-6 && (t - 0.3).abs() < 1e-6);
+        let (s, t) = m.sigma_tau(100.0, 0.0, 0.1);
+        assert!((s - 0.3).abs() < 1e-6 && (t - 1.2).abs() < 1e-6);
+    }
+}

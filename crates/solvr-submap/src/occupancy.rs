@@ -1,0 +1,590 @@
+//! Sparse Bayesian occupancy map: supereight2's MultiresOFusion simplified to one resolution
+//! (SPEC §2). Blocks of 8³ voxels live in an `FxHashMap`; each voxel keeps a running mean of
+//! log-odds samples with a capped weight. A depth image is integrated by projecting the voxel
+//! centres of the frustum's blocks into the image (not by casting one ray per pixel), in
+//! parallel over blocks.
+
+use crate::config::{SensorModel, SigmaSource};
+use rayon::prelude::*;
+use rustc_hash::{FxHashMap, FxHashSet};
+use solvr_core::{Calibration, DepthImage, Iso3, Result, invalid};
+
+/// Log-odds bounds and weight cap of supereight2.
+pub const L_MIN: f32 = -5.015;
+pub const L_MAX: f32 = 5.015;
+pub const W_MAX: u16 = 20;
+/// Voxels per block edge.
+pub const BLOCK: i32 = 8;
+const BLOCK_VOXELS: usize = (BLOCK * BLOCK * BLOCK) as usize;
+
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Voxel {
+    /// Mean log-odds sample.
+    pub occ: f32,
+    /// Number of samples fused, capped at [`W_MAX`] while integrating (a merged map sums them).
+    /// Zero means never observed.
+    pub w: u16,
+}
+
+impl Voxel {
+    #[inline]
+    pub fn observed(&self) -> bool {
+        self.w > 0
+    }
+    #[inline]
+    pub fn log_odds(&self) -> f32 {
+        self.occ * self.w as f32
+    }
+    #[inline]
+    pub fn occupied(&self) -> bool {
+        self.w > 0 && self.occ > 0.0
+    }
+    #[inline]
+    pub fn free(&self) -> bool {
+        self.w > 0 && self.occ < 0.0
+    }
+    #[inline]
+    pub fn update(&mut self, s: f32) {
+        if self.w < W_MAX {
+            self.w += 1;
+        }
+        let w = self.w as f32;
+        self.occ = (self.occ * (w - 1.0) + s) / w;
+    }
+}
+
+pub type Block = [Voxel; BLOCK_VOXELS];
+
+/// The log-odds sample of a voxel `delta` metres behind the measured surface along the ray
+/// (negative = in front), or `None` when it is occluded (SPEC §2).
+#[inline]
+pub fn sample(delta: f32, sigma: f32, tau: f32) -> Option<f32> {
+    if delta < -3.0 * sigma {
+        Some(L_MIN)
+    } else if delta < tau / 2.0 {
+        Some((L_MIN - (L_MIN / (3.0 * sigma)) * (delta + 3.0 * sigma)).min(L_MAX))
+    } else if delta < tau {
+        Some((-L_MIN * tau / (6.0 * sigma)).min(L_MAX))
+    } else {
+        None
+    }
+}
+
+#[inline]
+fn block_of(k: [i32; 3]) -> ([i32; 3], usize) {
+    let b = [k[0] >> 3, k[1] >> 3, k[2] >> 3];
+    let i = (k[0] & 7) as usize + 8 * (k[1] & 7) as usize + 64 * (k[2] & 7) as usize;
+    (b, i)
+}
+
+/// What one integration did, for the benchmarks.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct IntegrateStats {
+    pub blocks_allocated: usize,
+    pub blocks_visited: usize,
+    pub voxels_updated: usize,
+}
+
+#[derive(Clone, Debug)]
+pub struct OccupancyMap {
+    voxel: f32,
+    blocks: FxHashMap<[i32; 3], Box<Block>>,
+}
+
+/// `world_from_cam` must be a proper rigid transform: a unit quaternion and a finite translation.
+pub fn check_pose(pose: &Iso3, what: &str) -> Result<()> {
+    let q = pose.rotation.quaternion();
+    let n = q.norm();
+    if !n.is_finite() || (n - 1.0).abs() > 1e-3 {
+        invalid!("{what}: pose is not a rotation (quaternion norm {n:.6}, expected 1)");
+    }
+    let t = pose.translation.vector;
+    if !t.iter().all(|v| v.is_finite()) {
+        invalid!("{what}: pose has a non-finite translation {t:?}");
+    }
+    Ok(())
+}
+
+/// The camera's view: cam_from_world as f32 rows plus the intrinsics.
+struct View {
+    r: [[f32; 3]; 3],
+    t: [f32; 3],
+    fx: f32,
+    fy: f32,
+    cx: f32,
+    cy: f32,
+    width: usize,
+    height: usize,
+}
+
+impl View {
+    fn new(world_from_cam: &Iso3, calib: &Calibration) -> Self {
+        let cam_from_world = world_from_cam.inverse().to_homogeneous();
+        let mut r = [[0.0; 3]; 3];
+        let mut t = [0.0; 3];
+        for i in 0..3 {
+            for j in 0..3 {
+                r[i][j] = cam_from_world[(i, j)] as f32;
+            }
+            t[i] = cam_from_world[(i, 3)] as f32;
+        }
+        Self {
+            r,
+            t,
+            fx: calib.fx as f32,
+            fy: calib.fy as f32,
+            cx: calib.cx as f32,
+            cy: calib.cy as f32,
+            width: calib.width,
+            height: calib.height,
+        }
+    }
+
+    #[inline]
+    fn to_cam(&self, p: [f32; 3]) -> [f32; 3] {
+        let r = &self.r;
+        [
+            r[0][0] * p[0] + r[0][1] * p[1] + r[0][2] * p[2] + self.t[0],
+            r[1][0] * p[0] + r[1][1] * p[1] + r[1][2] * p[2] + self.t[1],
+            r[2][0] * p[0] + r[2][1] * p[1] + r[2][2] * p[2] + self.t[2],
+        ]
+    }
+
+    /// Conservative test of a sphere (camera frame) against the frustum's four side planes and
+    /// its near/far planes.
+    fn sphere_visible(&self, c: [f32; 3], radius: f32, near: f32, far: f32) -> bool {
+        if c[2] + radius < near || c[2] - radius > far {
+            return false;
+        }
+        let left = (-0.5 - self.cx) / self.fx;
+        let right = (self.width as f32 - 0.5 - self.cx) / self.fx;
+        let top = (-0.5 - self.cy) / self.fy;
+        let bottom = (self.height as f32 - 0.5 - self.cy) / self.fy;
+        let side = |x: f32, a: f32, sign: f32| sign * (x - a * c[2]) / (1.0 + a * a).sqrt();
+        side(c[0], left, 1.0) >= -radius
+            && side(c[0], right, -1.0) >= -radius
+            && side(c[1], top, 1.0) >= -radius
+            && side(c[1], bottom, -1.0) >= -radius
+    }
+}
+
+/// Checks a depth image against the calibration and returns the number of valid pixels.
+/// NaN marks "no depth"; anything else must be a positive finite depth.
+pub fn check_depth(
+    depth: &DepthImage,
+    calib: &Calibration,
+    what: &str,
+    need_sigma: bool,
+) -> Result<usize> {
+    if depth.width != calib.width || depth.height != calib.height {
+        invalid!(
+            "{what}: depth image is {}x{}, the calibration says {}x{}",
+            depth.width,
+            depth.height,
+            calib.width,
+            calib.height
+        );
+    }
+    let n = depth.width * depth.height;
+    if depth.depth.len() != n || depth.sigma.len() != n {
+        invalid!(
+            "{what}: depth image holds {} depths and {} sigmas for {}x{} pixels",
+            depth.depth.len(),
+            depth.sigma.len(),
+            depth.width,
+            depth.height
+        );
+    }
+    let mut valid = 0;
+    for (i, (&z, &s)) in depth.depth.iter().zip(&depth.sigma).enumerate() {
+        if z.is_nan() {
+            continue;
+        }
+        let (u, v) = (i % depth.width, i / depth.width);
+        if !(z.is_finite() && z > 0.0) {
+            invalid!(
+                "{what}: pixel ({u}, {v}): depth {z} is not positive and finite (NaN marks no depth)"
+            );
+        }
+        if need_sigma && !(s.is_finite() && s >= 0.0) {
+            invalid!(
+                "{what}: pixel ({u}, {v}): depth {z} has sigma {s}, not a finite non-negative number"
+            );
+        }
+        valid += 1;
+    }
+    if valid == 0 {
+        invalid!(
+            "{what}: depth image has no valid pixel (all NaN): the depth stage failed on this frame"
+        );
+    }
+    Ok(valid)
+}
+
+impl OccupancyMap {
+    pub fn new(voxel: f32) -> Self {
+        assert!(voxel > 0.0, "voxel size must be positive");
+        Self {
+            voxel,
+            blocks: FxHashMap::default(),
+        }
+    }
+
+    pub fn voxel(&self) -> f32 {
+        self.voxel
+    }
+
+    pub fn block_count(&self) -> usize {
+        self.blocks.len()
+    }
+
+    /// Heap bytes held: the blocks plus the hash table's slots.
+    pub fn memory_bytes(&self) -> usize {
+        self.blocks.len() * std::mem::size_of::<Block>()
+            + self.blocks.capacity() * (std::mem::size_of::<([i32; 3], Box<Block>)>() + 1)
+    }
+
+    pub fn voxel_key(&self, p: &[f32; 3]) -> [i32; 3] {
+        solvr_core::voxel::voxel_key(p, self.voxel)
+    }
+
+    /// The voxel with integer key `k`, `None` when its block is not allocated.
+    pub fn get(&self, k: [i32; 3]) -> Option<&Voxel> {
+        let (b, i) = block_of(k);
+        self.blocks.get(&b).map(|blk| &blk[i])
+    }
+
+    pub fn get_mut_or_insert(&mut self, k: [i32; 3]) -> &mut Voxel {
+        let (b, i) = block_of(k);
+        &mut self
+            .blocks
+            .entry(b)
+            .or_insert_with(|| Box::new([Voxel::default(); BLOCK_VOXELS]))[i]
+    }
+
+    /// Fuses one depth image taken at `world_from_cam` (one pass, parallel over blocks).
+    pub fn integrate(
+        &mut self,
+        depth: &DepthImage,
+        world_from_cam: &Iso3,
+        calib: &Calibration,
+        model: &SensorModel,
+    ) -> Result<IntegrateStats> {
+        check_pose(world_from_cam, "integrate")?;
+        check_depth(
+            depth,
+            calib,
+            "integrate",
+            model.sigma_source == SigmaSource::Stereo,
+        )?;
+        let view = View::new(world_from_cam, calib);
+        let voxel = self.voxel;
+        let block_size = voxel * BLOCK as f32;
+        let far = model.max_depth + model.tau_max_vox * voxel;
+
+        // Allocate the blocks of the band around each measured surface point.
+        let world_from_cam_f = world_from_cam.to_homogeneous().cast::<f32>();
+        let row_keys: Vec<Vec<[i32; 3]>> = (0..depth.height)
+            .into_par_iter()
+            .map(|v| {
+                let mut keys = Vec::new();
+                let mut last = [i32::MIN; 3];
+                for u in 0..depth.width {
+                    let z = depth.depth[v * depth.width + u];
+                    if !(z >= model.near && z <= model.max_depth) {
+                        continue;
+                    }
+                    let s = depth.sigma[v * depth.width + u];
+                    let (sigma, tau) = model.sigma_tau(z, s, voxel);
+                    let p = [
+                        (u as f32 - view.cx) * z / view.fx,
+                        (v as f32 - view.cy) * z / view.fy,
+                        z,
+                    ];
+                    let range = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
+                    let (lo, hi) = (-3.0 * sigma, tau);
+                    let steps = ((hi - lo) / (0.5 * block_size)).ceil().max(1.0) as usize;
+                    for k in 0..=steps {
+                        let delta = lo + (hi - lo) * k as f32 / steps as f32;
+                        let f = 1.0 + delta / range;
+                        let q = world_from_cam_f.transform_point(&nalgebra::Point3::new(
+                            p[0] * f,
+                            p[1] * f,
+                            p[2] * f,
+                        ));
+                        let key = [
+                            (q.x / block_size).floor() as i32,
+                            (q.y / block_size).floor() as i32,
+                            (q.z / block_size).floor() as i32,
+                        ];
+                        if key != last {
+                            keys.push(key);
+                            last = key;
+                        }
+                    }
+                }
+                keys.sort_unstable();
+                keys.dedup();
+                keys
+            })
+            .collect();
+        let mut new_keys: FxHashSet<[i32; 3]> = FxHashSet::default();
+        for keys in &row_keys {
+            new_keys.extend(keys.iter().copied());
+        }
+        let mut allocated = 0;
+        for k in new_keys {
+            self.blocks.entry(k).or_insert_with(|| {
+                allocated += 1;
+                Box::new([Voxel::default(); BLOCK_VOXELS])
+            });
+        }
+
+        // Visit every allocated block the frustum touches (old ones too: that is how free space
+        // seen by a later frame carves voxels an earlier frame got wrong).
+        let half_diag = 0.5 * block_size * 3f32.sqrt();
+        let mut visit: Vec<(&[i32; 3], &mut Box<Block>)> = self
+            .blocks
+            .iter_mut()
+            .filter(|(k, _)| {
+                let c = [
+                    (k[0] as f32 + 0.5) * block_size,
+                    (k[1] as f32 + 0.5) * block_size,
+                    (k[2] as f32 + 0.5) * block_size,
+                ];
+                view.sphere_visible(view.to_cam(c), half_diag, model.near, far)
+            })
+            .collect();
+        let visited = visit.len();
+        let updated: usize = visit
+            .par_iter_mut()
+            .map(|(key, block)| update_block(key, block, &view, depth, model, voxel, far))
+            .sum();
+        Ok(IntegrateStats {
+            blocks_allocated: allocated,
+            blocks_visited: visited,
+            voxels_updated: updated,
+        })
+    }
+
+    /// Centres of the occupied voxels (`occ·w > 0`), in the world frame.
+    pub fn occupied_centres(&self) -> Vec<[f32; 3]> {
+        self.collect_centres(|_, _, v| v.occupied())
+    }
+
+    /// Centres of the occupied voxels that touch observed free space across a face: the surface
+    /// layer where the log-odds field crosses zero. The occupied voxels behind it are there only
+    /// because the sensor model marks the band up to τ behind a surface as occupied.
+    pub fn surface_centres(&self) -> Vec<[f32; 3]> {
+        self.collect_centres(|map, k, v| {
+            v.occupied()
+                && [
+                    [1, 0, 0],
+                    [-1, 0, 0],
+                    [0, 1, 0],
+                    [0, -1, 0],
+                    [0, 0, 1],
+                    [0, 0, -1],
+                ]
+                .iter()
+                .any(|d| {
+                    map.get([k[0] + d[0], k[1] + d[1], k[2] + d[2]])
+                        .is_some_and(Voxel::free)
+                })
+        })
+    }
+
+    fn collect_centres(
+        &self,
+        keep: impl Fn(&Self, [i32; 3], &Voxel) -> bool + Sync,
+    ) -> Vec<[f32; 3]> {
+        let mut keys: Vec<&[i32; 3]> = self.blocks.keys().collect();
+        // Sorted so the output order does not depend on the hash table's history.
+        keys.sort_unstable();
+        let parts: Vec<Vec<[f32; 3]>> = keys
+            .par_iter()
+            .map(|b| {
+                let blk = &self.blocks[*b];
+                let mut out = Vec::new();
+                for (i, v) in blk.iter().enumerate() {
+                    if !v.occupied() {
+                        continue;
+                    }
+                    let k = [
+                        b[0] * BLOCK + (i % 8) as i32,
+                        b[1] * BLOCK + ((i / 8) % 8) as i32,
+                        b[2] * BLOCK + (i / 64) as i32,
+                    ];
+                    if keep(self, k, v) {
+                        out.push(solvr_core::voxel::voxel_centre(&k, self.voxel));
+                    }
+                }
+                out
+            })
+            .collect();
+        parts.concat()
+    }
+
+    /// Whether the voxel containing world point `p` is occupied.
+    pub fn occupied_at(&self, p: &[f32; 3]) -> bool {
+        self.get(self.voxel_key(p)).is_some_and(Voxel::occupied)
+    }
+
+    /// Bayesian fusion of maps built from disjoint sets of frames: the log-odds add (the
+    /// measurements are independent), so each merged voxel holds the summed weight and
+    /// `occ = Σ occ_k·w_k / Σ w_k`, keeping `log_odds = occ·w`.
+    pub fn merged(maps: &[&OccupancyMap]) -> Result<OccupancyMap> {
+        let Some(first) = maps.first() else {
+            invalid!("merging needs at least one map");
+        };
+        let voxel = first.voxel;
+        if maps.iter().any(|m| m.voxel != voxel) {
+            invalid!("cannot merge maps of different voxel sizes");
+        }
+        let mut keys: Vec<[i32; 3]> = maps.iter().flat_map(|m| m.blocks.keys().copied()).collect();
+        keys.par_sort_unstable();
+        keys.dedup();
+        let blocks: Vec<([i32; 3], Box<Block>)> = keys
+            .into_par_iter()
+            .map(|k| {
+                let mut sum_l = [0f32; BLOCK_VOXELS];
+                let mut sum_w = [0u32; BLOCK_VOXELS];
+                for m in maps {
+                    if let Some(b) = m.blocks.get(&k) {
+                        for i in 0..BLOCK_VOXELS {
+                            sum_l[i] += b[i].log_odds();
+                            sum_w[i] += b[i].w as u32;
+                        }
+                    }
+                }
+                let mut out = Box::new([Voxel::default(); BLOCK_VOXELS]);
+                for i in 0..BLOCK_VOXELS {
+                    if sum_w[i] > 0 {
+                        let w = sum_w[i].min(u16::MAX as u32);
+                        out[i] = Voxel {
+                            occ: sum_l[i] / w as f32,
+                            w: w as u16,
+                        };
+                    }
+                }
+                (k, out)
+            })
+            .collect();
+        Ok(OccupancyMap {
+            voxel,
+            blocks: blocks.into_iter().collect(),
+        })
+    }
+}
+
+fn update_block(
+    key: &[i32; 3],
+    block: &mut Block,
+    view: &View,
+    depth: &DepthImage,
+    model: &SensorModel,
+    voxel: f32,
+    far: f32,
+) -> usize {
+    let origin = [
+        (key[0] * BLOCK) as f32 * voxel,
+        (key[1] * BLOCK) as f32 * voxel,
+        (key[2] * BLOCK) as f32 * voxel,
+    ];
+    // Voxel centres step along the world axes; in the camera frame that is a fixed vector.
+    let r = &view.r;
+    let ax = [r[0][0] * voxel, r[1][0] * voxel, r[2][0] * voxel];
+    let ay = [r[0][1] * voxel, r[1][1] * voxel, r[2][1] * voxel];
+    let az = [r[0][2] * voxel, r[1][2] * voxel, r[2][2] * voxel];
+    let base = view.to_cam([
+        origin[0] + 0.5 * voxel,
+        origin[1] + 0.5 * voxel,
+        origin[2] + 0.5 * voxel,
+    ]);
+    let (w, h) = (view.width as f32, view.height as f32);
+    let mut updated = 0;
+    for k in 0..BLOCK as usize {
+        for j in 0..BLOCK as usize {
+            let (kf, jf) = (k as f32, j as f32);
+            let row = [
+                base[0] + jf * ay[0] + kf * az[0],
+                base[1] + jf * ay[1] + kf * az[1],
+                base[2] + jf * ay[2] + kf * az[2],
+            ];
+            for i in 0..BLOCK as usize {
+                let f = i as f32;
+                let p = [row[0] + f * ax[0], row[1] + f * ax[1], row[2] + f * ax[2]];
+                if p[2] < model.near || p[2] > far {
+                    continue;
+                }
+                let inv_z = 1.0 / p[2];
+                let u = (view.fx * p[0] * inv_z + view.cx + 0.5).floor();
+                let v = (view.fy * p[1] * inv_z + view.cy + 0.5).floor();
+                if !(u >= 0.0 && u < w && v >= 0.0 && v < h) {
+                    continue;
+                }
+                let px = v as usize * view.width + u as usize;
+                let zm = depth.depth[px];
+                if !(zm >= model.near && zm <= model.max_depth) {
+                    continue;
+                }
+                let (sigma, tau) = model.sigma_tau(zm, depth.sigma[px], voxel);
+                let range = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
+                let delta = (p[2] - zm) * range * inv_z;
+                if let Some(s) = sample(delta, sigma, tau) {
+                    block[i + 8 * j + 64 * k].update(s);
+                    updated += 1;
+                }
+            }
+        }
+    }
+    updated
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sample_function_matches_spec() {
+        let (sigma, tau) = (0.1, 0.4);
+        assert_eq!(sample(-0.31, sigma, tau), Some(L_MIN));
+        assert!((sample(-0.3, sigma, tau).unwrap() - L_MIN).abs() < 1e-5);
+        assert!(
+            sample(0.0, sigma, tau).unwrap().abs() < 1e-5,
+            "ramp crosses 0 at the surface"
+        );
+        let plateau = (-L_MIN * tau / (6.0 * sigma)).min(L_MAX);
+        assert!((sample(0.25, sigma, tau).unwrap() - plateau).abs() < 1e-5);
+        assert_eq!(sample(0.4, sigma, tau), None, "occluded");
+        // The ramp is continuous at τ/2 and capped at l_max.
+        assert!((sample(0.2 - 1e-4, sigma, tau).unwrap() - plateau).abs() < 1e-2);
+        assert!(sample(0.3, 0.01, 1.2).unwrap() <= L_MAX);
+    }
+
+    #[test]
+    fn voxel_update_is_a_capped_running_mean() {
+        let mut v = Voxel::default();
+        assert!(!v.observed());
+        v.update(2.0);
+        v.update(-1.0);
+        assert_eq!(v.w, 2);
+        assert!((v.occ - 0.5).abs() < 1e-6);
+        for _ in 0..100 {
+            v.update(L_MIN);
+        }
+        assert_eq!(v.w, W_MAX);
+        assert!(v.free() && v.log_odds() < -90.0);
+    }
+
+    #[test]
+    fn block_indexing_handles_negative_keys() {
+        assert_eq!(block_of([-1, 0, 7]), ([-1, 0, 0], 7 + 64 * 7));
+        assert_eq!(block_of([8, -9, 0]), ([1, -2, 0], 8 * 7));
+        let mut m = OccupancyMap::new(0.1);
+        m.get_mut_or_insert([-1, -1, -1]).update(1.0);
+        assert!(m.occupied_at(&[-0.05, -0.05, -0.05]));
+        assert!(!m.occupied_at(&[0.05, -0.05, -0.05]));
+        assert_eq!(m.occupied_centres().len(), 1);
+    }
+}

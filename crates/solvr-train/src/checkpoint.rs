@@ -1,0 +1,70 @@
+//! Per-epoch checkpoints: `out/ckpt-NNNN/` holds the model (safetensors + json), the optimiser
+//! moments and `state.json`; it is written completely first, then `out/latest` is replaced
+//! atomically to name it, so an interrupted write never leaves a half checkpoint as the latest.
+
+use crate::adam::Adam;
+use crate::config::TrainConfig;
+use crate::trainer::EpochRecord;
+use candle_core::{Device, Tensor};
+use serde::{Deserialize, Serialize};
+use solvr_core::{Error, Result};
+use solvr_net::Model;
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct State {
+    pub config: TrainConfig,
+    pub epochs_done: usize,
+    pub step_t: u64,
+    pub untrained_recall_at_1: Option<f64>,
+    pub history: Vec<EpochRecord>,
+}
+
+/// The latest complete checkpoint folder, if any.
+pub fn latest(out: &Path) -> Option<PathBuf> {
+    let name = std::fs::read_to_string(out.join("latest")).ok()?;
+    let dir = out.join(name.trim());
+    dir.join("state.json").is_file().then_some(dir)
+}
+
+pub fn write(out: &Path, model: &Model, opt: &Adam, state: &State) -> Result<()> {
+    let name = format!("ckpt-{:04}", state.epochs_done);
+    let dir = out.join(&name);
+    std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
+    model.save(&dir.join("model.safetensors"))?;
+    let optim = dir.join("optim.safetensors");
+    let tmp = dir.join(".optim.safetensors.tmp");
+    candle_core::safetensors::save(&opt.state(), &tmp)
+        .map_err(|e| Error::file(&optim, format!("writing optimiser state: {e}")))?;
+    std::fs::rename(&tmp, &optim).map_err(|e| Error::io(&optim, e))?;
+    let json = serde_json::to_vec_pretty(state).map_err(|e| Error::invalid(e.to_string()))?;
+    solvr_core::atomic::write_atomic(dir.join("state.json"), &json)?;
+    let previous = latest(out);
+    solvr_core::atomic::write_atomic(out.join("latest"), name.as_bytes())?;
+    if let Some(p) = previous
+        && p != dir
+    {
+        let _ = std::fs::remove_dir_all(p);
+    }
+    Ok(())
+}
+
+/// Reads a checkpoint; refuses one written by a different configuration (other than `epochs`,
+/// which may be raised to train longer).
+pub fn read(dir: &Path, cfg: &TrainConfig) -> Result<(Model, HashMap<String, Tensor>, State)> {
+    let spath = dir.join("state.json");
+    let bytes = std::fs::read(&spath).map_err(|e| Error::io(&spath, e))?;
+    let state: State =
+        serde_json::from_slice(&bytes).map_err(|e| Error::parse(&spath, e.line(), e.to_string()))?;
+    let mut a = state.config.clone();
+    a.epochs = cfg.epochs;
+    if a != *cfg {
+        return Err(Error::file(&spath, "checkpoint was written with a different training config"));
+    }
+    let model = Model::load(&dir.join("model.safetensors"))?;
+    let optim = dir.join("optim.safetensors");
+    let moments = candle_core::safetensors::load(&optim, &Device::Cpu)
+        .map_err(|e| Error::file(&optim, format!("reading optimiser state: {e}")))?;
+    Ok((model, moments, state))
+}

@@ -1,0 +1,122 @@
+//! The training configuration (TOML). Every field has a default; `deny_unknown_fields` catches typos.
+
+use crate::augment::AugmentConfig;
+use crate::inlier::InlierConfig;
+use crate::synthetic::ToyConfig;
+use crate::tuples::Thresholds;
+use serde::{Deserialize, Serialize};
+use solvr_core::{Error, Result};
+use std::path::{Path, PathBuf};
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TrainConfig {
+    pub seed: u64,
+    /// `small` or `paper` (solvr-net's `ModelConfig`).
+    pub model: String,
+    pub epochs: usize,
+    /// Anchors (submaps) per batch; each brings one registration-positive scan.
+    pub batch_size: usize,
+    pub lr: f64,
+    /// From this epoch on (0-based) the rate is `lr_after` (the paper: 1e-3 → 1e-4 at 40 of 80).
+    pub lr_drop_epoch: usize,
+    pub lr_after: f64,
+    pub weight_decay: f64,
+    pub margin: f64,
+    pub beta: f64,
+    /// A moved anchor keypoint is matched to its nearest scan keypoint when within this (m).
+    pub match_dist: f32,
+    /// Recall@1 radius for the per-epoch validation (m).
+    pub val_radius: f64,
+    /// Stop an epoch after this many batches (0 = all): keeps CI runs short.
+    pub max_batches_per_epoch: usize,
+    /// Checkpoints, summary and final weights go here (relative to the config file).
+    pub out: PathBuf,
+    /// Inlier-ratio cache folder (relative to the config file).
+    pub cache: PathBuf,
+    pub thresholds: Thresholds,
+    pub inlier: InlierConfig,
+    pub augment: AugmentConfig,
+    pub data: DataConfig,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DataConfig {
+    /// Toy worlds (solvr-train's own, `synthetic`) for training and validation.
+    pub toy_seeds: Vec<u64>,
+    pub toy_val_seeds: Vec<u64>,
+    pub toy: ToyConfig,
+}
+
+impl Default for DataConfig {
+    fn default() -> Self {
+        Self {
+            toy_seeds: vec![1, 2],
+            toy_val_seeds: vec![1001],
+            toy: ToyConfig::default(),
+        }
+    }
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            seed: 1,
+            model: "small".into(),
+            epochs: 80,
+            batch_size: 8,
+            lr: 1e-3,
+            lr_drop_epoch: 40,
+            lr_after: 1e-4,
+            weight_decay: 1e-4,
+            margin: 0.2,
+            beta: 4.0,
+            match_dist: 0.5,
+            val_radius: 5.0,
+            max_batches_per_epoch: 0,
+            out: "target/train".into(),
+            cache: "target/train-cache".into(),
+            thresholds: Thresholds::default(),
+            inlier: InlierConfig::default(),
+            augment: AugmentConfig::default(),
+            data: DataConfig::default(),
+        }
+    }
+}
+
+impl TrainConfig {
+    /// Reads a TOML file; relative `out` / `cache` are resolved against the file's folder.
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        let mut cfg: TrainConfig = toml::from_str(&text).map_err(|e| {
+            let line = e.span().map_or(0, |s| text[..s.start].lines().count().max(1));
+            Error::parse(path, line, e.message().to_string())
+        })?;
+        let base = path.parent().unwrap_or(Path::new("."));
+        for p in [&mut cfg.out, &mut cfg.cache] {
+            if p.is_relative() {
+                *p = base.join(&*p);
+            }
+        }
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        let t = &self.thresholds;
+        if !(0.0..=1.0).contains(&t.alpha_pr) || !(0.0..=1.0).contains(&t.alpha_reg) {
+            solvr_core::invalid!("train config: thresholds must lie in [0, 1]");
+        }
+        if self.batch_size < 2 {
+            solvr_core::invalid!("train config: batch_size must be at least 2 (triplets need negatives)");
+        }
+        if self.epochs == 0 {
+            solvr_core::invalid!("train config: epochs must be at least 1");
+        }
+        if self.data.toy_seeds.is_empty() {
+            solvr_core::invalid!("train config: no training data (data.toy_seeds is empty)");
+        }
+        Ok(())
+    }
+}

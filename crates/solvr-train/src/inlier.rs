@@ -1,0 +1,299 @@
+//! The inlier ratio of a (submap, scan) pair under the ground-truth transform (SPEC §4).
+//!
+//! Definition (this project's; the paper borrows the idea from GeoAdapt without defining it):
+//! 1. crop both clouds to `radius` in the xy plane around their own origin (the model's radius);
+//! 2. voxel-downsample both at `voxel` (0.3 m; centroids, `solvr_core::voxel::voxel_downsample`);
+//! 3. move the submap into the scan's frame by `scan_from_submap`;
+//! 4. the ratio is the fraction of submap points that have a scan point within `inlier_dist`
+//!    (0.5 m, kd-tree). It is therefore directional: "how much of the submap the scan explains".
+//!
+//! An empty submap has ratio 0. Pairs whose origins are farther apart than `2·radius + inlier_dist`
+//! in xy cannot share a point after the crop and are not computed (ratio 0), which is exact.
+
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use solvr_core::voxel::voxel_downsample;
+use solvr_core::{Iso3, KdTree3, PointCloud, Result};
+use std::path::Path;
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct InlierConfig {
+    pub radius: f32,
+    pub voxel: f32,
+    pub inlier_dist: f32,
+}
+
+impl Default for InlierConfig {
+    fn default() -> Self {
+        Self {
+            // solvr-net's crop radius (Quantisation::default): the same region the network sees.
+            radius: 40.0,
+            voxel: 0.3,
+            inlier_dist: 0.5,
+        }
+    }
+}
+
+/// A cloud cropped and downsampled once, reused for every pair it takes part in.
+pub struct Prepared {
+    pub points: Vec<[f32; 3]>,
+    tree: KdTree3,
+}
+
+pub fn prepare(cloud: &PointCloud, cfg: &InlierConfig) -> Prepared {
+    let c = voxel_downsample(&cloud.finite().cropped_xy(cfg.radius), cfg.voxel);
+    let tree = KdTree3::new(&c.points);
+    Prepared {
+        points: c.points,
+        tree,
+    }
+}
+
+/// Fraction of `submap` points within `inlier_dist` of a `scan` point once moved by `scan_from_submap`.
+/// Sequential on purpose: the callers parallelise over pairs.
+pub fn ratio_prepared(
+    submap: &Prepared,
+    scan: &Prepared,
+    scan_from_submap: &Iso3,
+    cfg: &InlierConfig,
+) -> f32 {
+    if submap.points.is_empty() || scan.points.is_empty() {
+        return 0.0;
+    }
+    let m = scan_from_submap.to_homogeneous().cast::<f32>();
+    let inliers = submap
+        .points
+        .iter()
+        .filter(|p| {
+            let q = m.transform_point(&nalgebra::Point3::new(p[0], p[1], p[2]));
+            scan.tree
+                .nearest(&[q.x, q.y, q.z])
+                .is_some_and(|(_, d)| d <= cfg.inlier_dist)
+        })
+        .count();
+    inliers as f32 / submap.points.len() as f32
+}
+
+/// The inlier ratio of one pair from raw clouds.
+pub fn inlier_ratio(
+    submap: &PointCloud,
+    scan: &PointCloud,
+    scan_from_submap: &Iso3,
+    cfg: &InlierConfig,
+) -> f32 {
+    ratio_prepared(&prepare(submap, cfg), &prepare(scan, cfg), scan_from_submap, cfg)
+}
+
+/// Sparse inlier ratios of every (submap, scan) pair that can overlap: `(submap, scan, ratio)`
+/// sorted by (submap, scan), ratios > 0 only.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct InlierTable {
+    pub n_submaps: usize,
+    pub n_scans: usize,
+    pub pairs: Vec<(u32, u32, f32)>,
+}
+
+impl InlierTable {
+    /// Dense row of ratios for one submap (0 where not stored).
+    pub fn row(&self, submap: usize) -> Vec<f32> {
+        let mut row = vec![0.0; self.n_scans];
+        let lo = self.pairs.partition_point(|p| (p.0 as usize) < submap);
+        for p in self.pairs[lo..].iter().take_while(|p| p.0 as usize == submap) {
+            row[p.1 as usize] = p.2;
+        }
+        row
+    }
+}
+
+/// Computes the table for clouds given with their poses (`world_from_vvelo` of each submap,
+/// `world_from_velo` of each scan), in parallel over submaps. The result is independent of the
+/// thread count (each ratio is a sequential count).
+pub fn compute_table(
+    submaps: &[(&PointCloud, Iso3)],
+    scans: &[(&PointCloud, Iso3)],
+    cfg: &InlierConfig,
+) -> InlierTable {
+    let prep_sub: Vec<Prepared> = submaps.par_iter().map(|(c, _)| prepare(c, cfg)).collect();
+    let prep_scan: Vec<Prepared> = scans.par_iter().map(|(c, _)| prepare(c, cfg)).collect();
+    let reach = 2.0 * cfg.radius as f64 + cfg.inlier_dist as f64;
+    let rows: Vec<Vec<(u32, u32, f32)>> = (0..submaps.len())
+        .into_par_iter()
+        .map(|a| {
+            let world_from_sub = submaps[a].1;
+            let mut row = Vec::new();
+            for (s, (_, world_from_scan)) in scans.iter().enumerate() {
+                // The crop is in each cloud's own xy plane; origins farther apart than `reach`
+                // in 3-D are certainly disjoint, which is a sufficient (conservative) test.
+                let gap = (world_from_sub.translation.vector - world_from_scan.translation.vector)
+                    .norm();
+                if gap > reach {
+                    continue;
+                }
+                let scan_from_sub = world_from_scan.inverse() * world_from_sub;
+                let r = ratio_prepared(&prep_sub[a], &prep_scan[s], &scan_from_sub, cfg);
+                if r > 0.0 {
+                    row.push((a as u32, s as u32, r));
+                }
+            }
+            row
+        })
+        .collect();
+    InlierTable {
+        n_submaps: submaps.len(),
+        n_scans: scans.len(),
+        pairs: rows.into_iter().flatten().collect(),
+    }
+}
+
+/// 64-bit FNV-1a, stable across runs and platforms, to key the disk cache by content.
+pub fn fnv1a(bytes: &[u8], mut h: u64) -> u64 {
+    for b in bytes {
+        h ^= *b as u64;
+        h = h.wrapping_mul(0x100_0000_01b3);
+    }
+    h
+}
+
+pub const FNV_OFFSET: u64 = 0xcbf2_9ce4_8422_2325;
+
+/// A content key of the clouds, poses and parameters that determine a table.
+pub fn table_key(
+    submaps: &[(&PointCloud, Iso3)],
+    scans: &[(&PointCloud, Iso3)],
+    cfg: &InlierConfig,
+) -> u64 {
+    let mut h = FNV_OFFSET;
+    for p in [cfg.radius, cfg.voxel, cfg.inlier_dist] {
+        h = fnv1a(&p.to_le_bytes(), h);
+    }
+    for set in [submaps, scans] {
+        h = fnv1a(&(set.len() as u64).to_le_bytes(), h);
+        for (c, pose) in set {
+            for p in &c.points {
+                for v in p {
+                    h = fnv1a(&v.to_le_bytes(), h);
+                }
+            }
+            for v in solvr_core::se3::iso_to_3x4(pose) {
+                h = fnv1a(&v.to_le_bytes(), h);
+            }
+        }
+    }
+    h
+}
+
+/// [`compute_table`] behind a JSON cache file `dir/inlier-<key>.json` (written atomically).
+/// A cache file that fails to parse is recomputed and overwritten.
+pub fn cached_table(
+    dir: &Path,
+    submaps: &[(&PointCloud, Iso3)],
+    scans: &[(&PointCloud, Iso3)],
+    cfg: &InlierConfig,
+) -> Result<InlierTable> {
+    let key = table_key(submaps, scans, cfg);
+    let path = dir.join(format!("inlier-{key:016x}.json"));
+    if let Ok(bytes) = std::fs::read(&path)
+        && let Ok(t) = serde_json::from_slice::<InlierTable>(&bytes)
+        && t.n_submaps == submaps.len()
+        && t.n_scans == scans.len()
+    {
+        return Ok(t);
+    }
+    let t = compute_table(submaps, scans, cfg);
+    std::fs::create_dir_all(dir).map_err(|e| solvr_core::Error::io(dir, e))?;
+    let json = serde_json::to_vec(&t).map_err(|e| solvr_core::Error::file(&path, e.to_string()))?;
+    solvr_core::atomic::write_atomic(&path, &json)?;
+    Ok(t)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Translation3, UnitQuaternion, Vector3};
+
+    fn grid(n: usize, step: f32, z: f32) -> Vec<[f32; 3]> {
+        let mut v = Vec::new();
+        for i in 0..n {
+            for j in 0..n {
+                v.push([i as f32 * step, j as f32 * step, z]);
+            }
+        }
+        v
+    }
+
+    #[test]
+    fn hand_computed_ratio() {
+        let cfg = InlierConfig::default();
+        // Submap: 10×10 grid at 1 m; scan: the same grid's left half (x < 5) shifted by 0.2 m in y.
+        let sub = PointCloud::new(grid(10, 1.0, 0.1));
+        let scan = PointCloud::new(
+            grid(10, 1.0, 0.1)
+                .into_iter()
+                .filter(|p| p[0] < 4.5)
+                .map(|p| [p[0], p[1] + 0.2, p[2]])
+                .collect(),
+        );
+        let r = inlier_ratio(&sub, &scan, &Iso3::identity(), &cfg);
+        assert!((r - 0.5).abs() < 1e-6, "{r}");
+        // Moving the submap 10 m away leaves no inliers; moving the scan with it restores them.
+        let t = Iso3::from_parts(
+            Translation3::new(10.0, 0.0, 0.0),
+            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 0.0),
+        );
+        assert_eq!(inlier_ratio(&sub, &scan, &t, &cfg), 0.0);
+        let scan_moved = scan.transformed(&t);
+        let r2 = inlier_ratio(&sub, &scan_moved, &t, &cfg);
+        // The moved scan is cropped in its own frame (some points now beyond 30 m? no: < 15 m).
+        assert!((r2 - 0.5).abs() < 1e-6, "{r2}");
+        assert_eq!(inlier_ratio(&PointCloud::default(), &scan, &t, &cfg), 0.0);
+    }
+
+    #[test]
+    fn crop_and_voxel_apply() {
+        let cfg = InlierConfig {
+            radius: 5.0,
+            ..Default::default()
+        };
+        // Points beyond 5 m are cropped from the submap before counting: grid 0..9 m, the
+        // retained part x²+y² ≤ 25 is all matched by an identical scan.
+        let sub = PointCloud::new(grid(10, 1.0, 0.0));
+        let r = inlier_ratio(&sub, &sub, &Iso3::identity(), &cfg);
+        assert!((r - 1.0).abs() < 1e-6);
+        // Duplicated points collapse in the voxel grid: the ratio is over voxels, not raw points.
+        let mut dup = grid(3, 1.0, 0.0);
+        dup.extend(std::iter::repeat_n([0.05, 0.05, 0.0], 50));
+        let scan = PointCloud::new(vec![[0.1, 0.1, 0.0]]);
+        let r = inlier_ratio(&PointCloud::new(dup), &scan, &Iso3::identity(), &cfg);
+        assert!((r - 1.0 / 9.0).abs() < 1e-6, "{r}");
+    }
+
+    #[test]
+    fn table_matches_pairwise_and_caches() {
+        let cfg = InlierConfig::default();
+        let a = PointCloud::new(grid(20, 0.5, 0.0));
+        let poses: Vec<Iso3> = (0..4)
+            .map(|i| Iso3::translation(i as f64 * 3.0, 0.0, 0.0))
+            .collect();
+        // Each cloud is the same world patch expressed in its own frame.
+        let clouds: Vec<PointCloud> = poses.iter().map(|p| a.transformed(&p.inverse())).collect();
+        let set: Vec<(&PointCloud, Iso3)> = clouds.iter().zip(&poses).map(|(c, p)| (c, *p)).collect();
+        let t = compute_table(&set, &set, &cfg);
+        for (i, j, r) in &t.pairs {
+            let want = inlier_ratio(
+                &clouds[*i as usize],
+                &clouds[*j as usize],
+                &(poses[*j as usize].inverse() * poses[*i as usize]),
+                &cfg,
+            );
+            assert_eq!(*r, want);
+        }
+        assert!(t.row(0)[0] > 0.99);
+        let dir = std::env::temp_dir().join(format!("solvr-train-inlier-{}", std::process::id()));
+        let c1 = cached_table(&dir, &set, &set, &cfg).unwrap();
+        let c2 = cached_table(&dir, &set, &set, &cfg).unwrap();
+        assert_eq!(c1, t);
+        assert_eq!(c2, t);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}

@@ -1,0 +1,51 @@
+//! Recall@1 from global descriptors and positions (the per-epoch validation; solvr-eval has the
+//! full protocol).
+
+/// Fraction of queries, among those with a database entry within `radius`, whose nearest database
+/// descriptor (L2) belongs to an entry within `radius`. `None` when no query can be evaluated.
+pub fn recall_at_1(
+    query_desc: &[Vec<f32>],
+    query_pos: &[[f64; 3]],
+    db_desc: &[Vec<f32>],
+    db_pos: &[[f64; 3]],
+    radius: f64,
+) -> Option<f64> {
+    let d3 = |a: &[f64; 3], b: &[f64; 3]| {
+        ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+    };
+    let (mut evaluated, mut hits) = (0usize, 0usize);
+    for (q, qp) in query_desc.iter().zip(query_pos) {
+        if !db_pos.iter().any(|p| d3(p, qp) <= radius) {
+            continue;
+        }
+        evaluated += 1;
+        let best = db_desc
+            .iter()
+            .enumerate()
+            .map(|(i, d)| (i, d.iter().zip(q).map(|(a, b)| (a - b) * (a - b)).sum::<f32>()))
+            .min_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)));
+        if let Some((i, _)) = best
+            && d3(&db_pos[i], qp) <= radius
+        {
+            hits += 1;
+        }
+    }
+    (evaluated > 0).then(|| hits as f64 / evaluated as f64)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn hand_computed() {
+        let db = vec![vec![0.0, 0.0], vec![1.0, 0.0], vec![5.0, 5.0]];
+        let db_pos = [[0.0, 0.0, 0.0], [10.0, 0.0, 0.0], [100.0, 0.0, 0.0]];
+        // q0 at x=1 retrieves db0 (hit); q1 at x=9 also retrieves db0 (miss); q2 at x=50 has no
+        // entry within 5 m and is not evaluated.
+        let q = vec![vec![0.1, 0.0], vec![0.2, 0.1], vec![5.0, 5.0]];
+        let q_pos = [[1.0, 0.0, 0.0], [9.0, 0.0, 0.0], [50.0, 0.0, 0.0]];
+        assert_eq!(recall_at_1(&q, &q_pos, &db, &db_pos, 5.0), Some(0.5));
+        assert_eq!(recall_at_1(&q[2..], &q_pos[2..], &db, &db_pos, 5.0), None);
+    }
+}

@@ -1,0 +1,129 @@
+//! Training tuples from inlier ratios: the two thresholds of SOLVR and EgoNN's single one (SPEC §4).
+
+use crate::inlier::InlierTable;
+use serde::{Deserialize, Serialize};
+use solvr_core::Iso3;
+
+/// `alpha_pr`: place-recognition positives (triplet loss); `alpha_reg`: registration positives
+/// (the three local losses); `negative_dist`: a scan farther than this from the submap's
+/// reference position is a negative. The single-threshold baseline sets `alpha_pr == alpha_reg`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Thresholds {
+    pub alpha_pr: f32,
+    pub alpha_reg: f32,
+    pub negative_dist: f64,
+}
+
+impl Default for Thresholds {
+    fn default() -> Self {
+        Self {
+            alpha_pr: 0.3,
+            alpha_reg: 0.1,
+            negative_dist: 20.0,
+        }
+    }
+}
+
+impl Thresholds {
+    /// EgoNN's baseline: one positive threshold for both losses.
+    pub fn single(alpha: f32) -> Self {
+        Self {
+            alpha_pr: alpha,
+            alpha_reg: alpha,
+            ..Self::default()
+        }
+    }
+}
+
+/// The candidates of one anchor submap, as scan indices in increasing order.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Tuple {
+    pub anchor: usize,
+    pub pr_positives: Vec<usize>,
+    pub reg_positives: Vec<usize>,
+    pub negatives: Vec<usize>,
+}
+
+/// One tuple per submap. Distances are 3-D between the submap's reference position and the scan
+/// position (frame-agnostic: KITTI's world is a camera frame with y down).
+pub fn mine(
+    table: &InlierTable,
+    world_from_submap: &[Iso3],
+    world_from_scan: &[Iso3],
+    th: &Thresholds,
+) -> Vec<Tuple> {
+    (0..table.n_submaps)
+        .map(|a| {
+            let row = table.row(a);
+            let pa = world_from_submap[a].translation.vector;
+            let mut t = Tuple {
+                anchor: a,
+                ..Default::default()
+            };
+            for (s, r) in row.iter().enumerate() {
+                if *r >= th.alpha_pr {
+                    t.pr_positives.push(s);
+                }
+                if *r >= th.alpha_reg {
+                    t.reg_positives.push(s);
+                }
+                if (world_from_scan[s].translation.vector - pa).norm() > th.negative_dist {
+                    t.negatives.push(s);
+                }
+            }
+            t
+        })
+        .collect()
+}
+
+/// Relation of a scan to an anchor inside a batch, derived from the same rules as [`mine`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Relation {
+    Positive,
+    Negative,
+    Neither,
+}
+
+impl Tuple {
+    pub fn relation(&self, scan: usize) -> Relation {
+        if self.pr_positives.binary_search(&scan).is_ok() {
+            Relation::Positive
+        } else if self.negatives.binary_search(&scan).is_ok() {
+            Relation::Negative
+        } else {
+            Relation::Neither
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn dual_and_single_thresholds() {
+        let table = InlierTable {
+            n_submaps: 1,
+            n_scans: 4,
+            pairs: vec![(0, 0, 0.6), (0, 1, 0.2), (0, 2, 0.05)],
+        };
+        let sub = [Iso3::identity()];
+        let scans: Vec<Iso3> = [0.0, 5.0, 15.0, 25.0]
+            .iter()
+            .map(|x| Iso3::translation(*x, 0.0, 0.0))
+            .collect();
+        let t = &mine(&table, &sub, &scans, &Thresholds::default())[0];
+        assert_eq!(t.pr_positives, vec![0]);
+        assert_eq!(t.reg_positives, vec![0, 1]);
+        assert_eq!(t.negatives, vec![3]);
+        assert_eq!(t.relation(0), Relation::Positive);
+        assert_eq!(t.relation(1), Relation::Neither);
+        assert_eq!(t.relation(3), Relation::Negative);
+        let s = &mine(&table, &sub, &scans, &Thresholds::single(0.1))[0];
+        assert_eq!(s.pr_positives, vec![0, 1]);
+        assert_eq!(s.reg_positives, vec![0, 1]);
+        let s = &mine(&table, &sub, &scans, &Thresholds::single(0.3))[0];
+        assert_eq!(s.reg_positives, vec![0]);
+    }
+}
