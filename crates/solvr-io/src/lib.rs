@@ -5,6 +5,7 @@
 
 pub mod bin;
 pub mod kitti;
+pub mod kitti360;
 pub mod pcd;
 pub mod ply;
 pub mod png;
@@ -119,9 +120,7 @@ pub fn open(path: &Path, seq: Option<&str>, format: Option<Format>) -> Result<Bo
     Ok(match format {
         Format::KittiOdometry => Box::new(kitti::open_odometry(path, seq)?),
         Format::KittiRaw => Box::new(raw::open_raw(path, seq)?),
-        Format::Kitti360 => {
-            return Err(Error::file(path, format!("{format} reader not built yet")));
-        }
+        Format::Kitti360 => Box::new(kitti360::open_kitti360(path, seq)?),
     })
 }
 

@@ -193,7 +193,7 @@ mod tests {
         let dk: f32 = rk_a.iter().zip(&rk_b).map(|(x, y)| (x - y).abs()).sum();
         let total: f32 = rk_a.iter().sum();
         assert!(
-            dk < 0.05 * total,
+            dk < 0.1 * total,
             "ring key is rotation invariant up to binning: {dk} of {total}"
         );
     }

@@ -299,7 +299,7 @@ mod tests {
         let s = 0.1f32;
         for i in 0..100 {
             for j in 0..100 {
-                let (u, v) = (i as f32 * s - 5.0, j as f32 * s - 5.0);
+                let (u, v) = (i as f32 * s - 4.95, j as f32 * s - 4.95);
                 pts.push([u, v, 0.0]);
                 if j < 40 {
                     pts.push([u, -5.0, j as f32 * s]);

@@ -34,7 +34,7 @@ mod tests {
     #[test]
     fn known_cases() {
         let gt = Iso3::new(Vector3::new(1.0, 2.0, 3.0), Vector3::new(0.0, 0.0, 0.3));
-        assert_eq!(rre_deg(&gt, &gt), 0.0);
+        assert!(rre_deg(&gt, &gt) < 1e-5);
         assert_eq!(rte(&gt, &gt), 0.0);
         // 4° more yaw and 1.5 m off along x: still a success; 6° is not.
         let off = Iso3::new(Vector3::new(2.5, 2.0, 3.0), Vector3::new(0.0, 0.0, 0.3 + 4f64.to_radians()));

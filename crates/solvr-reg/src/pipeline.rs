@@ -1,1 +1,108 @@
-//! placeholder
+//! Cloud-to-cloud registration with handcrafted features: FPFH on both clouds, descriptor
+//! correspondences, spectral matching or RANSAC, optional ICP.
+
+use crate::fpfh::{FpfhConfig, fpfh_keypoints};
+use crate::icp::{IcpConfig, icp};
+use crate::{RansacConfig, RegResult, SpectralConfig, correspondences, paired_points, ransac, spectral};
+use serde::{Deserialize, Serialize};
+use solvr_core::{PointCloud, Result};
+use std::str::FromStr;
+use std::time::Instant;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Method {
+    Spectral,
+    Ransac,
+}
+
+impl FromStr for Method {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        match s {
+            "spectral" => Ok(Method::Spectral),
+            "ransac" => Ok(Method::Ransac),
+            _ => Err(format!("unknown method {s:?} (spectral or ransac)")),
+        }
+    }
+}
+
+impl std::fmt::Display for Method {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Method::Spectral => "spectral",
+            Method::Ransac => "ransac",
+        })
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct PipelineConfig {
+    pub fpfh: FpfhConfig,
+    pub method: Method,
+    /// Keep only mutual nearest neighbours.
+    pub mutual: bool,
+    pub spectral: SpectralConfig,
+    pub ransac: RansacConfig,
+    pub seed: u64,
+    /// Refine against the full clouds.
+    pub icp: Option<IcpConfig>,
+}
+
+impl Default for PipelineConfig {
+    fn default() -> Self {
+        Self {
+            fpfh: FpfhConfig::default(),
+            method: Method::Spectral,
+            mutual: true,
+            spectral: SpectralConfig::default(),
+            ransac: RansacConfig::default(),
+            seed: 0,
+            icp: None,
+        }
+    }
+}
+
+/// Timings and counts of one pipeline run, for reports.
+#[derive(Clone, Debug, Default)]
+pub struct PipelineStats {
+    pub source_keypoints: usize,
+    pub target_keypoints: usize,
+    pub correspondences: usize,
+    pub features_ms: f64,
+    pub matching_ms: f64,
+    pub solve_ms: f64,
+    pub icp_ms: f64,
+}
+
+/// `target_from_source` of two clouds; `RegResult::ms` is the whole run, features included.
+pub fn register_clouds(source: &PointCloud, target: &PointCloud, cfg: &PipelineConfig) -> Result<(RegResult, PipelineStats)> {
+    let t0 = Instant::now();
+    let (ks, kt) = rayon::join(|| fpfh_keypoints(source, &cfg.fpfh), || fpfh_keypoints(target, &cfg.fpfh));
+    let t1 = Instant::now();
+    let pairs = correspondences(&ks, &kt, cfg.mutual);
+    let (a, b) = paired_points(&ks, &kt, &pairs);
+    let t2 = Instant::now();
+    let mut res = match cfg.method {
+        Method::Spectral => spectral(&a, &b, &cfg.spectral)?,
+        Method::Ransac => ransac(&a, &b, &cfg.ransac, cfg.seed)?,
+    };
+    let t3 = Instant::now();
+    if let Some(icfg) = &cfg.icp {
+        res.target_from_source = icp(source, target, &res.target_from_source, icfg)?.target_from_source;
+    }
+    let t4 = Instant::now();
+    let ms = |a: Instant, b: Instant| (b - a).as_secs_f64() * 1e3;
+    res.ms = ms(t0, t4);
+    let stats = PipelineStats {
+        source_keypoints: ks.len(),
+        target_keypoints: kt.len(),
+        correspondences: pairs.len(),
+        features_ms: ms(t0, t1),
+        matching_ms: ms(t1, t2),
+        solve_ms: ms(t2, t3),
+        icp_ms: ms(t3, t4),
+    };
+    Ok((res, stats))
+}

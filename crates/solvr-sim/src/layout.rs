@@ -140,7 +140,7 @@ impl Layout {
     pub fn generate(rng: &mut ChaCha8Rng, cfg: &TownConfig) -> Layout {
         let (nx, ny) = (cfg.blocks_x.max(1), cfg.blocks_y.max(1));
         // Grid lines 0..=nx+2: streets on 1..=nx+1, outskirts blocks in the first and last cells.
-        let mut lines = |n: usize, rng: &mut ChaCha8Rng| {
+        let lines = |n: usize, rng: &mut ChaCha8Rng| {
             let mut v = vec![0.0];
             for _ in 0..n + 2 {
                 let last = *v.last().unwrap();
@@ -165,7 +165,7 @@ impl Layout {
                 nodes[id(i, j)] = [xs[i] + dx, ys[j] + dy];
             }
         }
-        let mut cross_section = |rng: &mut ChaCha8Rng| {
+        let cross_section = |rng: &mut ChaCha8Rng| {
             let lanes = if rng.random_bool(0.25) { 2 } else { 1 };
             let lane_width = rng.random_range(2.9..3.5);
             let parking = if rng.random_bool(0.65) { 2.2 } else { 0.0 };

@@ -327,7 +327,7 @@ fn buildings_along(
     let mut s = rng.random_range(0.0..3.0);
     let hedge_side = style == BlockStyle::Residential && rng.random_bool(0.5);
     while s < len - 6.0 {
-        let (w, d, setback, height, gap) = match style {
+        let (w, d, setback, height, gap): (f64, f64, f64, f64, f64) = match style {
             BlockStyle::Downtown => (
                 rng.random_range(10.0..26.0),
                 rng.random_range(10.0..20.0),

@@ -1,0 +1,293 @@
+//! KITTI-360 (SPEC §0): `calibration/`, `data_2d_raw/<drive>/image_0{0,1}/data_rect/`,
+//! `data_3d_raw/<drive>/velodyne_points/data/`, `data_poses/<drive>/{cam0_to_world,poses}.txt`.
+//! Only some frames have poses; the others are skipped and said, never interpolated.
+//! Also a writer for a small tree in this layout (no real sample is available to test on).
+
+use crate::kitti::lidar_notes;
+use crate::seq::{FrameSeq, ranges};
+use crate::text::{KeyFile, list_names, numbers};
+use crate::trajectory::write_text;
+use crate::Format;
+use nalgebra::{Matrix3, Vector3};
+use solvr_core::calib::kitti_cam_from_velo;
+use solvr_core::se3::{iso_from_3x4, iso_from_4x4, iso_from_rt, iso_to_3x4, iso_to_4x4};
+use solvr_core::{Calibration, Error, Gray8, Iso3, PointCloud, Result};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+fn resolve(root: &Path, seq: Option<&str>) -> Result<String> {
+    let raw = root.join("data_2d_raw");
+    let mut drives: Vec<String> = list_names(&raw)?
+        .into_iter()
+        .filter(|n| raw.join(n).is_dir())
+        .collect();
+    drives.sort();
+    let all = drives.join(", ");
+    match seq {
+        Some(s) => {
+            let num = s.parse::<u32>().ok();
+            drives
+                .into_iter()
+                .find(|n| {
+                    n == s
+                        || (num.is_some()
+                            && n.split("_drive_").nth(1).and_then(|r| r.split('_').next()?.parse().ok()) == num)
+                })
+                .ok_or_else(|| Error::file(&raw, format!("no drive `{s}` (found: {all})")))
+        }
+        None if drives.len() == 1 => Ok(drives.remove(0)),
+        None if drives.is_empty() => Err(Error::file(&raw, "no drive folders")),
+        None => Err(Error::file(&raw, format!("several drives ({all}): choose one with --seq"))),
+    }
+}
+
+/// `frame n…` lines: frame number then `n` numbers.
+fn read_indexed(path: &Path, n: usize) -> Result<BTreeMap<usize, (usize, Vec<f64>)>> {
+    let text = crate::text::read_to_string(path)?;
+    let mut out = BTreeMap::new();
+    for (i, l) in text.lines().enumerate() {
+        if l.trim().is_empty() {
+            continue;
+        }
+        let v = numbers(path, i + 1, l)?;
+        if v.len() != n + 1 || v[0] < 0.0 || v[0].fract() != 0.0 {
+            return Err(Error::parse(path, i + 1, format!("expected a frame number and {n} numbers, got {} values", v.len())));
+        }
+        out.insert(v[0] as usize, (i + 1, v[1..].to_vec()));
+    }
+    Ok(out)
+}
+
+struct Calib360 {
+    calib: Calibration,
+    rect_from_cam0: Iso3,
+    imu_from_cam0: Option<Iso3>,
+}
+
+fn read_calib(root: &Path, notes: &mut Vec<String>) -> Result<Calib360> {
+    let dir = root.join("calibration");
+    let kf = KeyFile::read(&dir.join("perspective.txt"))?;
+    let p0 = kf.get("P_rect_00", 12)?;
+    let p1 = kf.get("P_rect_01", 12)?;
+    let size = kf.get("S_rect_00", 2)?;
+    let r = kf.get("R_rect_00", 9)?;
+    let rect_from_cam0 =
+        iso_from_rt(&Matrix3::from_row_slice(&r), &Vector3::zeros()).map_err(|e| kf.at("R_rect_00", e))?;
+    let c2v = dir.join("calib_cam_to_velo.txt");
+    let (cam_from_velo, default) = if c2v.is_file() {
+        let text = crate::text::read_to_string(&c2v)?;
+        let v = numbers(&c2v, 1, &text.replace('\n', " "))?;
+        let velo_from_cam0 = iso_from_3x4(&v).map_err(|e| Error::parse(&c2v, 1, e.to_string()))?;
+        (rect_from_cam0 * velo_from_cam0.inverse(), false)
+    } else {
+        notes.push("no calibration/calib_cam_to_velo.txt: using KITTI odometry's cam_from_velo".into());
+        (kitti_cam_from_velo(), true)
+    };
+    let c2p = dir.join("calib_cam_to_pose.txt");
+    let imu_from_cam0 = if c2p.is_file() {
+        let kf = KeyFile::read(&c2p)?;
+        Some(iso_from_3x4(&kf.get("image_00", 12)?).map_err(|e| kf.at("image_00", e))?)
+    } else {
+        None
+    };
+    let calib = Calibration {
+        fx: p0[0],
+        fy: p0[5],
+        cx: p0[2],
+        cy: p0[6],
+        baseline: (p0[3] - p1[3]) / p1[0],
+        width: size[0].round().max(0.0) as usize,
+        height: size[1].round().max(0.0) as usize,
+        cam_from_velo,
+        cam_from_velo_is_default: default,
+    };
+    calib.validate().map_err(|e| Error::file(&kf.path, e.to_string()))?;
+    Ok(Calib360 { calib, rect_from_cam0, imu_from_cam0 })
+}
+
+pub(crate) fn open_kitti360(root: &Path, seq: Option<&str>) -> Result<FrameSeq> {
+    let drive = resolve(root, seq)?;
+    let mut notes = Vec::new();
+    let c = read_calib(root, &mut notes)?;
+    let img0 = root.join("data_2d_raw").join(&drive).join("image_00/data_rect");
+    let img1 = root.join("data_2d_raw").join(&drive).join("image_01/data_rect");
+    for d in [&img0, &img1] {
+        if !d.is_dir() {
+            return Err(Error::file(d, "no such folder (the rectified stereo images)"));
+        }
+    }
+    let names1 = list_names(&img1)?;
+    let mut found: Vec<usize> = list_names(&img0)?
+        .iter()
+        .filter_map(|n| n.strip_suffix(".png")?.parse().ok())
+        .collect();
+    found.sort_unstable();
+    if found.is_empty() {
+        return Err(Error::file(&img0, "no images"));
+    }
+
+    let pose_dir = root.join("data_poses").join(&drive);
+    let c2w = pose_dir.join("cam0_to_world.txt");
+    let imu = pose_dir.join("poses.txt");
+    let poses: BTreeMap<usize, Iso3> = if c2w.is_file() {
+        read_indexed(&c2w, 16)?
+            .into_iter()
+            .map(|(f, (line, v))| Ok((f, iso_from_4x4(&v).map_err(|e| Error::parse(&c2w, line, e.to_string()))?)))
+            .collect::<Result<_>>()?
+    } else if imu.is_file() {
+        let imu_from_cam0 = c.imu_from_cam0.ok_or_else(|| {
+            Error::file(root.join("calibration/calib_cam_to_pose.txt"), "missing (needed to use poses.txt)")
+        })?;
+        let imu_from_rect = imu_from_cam0 * c.rect_from_cam0.inverse();
+        read_indexed(&imu, 12)?
+            .into_iter()
+            .map(|(f, (line, v))| {
+                let w = iso_from_3x4(&v).map_err(|e| Error::parse(&imu, line, e.to_string()))?;
+                Ok((f, w * imu_from_rect))
+            })
+            .collect::<Result<_>>()?
+    } else {
+        return Err(Error::file(&c2w, "no poses (neither cam0_to_world.txt nor poses.txt)"));
+    };
+    let (ids, without): (Vec<usize>, Vec<usize>) = found.iter().partition(|id| poses.contains_key(id));
+    if ids.is_empty() {
+        return Err(Error::file(&pose_dir, "no frame with an image has a pose"));
+    }
+    if !without.is_empty() {
+        notes.push(format!("{} of {} frames have no pose and are skipped: {}", without.len(), found.len(), ranges(&without)));
+    }
+    for &id in &ids {
+        let f = format!("{id:010}.png");
+        if !names1.contains(&f) {
+            return Err(Error::file(img1.join(f), format!("missing image (frame {id})")));
+        }
+    }
+    let ts = root.join("data_2d_raw").join(&drive).join("image_00/timestamps.txt");
+    let stamps: Vec<f64> = if ts.is_file() {
+        let s = crate::text::read_datetimes(&ts)?;
+        let last = *ids.last().expect("non-empty");
+        if s.len() <= last {
+            return Err(Error::parse(&ts, s.len() + 1, format!("file ends, frame {last} needs a timestamp")));
+        }
+        s
+    } else {
+        notes.push("no image_00/timestamps.txt: timestamps assumed 0.1 s apart".into());
+        (0..=*ids.last().expect("non-empty")).map(|i| i as f64 * 0.1).collect()
+    };
+    let t0 = stamps[ids[0]];
+    let velo = root.join("data_3d_raw").join(&drive).join("velodyne_points/data");
+    let vnames = list_names(&velo)?;
+    let lidar: Vec<Option<PathBuf>> = ids
+        .iter()
+        .map(|id| {
+            let f = format!("{id:010}.bin");
+            vnames.contains(&f).then(|| velo.join(f))
+        })
+        .collect();
+    lidar_notes(&mut notes, &lidar, velo.is_dir(), "velodyne_points/data/");
+    FrameSeq {
+        format: Format::Kitti360,
+        name: format!("kitti360/{drive}"),
+        calib: c.calib,
+        times: ids.iter().map(|&id| stamps[id] - t0).collect(),
+        world_from_cam: ids.iter().map(|id| poses[id]).collect(),
+        left: ids.iter().map(|id| img0.join(format!("{id:010}.png"))).collect(),
+        right: ids.iter().map(|id| img1.join(format!("{id:010}.png"))).collect(),
+        ids,
+        lidar,
+        frames_found: found.len(),
+        notes,
+    }
+    .finish()
+}
+
+/// One frame of a KITTI-360 tree to write.
+pub struct Kitti360Frame<'a> {
+    pub frame: usize,
+    /// Seconds since the drive's start (written as a time of day on a fixed date).
+    pub time: f64,
+    /// `None` writes the images but no pose (as the real dataset has such frames).
+    pub world_from_cam: Option<Iso3>,
+    pub left: &'a Gray8,
+    pub right: &'a Gray8,
+    pub lidar: Option<&'a PointCloud>,
+}
+
+fn line(v: &[f64]) -> String {
+    v.iter().map(|x| format!("{x:e}")).collect::<Vec<_>>().join(" ")
+}
+
+/// Writes a KITTI-360 tree under `root` for `drive`. `rect_from_cam0` is R_rect_00 (a pure
+/// rotation) and `imu_from_cam0` the camera's mounting; both pose files are written, so either
+/// reading path can be tested.
+pub fn write_kitti360(
+    root: &Path,
+    drive: &str,
+    calib: &Calibration,
+    rect_from_cam0: &Iso3,
+    imu_from_cam0: &Iso3,
+    frames: &[Kitti360Frame],
+) -> Result<()> {
+    let mk = |p: &Path| std::fs::create_dir_all(p).map_err(|e| Error::io(p, e));
+    let cal = root.join("calibration");
+    let img0 = root.join("data_2d_raw").join(drive).join("image_00/data_rect");
+    let img1 = root.join("data_2d_raw").join(drive).join("image_01/data_rect");
+    let velo = root.join("data_3d_raw").join(drive).join("velodyne_points/data");
+    let poses = root.join("data_poses").join(drive);
+    for d in [&cal, &img0, &img1, &velo, &poses] {
+        mk(d)?;
+    }
+    let p = |tx: f64| [calib.fx, 0.0, calib.cx, tx, 0.0, calib.fy, calib.cy, 0.0, 0.0, 0.0, 1.0, 0.0];
+    let r = rect_from_cam0.rotation.to_rotation_matrix().into_inner();
+    let r_row: Vec<f64> = (0..9).map(|k| r[(k / 3, k % 3)]).collect();
+    write_text(
+        &cal.join("perspective.txt"),
+        &format!(
+            "calib_time: written by solvr\nS_rect_00: {} {}\nR_rect_00: {}\nP_rect_00: {}\nS_rect_01: {} {}\nP_rect_01: {}\n",
+            calib.width,
+            calib.height,
+            line(&r_row),
+            line(&p(0.0)),
+            calib.width,
+            calib.height,
+            line(&p(-calib.fx * calib.baseline)),
+        ),
+    )?;
+    // cam_from_velo = R_rect · (velo_from_cam0)⁻¹, so velo_from_cam0 = (cam_from_velo)⁻¹ · R_rect.
+    let velo_from_cam0 = calib.cam_from_velo.inverse() * rect_from_cam0;
+    write_text(&cal.join("calib_cam_to_velo.txt"), &format!("{}\n", line(&iso_to_3x4(&velo_from_cam0))))?;
+    write_text(&cal.join("calib_cam_to_pose.txt"), &format!("image_00: {}\n", line(&iso_to_3x4(imu_from_cam0))))?;
+    let (mut c2w, mut imu, mut ts) = (String::new(), String::new(), BTreeMap::new());
+    let imu_from_rect = imu_from_cam0 * rect_from_cam0.inverse();
+    for f in frames {
+        let name = format!("{:010}", f.frame);
+        crate::png::write_gray8(&img0.join(format!("{name}.png")), f.left)?;
+        crate::png::write_gray8(&img1.join(format!("{name}.png")), f.right)?;
+        if let Some(c) = f.lidar {
+            crate::bin::write_bin(&velo.join(format!("{name}.bin")), c)?;
+        }
+        if let Some(w) = f.world_from_cam {
+            c2w.push_str(&format!("{} {}\n", f.frame, line(&iso_to_4x4(&w))));
+            imu.push_str(&format!("{} {}\n", f.frame, line(&iso_to_3x4(&(w * imu_from_rect.inverse())))));
+        }
+        if !(0.0..86000.0).contains(&f.time) {
+            return Err(Error::invalid(format!("frame {}: time {} s outside one day", f.frame, f.time)));
+        }
+        ts.insert(f.frame, f.time);
+    }
+    write_text(&poses.join("cam0_to_world.txt"), &c2w)?;
+    write_text(&poses.join("poses.txt"), &imu)?;
+    // The timestamps file is indexed by line = frame number; frames not written repeat the last time.
+    let last = ts.keys().next_back().copied().unwrap_or(0);
+    let mut text = String::new();
+    let mut t = 0.0;
+    for k in 0..=last {
+        if let Some(v) = ts.get(&k) {
+            t = *v;
+        }
+        let (h, rem) = ((t / 3600.0).floor(), t % 3600.0);
+        let (m, s) = ((rem / 60.0).floor(), rem % 60.0);
+        text.push_str(&format!("2013-05-28 {:02}:{:02}:{:012.9}\n", h as u32, m as u32, s));
+    }
+    write_text(&root.join("data_2d_raw").join(drive).join("image_00/timestamps.txt"), &text)
+}

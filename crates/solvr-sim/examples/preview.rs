@@ -1,0 +1,38 @@
+//! Renders one frame of a simulated town and writes the images, for eyeballing.
+//! `cargo run --release -p solvr-sim --example preview -- [seed] [frame] [out_dir]`
+use solvr_sim::*;
+use std::time::Instant;
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let args: Vec<String> = std::env::args().collect();
+    let seed: u64 = args.get(1).map_or(Ok(7), |s| s.parse())?;
+    let frame: usize = args.get(2).map_or(Ok(10), |s| s.parse())?;
+    let out = std::path::PathBuf::from(args.get(3).map_or("/tmp/sim-preview", |s| s.as_str()));
+    std::fs::create_dir_all(&out)?;
+    let t = Instant::now();
+    let town = Town::generate(seed, &TownConfig::default());
+    println!("town: {:?} in {:.0} ms", town.stats, t.elapsed().as_secs_f64() * 1e3);
+    let calib = kitti_calibration();
+    let runs = plan_runs(&town, &RunConfig::default(), &calib.cam_from_velo)?;
+    let t = Instant::now();
+    let scan = town.render_lidar(&runs.mapping.town_from_velo[frame], &LidarConfig::default(), 1);
+    println!("lidar: {} points in {:.0} ms", scan.len(), t.elapsed().as_secs_f64() * 1e3);
+    let t = Instant::now();
+    let st = town.render_stereo(&runs.mapping.town_from_cam[frame], &calib, &CameraConfig::default(), 1);
+    println!("stereo: {:.0} ms, depth valid {}", t.elapsed().as_secs_f64() * 1e3, st.depth.valid_count());
+    solvr_io::png::write_gray8(&out.join("left.png"), &st.left)?;
+    solvr_io::png::write_gray8(&out.join("right.png"), &st.right)?;
+    let d: Vec<u8> = st.depth.depth.iter().map(|z| if z.is_finite() { (255.0 * (1.0 - (z / 60.0).min(1.0))) as u8 } else { 0 }).collect();
+    solvr_io::png::write_gray8(&out.join("depth.png"), &solvr_core::Gray8::new(st.depth.width, st.depth.height, d))?;
+    // Bird's-eye view of the scan, 0.2 m per pixel.
+    let (w, h) = (800usize, 800usize);
+    let mut img = vec![0u8; w * h];
+    for (p, r) in scan.points.iter().zip(scan.intensity.as_ref().unwrap()) {
+        let (u, v) = ((p[1] * -5.0 + 400.0) as isize, (p[0] * -5.0 + 400.0) as isize);
+        if u >= 0 && v >= 0 && (u as usize) < w && (v as usize) < h {
+            img[v as usize * w + u as usize] = (80.0 + 175.0 * r.min(1.0)) as u8;
+        }
+    }
+    solvr_io::png::write_gray8(&out.join("lidar_top.png"), &solvr_core::Gray8::new(w, h, img))?;
+    Ok(())
+}

@@ -1,0 +1,67 @@
+//! solvr's side of the stereo benchmark (the OpenCV side is `bench/opencv_peer.py`; both are
+//! run by `bench/run.sh`). Prints one JSON object: per thread count, the Middlebury measures,
+//! the KITTI raw measures against LiDAR and the odometry timing.
+//!
+//! cargo run --release -p solvr-stereo --example stereo_bench -- --data /work/shared/data
+//!     [--threads 1,2] [--repeats 3] [--frames 5] [--config '{"paths":"eight"}']
+
+use solvr_stereo::SgmConfig;
+use solvr_stereo::eval::{eval_kitti, eval_middlebury, kitti};
+use std::path::PathBuf;
+
+fn main() -> anyhow::Result<()> {
+    let mut data = PathBuf::from("/work/shared/data");
+    let mut threads = vec![1usize, 2];
+    let (mut repeats, mut frames) = (3usize, 5usize);
+    let mut config = SgmConfig::default();
+    let mut sigma_report = false;
+    let mut args = std::env::args().skip(1);
+    while let Some(a) = args.next() {
+        let mut val = || args.next().ok_or_else(|| anyhow::anyhow!("{a} needs a value"));
+        match a.as_str() {
+            "--data" => data = val()?.into(),
+            "--threads" => threads = val()?.split(',').map(|t| t.parse()).collect::<Result<_, _>>()?,
+            "--repeats" => repeats = val()?.parse()?,
+            "--frames" => frames = val()?.parse()?,
+            "--config" => config = serde_json::from_str(&val()?)?,
+            "--sigma" => sigma_report = true,
+            _ => anyhow::bail!("unknown argument {a}"),
+        }
+    }
+    let mut out = serde_json::Map::new();
+    out.insert("config".into(), serde_json::to_value(&config)?);
+    for &t in &threads {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(t).build()?;
+        pool.install(|| -> anyhow::Result<()> {
+            let mb = eval_middlebury(&config, &data.join("middlebury-motorcycle"), repeats)?;
+            out.insert(format!("t{t}.middlebury"), serde_json::to_value(&mb)?);
+            let raw = data.join("kitti-raw/2011_09_26");
+            let kr = eval_kitti(&config, &raw, Some("0005"), frames, repeats, &|_| {})?;
+            out.insert(format!("t{t}.kitti"), serde_json::to_value(&kr)?);
+            if sigma_report && t == threads[0] {
+                out.insert("sigma".into(), sigma_json(&kr.samples));
+            }
+            let odo = data.join("kitti-odometry");
+            let ko = eval_kitti(&config, &odo, Some("06"), frames, repeats, &|_| {})?;
+            out.insert(
+                format!("t{t}.odometry"),
+                serde_json::json!({"ms_per_pair": ko.ms_per_pair, "pairs": ko.pairs_timed}),
+            );
+            Ok(())
+        })?;
+    }
+    println!("{}", serde_json::to_string_pretty(&out)?);
+    Ok(())
+}
+
+/// Constant σ_d against σ_d from the cost curvature: fitted Gaussian NLL of the disparity
+/// errors (lower is better).
+fn sigma_json(samples: &[kitti::Sample]) -> serde_json::Value {
+    let (nll_const, s_const) = kitti::sigma_nll(samples, |_| 1.0, 3.0);
+    let (nll_curv, s_curv) = kitti::sigma_nll(samples, |c| 1.0 / c.max(1.0).sqrt(), 3.0);
+    serde_json::json!({
+        "samples": samples.len(),
+        "constant": {"nll": nll_const, "sigma_d_px": s_const},
+        "curvature": {"nll": nll_curv, "scale": s_curv * s_curv},
+    })
+}
