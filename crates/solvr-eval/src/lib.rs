@@ -9,6 +9,7 @@ pub mod pipeline;
 pub mod plot;
 pub mod protocol;
 pub mod report;
+pub mod runner;
 pub mod table;
 
 pub use plot::Outcome;

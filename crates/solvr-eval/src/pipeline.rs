@@ -312,3 +312,17 @@ impl Localizer<'_> {
         })
     }
 }
+
+/// The backend for a descriptor kind: classical needs nothing, learned needs weights.
+pub fn make_describer(
+    kind: DescriptorKind,
+    model: Option<&std::path::Path>,
+) -> Result<Box<dyn Describer>> {
+    match (kind, model) {
+        (DescriptorKind::ScanContext, _) => Ok(Box::new(Classical::default())),
+        (DescriptorKind::Learned, Some(m)) => Ok(Box::new(Learned::load(m)?)),
+        (DescriptorKind::Learned, None) => {
+            solvr_core::invalid!("learned descriptors need --model WEIGHTS.safetensors")
+        }
+    }
+}

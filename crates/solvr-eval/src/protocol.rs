@@ -48,6 +48,14 @@ impl Geometry {
         (d - self.up * d.dot(&self.up)).norm()
     }
 
+    /// Ground-plane coordinates of a world point (for top views): two axes orthogonal to `up`.
+    pub fn ground_xy(&self, p: &Vector3<f64>) -> [f64; 2] {
+        let seed = if self.up.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
+        let e1 = (seed - self.up * seed.dot(&self.up)).normalize();
+        let e2 = self.up.cross(&e1);
+        [p.dot(&e1), p.dot(&e2)]
+    }
+
     /// Map scans within `radius_m` of query `q`.
     pub fn within(&self, q: usize, radius_m: f64) -> Vec<usize> {
         (0..self.db_xyz.len())
@@ -96,6 +104,18 @@ pub fn recall(geo: &Geometry, ranked: &[Vec<usize>], radius_m: f64, max_n: usize
             .map(|h| (evaluated > 0).then(|| h as f64 / evaluated as f64))
             .collect(),
     }
+}
+
+/// Recall@1 of a retrieval that picks a map scan at random: the mean, over evaluated queries, of
+/// the fraction of the map within `radius_m`. The bar any descriptor must clear.
+pub fn chance_recall_at_1(geo: &Geometry, radius_m: f64) -> Option<f64> {
+    let n = geo.db_xyz.len();
+    let fr: Vec<f64> = (0..geo.query_xyz.len())
+        .map(|q| geo.within(q, radius_m).len())
+        .filter(|&k| k > 0)
+        .map(|k| k as f64 / n as f64)
+        .collect();
+    (!fr.is_empty()).then(|| fr.iter().sum::<f64>() / fr.len() as f64)
 }
 
 /// Top-1 setup: (query, its top-1 scan) for queries whose top-1 retrieval is within `radius_m`.

@@ -27,6 +27,9 @@ fn recall_hand_case() {
     assert_eq!(r20.at_n(2), Some(2.0 / 3.0));
     assert_eq!(r20.at_n(3), Some(1.0));
     assert_eq!(r20.at_n(0), None);
+    // Within 5 m: queries 0, 1, 3 each have 1 of 4 scans; query 2 is not evaluated.
+    assert_eq!(chance_recall_at_1(&g, 5.0), Some(0.25));
+    assert_eq!(chance_recall_at_1(&g, 0.1), None);
     let none = recall(&g, &ranked, 0.1, 2);
     assert_eq!(none.evaluated, 0);
     assert_eq!(none.at_n(1), None);

@@ -71,6 +71,9 @@ pub struct RecallReport {
     pub evaluated_20m: usize,
     pub curve_5m: Vec<Option<f64>>,
     pub curve_20m: Vec<Option<f64>>,
+    /// Recall@1 of a random pick from the map, for comparison.
+    pub chance_r1_5m: Option<f64>,
+    pub chance_r1_20m: Option<f64>,
 }
 
 impl RecallReport {
@@ -84,6 +87,8 @@ impl RecallReport {
             evaluated_20m: r20.evaluated,
             curve_5m: r5.at.clone(),
             curve_20m: r20.at.clone(),
+            chance_r1_5m: None,
+            chance_r1_20m: None,
         }
     }
     fn curve(&self, radius_m: f64) -> Recall {

@@ -222,6 +222,7 @@ pub(crate) fn open_odometry(path: &Path, seq: Option<&str>) -> Result<FrameSeq> 
         ids: (0..n).collect(),
         times,
         world_from_cam: poses,
+        cam_from_pose_sensor: Iso3::identity(),
         left,
         right,
         lidar,

@@ -191,6 +191,7 @@ pub(crate) fn open_kitti360(root: &Path, seq: Option<&str>) -> Result<FrameSeq> 
         calib: c.calib,
         times: ids.iter().map(|&id| stamps[id] - t0).collect(),
         world_from_cam: ids.iter().map(|id| poses[id]).collect(),
+        cam_from_pose_sensor: Iso3::identity(),
         left: ids.iter().map(|id| img0.join(format!("{id:010}.png"))).collect(),
         right: ids.iter().map(|id| img1.join(format!("{id:010}.png"))).collect(),
         ids,

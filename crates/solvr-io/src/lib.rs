@@ -6,6 +6,7 @@
 pub mod bin;
 pub mod kitti;
 pub mod kitti360;
+pub mod map;
 pub mod pcd;
 pub mod ply;
 pub mod png;
@@ -21,6 +22,7 @@ use solvr_core::{Calibration, Error, Gray8, Iso3, PointCloud, Result};
 use std::fmt;
 use std::path::{Path, PathBuf};
 
+pub use map::lidar_map;
 pub use summary::{Summary, summarize};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -98,6 +100,11 @@ pub trait Sequence: Send + Sync {
     fn lidar_points(&self, i: usize) -> Result<Option<usize>> {
         Ok(self.lidar(i)?.map(|c| c.len()))
     }
+    /// Pose of the sensor the dataset's poses are given for (KITTI raw: the OXTS unit;
+    /// otherwise the camera). Path lengths are measured on it, as the dataset's tools do.
+    fn world_from_pose_sensor(&self, i: usize) -> Iso3 {
+        self.world_from_cam(i)
+    }
     /// Files of the stereo pair, for messages and tools.
     fn image_paths(&self, _i: usize) -> Option<(PathBuf, PathBuf)> {
         None
@@ -162,5 +169,39 @@ pub fn read_cloud(path: &Path) -> Result<PointCloud> {
         "ply" => ply::read_ply(path),
         "pcd" => pcd::read_pcd(path),
         _ => Err(Error::file(path, "unknown point-cloud extension (.bin, .ply, .pcd)")),
+    }
+}
+
+/// Which dataset a pipeline run reads (the `[dataset]` section of the configuration).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DatasetConfig {
+    /// Dataset folder; empty = none chosen.
+    pub path: String,
+    /// Sequence or drive (`06`, `0005`); empty = the only one present.
+    pub seq: String,
+    /// `auto` (detect from the folder), `kitti`, `kitti360` or `kitti-raw`.
+    pub format: String,
+}
+
+impl Default for DatasetConfig {
+    fn default() -> Self {
+        Self {
+            path: String::new(),
+            seq: String::new(),
+            format: "auto".into(),
+        }
+    }
+}
+
+impl DatasetConfig {
+    /// Opens the configured dataset.
+    pub fn open(&self) -> Result<Box<dyn Sequence>> {
+        let format = match self.format.as_str() {
+            "" | "auto" => None,
+            f => Some(f.parse()?),
+        };
+        let seq = (!self.seq.is_empty()).then_some(self.seq.as_str());
+        open(Path::new(&self.path), seq, format)
     }
 }

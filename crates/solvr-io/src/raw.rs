@@ -210,6 +210,7 @@ pub(crate) fn open_raw(path: &Path, seq: Option<&str>) -> Result<FrameSeq> {
     let first_inv = raw[0].inverse();
     let velo_from_cam = calib.cam_from_velo.inverse();
     let imu_from_velo = velo_from_imu.inverse();
+    let calib_cam_from_imu = calib.cam_from_velo * velo_from_imu;
     let world_from_cam: Vec<Iso3> = raw
         .iter()
         .map(|w| first_inv * w * imu_from_velo * velo_from_cam)
@@ -234,6 +235,7 @@ pub(crate) fn open_raw(path: &Path, seq: Option<&str>) -> Result<FrameSeq> {
         right: with_pose.iter().map(|id| img1.join(format!("{id:010}.png"))).collect(),
         ids: with_pose,
         world_from_cam,
+        cam_from_pose_sensor: calib_cam_from_imu,
         lidar,
         frames_found: found.len(),
         notes,

@@ -12,6 +12,8 @@ pub(crate) struct FrameSeq {
     pub ids: Vec<usize>,
     pub times: Vec<f64>,
     pub world_from_cam: Vec<Iso3>,
+    /// The sensor the dataset's poses describe (the OXTS unit for KITTI raw), seen from the camera.
+    pub cam_from_pose_sensor: Iso3,
     pub left: Vec<PathBuf>,
     pub right: Vec<PathBuf>,
     pub lidar: Vec<Option<PathBuf>>,
@@ -106,6 +108,9 @@ impl Sequence for FrameSeq {
             None => Ok(None),
             Some(p) => crate::bin::bin_point_count(p).map(Some),
         }
+    }
+    fn world_from_pose_sensor(&self, i: usize) -> Iso3 {
+        self.world_from_cam[i] * self.cam_from_pose_sensor
     }
     fn image_paths(&self, i: usize) -> Option<(PathBuf, PathBuf)> {
         Some((self.left.get(i)?.clone(), self.right.get(i)?.clone()))

@@ -10,8 +10,11 @@ pub struct Summary {
     pub frames: usize,
     pub frames_found: usize,
     pub duration_s: f64,
-    /// Sum of the steps between consecutive camera positions.
+    /// Sum of the steps between consecutive positions of the pose sensor (the OXTS unit on
+    /// KITTI raw, the camera otherwise).
     pub path_length_m: f64,
+    /// The same along the camera's positions.
+    pub camera_path_length_m: f64,
     pub stereo_baseline_m: f64,
     pub fx: f64,
     pub image_width: usize,
@@ -28,10 +31,11 @@ pub struct Summary {
 /// Reads no image; counts scan points from the file sizes where the format allows.
 pub fn summarize(seq: &dyn Sequence) -> Result<Summary> {
     let n = seq.len();
-    let mut path = 0.0;
-    for i in 1..n {
-        path += (seq.world_from_cam(i).translation.vector - seq.world_from_cam(i - 1).translation.vector).norm();
-    }
+    let step = |f: &dyn Fn(usize) -> solvr_core::Iso3| -> f64 {
+        (1..n).map(|i| (f(i).translation.vector - f(i - 1).translation.vector).norm()).sum()
+    };
+    let path = step(&|i| seq.world_from_pose_sensor(i));
+    let cam_path = step(&|i| seq.world_from_cam(i));
     let (mut with, mut pts) = (0usize, 0usize);
     for i in 0..n {
         if let Some(c) = seq.lidar_points(i)? {
@@ -47,6 +51,7 @@ pub fn summarize(seq: &dyn Sequence) -> Result<Summary> {
         frames_found: seq.frames_found(),
         duration_s: if n > 0 { seq.timestamp(n - 1) - seq.timestamp(0) } else { 0.0 },
         path_length_m: path,
+        camera_path_length_m: cam_path,
         stereo_baseline_m: c.baseline,
         fx: c.fx,
         image_width: c.width,

@@ -66,13 +66,6 @@ impl KeyFile {
         self.numbers_of(key, *line, text, n)
     }
 
-    pub fn get_opt(&self, key: &str, n: usize) -> Result<Option<Vec<f64>>> {
-        match self.entries.get(key) {
-            None => Ok(None),
-            Some((line, text)) => self.numbers_of(key, *line, text, n).map(Some),
-        }
-    }
-
     /// Checks every entry parses as numbers (files where all keys are numeric, like KITTI's
     /// odometry `calib.txt`), so a malformed line is reported even when it is not used.
     pub fn all_numeric(&self) -> Result<()> {

@@ -293,46 +293,48 @@ mod tests {
     use super::*;
     use solvr_core::Iso3;
 
-    /// A box room with a pillar: enough structure for distinctive histograms.
+    /// A box room with a pillar, randomly sampled (a grid would make neighbour ties).
     fn scene() -> PointCloud {
+        use rand::{RngExt, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
         let mut pts = Vec::new();
-        let s = 0.1f32;
-        for i in 0..100 {
-            for j in 0..100 {
-                let (u, v) = (i as f32 * s - 4.95, j as f32 * s - 4.95);
-                pts.push([u, v, 0.0]);
-                if j < 40 {
-                    pts.push([u, -5.0, j as f32 * s]);
-                    pts.push([-5.0, u, j as f32 * s]);
-                }
-            }
-        }
-        for k in 0..60 {
-            for a in 0..32 {
-                let t = a as f32 / 32.0 * std::f32::consts::TAU;
-                pts.push([1.0 + 0.5 * t.cos(), 1.0 + 0.5 * t.sin(), k as f32 * 0.05]);
-            }
+        for _ in 0..10_000 {
+            let (u, v) = (rng.random_range(-5.0f32..5.0), rng.random_range(-5.0f32..5.0));
+            let h = rng.random_range(0.0f32..4.0);
+            pts.push([u, v, 0.0]);
+            pts.push([u, -5.0, h * 0.5]);
+            pts.push([-5.0, u, h * 0.5]);
+            let t = u / 5.0 * std::f32::consts::PI;
+            pts.push([1.0 + 0.5 * t.cos(), 1.0 + 0.5 * t.sin(), h * 0.75]);
         }
         PointCloud::new(pts)
     }
 
     #[test]
-    fn descriptors_are_invariant_to_yaw_and_shift() {
-        let cfg = FpfhConfig { voxel: 0.0, keypoints: KeypointMode::All, ..Default::default() };
+    fn descriptors_are_invariant_to_rigid_motion() {
+        let t = Iso3::new(nalgebra::Vector3::new(3.0, -2.0, 0.5), nalgebra::Vector3::new(0.1, 0.0, 1.1));
+        let view = nalgebra::Point3::new(0.3f64, 0.2, 1.7);
+        let moved = t * view;
+        let cfg = |v: nalgebra::Point3<f64>| FpfhConfig {
+            voxel: 0.0,
+            keypoints: KeypointMode::All,
+            orientation: NormalOrientation::Towards([v.x as f32, v.y as f32, v.z as f32]),
+            ..Default::default()
+        };
         let c = scene();
-        let t = Iso3::new(nalgebra::Vector3::new(3.0, -2.0, 0.5), nalgebra::Vector3::new(0.0, 0.0, 1.1));
-        let (a, b) = (fpfh_keypoints(&c, &cfg), fpfh_keypoints(&c.transformed(&t), &cfg));
+        let (a, b) = (fpfh_keypoints(&c, &cfg(view)), fpfh_keypoints(&c.transformed(&t), &cfg(moved)));
         assert_eq!(a.len(), b.len());
-        assert!(a.len() > 1000);
-        let mut worst = 0.0f32;
+        assert!(a.len() > 30_000);
+        let mut changed = 0;
         for i in 0..a.len() {
             let s: f32 = a.desc[i * 33..(i + 1) * 33].iter().sum();
-            // Three histograms, each summing to 100 after the weighted-neighbour sum is added: 600.
+            // Three histograms, each summing to 100, plus the neighbour sum of the same size: ≤ 600.
             assert!(s > 0.0 && s <= 600.0 + 1e-2, "{s}");
             let d: f32 = (0..33).map(|k| (a.desc[i * 33 + k] - b.desc[i * 33 + k]).abs()).sum();
-            worst = worst.max(d / s);
+            changed += (d / s > 0.01) as usize;
         }
-        assert!(worst < 0.05, "relative L1 change {worst}");
+        // Only round-off at the radius boundary may change a neighbourhood.
+        assert!(changed * 100 < a.len(), "{changed} of {} descriptors changed", a.len());
     }
 
     #[test]

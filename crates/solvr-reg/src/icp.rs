@@ -93,8 +93,8 @@ pub fn icp(source: &PointCloud, target: &PointCloud, init: &Iso3, cfg: &IcpConfi
             IcpMethod::PointToPoint => {
                 let a: Vec<[f32; 3]> = pairs.iter().map(|&(i, _, _)| src[i]).collect();
                 let b: Vec<[f32; 3]> = pairs.iter().map(|&(_, j, _)| dst[j]).collect();
-                // Solved in the source frame, then the step is the change from t.
-                weighted_kabsch(&a, &b, None).map(|n| n * t.inverse())
+                // Solved from the original source points: the new estimate itself, not a step.
+                weighted_kabsch(&a, &b, None)
             }
             IcpMethod::PointToPlane => point_to_plane_step(&src, &dst, &normals, &pairs, &t),
         };
@@ -103,8 +103,15 @@ pub fn icp(source: &PointCloud, target: &PointCloud, init: &Iso3, cfg: &IcpConfi
             Err(e) if it == 0 => return Err(Error::invalid(format!("icp: {e}"))),
             Err(_) => break,
         };
-        t = step * t;
-        if step.translation.vector.norm() < cfg.tol && step.rotation.angle() < cfg.tol {
+        let prev = t;
+        t = match cfg.method {
+            IcpMethod::PointToPoint => step,
+            IcpMethod::PointToPlane => step * t,
+        };
+        // Composed unit quaternions drift off the unit sphere; the drift compounds without this.
+        t.rotation.renormalize();
+        let delta = t * prev.inverse();
+        if delta.translation.vector.norm() < cfg.tol && delta.rotation.angle() < cfg.tol {
             break;
         }
     }
@@ -149,33 +156,34 @@ mod tests {
     use super::*;
     use crate::metrics::{rre_deg, rte};
 
-    fn scene() -> PointCloud {
+    /// Floor, three walls and a bump, sampled randomly so source and target never share points.
+    fn scene(seed: u64, n: usize) -> PointCloud {
+        use rand::{RngExt, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         let mut pts = Vec::new();
-        for i in 0..60 {
-            for j in 0..60 {
-                let (u, v) = (i as f32 * 0.2 - 6.0, j as f32 * 0.2 - 6.0);
-                pts.push([u, v, 0.05 * (u * 0.7).sin()]);
-                if j < 20 {
-                    pts.push([u, -6.0, j as f32 * 0.2]);
-                    pts.push([-6.0, u, j as f32 * 0.2]);
-                    pts.push([u, 6.0 + 0.1 * (u * 2.0).sin(), j as f32 * 0.2]);
-                }
-            }
+        for _ in 0..n {
+            let (u, v) = (rng.random_range(-6.0f32..6.0), rng.random_range(-6.0f32..6.0));
+            let h = rng.random_range(0.0f32..4.0);
+            pts.push([u, v, 0.3 * (-(u * u + v * v) / 4.0).exp()]);
+            pts.push([u, -6.0, h]);
+            pts.push([-6.0, u, h]);
+            pts.push([u, 6.0 + 0.2 * (u * 1.5).sin(), h]);
         }
         PointCloud::new(pts)
     }
 
     #[test]
     fn both_variants_recover_a_small_offset() {
-        let target = scene();
+        let target = scene(1, 20_000);
         let gt = Iso3::new(Vector3::new(0.3, -0.2, 0.1), Vector3::new(0.0, 0.02, 0.05));
-        let source = target.transformed(&gt.inverse());
+        let source = scene(2, 3_000).transformed(&gt.inverse());
         for method in [IcpMethod::PointToPoint, IcpMethod::PointToPlane] {
             let cfg = IcpConfig { method, voxel: 0.0, max_iters: 100, ..Default::default() };
             let r = icp(&source, &target, &Iso3::identity(), &cfg).unwrap();
-            eprintln!("{method:?} {} {} {}", rre_deg(&r.target_from_source, &gt), rte(&r.target_from_source, &gt), r.iters);
-            assert!(rre_deg(&r.target_from_source, &gt) < 0.05, "{method:?} {}", rre_deg(&r.target_from_source, &gt));
-            assert!(rte(&r.target_from_source, &gt) < 0.01, "{method:?} {}", rte(&r.target_from_source, &gt));
+            let (rre, rte) = (rre_deg(&r.target_from_source, &gt), rte(&r.target_from_source, &gt));
+            // Point-to-point keeps a sampling bias (nearest points are not the true ones).
+            let (max_rre, max_rte) = if method == IcpMethod::PointToPlane { (0.05, 0.01) } else { (0.3, 0.05) };
+            assert!(rre < max_rre && rte < max_rte, "{method:?}: {rre}° {rte} m after {} iterations", r.iters);
             assert!(r.fitness > 0.9);
         }
         assert!(icp(&PointCloud::default(), &target, &Iso3::identity(), &IcpConfig::default()).is_err());

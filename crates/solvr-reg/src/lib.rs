@@ -14,6 +14,7 @@ pub mod metrics;
 pub mod pipeline;
 pub mod ransac;
 pub mod spectral;
+pub mod synth;
 
 pub use corr::{Keypoints, correspondences, paired_points, top_n_by_saliency};
 pub use kabsch::weighted_kabsch;

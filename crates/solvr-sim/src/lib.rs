@@ -15,11 +15,14 @@
 //! camera of the mapping run, as in KITTI odometry (see [`Runs`]).
 
 pub mod bvh;
+pub mod dataset;
 pub mod geom;
 pub mod layout;
 pub mod render;
 pub mod runs;
 pub mod scene;
+pub mod stats;
+pub mod surface;
 pub mod texture;
 pub mod town;
 
@@ -27,3 +30,5 @@ pub use layout::TownConfig;
 pub use render::{CameraConfig, LidarConfig, StereoFrame, kitti_calibration};
 pub use runs::{Run, RunConfig, Runs, plan_runs, revisit_distances};
 pub use town::{Town, TownStats};
+pub use dataset::{RunId, SimConfig, SimReport, Simulation, prepare_output, read_depth_png, write_dataset};
+pub use stats::{ScanStats, scan_stats};

@@ -59,7 +59,13 @@ fn main() -> anyhow::Result<()> {
 fn sigma_json(samples: &[kitti::Sample]) -> serde_json::Value {
     let (nll_const, s_const) = kitti::sigma_nll(samples, |_| 1.0, 3.0);
     let (nll_curv, s_curv) = kitti::sigma_nll(samples, |c| 1.0 / c.max(1.0).sqrt(), 3.0);
+    let mut signed: Vec<f32> = samples.iter().map(|s| s.d_err_px).collect();
+    let mut abs: Vec<f32> = signed.iter().map(|e| e.abs()).collect();
+    let frac_1px = abs.iter().filter(|e| **e > 1.0).count() as f64 / abs.len().max(1) as f64;
     serde_json::json!({
+        "median_signed_d_err_px": kitti::median(&mut signed),
+        "median_abs_d_err_px": kitti::median(&mut abs),
+        "frac_d_err_gt_1px": frac_1px,
         "samples": samples.len(),
         "constant": {"nll": nll_const, "sigma_d_px": s_const},
         "curvature": {"nll": nll_curv, "scale": s_curv * s_curv},

@@ -3,7 +3,7 @@
 use nalgebra::Translation3;
 use solvr_core::{Iso3, KdTree3};
 use solvr_submap::synthetic::{Scene, small_calib};
-use solvr_submap::{Mode, SubmapConfig};
+use solvr_submap::{Mode, SubmapConfig, metrics};
 
 fn median(mut v: Vec<f32>) -> f32 {
     v.sort_by(f32::total_cmp);
@@ -58,17 +58,39 @@ fn submap_overlays_a_scan_at_the_true_pose() {
             median(s.cloud.points.iter().map(|p| p[0]).collect()) > 3.0,
             "{mode}: points ahead"
         );
-        // A scan from another frame, in its own velo frame.
+        // A scan from another frame, in its own velo frame; its points inside the reference
+        // camera's view must land on the submap when the submap is moved by the GT transform.
         let j = s.ref_frame + 3;
         let world_from_velo_j = poses[j] * calib.cam_from_velo;
-        let scan = scene.lidar_scan(&world_from_velo_j, 64, 1000, 80.0);
-        let tree = KdTree3::new(&scan.points);
+        let scan = scene.lidar_scan(&world_from_velo_j, 64, 2000, 80.0);
+        let seen = metrics::in_camera_view(
+            &scan.transformed(&world_from_velo_j).points,
+            &poses[s.ref_frame..=s.ref_frame],
+            &calib,
+            1.0,
+            30.0,
+        );
+        let scan_seen: Vec<[f32; 3]> = scan
+            .points
+            .iter()
+            .zip(&seen)
+            .filter(|(_, k)| **k)
+            .map(|(p, _)| *p)
+            .collect();
+        assert!(
+            scan_seen.len() > 1000,
+            "{} scan points in view",
+            scan_seen.len()
+        );
         let velo_j_from_vvelo = world_from_velo_j.inverse() * s.world_from_vvelo;
-        let overlay = |t: &Iso3| median(tree.nearest_distances(&s.cloud.transformed(t).points));
+        let overlay = |t: &Iso3| {
+            let tree = KdTree3::new(&s.cloud.transformed(t).points);
+            median(tree.nearest_distances(&scan_seen))
+        };
         let at_truth = overlay(&velo_j_from_vvelo);
-        let shifted = overlay(&(Translation3::new(0.0, 1.0, 0.0) * velo_j_from_vvelo));
+        let shifted = overlay(&(Translation3::new(0.5, 0.5, 0.5) * velo_j_from_vvelo));
         eprintln!(
-            "{mode}: median NN distance {at_truth:.3} m at the true pose, {shifted:.3} m 1 m off"
+            "{mode}: median NN distance {at_truth:.3} m at the true pose, {shifted:.3} m 0.87 m off"
         );
         assert!(at_truth < 0.1, "{mode}: {at_truth}");
         assert!(

@@ -114,7 +114,7 @@ pub struct KittiMetrics {
     pub lidar_points: usize,
 }
 
-pub(crate) fn median(v: &mut [f32]) -> f64 {
+pub fn median(v: &mut [f32]) -> f64 {
     if v.is_empty() {
         return f64::NAN;
     }

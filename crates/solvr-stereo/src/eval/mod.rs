@@ -97,3 +97,17 @@ pub fn eval_kitti(
         samples: acc.samples,
     })
 }
+
+/// Runs `f` on a rayon pool of `threads` workers (all cores when `None`), so that timings can be
+/// taken at a chosen thread count. Returns the result and the pool's size.
+pub fn with_threads<R: Send>(threads: Option<usize>, f: impl FnOnce() -> R + Send) -> Result<(R, usize)> {
+    let mut builder = rayon::ThreadPoolBuilder::new();
+    if let Some(t) = threads {
+        builder = builder.num_threads(t);
+    }
+    let pool = builder
+        .build()
+        .map_err(|e| solvr_core::Error::invalid(format!("cannot start {threads:?} threads: {e}")))?;
+    let n = pool.current_num_threads();
+    Ok((pool.install(f), n))
+}

@@ -1,8 +1,45 @@
-//! `solvr config` — not built yet.
+//! `solvr config dump`: every stage's default settings as one TOML document.
+
+use serde::Serialize;
 
 #[derive(clap::Args)]
-pub struct Args {}
+pub struct Args {
+    #[command(subcommand)]
+    pub action: Action,
+}
 
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("`solvr config` is not built yet")
+#[derive(clap::Subcommand)]
+pub enum Action {
+    /// Print the defaults of every stage as TOML (a starting point for a configuration file).
+    Dump,
+}
+
+/// The default configuration, one table per stage. Each stage adds one `section(...)` line.
+pub fn defaults() -> anyhow::Result<toml::Table> {
+    let mut t = toml::Table::new();
+    section(&mut t, "dataset", &solvr_io::DatasetConfig::default())?;
+    Ok(t)
+}
+
+fn section<T: Serialize>(t: &mut toml::Table, name: &str, value: &T) -> anyhow::Result<()> {
+    t.insert(name.to_string(), toml::Value::try_from(value)?);
+    Ok(())
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    match args.action {
+        Action::Dump => print!("{}", toml::to_string(&defaults()?)?),
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn dump_parses_back() {
+        let text = toml::to_string(&super::defaults().unwrap()).unwrap();
+        let back: toml::Table = toml::from_str(&text).unwrap();
+        let ds: solvr_io::DatasetConfig = back["dataset"].clone().try_into().unwrap();
+        assert_eq!(ds, solvr_io::DatasetConfig::default());
+    }
 }

@@ -1,8 +1,92 @@
-//! `solvr depth` — not built yet.
+//! `solvr depth`: stereo depth of one frame as a colour-mapped disparity PNG and/or a PLY.
+
+use anyhow::Context;
+use solvr_io::Format;
+use solvr_stereo::{Sgm, SgmConfig, disparity_to_depth};
+use std::path::PathBuf;
+use std::time::Instant;
 
 #[derive(clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// Dataset folder (KITTI odometry, KITTI raw, KITTI-360).
+    pub dataset: PathBuf,
+    /// Sequence (KITTI odometry `06`) or drive (KITTI raw `0005`).
+    #[arg(long)]
+    pub seq: Option<String>,
+    /// Dataset format instead of detection: kitti, kitti360, kitti-raw.
+    #[arg(long)]
+    pub format: Option<Format>,
+    /// Frame index.
+    #[arg(long, default_value_t = 0)]
+    pub frame: usize,
+    /// Colour-mapped disparity PNG (near red, far blue, invalid black).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Depth projection in the camera frame as PLY, with σ_z per point.
+    #[arg(long)]
+    pub ply: Option<PathBuf>,
+    /// Aggregation paths: 3, 4, 5 or 8.
+    #[arg(long)]
+    pub paths: Option<solvr_stereo::Paths>,
+    /// Disparities searched.
+    #[arg(long)]
+    pub max_disparity: Option<usize>,
+    /// Depth cut (m).
+    #[arg(long)]
+    pub max_depth: Option<f32>,
+    /// Print JSON instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
 
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("`solvr depth` is not built yet")
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let seq = solvr_io::open(&args.dataset, args.seq.as_deref(), args.format)?;
+    if args.frame >= seq.len() {
+        anyhow::bail!("{}: frame {} out of range (0..{})", seq.name(), args.frame, seq.len());
+    }
+    let mut config = SgmConfig::default();
+    if let Some(p) = args.paths {
+        config.paths = p;
+    }
+    if let Some(d) = args.max_disparity {
+        config.max_disparity = d;
+    }
+    if let Some(z) = args.max_depth {
+        config.max_depth = z;
+    }
+    let calib = seq.calib().clone();
+    calib.validate().with_context(|| seq.name().to_string())?;
+    let (left, right) = seq.stereo(args.frame)?;
+    let sgm = Sgm::new(config.clone());
+    let t = Instant::now();
+    let disp = sgm
+        .disparity(&left, &right)
+        .with_context(|| format!("{} frame {}", seq.name(), args.frame))?;
+    let ms = t.elapsed().as_secs_f64() * 1e3;
+    let depth = disparity_to_depth(&disp, &calib, &config.sigma, config.max_depth, config.max_sigma_z);
+    if let Some(out) = &args.out {
+        let rgb = solvr_stereo::colormap::disparity_rgb(&disp.disp, config.max_disparity as f32);
+        solvr_io::png::write_rgb8(out, disp.width, disp.height, &rgb)?;
+    }
+    if let Some(ply) = &args.ply {
+        let proj = depth.project(&calib, Some(&left));
+        solvr_io::ply::write_ply(ply, &proj.cloud, &[("sigma_z", &proj.sigma)])?;
+    }
+    let n = disp.width * disp.height;
+    let report = serde_json::json!({
+        "sequence": seq.name(),
+        "frame": args.frame,
+        "ms": ms,
+        "disparity_density": disp.valid_count() as f64 / n as f64,
+        "depth_density": depth.valid_count() as f64 / n as f64,
+        "max_depth": config.max_depth,
+    });
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        for (k, v) in report.as_object().expect("object") {
+            println!("{k:<18} {v}");
+        }
+    }
+    Ok(())
 }

@@ -1,8 +1,100 @@
-//! `solvr export-ply` — not built yet.
+//! `solvr export-ply`: a LiDAR scan, or the map accumulated over frames, in world coordinates.
+
+use crate::progress;
+use anyhow::{Context, bail};
+use solvr_io::Format;
+use std::ops::Range;
+use std::path::PathBuf;
 
 #[derive(clap::Args)]
-pub struct Args {}
+#[command(long_about = "Write the LiDAR scan of one frame (--frame I) or the scans of a range of \
+    frames (--frames A..B, end exclusive; A..=B inclusive) moved into the world frame by the dataset's \
+    poses and calibration, as a binary PLY with an intensity property. Frame indices count the frames \
+    that have a pose. --voxel V downsamples to one point per V-metre voxel.")]
+#[command(group(clap::ArgGroup::new("which").required(true).args(["frame", "frames"])))]
+pub struct Args {
+    /// Dataset folder.
+    pub dataset: PathBuf,
+    /// Sequence or drive.
+    #[arg(long)]
+    pub seq: Option<String>,
+    /// Dataset format instead of detection: kitti, kitti360, kitti-raw.
+    #[arg(long)]
+    pub format: Option<Format>,
+    /// One frame.
+    #[arg(long)]
+    pub frame: Option<usize>,
+    /// A range of frames: `A..B` (B excluded) or `A..=B`.
+    #[arg(long)]
+    pub frames: Option<String>,
+    /// Output PLY file.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Voxel size (m) for downsampling.
+    #[arg(long)]
+    pub voxel: Option<f32>,
+}
 
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("`solvr export-ply` is not built yet")
+fn parse_range(s: &str) -> anyhow::Result<Range<usize>> {
+    let (a, b, inclusive) = if let Some((a, b)) = s.split_once("..=") {
+        (a, b, true)
+    } else if let Some((a, b)) = s.split_once("..") {
+        (a, b, false)
+    } else {
+        bail!("--frames `{s}`: expected A..B or A..=B");
+    };
+    let a: usize = a.trim().parse().with_context(|| format!("--frames `{s}`: bad start"))?;
+    let b: usize = b.trim().parse().with_context(|| format!("--frames `{s}`: bad end"))?;
+    let end = if inclusive { b + 1 } else { b };
+    if end <= a {
+        bail!("--frames `{s}` is empty");
+    }
+    Ok(a..end)
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let seq = solvr_io::open(&args.dataset, args.seq.as_deref(), args.format)?;
+    let range = match (&args.frame, &args.frames) {
+        (Some(i), _) => *i..*i + 1,
+        (None, Some(r)) => parse_range(r)?,
+        (None, None) => bail!("give --frame I or --frames A..B"),
+    };
+    if range.end > seq.len() {
+        bail!("{}: frames {range:?} outside 0..{}", seq.name(), seq.len());
+    }
+    let with = range.clone().filter(|&i| seq.has_lidar(i)).count();
+    if with == 0 {
+        let why = seq.notes().iter().find(|n| n.contains("LiDAR")).cloned().unwrap_or_default();
+        bail!("{}: no LiDAR scan in frames {range:?} {why}", seq.name());
+    }
+    let pb = progress::bar(range.len() as u64, "scans");
+    let start = range.start;
+    let (map, used) = solvr_io::lidar_map(seq.as_ref(), range.clone(), args.voxel, &|i| {
+        pb.set_position((i + 1 - start) as u64)
+    })?;
+    pb.finish_and_clear();
+    solvr_io::ply::write_ply(&args.out, &map, &[])?;
+    let skipped = range.len() - used;
+    println!(
+        "wrote {} points from {used} scan(s) of {} to {}{}",
+        map.len(),
+        seq.name(),
+        args.out.display(),
+        if skipped > 0 { format!(" ({skipped} frame(s) without LiDAR skipped)") } else { String::new() }
+    );
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::parse_range;
+
+    #[test]
+    fn ranges() {
+        assert_eq!(parse_range("2..5").unwrap(), 2..5);
+        assert_eq!(parse_range("2..=5").unwrap(), 2..6);
+        assert!(parse_range("5..5").is_err());
+        assert!(parse_range("a..5").is_err());
+        assert!(parse_range("7").is_err());
+    }
 }

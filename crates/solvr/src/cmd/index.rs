@@ -1,8 +1,64 @@
-//! `solvr index` — not built yet.
+//! `solvr index`: the map database of a sequence's LiDAR scans.
+
+use crate::progress::bar;
+use solvr_place::DescriptorKind;
+use std::path::PathBuf;
 
 #[derive(clap::Args)]
-pub struct Args {}
+pub struct Args {
+    /// Dataset folder (KITTI odometry, KITTI-360, KITTI raw; detected).
+    pub dataset: PathBuf,
+    /// Sequence / drive within the dataset.
+    #[arg(long)]
+    pub seq: Option<String>,
+    #[arg(long, default_value = "scancontext")]
+    pub descriptors: DescriptorKind,
+    /// Trained weights for `--descriptors learned`.
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Only scans of the first T seconds (the map part of a time split).
+    #[arg(long)]
+    pub until_seconds: Option<f64>,
+    /// Skip scans closer than this to the previously kept one (m).
+    #[arg(long, default_value_t = 0.1)]
+    pub min_spacing: f64,
+    #[arg(long)]
+    pub out: PathBuf,
+}
 
-pub fn run(_args: Args) -> anyhow::Result<()> {
-    anyhow::bail!("`solvr index` is not built yet")
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let seq = solvr_io::open(&args.dataset, args.seq.as_deref(), None)?;
+    let describer = solvr_eval::pipeline::make_describer(args.descriptors, args.model.as_deref())?;
+    eprintln!("descriptors: {}", describer.describe_self());
+    for n in seq.notes() {
+        eprintln!("note: {n}");
+    }
+    let t0 = if seq.is_empty() { 0.0 } else { seq.timestamp(0) };
+    let frames: Vec<usize> = (0..seq.len())
+        .filter(|&i| args.until_seconds.is_none_or(|t| seq.timestamp(i) - t0 < t))
+        .collect();
+    let t = std::time::Instant::now();
+    let pb = bar(frames.len() as u64, "index");
+    let mut db = solvr_eval::pipeline::build_map(seq.as_ref(), frames, describer.as_ref(), args.min_spacing, &|k| {
+        pb.set_position(k as u64 + 1)
+    })?;
+    pb.finish_and_clear();
+    if db.is_empty() {
+        anyhow::bail!("{}: no LiDAR scans to index", seq.name());
+    }
+    if let Some(m) = &args.model {
+        db.meta.insert("model".into(), m.display().to_string());
+    }
+    db.save(&args.out)?;
+    println!(
+        "{}: {} scans, {} descriptors (global dim {}, keypoint dim {}), {:.1} s → {}",
+        seq.name(),
+        db.len(),
+        db.kind,
+        db.global_dim,
+        db.kp_dim,
+        t.elapsed().as_secs_f64(),
+        args.out.display()
+    );
+    Ok(())
 }

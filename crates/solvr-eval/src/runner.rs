@@ -1,0 +1,199 @@
+//! Runs the SPEC §6 protocol: map and queries from datasets, descriptions, retrieval, Top-1 and
+//! Comprehensive registration, and the report.
+
+use crate::pipeline::{Describer, Place, RegistrationConfig, Source};
+use crate::plot::Outcome;
+use crate::protocol::{self, Geometry, PairResult};
+use crate::report::{EvalReport, QueryRow, RecallReport, Timings};
+use rayon::prelude::*;
+use solvr_core::{Iso3, Result};
+use solvr_io::Sequence;
+use solvr_place::MapDb;
+use solvr_submap::Submap;
+
+/// Recall@1…25, as the paper's curve.
+pub const MAX_N: usize = 25;
+/// Positives for Top-1 and Comprehensive registration (and the 20 m recall).
+pub const RADIUS_M: f64 = 20.0;
+
+/// Which frames form the map and which the queries.
+#[derive(Clone, Debug)]
+pub struct Split {
+    pub map_frames: Vec<usize>,
+    pub query_frames: std::ops::Range<usize>,
+    pub note: String,
+}
+
+/// Map = LiDAR frames, queries = stereo frames. With the same sequence for both and a split of
+/// T seconds, the map is the first T seconds and the queries the rest (EgoNN's KITTI-00 rule);
+/// without a split, the map is the whole run's LiDAR and the queries its own stereo submaps.
+pub fn split(map: &dyn Sequence, query: &dyn Sequence, same: bool, split_s: Option<f64>) -> Result<Split> {
+    let lidar = |s: &dyn Sequence, r: std::ops::Range<usize>| -> Vec<usize> {
+        r.filter(|&i| s.has_lidar(i)).collect()
+    };
+    match (same, split_s) {
+        (true, Some(t)) => {
+            if map.is_empty() {
+                solvr_core::invalid!("{}: no frames", map.name());
+            }
+            let t0 = map.timestamp(0);
+            let cut = (0..map.len()).find(|&i| map.timestamp(i) - t0 >= t).unwrap_or(map.len());
+            if cut == 0 || cut == map.len() {
+                solvr_core::invalid!(
+                    "{}: a split at {t} s leaves no map or no queries ({} frames, {:.1} s)",
+                    map.name(),
+                    map.len(),
+                    map.timestamp(map.len() - 1) - t0
+                );
+            }
+            Ok(Split {
+                map_frames: lidar(map, 0..cut),
+                query_frames: cut..map.len(),
+                note: format!("time split at {t} s: map = LiDAR of frames 0..{cut}, queries = stereo submaps of frames {cut}..{}", map.len()),
+            })
+        }
+        (true, None) => Ok(Split {
+            map_frames: lidar(map, 0..map.len()),
+            query_frames: 0..query.len(),
+            note: "same run: map = its LiDAR scans, queries = its stereo submaps (cross-modal)".into(),
+        }),
+        (false, _) => Ok(Split {
+            map_frames: lidar(map, 0..map.len()),
+            query_frames: 0..query.len(),
+            note: format!("map = LiDAR of {}, queries = stereo submaps of {}", map.name(), query.name()),
+        }),
+    }
+}
+
+/// What is known about the queries after describing and retrieving (shared by every
+/// registration method of an ablation).
+pub struct Described {
+    pub places: Vec<Place>,
+    pub ranked: Vec<Vec<usize>>,
+    pub timings: Timings,
+}
+
+pub fn describe_queries(
+    db: &MapDb,
+    submaps: &[Submap],
+    describer: &dyn Describer,
+    progress: &(dyn Fn(usize) + Sync),
+) -> Result<Described> {
+    let mut timings = Timings::default();
+    let mut places = Vec::with_capacity(submaps.len());
+    let mut ranked = Vec::with_capacity(submaps.len());
+    for (k, s) in submaps.iter().enumerate() {
+        let place = timings.time("describe submap", || describer.describe(&s.cloud, Source::Submap))?;
+        let r = timings.time("retrieve", || db.retrieve(&place.query, MAX_N));
+        ranked.push(r.into_iter().map(|x| x.0).collect());
+        places.push(place);
+        progress(k + 1);
+    }
+    Ok(Described {
+        places,
+        ranked,
+        timings,
+    })
+}
+
+/// Labels that go into the report.
+#[derive(Clone, Debug, Default)]
+pub struct Labels {
+    pub map: String,
+    pub query: String,
+    pub descriptors: String,
+    pub mode: String,
+    pub window: usize,
+    pub notes: Vec<String>,
+}
+
+/// Registers every needed pair with `reg` and scores the protocol.
+pub fn score(
+    db: &MapDb,
+    submaps: &[Submap],
+    d: &Described,
+    reg: &RegistrationConfig,
+    labels: &Labels,
+    progress: &(dyn Fn(usize) + Sync),
+) -> Result<EvalReport> {
+    let world_from_q: Vec<Iso3> = submaps.iter().map(|s| s.world_from_vvelo).collect();
+    let geo = Geometry::new(&world_from_q, db.poses());
+    let r5 = protocol::recall(&geo, &d.ranked, 5.0, MAX_N);
+    let r20 = protocol::recall(&geo, &d.ranked, RADIUS_M, MAX_N);
+    let top1 = protocol::top1_pairs(&geo, &d.ranked, RADIUS_M);
+    let comp = protocol::comprehensive_pairs(&geo, RADIUS_M);
+
+    // Top-1 pairs are a subset of the Comprehensive ones: register each pair once.
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    let run = |&(q, j): &(usize, usize)| -> PairResult {
+        let gt = db.world_from_velo(j).inverse() * submaps[q].world_from_vvelo;
+        let est = reg.register(&d.places[q].keypoints, &db.keypoints(j)).ok();
+        progress(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1);
+        protocol::score(
+            q,
+            j,
+            geo.distance(q, j),
+            est.as_ref().map(|r| (&r.target_from_source, r.inliers, r.ms)),
+            &gt,
+        )
+    };
+    let comp_res: Vec<PairResult> = comp.par_iter().map(run).collect();
+    let lookup: std::collections::HashMap<(usize, usize), &PairResult> =
+        comp_res.iter().map(|p| ((p.query, p.db), p)).collect();
+    let top1_res: Vec<PairResult> = top1
+        .iter()
+        .map(|k| lookup.get(k).map(|p| (*p).clone()).unwrap_or_else(|| run(k)))
+        .collect();
+
+    let mut timings = d.timings.clone();
+    for p in comp_res.iter().filter(|p| !p.failed) {
+        timings.add(&format!("register ({})", reg.method), p.ms);
+    }
+    let top1_by_q: std::collections::HashMap<usize, &PairResult> = top1_res.iter().map(|p| (p.query, p)).collect();
+    let query_rows = (0..submaps.len())
+        .map(|q| {
+            let top = d.ranked[q].first().copied();
+            let outcome = if geo.within(q, RADIUS_M).is_empty() {
+                Outcome::NoMapNearby
+            } else {
+                match top1_by_q.get(&q) {
+                    Some(p) if p.success => Outcome::Localised,
+                    Some(_) => Outcome::RegistrationFailed,
+                    None => Outcome::WrongPlace,
+                }
+            };
+            QueryRow {
+                query: q,
+                ref_frame: submaps[q].ref_frame,
+                ground_xy: geo.ground_xy(&geo.query_xyz[q]),
+                top1_db: top.map(|j| db.frame(j)),
+                top1_distance_m: top.map(|j| geo.distance(q, j)),
+                outcome,
+            }
+        })
+        .collect();
+    Ok(EvalReport {
+        map: labels.map.clone(),
+        query: labels.query.clone(),
+        descriptors: labels.descriptors.clone(),
+        registration: reg.method.to_string(),
+        mode: labels.mode.clone(),
+        window: labels.window,
+        queries: submaps.len(),
+        candidates: db.len(),
+        recall: RecallReport {
+            chance_r1_5m: protocol::chance_recall_at_1(&geo, 5.0),
+            chance_r1_20m: protocol::chance_recall_at_1(&geo, RADIUS_M),
+            ..RecallReport::new(&r5, &r20)
+        },
+        top1: protocol::top1_summary(&top1_res),
+        comprehensive: protocol::comprehensive_summary(&comp_res),
+        by_distance: protocol::success_by_distance(&comp_res, 2.0, RADIUS_M),
+        timing_ms: timings.summary(),
+        notes: labels.notes.clone(),
+        map_xy: geo.db_xyz.iter().map(|p| geo.ground_xy(p)).collect(),
+        query_rows,
+        top1_pairs: top1_res,
+        comprehensive_pairs: comp_res,
+    })
+}

@@ -1,0 +1,60 @@
+//! Synthetic correspondences with a known transform, for tests and benchmarks: inliers are
+//! `gt · p` plus Gaussian noise, outliers are uniform in the target box.
+
+use nalgebra::{Point3, Vector3};
+use rand::{Rng, RngExt};
+use solvr_core::Iso3;
+
+pub struct SynthPairs {
+    pub src: Vec<[f32; 3]>,
+    pub dst: Vec<[f32; 3]>,
+    pub target_from_source: Iso3,
+    pub is_inlier: Vec<bool>,
+}
+
+/// A standard normal draw (Box–Muller).
+pub fn gauss(rng: &mut impl Rng) -> f64 {
+    let u1: f64 = rng.random_range(f64::EPSILON..1.0);
+    let u2: f64 = rng.random();
+    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+}
+
+/// A LiDAR-like random transform: yaw ±180°, roll/pitch ±5°, shift ±10 m in x/y, ±1 m in z.
+pub fn random_transform(rng: &mut impl Rng) -> Iso3 {
+    let a = 5f64.to_radians();
+    let rot = nalgebra::UnitQuaternion::from_euler_angles(
+        rng.random_range(-a..a),
+        rng.random_range(-a..a),
+        rng.random_range(-std::f64::consts::PI..std::f64::consts::PI),
+    );
+    let t = Vector3::new(rng.random_range(-10.0..10.0), rng.random_range(-10.0..10.0), rng.random_range(-1.0..1.0));
+    Iso3::from_parts(t.into(), rot)
+}
+
+/// `n` correspondences, a fraction `outlier_ratio` of them outliers, noise σ (m) on inliers.
+/// Source points are uniform in a 60 × 60 × 6 m box (a LiDAR scan's extent at 30 m range).
+pub fn synth_pairs(rng: &mut impl Rng, n: usize, outlier_ratio: f64, sigma: f64) -> SynthPairs {
+    let gt = random_transform(rng);
+    let n_out = ((n as f64) * outlier_ratio).round() as usize;
+    let mut src = Vec::with_capacity(n);
+    let mut dst = Vec::with_capacity(n);
+    let mut is_inlier = Vec::with_capacity(n);
+    for i in 0..n {
+        let p = Point3::new(rng.random_range(-30.0..30.0), rng.random_range(-30.0..30.0), rng.random_range(-3.0..3.0));
+        let q = if i < n - n_out {
+            let q = gt * p;
+            Point3::new(q.x + sigma * gauss(rng), q.y + sigma * gauss(rng), q.z + sigma * gauss(rng))
+        } else {
+            let c = gt.translation.vector;
+            Point3::new(
+                c.x + rng.random_range(-30.0..30.0),
+                c.y + rng.random_range(-30.0..30.0),
+                c.z + rng.random_range(-3.0..3.0),
+            )
+        };
+        src.push([p.x as f32, p.y as f32, p.z as f32]);
+        dst.push([q.x as f32, q.y as f32, q.z as f32]);
+        is_inlier.push(i < n - n_out);
+    }
+    SynthPairs { src, dst, target_from_source: gt, is_inlier }
+}
