@@ -393,3 +393,118 @@ pub fn l2_normalise(x: &Tensor) -> candle_core::Result<Tensor> {
     let n = x.sqr()?.sum_keepdim(D::Minus1)?.sqrt()?.maximum(1e-12)?;
     x.broadcast_div(&n)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sparse::CoordSet;
+
+    fn rand_vec(n: usize, seed: u64) -> Vec<f64> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        (0..n).map(|_| rng.random_range(-1.0..1.0)).collect()
+    }
+
+    /// Central finite differences of `Σ f(x) ⊙ G` against autograd, every element, in f64.
+    fn check_grad(shape: &[usize], seed: u64, shift: f64, f: &dyn Fn(&Tensor) -> candle_core::Result<Tensor>) {
+        let n: usize = shape.iter().product();
+        let base: Vec<f64> = rand_vec(n, seed).into_iter().map(|v| v + shift).collect();
+        let x = Var::from_vec(base.clone(), shape, &Device::Cpu).unwrap();
+        let y = f(&x).unwrap();
+        let g = Tensor::from_vec(rand_vec(y.elem_count(), seed + 1), y.shape(), &Device::Cpu).unwrap();
+        let loss = |t: &Tensor| -> f64 { (f(t).unwrap() * &g).unwrap().sum_all().unwrap().to_scalar().unwrap() };
+        let grads = (y * &g).unwrap().sum_all().unwrap().backward().unwrap();
+        let analytic: Vec<f64> = grads.get(&x).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+        let eps = 1e-6;
+        for j in 0..n {
+            let mut p = base.clone();
+            p[j] += eps;
+            let lp = loss(&Tensor::from_vec(p.clone(), shape, &Device::Cpu).unwrap());
+            p[j] -= 2.0 * eps;
+            let lm = loss(&Tensor::from_vec(p, shape, &Device::Cpu).unwrap());
+            let numeric = (lp - lm) / (2.0 * eps);
+            let tol = 1e-6 * (1.0 + numeric.abs());
+            assert!((numeric - analytic[j]).abs() < tol, "element {j}: numeric {numeric}, analytic {}", analytic[j]);
+        }
+    }
+
+    fn two_clouds() -> CoordSet {
+        let coords = vec![[0, 0, 0, 0], [0, 1, 0, 0], [0, 0, 2, 1], [1, 0, 0, 0], [1, 3, 3, 3]];
+        CoordSet::new(coords, 1, 2).unwrap()
+    }
+
+    #[test]
+    fn eca_kernel_sizes_follow_the_spec() {
+        assert_eq!(eca_kernel(32), 3);
+        assert_eq!(eca_kernel(64), 3);
+        assert_eq!(eca_kernel(128), 5);
+    }
+
+    #[test]
+    fn batch_norm_gradient_and_statistics() {
+        let varmap = VarMap::new();
+        let mut pb = ParamBuilder::new(&varmap, 1, DType::F64);
+        let bn = BatchNorm::new(&mut pb, "bn", 3).unwrap();
+        check_grad(&[5, 3], 2, 0.0, &|x| bn.forward(x, true).map_err(|e| candle_core::Error::Msg(e.to_string())));
+        let x = Tensor::from_vec(rand_vec(15, 3), (5, 3), &Device::Cpu).unwrap();
+        let y = bn.forward(&x, true).unwrap();
+        let mean: Vec<f64> = y.mean(0).unwrap().to_vec1().unwrap();
+        assert!(mean.iter().all(|m| m.abs() < 1e-9), "{mean:?}");
+        let rm: Vec<f64> = bn.running_mean.as_tensor().to_vec1().unwrap();
+        assert!(rm.iter().any(|v| v.abs() > 1e-6), "running mean updated");
+    }
+
+    #[test]
+    fn eca_gem_softplus_normalise_gradients() {
+        let set = two_clouds();
+        let varmap = VarMap::new();
+        let mut pb = ParamBuilder::new(&varmap, 1, DType::F64);
+        let eca_layer = Eca::new(&mut pb, "eca", 4).unwrap();
+        check_grad(&[5, 4], 4, 0.0, &|x| eca(x, &eca_layer.w, eca_layer.k, &set));
+        check_grad(&[3], 5, 0.0, &|w| {
+            let x = Tensor::from_vec(rand_vec(20, 6), (5, 4), &Device::Cpu)?;
+            eca(&x, w, 3, &set)
+        });
+        let p = Tensor::new(&[3.0f64], &Device::Cpu).unwrap();
+        // GeM sees positive features (after the MLP they may be negative: clamped at ε).
+        check_grad(&[5, 4], 7, 1.5, &|x| gem(x, &p, 1e-6, &set));
+        check_grad(&[1], 8, 3.0, &|p| {
+            let x = (Tensor::from_vec(rand_vec(20, 9), (5, 4), &Device::Cpu)? + 1.5)?;
+            gem(&x, p, 1e-6, &set)
+        });
+        check_grad(&[4, 3], 10, 0.0, &|x| softplus(&(x * 5.0)?));
+        check_grad(&[4, 3], 11, 0.0, &l2_normalise);
+        check_grad(&[4, 3], 12, 0.0, &|x| segment_mean(x, &CoordSet::new(vec![[0, 0, 0, 0], [0, 1, 0, 0], [1, 0, 0, 0], [1, 0, 0, 1]], 1, 2).unwrap()));
+    }
+
+    #[test]
+    fn gem_of_constant_features_is_the_constant() {
+        let set = two_clouds();
+        let x = Tensor::full(2.5f64, (5, 4), &Device::Cpu).unwrap();
+        let p = Tensor::new(&[3.0f64], &Device::Cpu).unwrap();
+        let g: Vec<Vec<f64>> = gem(&x, &p, 1e-6, &set).unwrap().to_vec2().unwrap();
+        assert_eq!(g.len(), 2);
+        assert!(g.iter().flatten().all(|v| (v - 2.5).abs() < 1e-12));
+    }
+
+    #[test]
+    fn transposed_conv_lands_on_the_finer_set() {
+        let fine = Arc::new(two_clouds());
+        let varmap = VarMap::new();
+        let mut pb = ParamBuilder::new(&varmap, 1, DType::F64);
+        let down = SparseConv::new(&mut pb, "down", ConvKind::Down, 2, 3).unwrap();
+        let up = SparseConv::new(&mut pb, "up", ConvKind::Up, 3, 2).unwrap();
+        let x = SparseTensor::new(fine.clone(), Tensor::ones((5, 2), DType::F64, &Device::Cpu).unwrap()).unwrap();
+        let c = down.forward(&x, None).unwrap();
+        assert_eq!(c.coords.stride, 2);
+        let f = up.forward(&c, Some(&fine)).unwrap();
+        assert!(Arc::ptr_eq(&f.coords, &fine));
+        assert_eq!(f.feats.dims(), &[5, 2]);
+        // Each fine site receives exactly one pair: from its parent.
+        let (_, map) = fine.downsample();
+        let t = map.transposed();
+        assert!((0..t.n_out).all(|o| t.by_out.group_len(o) == 1));
+        // A tensor on an unrelated set is refused.
+        let other = Arc::new(two_clouds());
+        assert!(up.forward(&c, Some(&other)).is_err());
+    }
+}

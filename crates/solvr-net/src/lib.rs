@@ -101,7 +101,7 @@ pub struct Model {
 }
 
 /// The JSON file written beside a weight file: `model.safetensors` → `model.json`.
-pub fn config_path(weights: &Path) -> PathBuf {
+pub fn model_config_path(weights: &Path) -> PathBuf {
     weights.with_extension("json")
 }
 
@@ -180,7 +180,7 @@ impl Model {
     }
 
     /// Writes the weights (safetensors) and, beside them, the config with the format version
-    /// ([`config_path`]); both atomically.
+    /// ([`model_config_path`]); both atomically.
     pub fn save(&self, path: &Path) -> Result<()> {
         let tensors: std::collections::HashMap<String, Tensor> = self
             .varmap
@@ -207,13 +207,13 @@ impl Model {
             config: self.config.clone(),
         };
         let json = serde_json::to_vec_pretty(&saved).map_err(|e| Error::invalid(e.to_string()))?;
-        solvr_core::atomic::write_atomic(config_path(path), &json)
+        solvr_core::atomic::write_atomic(model_config_path(path), &json)
     }
 
     /// Reads weights written by [`Model::save`]; refuses a missing or mismatching config,
     /// another format version, and missing, extra or mis-shaped tensors.
     pub fn load(path: &Path) -> Result<Model> {
-        let cpath = config_path(path);
+        let cpath = model_config_path(path);
         let text = std::fs::read(&cpath).map_err(|e| Error::io(&cpath, e))?;
         let saved: SavedConfig = serde_json::from_slice(&text)
             .map_err(|e| Error::parse(&cpath, e.line(), e.to_string()))?;

@@ -9,5 +9,5 @@ fi
 if [ ! -x "$VENV/bin/python" ]; then
   python3 -m venv "$VENV"
 fi
-"$VENV/bin/pip" install -q "open3d==0.19.*" numpy 2>/dev/null || "$VENV/bin/pip" install -q open3d numpy
+"$VENV/bin/pip" install -q open3d numpy
 "$VENV/bin/python" -c 'import open3d, numpy; print("open3d", open3d.__version__)'

@@ -25,11 +25,16 @@ pub struct SpectralConfig {
     /// K > 400. The threshold actually used is min(τ, this × max e_i), which equals τ whenever
     /// K ≤ ~100 and keeps the dominant cluster above that. `None` is the literal SPEC rule.
     pub tau_max_fraction: Option<f32>,
+    /// One refit after the weighted fit, on the kept correspondences whose residual is below
+    /// min(d_thr, max(1 mm, this × their median residual)), weights e_i. A random outlier that
+    /// lands near its true position is consistent with many inliers and biases the plain fit;
+    /// this removes it. `None` is the plain SPEC fit.
+    pub refine_factor: Option<f32>,
 }
 
 impl Default for SpectralConfig {
     fn default() -> Self {
-        Self { d_thr: 0.5, max_iters: 10, tol: 1e-4, tau: 0.05, tau_max_fraction: Some(0.5) }
+        Self { d_thr: 0.5, max_iters: 10, tol: 1e-4, tau: 0.05, tau_max_fraction: Some(0.5), refine_factor: Some(3.0) }
     }
 }
 
@@ -230,8 +235,30 @@ pub fn spectral(src: &[[f32; 3]], dst: &[[f32; 3]], cfg: &SpectralConfig) -> Res
     let ks: Vec<[f32; 3]> = keep.iter().map(|&i| src[i]).collect();
     let kd: Vec<[f32; 3]> = keep.iter().map(|&i| dst[i]).collect();
     let w: Vec<f64> = keep.iter().map(|&i| e[i] as f64).collect();
-    let target_from_source = weighted_kabsch(&ks, &kd, Some(&w))?;
-    Ok(RegResult { target_from_source, inliers: keep.len(), ms: t0.elapsed().as_secs_f64() * 1e3 })
+    let mut target_from_source = weighted_kabsch(&ks, &kd, Some(&w))?;
+    let mut inliers = keep.len();
+    if let Some(k) = cfg.refine_factor {
+        let m = target_from_source.to_homogeneous().cast::<f32>();
+        let res: Vec<f32> = ks
+            .iter()
+            .zip(&kd)
+            .map(|(p, q)| {
+                let r = m.transform_point(&nalgebra::Point3::from(*p));
+                ((r.x - q[0]).powi(2) + (r.y - q[1]).powi(2) + (r.z - q[2]).powi(2)).sqrt()
+            })
+            .collect();
+        let mut sorted = res.clone();
+        sorted.sort_by(f32::total_cmp);
+        let thr = cfg.d_thr.min((k * sorted[sorted.len() / 2]).max(1e-3));
+        let wr: Vec<f64> = w.iter().zip(&res).map(|(w, r)| if *r < thr { *w } else { 0.0 }).collect();
+        let n = wr.iter().filter(|w| **w > 0.0).count();
+        // A degenerate refined set keeps the plain fit rather than failing.
+        if let Ok(t) = weighted_kabsch(&ks, &kd, Some(&wr)) {
+            target_from_source = t;
+            inliers = n;
+        }
+    }
+    Ok(RegResult { target_from_source, inliers, ms: t0.elapsed().as_secs_f64() * 1e3 })
 }
 
 #[cfg(test)]

@@ -3,6 +3,14 @@
 use solvr_sim::*;
 use std::time::Instant;
 
+/// Process CPU time (s): wall time is meaningless on a machine shared with other builds.
+fn cpu_s() -> f64 {
+    let s = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
+    let f: Vec<&str> = s.rsplit(')').next().unwrap_or("").split_whitespace().collect();
+    let t = |i: usize| f.get(i).and_then(|x| x.parse::<f64>().ok()).unwrap_or(0.0);
+    (t(11) + t(12)) / 100.0
+}
+
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().collect();
     let seed: u64 = args.get(1).map_or(Ok(7), |s| s.parse())?;
@@ -14,12 +22,17 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     println!("town: {:?} in {:.0} ms", town.stats, t.elapsed().as_secs_f64() * 1e3);
     let calib = kitti_calibration();
     let runs = plan_runs(&town, &RunConfig::default(), &calib.cam_from_velo)?;
+    let c = cpu_s();
     let t = Instant::now();
     let scan = town.render_lidar(&runs.mapping.town_from_velo[frame], &LidarConfig::default(), 1);
-    println!("lidar: {} points in {:.0} ms", scan.len(), t.elapsed().as_secs_f64() * 1e3);
+    println!("lidar: {} points in {:.0} ms (cpu {:.0} ms)", scan.len(), t.elapsed().as_secs_f64() * 1e3, (cpu_s() - c) * 1e3);
+    let c = cpu_s();
     let t = Instant::now();
     let st = town.render_stereo(&runs.mapping.town_from_cam[frame], &calib, &CameraConfig::default(), 1);
-    println!("stereo: {:.0} ms, depth valid {}", t.elapsed().as_secs_f64() * 1e3, st.depth.valid_count());
+    println!("stereo: {:.0} ms (cpu {:.0} ms), depth valid {}", t.elapsed().as_secs_f64() * 1e3, (cpu_s() - c) * 1e3, st.depth.valid_count());
+    let c = cpu_s();
+    let d = town.depth_only(&runs.mapping.town_from_cam[frame], &calib);
+    println!("depth-only traversal: cpu {:.0} ms ({} valid)", (cpu_s() - c) * 1e3, d);
     solvr_io::png::write_gray8(&out.join("left.png"), &st.left)?;
     solvr_io::png::write_gray8(&out.join("right.png"), &st.right)?;
     let d: Vec<u8> = st.depth.depth.iter().map(|z| if z.is_finite() { (255.0 * (1.0 - (z / 60.0).min(1.0))) as u8 } else { 0 }).collect();

@@ -18,6 +18,7 @@ pub mod bvh;
 pub mod dataset;
 pub mod geom;
 pub mod layout;
+pub mod raster;
 pub mod render;
 pub mod runs;
 pub mod scene;

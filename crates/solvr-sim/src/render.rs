@@ -126,16 +126,21 @@ pub(crate) struct SurfaceHit {
 impl Town {
     pub(crate) fn cast(&self, o: V3, d: V3, t_max: f32, footprint_per_t: f32) -> Option<SurfaceHit> {
         let hit = self.bvh.intersect(o, d, 1e-3, t_max)?;
-        let info = &self.info[hit.tri as usize];
-        let p = o + d * hit.t;
+        Some(self.shade_at(hit.tri as usize, o, d, hit.t, footprint_per_t))
+    }
+
+    /// The look of triangle `tri` (caller index) where the ray `o + t·d` meets it.
+    fn shade_at(&self, tri: usize, o: V3, d: V3, t: f32, footprint_per_t: f32) -> SurfaceHit {
+        let info = &self.info[tri];
+        let p = o + d * t;
         let q = p - info.frame.o;
-        let (s, t) = (q.dot(info.frame.ts), q.dot(info.frame.tt));
+        let (s, tt) = (q.dot(info.frame.ts), q.dot(info.frame.tt));
         let dn = d.norm();
         let cos = (info.normal.dot(d) / dn).abs().max(0.1);
-        let f = hit.t * footprint_per_t / cos;
-        let look = shade(&self.surfaces[info.surface as usize], s, t, f);
+        let f = t * footprint_per_t / cos;
+        let look = shade(&self.surfaces[info.surface as usize], s, tt, f);
         let normal = if info.normal.dot(d) > 0.0 { -info.normal } else { info.normal };
-        Some(SurfaceHit { t: hit.t, normal, look })
+        SurfaceHit { t, normal, look }
     }
 
     /// One LiDAR sweep from `town_from_velo`: points in the LiDAR frame, intensity = reflectance.
@@ -222,6 +227,7 @@ impl Town {
         let mut grey = vec![0u8; w * h];
         let mut depth = vec![f32::NAN; w * h];
         let diag2 = (cx * cx + cy * cy).max(1.0);
+        let visible = crate::raster::visible_triangles(&self.bvh.tris, town_from_cam, calib);
         grey.par_chunks_mut(w)
             .zip(depth.par_chunks_mut(w))
             .enumerate()
@@ -234,7 +240,15 @@ impl Town {
                         m[(2, 0)] * dc.x + m[(2, 1)] * dc.y + m[(2, 2)] * dc.z,
                     );
                     // With the camera-z component of d equal to 1, the ray parameter is the depth z.
-                    let radiance = match self.cast(o, d, 2000.0, 1.0 / fx) {
+                    let k = visible[v * w + u];
+                    let hit = (k != u32::MAX)
+                        .then(|| {
+                            let t = crate::raster::plane_t(&self.bvh.tris[k as usize], o, d)?;
+                            let caller = self.bvh.order[k as usize] as usize;
+                            Some(self.shade_at(caller, o, d, t, 1.0 / fx))
+                        })
+                        .flatten();
+                    let radiance = match hit {
                         Some(hit) => {
                             drow[u] = hit.t;
                             let diffuse = hit.normal.dot(sun).max(0.0);
@@ -258,6 +272,29 @@ impl Town {
         depth_img.sigma = depth.iter().map(|z| if z.is_finite() { 0.001 } else { f32::NAN }).collect();
         depth_img.depth = depth;
         (Gray8::new(w, h, grey), depth_img)
+    }
+
+    /// Traversal only (no shading), for profiling: the number of pixels that hit a surface.
+    pub fn depth_only(&self, town_from_cam: &Iso3, calib: &Calibration) -> usize {
+        let m = town_from_cam.rotation.to_rotation_matrix().matrix().cast::<f32>();
+        let o = V3::from_f64(&town_from_cam.translation.vector);
+        let (fx, fy, cx, cy) = (calib.fx as f32, calib.fy as f32, calib.cx as f32, calib.cy as f32);
+        (0..calib.height)
+            .into_par_iter()
+            .map(|v| {
+                (0..calib.width)
+                    .filter(|&u| {
+                        let dc = v3((u as f32 - cx) / fx, (v as f32 - cy) / fy, 1.0);
+                        let d = v3(
+                            m[(0, 0)] * dc.x + m[(0, 1)] * dc.y + m[(0, 2)] * dc.z,
+                            m[(1, 0)] * dc.x + m[(1, 1)] * dc.y + m[(1, 2)] * dc.z,
+                            m[(2, 0)] * dc.x + m[(2, 1)] * dc.y + m[(2, 2)] * dc.z,
+                        );
+                        self.bvh.intersect(o, d, 1e-3, 2000.0).is_some()
+                    })
+                    .count()
+            })
+            .sum()
     }
 
     /// A rectified stereo pair from the left camera's pose, with the left camera's true depth.

@@ -289,7 +289,13 @@ fn icosphere() -> (Vec<V3>, Vec<[usize; 3]>) {
             v.len() - 1
         })
     };
+    // Subdivide only faces pointing up and out: crowns are seen from below and the side, and
+    // the triangle count of a town is dominated by its trees.
     for [a, b, c] in base {
+        if (v[a] + v[b] + v[c]).z < -0.5 {
+            faces.push([a, b, c]);
+            continue;
+        }
         let ab = midpoint(a, b, &mut v);
         let bc = midpoint(b, c, &mut v);
         let ca = midpoint(c, a, &mut v);

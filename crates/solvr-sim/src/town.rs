@@ -461,12 +461,12 @@ fn building(
 
 fn tree(b: &mut SceneBuilder, p: [f64; 2], z: f64, rng: &mut ChaCha8Rng) {
     let bark = b.surface(Surface::new(Material::Bark, rng.random(), rng.random_range(0.18..0.3)));
-    let leaves = b.surface(Surface::new(Material::Leaves, rng.random(), rng.random_range(0.15..0.3)));
+    let leaves = b.surface(Surface::new(Material::Leaves, rng.random(), rng.random_range(0.25..0.42)));
     let trunk_h = rng.random_range(1.8..3.5);
     let r = rng.random_range(1.5..3.5);
     b.prism(p, rng.random_range(0.12..0.3), 6, [z - 0.2, z + trunk_h + 0.5 * r], bark);
     let centre = v3(p[0] as f32, p[1] as f32, (z + trunk_h + r) as f32);
-    let lumps = rng.random_range(3..7);
+    let lumps = rng.random_range(2..5);
     for i in 0..lumps {
         let off = if i == 0 {
             v3(0.0, 0.0, 0.0)

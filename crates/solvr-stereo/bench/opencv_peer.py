@@ -8,6 +8,7 @@ import argparse, glob, json, os, statistics, time
 import numpy as np
 import cv2
 
+CPU = []  # process CPU ms of every timed run since the last reset
 MODES = {"3way": cv2.STEREO_SGBM_MODE_SGBM_3WAY, "sgbm5": cv2.STEREO_SGBM_MODE_SGBM, "hh8": cv2.STEREO_SGBM_MODE_HH}
 
 
@@ -27,9 +28,10 @@ def disparity(m, left, right):
 def timed(m, left, right, repeats):
     ts, d = [], None
     for _ in range(repeats):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         d = disparity(m, left, right)
         ts.append((time.perf_counter() - t) * 1e3)
+        CPU.append((time.process_time() - c) * 1e3)
     return d, ts
 
 
@@ -51,6 +53,7 @@ def middlebury(dirname, mode, repeats):
     for line in open(os.path.join(dirname, "calib.txt")):
         if line.startswith("ndisp="):
             ndisp = int(line.split("=")[1])
+    CPU.clear()
     d, ts = timed(matcher(mode, ndisp), l, r, repeats)
     has_gt = np.isfinite(gt)
     valid = has_gt & np.isfinite(d)
@@ -58,7 +61,8 @@ def middlebury(dirname, mode, repeats):
     n_gt, n_valid = int(has_gt.sum()), int(valid.sum())
     bad = int((err > 2.0).sum())
     return {"bad2_pct": 100.0 * (bad + n_gt - n_valid) / n_gt, "bad2_valid_pct": 100.0 * bad / n_valid,
-            "density": n_valid / n_gt, "mae_px": float(err.mean()), "ms_per_pair": statistics.median(ts)}
+            "density": n_valid / n_gt, "mae_px": float(err.mean()), "ms_per_pair": statistics.median(ts),
+            "cpu_ms_per_pair": statistics.mean(CPU)}
 
 
 def kv(path):
@@ -87,6 +91,7 @@ def kitti_raw(date_dir, drive, mode, frames, repeats):
     scans = sorted(glob.glob(os.path.join(base, "velodyne_points", "data", "*.bin")))[:frames]
     m = matcher(mode, 128)
     rel, rel30, n_pts, n_pts30, times = [], [], 0, 0, []
+    CPU.clear()
     for scan in scans:
         stem = os.path.splitext(os.path.basename(scan))[0]
         l = cv2.imread(os.path.join(base, "image_00", "data", stem + ".png"), cv2.IMREAD_GRAYSCALE)
@@ -109,17 +114,19 @@ def kitti_raw(date_dir, drive, mode, frames, repeats):
         rel += list(e); rel30 += list(e[z[ok] <= 30])
     return {"median_rel_err": float(np.median(rel)), "lidar_coverage": len(rel) / n_pts,
             "median_rel_err_30m": float(np.median(rel30)), "lidar_coverage_30m": len(rel30) / n_pts30,
-            "frames_used": len(scans), "lidar_points": n_pts, "ms_per_pair": statistics.median(times)}
+            "frames_used": len(scans), "lidar_points": n_pts, "ms_per_pair": statistics.median(times),
+            "cpu_ms_per_pair": statistics.mean(CPU)}
 
 
 def odometry(seq_dir, mode, frames, repeats):
     m = matcher(mode, 128)
     times = []
+    CPU.clear()
     for p in sorted(glob.glob(os.path.join(seq_dir, "image_0", "*.png")))[:frames]:
         l = cv2.imread(p, cv2.IMREAD_GRAYSCALE)
         r = cv2.imread(p.replace("image_0", "image_1"), cv2.IMREAD_GRAYSCALE)
         times += timed(m, l, r, repeats)[1]
-    return {"ms_per_pair": statistics.median(times), "pairs": frames}
+    return {"ms_per_pair": statistics.median(times), "cpu_ms_per_pair": statistics.mean(CPU), "pairs": frames}
 
 
 def main():

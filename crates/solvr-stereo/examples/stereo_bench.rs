@@ -45,7 +45,7 @@ fn main() -> anyhow::Result<()> {
             let ko = eval_kitti(&config, &odo, Some("06"), frames, repeats, &|_| {})?;
             out.insert(
                 format!("t{t}.odometry"),
-                serde_json::json!({"ms_per_pair": ko.ms_per_pair, "pairs": ko.pairs_timed}),
+                serde_json::json!({"ms_per_pair": ko.ms_per_pair, "cpu_ms_per_pair": ko.cpu_ms_per_pair, "pairs": ko.pairs_timed}),
             );
             Ok(())
         })?;

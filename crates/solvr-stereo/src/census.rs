@@ -43,17 +43,91 @@ pub fn census(data: &[u8], width: usize, height: usize, window: CensusWindow) ->
 
 pub fn census_into(data: &[u8], width: usize, height: usize, window: CensusWindow, out: &mut [u64]) {
     let (hw, hh) = window.half_size();
-    out.par_chunks_mut(width).enumerate().for_each(|(y, row_out)| {
-        census_row(data, width, height, y, hw, hh, row_out);
-    });
+    out.par_chunks_mut(width).enumerate().for_each_init(
+        || (vec![0u8; 8 * width], vec![0u8; width + 2 * hw]),
+        |(planes, padded), (y, row_out)| {
+            census_row(data, width, height, y, hw, hh, row_out, planes, padded);
+        },
+    );
 }
 
-fn census_row(data: &[u8], w: usize, h: usize, y: usize, hw: usize, hh: usize, out: &mut [u64]) {
-    out.fill(0);
+fn census_row(
+    data: &[u8],
+    w: usize,
+    h: usize,
+    y: usize,
+    hw: usize,
+    hh: usize,
+    out: &mut [u64],
+    planes: &mut [u8],
+    padded: &mut [u8],
+) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512bw") {
+            // SAFETY: the feature was detected at run time.
+            unsafe { census_row_avx512(data, w, h, y, hw, hh, out, planes, padded) };
+            return;
+        }
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the feature was detected at run time.
+            unsafe { census_row_avx2(data, w, h, y, hw, hh, out, planes, padded) };
+            return;
+        }
+    }
+    census_row_impl(data, w, h, y, hw, hh, out, planes, padded)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx2")]
+unsafe fn census_row_avx512(
+    data: &[u8],
+    w: usize,
+    h: usize,
+    y: usize,
+    hw: usize,
+    hh: usize,
+    out: &mut [u64],
+    planes: &mut [u8],
+    padded: &mut [u8],
+) {
+    census_row_impl(data, w, h, y, hw, hh, out, planes, padded)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn census_row_avx2(
+    data: &[u8],
+    w: usize,
+    h: usize,
+    y: usize,
+    hw: usize,
+    hh: usize,
+    out: &mut [u64],
+    planes: &mut [u8],
+    padded: &mut [u8],
+) {
+    census_row_impl(data, w, h, y, hw, hh, out, planes, padded)
+}
+
+#[inline(always)]
+fn census_row_impl(
+    data: &[u8],
+    w: usize,
+    h: usize,
+    y: usize,
+    hw: usize,
+    hh: usize,
+    out: &mut [u64],
+    planes: &mut [u8],
+    padded: &mut [u8],
+) {
     let centre = &data[y * w..(y + 1) * w];
-    let mut bit = 0u32;
-    // A padded copy of the neighbour row lets the inner loop run branch-free over all x.
-    let mut padded = vec![0u8; w + 2 * hw];
+    planes.fill(0);
+    // Bits are gathered eight at a time into byte planes (64 u8 lanes per AVX-512 compare
+    // instead of 8 u64 lanes), then interleaved into the u64 descriptors.
+    let mut bit = 0usize;
+    // A padded copy of the neighbour row (`padded`) lets the inner loop run branch-free.
     for dy in -(hh as isize)..=(hh as isize) {
         let yn = (y as isize + dy).clamp(0, h as isize - 1) as usize;
         let row = &data[yn * w..(yn + 1) * w];
@@ -68,11 +142,19 @@ fn census_row(data: &[u8], w: usize, h: usize, y: usize, hw: usize, hh: usize, o
             }
             let start = (hw as isize + dx) as usize;
             let n = &padded[start..start + w];
-            let b = bit;
-            for ((o, &c), &v) in out.iter_mut().zip(centre).zip(n) {
-                *o |= ((v < c) as u64) << b;
+            let plane = &mut planes[(bit / 8) * w..(bit / 8 + 1) * w];
+            let b = (bit % 8) as u32;
+            for ((o, &c), &v) in plane.iter_mut().zip(centre).zip(n) {
+                *o |= ((v < c) as u8) << b;
             }
             bit += 1;
+        }
+    }
+    out.fill(0);
+    for k in 0..bit.div_ceil(8) {
+        let plane = &planes[k * w..(k + 1) * w];
+        for (o, &v) in out.iter_mut().zip(plane) {
+            *o |= (v as u64) << (8 * k);
         }
     }
 }

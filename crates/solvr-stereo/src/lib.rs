@@ -59,6 +59,9 @@ pub struct SgmConfig {
     pub max_disparity: usize,
     pub paths: Paths,
     pub census: CensusWindow,
+    /// Radius of a box over which the census costs are summed before aggregation (0: none).
+    /// A smoother cost curve gives a better sub-pixel fit. P1 and P2 are per box pixel.
+    pub cost_box_radius: usize,
     pub p1: u16,
     pub p2: u16,
     /// γ (grey levels) of the adaptive P2 = max(P1, P2·γ/(γ + |ΔI|)); 0 keeps P2 constant.
@@ -92,9 +95,10 @@ impl Default for SgmConfig {
             max_disparity: 128,
             paths: Paths::Five,
             census: CensusWindow::W9x7,
-            p1: 10,
-            p2: 120,
-            p2_gradient: 0.0,
+            cost_box_radius: 2,
+            p1: 6,
+            p2: 80,
+            p2_gradient: 20.0,
             uniqueness_pct: 10,
             lr_max_diff: 1,
             speckle_size: 100,
@@ -158,20 +162,27 @@ impl Sgm {
         if c.max_disparity > 4096 {
             invalid!("disparity range {} is larger than 4096", c.max_disparity);
         }
-        let max_cost = c.census.max_cost() as i32;
-        if c.p1 as i32 > 1000 || c.p2 as i32 > 1000 {
-            invalid!("P1 {} and P2 {} must be at most 1000", c.p1, c.p2);
+        let area = ((2 * c.cost_box_radius + 1) * (2 * c.cost_box_radius + 1)) as i32;
+        let max_cost = c.census.max_cost() as i32 * area;
+        // Eight path costs, each at most max_cost + P2, must add up inside i16.
+        if c.cost_box_radius > 3 || (max_cost + c.p2 as i32 * area) * 8 > 30_000 || c.p1 > c.p2 {
+            invalid!(
+                "P1 {} / P2 {} with cost box radius {} (at most 3) overflow the 16-bit path costs, or P1 > P2",
+                c.p1,
+                c.p2,
+                c.cost_box_radius
+            );
         }
         let (w, h, nd) = (left.width, left.height, c.max_disparity);
         let census_l = census::census(&left.data, w, h, c.census);
         let census_r = census::census(&right.data, w, h, c.census);
-        let p1 = c.p1 as i16;
+        let p1 = (c.p1 as i32 * area) as i16;
         let mut p2_lut = [0i16; 256];
         for (g, v) in p2_lut.iter_mut().enumerate() {
             let p2 = if c.p2_gradient > 0.0 {
-                c.p2 as f32 * c.p2_gradient / (c.p2_gradient + g as f32)
+                (c.p2 as i32 * area) as f32 * c.p2_gradient / (c.p2_gradient + g as f32)
             } else {
-                c.p2 as f32
+                (c.p2 as i32 * area) as f32
             };
             *v = (p2.round() as i16).max(p1);
         }
@@ -184,7 +195,8 @@ impl Sgm {
             census_r: &census_r,
             p1,
             p2_lut,
-            max_cost: max_cost as i16,
+            census_max: c.census.max_cost() as i16,
+            box_radius: c.cost_box_radius,
             uniqueness_pct: c.uniqueness_pct.min(99) as i32,
             lr_max_diff: c.lr_max_diff,
             subpixel: c.subpixel,

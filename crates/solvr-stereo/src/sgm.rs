@@ -25,7 +25,10 @@ pub(crate) struct Problem<'a> {
     pub p1: i16,
     /// P2 as a function of the grey-level step along the path.
     pub p2_lut: [i16; 256],
-    pub max_cost: i16,
+    /// Largest Hamming distance of one census pair.
+    pub census_max: i16,
+    /// Radius of the box the census costs are summed over (0: a single pixel).
+    pub box_radius: usize,
     pub uniqueness_pct: i32,
     pub lr_max_diff: i32,
     pub subpixel: Subpixel,
@@ -63,12 +66,14 @@ struct Scratch {
     vmin_prev: Vec<Vec<i16>>,
     vmin_cur: Vec<Vec<i16>>,
     rev_right: Vec<u64>,
+    cache: CostCache,
     disp2: Vec<i16>,
     disp2_cost: Vec<i16>,
 }
 
 impl Scratch {
-    fn new(w: usize, nd: usize, n_vert: usize) -> Self {
+    fn new(p: &Problem, n_vert: usize) -> Self {
+        let (w, nd) = (p.w, p.nd);
         let dp = nd + 2;
         Self {
             cost: vec![0; w * nd],
@@ -80,6 +85,7 @@ impl Scratch {
             vmin_prev: (0..n_vert).map(|_| vec![0; w]).collect(),
             vmin_cur: (0..n_vert).map(|_| vec![0; w]).collect(),
             rev_right: vec![0; w],
+            cache: CostCache::new(p),
             disp2: vec![-1; w],
             disp2_cost: vec![i16::MAX; w],
         }
@@ -189,17 +195,14 @@ fn band_impl(
 ) {
     let (first, second) = plan(paths);
     let n_vert = first.vert.len().max(second.as_ref().map_or(0, |s| s.vert.len()));
-    let mut s = Scratch::new(p.w, p.nd, n_vert);
+    let mut s = Scratch::new(p, n_vert);
     let row_len = p.w * p.nd;
     match second {
         None => {
-            // The last band runs bottom-up from the image edge, so that two bands meet in the
-            // middle with full path support on both sides and no warm-up rows.
-            let rows: Vec<usize> = if n_bands >= 2 && band == n_bands - 1 {
-                (r0..r1).rev().collect()
-            } else {
-                (r0.saturating_sub(warmup)..r1).collect()
-            };
+            // Bands after the first start `warmup` rows early so that their vertical paths
+            // arrive with support from above, as in one pass over the whole image.
+            let _ = (band, n_bands);
+            let rows: Vec<usize> = (r0.saturating_sub(warmup)..r1).collect();
             let mut sum = std::mem::take(&mut s.sum);
             let mut prev = None;
             for &y in &rows {
@@ -241,15 +244,104 @@ fn band_impl(
 
 /// Matching cost of row `y` for all `x` and `d`; `d > x` (no pixel in the right image) gets
 /// the largest cost so that paths carry nothing through it.
+/// Box-summed census costs of the rows a band visits in order: each row's Hamming costs are
+/// computed once (u8) and the vertical box sum is updated incrementally when consecutive rows
+/// are asked for, so the box costs little more than a single pixel.
+struct CostCache {
+    rows: Vec<Vec<u8>>,
+    tags: Vec<usize>,
+    vsum: Vec<i16>,
+    vtag: Option<usize>,
+}
+
+impl CostCache {
+    fn new(p: &Problem) -> Self {
+        let n = if p.box_radius > 0 { 2 * p.box_radius + 2 } else { 0 };
+        Self {
+            rows: (0..n).map(|_| vec![0u8; p.w * p.nd]).collect(),
+            tags: vec![usize::MAX; n],
+            vsum: vec![0; if n > 0 { p.w * p.nd } else { 0 }],
+            vtag: None,
+        }
+    }
+
+    #[inline(always)]
+    fn slot(&mut self, p: &Problem, yy: usize, rev_right: &mut [u64]) -> usize {
+        let k = yy % self.rows.len();
+        if self.tags[k] != yy {
+            hamming_row_u8(p, yy, rev_right, &mut self.rows[k]);
+            self.tags[k] = yy;
+        }
+        k
+    }
+}
+
 #[inline(always)]
-fn cost_row(p: &Problem, y: usize, rev_right: &mut [u64], cost: &mut [i16]) {
+fn cost_row(p: &Problem, y: usize, rev_right: &mut [u64], cache: &mut CostCache, cost: &mut [i16]) {
+    let r = p.box_radius;
+    if r == 0 {
+        hamming_row(p, y, rev_right, cost);
+        return;
+    }
+    let (w, nd, h) = (p.w, p.nd, p.h);
+    let clamp = |v: isize| v.clamp(0, h as isize - 1) as usize;
+    let (yi, ri) = (y as isize, r as isize);
+    let step = match cache.vtag {
+        Some(t) if t + 1 == y => Some((clamp(yi + ri), clamp(yi - 1 - ri))),
+        Some(t) if t == y + 1 => Some((clamp(yi - ri), clamp(yi + 1 + ri))),
+        _ => None,
+    };
+    match step {
+        Some((add, sub)) => {
+            let ka = cache.slot(p, add, rev_right);
+            let ks = cache.slot(p, sub, rev_right);
+            let (ra, rs) = (&cache.rows[ka], &cache.rows[ks]);
+            for ((v, &a), &b) in cache.vsum.iter_mut().zip(ra.iter()).zip(rs.iter()) {
+                *v += a as i16 - b as i16;
+            }
+        }
+        None => {
+            cache.vsum.fill(0);
+            for dy in -ri..=ri {
+                let k = cache.slot(p, clamp(yi + dy), rev_right);
+                for (v, &a) in cache.vsum.iter_mut().zip(cache.rows[k].iter()) {
+                    *v += a as i16;
+                }
+            }
+        }
+    }
+    cache.vtag = Some(y);
+    // Horizontal box as a running sum over x (columns clamped at the border).
+    let vs = &cache.vsum;
+    let col = |x: isize| {
+        let x = x.clamp(0, w as isize - 1) as usize;
+        &vs[x * nd..(x + 1) * nd]
+    };
+    let (first, rest) = cost.split_at_mut(nd);
+    first.fill(0);
+    for dx in -ri..=ri {
+        for (o, &v) in first.iter_mut().zip(col(dx)) {
+            *o += v;
+        }
+    }
+    let mut prev: &[i16] = first;
+    for (i, out) in rest.chunks_exact_mut(nd).enumerate() {
+        let x = i as isize + 1;
+        let (a, b) = (col(x + ri), col(x - 1 - ri));
+        for (((o, &pv), &av), &bv) in out.iter_mut().zip(prev).zip(a).zip(b) {
+            *o = pv + av - bv;
+        }
+        prev = out;
+    }
+}
+
+/// Hamming costs of row `y`; `d > x` (no pixel in the right image) gets the largest cost so
+/// that paths carry nothing through it.
+#[inline(always)]
+fn hamming_row(p: &Problem, y: usize, rev_right: &mut [u64], cost: &mut [i16]) {
     let (w, nd) = (p.w, p.nd);
     let cl = &p.census_l[y * w..(y + 1) * w];
-    let cr = &p.census_r[y * w..(y + 1) * w];
-    // Reversed so that the right pixels x−d for increasing d are contiguous.
-    for (k, r) in rev_right.iter_mut().enumerate() {
-        *r = cr[w - 1 - k];
-    }
+    fill_reversed(p, y, rev_right);
     for x in 0..w {
         let out = &mut cost[x * nd..(x + 1) * nd];
         let valid = nd.min(x + 1);
@@ -258,14 +350,41 @@ fn cost_row(p: &Problem, y: usize, rev_right: &mut [u64], cost: &mut [i16]) {
         for (o, &v) in out[..valid].iter_mut().zip(r) {
             *o = (c ^ v).count_ones() as i16;
         }
-        out[valid..].fill(p.max_cost);
+        out[valid..].fill(p.census_max);
+    }
+}
+
+#[inline(always)]
+fn hamming_row_u8(p: &Problem, y: usize, rev_right: &mut [u64], cost: &mut [u8]) {
+    let (w, nd) = (p.w, p.nd);
+    let cl = &p.census_l[y * w..(y + 1) * w];
+    fill_reversed(p, y, rev_right);
+    for x in 0..w {
+        let out = &mut cost[x * nd..(x + 1) * nd];
+        let valid = nd.min(x + 1);
+        let r = &rev_right[w - 1 - x..w - 1 - x + valid];
+        let c = cl[x];
+        for (o, &v) in out[..valid].iter_mut().zip(r) {
+            *o = (c ^ v).count_ones() as u8;
+        }
+        out[valid..].fill(p.census_max as u8);
+    }
+}
+
+/// The right census row reversed, so that the right pixels x−d for increasing d are contiguous.
+#[inline(always)]
+fn fill_reversed(p: &Problem, y: usize, rev_right: &mut [u64]) {
+    let w = p.w;
+    let cr = &p.census_r[y * w..(y + 1) * w];
+    for (k, r) in rev_right.iter_mut().enumerate() {
+        *r = cr[w - 1 - k];
     }
 }
 
 /// One path update at one pixel: L(d) = C(d) + min(L'(d), L'(d±1) + P1, min L' + P2) − min L'.
 /// Adds L into `sum`, returns min L.
 #[inline(always)]
-fn step(
+fn step<const ADD: bool>(
     c: &[i16],
     prev: &[i16],
     prev_min: i16,
@@ -285,7 +404,11 @@ fn step(
     for i in 0..nd {
         let v = c[i] + p0[i].min(pm[i].min(pp[i]) + p1).min(base) - prev_min;
         out[i] = v;
-        sum[i] += v;
+        if ADD {
+            sum[i] += v;
+        } else {
+            sum[i] = v;
+        }
         m = m.min(v);
     }
     m
@@ -293,14 +416,18 @@ fn step(
 
 /// A path's first pixel: L = C.
 #[inline(always)]
-fn start(c: &[i16], out: &mut [i16], sum: &mut [i16]) -> i16 {
+fn start<const ADD: bool>(c: &[i16], out: &mut [i16], sum: &mut [i16]) -> i16 {
     let nd = c.len();
     let out = &mut out[1..nd + 1];
     let sum = &mut sum[..nd];
     let mut m = i16::MAX;
     for i in 0..nd {
         out[i] = c[i];
-        sum[i] += c[i];
+        if ADD {
+            sum[i] += c[i];
+        } else {
+            sum[i] = c[i];
+        }
         m = m.min(c[i]);
     }
     m
@@ -314,25 +441,39 @@ fn sweep_row(
     y: usize,
     prev_row: Option<usize>,
     sum: &mut [i16],
+    fresh: bool,
     wta: Option<usize>,
     out: &mut RowOut,
 ) {
     let (w, nd) = (p.w, p.nd);
     let dp = nd + 2;
-    cost_row(p, y, &mut s.rev_right, &mut s.cost);
+    cost_row(p, y, &mut s.rev_right, &mut s.cache, &mut s.cost);
     let grey = &p.left[y * w..(y + 1) * w];
     let grey_prev = prev_row.map(|yp| &p.left[yp * w..(yp + 1) * w]);
     let mut h_min = 0i16;
     for x in 0..w {
         let c = &s.cost[x * nd..(x + 1) * nd];
         let sx = &mut sum[x * nd..(x + 1) * nd];
+        // The first path of a fresh row writes the sum instead of adding to a zeroed one.
+        let mut first = fresh;
         if pass.lr {
             h_min = if x == 0 {
-                start(c, &mut s.h_cur, sx)
+                start::<false>(c, &mut s.h_cur, sx)
             } else {
                 let p2 = p.p2_lut[grey[x].abs_diff(grey[x - 1]) as usize];
-                step(c, &s.h_prev, h_min, p.p1, p2, &mut s.h_cur, sx)
+                if first {
+                    step::<false>(c, &s.h_prev, h_min, p.p1, p2, &mut s.h_cur, sx)
+                } else {
+                    step::<true>(c, &s.h_prev, h_min, p.p1, p2, &mut s.h_cur, sx)
+                }
             };
+            if x == 0 && !first {
+                // start::<false> overwrote a sum that must be added to: redo as an add.
+                for (o, &v) in sx.iter_mut().zip(c) {
+                    *o = v;
+                }
+            }
+            first = false;
             std::mem::swap(&mut s.h_prev, &mut s.h_cur);
         }
         for (k, &dx) in pass.vert.iter().enumerate() {
@@ -343,10 +484,21 @@ fn sweep_row(
                     let src = src as usize;
                     let p2 = p.p2_lut[grey[x].abs_diff(gp[src]) as usize];
                     let prev = &s.v_prev[k][src * dp..(src + 1) * dp];
-                    step(c, prev, s.vmin_prev[k][src], p.p1, p2, cur, sx)
+                    if first {
+                        step::<false>(c, prev, s.vmin_prev[k][src], p.p1, p2, cur, sx)
+                    } else {
+                        step::<true>(c, prev, s.vmin_prev[k][src], p.p1, p2, cur, sx)
+                    }
                 }
-                _ => start(c, cur, sx),
+                _ => {
+                    if first {
+                        start::<false>(c, cur, sx)
+                    } else {
+                        start::<true>(c, cur, sx)
+                    }
+                }
             };
+            first = false;
         }
     }
     for k in 0..pass.vert.len() {

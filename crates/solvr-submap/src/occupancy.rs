@@ -477,6 +477,37 @@ impl OccupancyMap {
     }
 }
 
+/// Depth along the exact ray of image point (uf, vf): the bilinear interpolation of inverse depth
+/// (exact on a plane) over the four surrounding pixels, when all four are valid and lie on one
+/// surface (largest / smallest depth < 1.25). Nearest-pixel depth alone puts voxels on grazing
+/// surfaces (the road far ahead) up to half a pixel's depth step off, which at 30 m is metres.
+#[inline]
+fn interpolated_depth(depth: &DepthImage, uf: f32, vf: f32) -> Option<f32> {
+    let (u0, v0) = (uf.floor(), vf.floor());
+    if u0 < 0.0 || v0 < 0.0 || u0 + 1.0 >= depth.width as f32 || v0 + 1.0 >= depth.height as f32 {
+        return None;
+    }
+    let (a, b) = (uf - u0, vf - v0);
+    let i = v0 as usize * depth.width + u0 as usize;
+    let z = [
+        depth.depth[i],
+        depth.depth[i + 1],
+        depth.depth[i + depth.width],
+        depth.depth[i + depth.width + 1],
+    ];
+    if !z.iter().all(|z| z.is_finite()) {
+        return None;
+    }
+    let (lo, hi) = z
+        .iter()
+        .fold((f32::INFINITY, 0f32), |(lo, hi), &z| (lo.min(z), hi.max(z)));
+    if !(lo > 0.0 && hi < 1.25 * lo) {
+        return None;
+    }
+    let inv = (1.0 - b) * ((1.0 - a) / z[0] + a / z[1]) + b * ((1.0 - a) / z[2] + a / z[3]);
+    Some(1.0 / inv)
+}
+
 fn update_block(
     key: &[i32; 3],
     block: &mut Block,
@@ -518,16 +549,18 @@ fn update_block(
                     continue;
                 }
                 let inv_z = 1.0 / p[2];
-                let u = (view.fx * p[0] * inv_z + view.cx + 0.5).floor();
-                let v = (view.fy * p[1] * inv_z + view.cy + 0.5).floor();
+                let uf = view.fx * p[0] * inv_z + view.cx;
+                let vf = view.fy * p[1] * inv_z + view.cy;
+                let (u, v) = ((uf + 0.5).floor(), (vf + 0.5).floor());
                 if !(u >= 0.0 && u < w && v >= 0.0 && v < h) {
                     continue;
                 }
                 let px = v as usize * view.width + u as usize;
-                let zm = depth.depth[px];
-                if !(zm >= model.near && zm <= model.max_depth) {
+                let nearest = depth.depth[px];
+                if !(nearest >= model.near && nearest <= model.max_depth) {
                     continue;
                 }
+                let zm = interpolated_depth(depth, uf, vf).unwrap_or(nearest);
                 let (sigma, tau) = model.sigma_tau(zm, depth.sigma[px], voxel);
                 let range = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
                 let delta = (p[2] - zm) * range * inv_z;

@@ -92,7 +92,8 @@ fn submap_overlays_a_scan_at_the_true_pose() {
         eprintln!(
             "{mode}: median NN distance {at_truth:.3} m at the true pose, {shifted:.3} m 0.87 m off"
         );
-        assert!(at_truth < 0.1, "{mode}: {at_truth}");
+        // Voxel centres sit up to one voxel (0.1 m) behind the zero crossing.
+        assert!(at_truth < 0.125, "{mode}: {at_truth}");
         assert!(
             shifted > 3.0 * at_truth.max(0.05),
             "{mode}: the check must be able to fail"

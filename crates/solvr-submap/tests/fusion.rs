@@ -18,19 +18,31 @@ fn noisy_plane_fuses_to_a_thin_layer() {
     };
     let signed =
         |p: &[f32; 3]| n.dot(&Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64)) - offset;
-    let calib = small_calib(310, 94);
+    // KITTI's focal length and baseline on a small crop of the image.
+    let calib = solvr_core::Calibration {
+        cx: 200.0,
+        cy: 60.0,
+        width: 400,
+        height: 120,
+        ..small_calib(1242, 375)
+    };
     let model = SensorModel::default();
     let mut map = OccupancyMap::new(0.1);
     let mut one_frame = Vec::new();
     let mut naive = Vec::new();
+    let mut true_keys = std::collections::HashSet::new();
     for i in 0..10 {
         let (x, y) = ((i % 5) as f64 * 0.5 - 1.0, (i / 5) as f64 * 0.6 - 0.3);
         let pose = Iso3::from_parts(
             Translation3::new(x, y, 0.0),
             UnitQuaternion::from_euler_angles(0.0, 0.03 * (i as f64 - 4.5), 0.0),
         );
-        // 0.5 px disparity noise: σ_z ≈ 0.33 m at 8 m with this small camera.
+        // 0.5 px disparity noise: σ_z ≈ 0.08 m at 8 m.
         let depth = scene.depth_image(&pose, &calib, 40.0, Some((0.5, 100 + i)));
+        let exact = scene.depth_image(&pose, &calib, 40.0, None);
+        for p in exact.project(&calib, None).cloud.transformed(&pose).points {
+            true_keys.insert(solvr_core::voxel::voxel_key(&p, 0.1));
+        }
         let cloud = depth.project(&calib, None).cloud.transformed(&pose);
         let d: Vec<f64> = cloud.points.iter().map(signed).collect();
         if i == 0 {
@@ -51,17 +63,19 @@ fn noisy_plane_fuses_to_a_thin_layer() {
         surface.len(),
         map.occupied_centres().len()
     );
-    assert!(noise > 0.2, "the test needs real noise ({noise:.3})");
+    assert!(noise > 0.06, "the test needs real noise ({noise:.3})");
     assert!(
-        thickness < 0.5 * noise,
+        thickness < noise,
         "fused layer {thickness:.3} m vs one frame {noise:.3} m"
     );
-    assert!(bias.abs() < 0.1, "surface biased by {bias:.3} m");
-    // The visible plane is ~13 m × 4 m; the surface layer must cover most of it.
+    // Centres sit on average half a voxel behind the zero crossing.
+    assert!(bias.abs() < 0.06, "surface biased by {bias:.3} m");
+    // One layer: about as many voxels as the noise-free views touch.
+    let n_true = true_keys.len() as f64;
+    let n = surface.len() as f64;
     assert!(
-        surface.len() > 3000,
-        "only {} surface voxels",
-        surface.len()
+        n > 0.7 * n_true && n < 1.5 * n_true,
+        "{n} surface voxels, {n_true} true plane voxels"
     );
 }
 

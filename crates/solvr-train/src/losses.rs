@@ -180,7 +180,7 @@ pub fn chamfer_loss(
     let moved = transform_points(kp_a, scan_from_submap)?;
     let l1 = chamfer_one_way(&moved, sig_a, kp_p, sig_p)?;
     let l2 = chamfer_one_way(kp_p, sig_p, &moved, sig_a)?;
-    ((l1 + l2)? * 0.5)
+    (l1 + l2)? * 0.5
 }
 
 /// Mean distance of each keypoint (K×3) to the nearest point of its own cloud's input points.

@@ -9,11 +9,28 @@ use solvr_core::{Result, invalid};
 use std::path::Path;
 use std::time::Instant;
 
+/// CPU time of the whole process (all threads), ms. Wall time on a shared machine measures the
+/// neighbours as much as the matcher; CPU time does not (or much less).
+pub fn process_cpu_ms() -> f64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: clock_gettime only writes the timespec it is given.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_PROCESS_CPUTIME_ID, &mut ts) };
+    if rc != 0 {
+        return f64::NAN;
+    }
+    ts.tv_sec as f64 * 1e3 + ts.tv_nsec as f64 * 1e-6
+}
+
 #[derive(Clone, Debug, Serialize)]
 pub struct MiddleburyReport {
     #[serde(flatten)]
     pub metrics: middlebury::MiddleburyMetrics,
     pub ms_per_pair: f64,
+    /// Mean process CPU time per pair (all threads).
+    pub cpu_ms_per_pair: f64,
     pub ndisp: usize,
 }
 
@@ -26,14 +43,17 @@ pub fn eval_middlebury(config: &SgmConfig, dir: &Path, repeats: usize) -> Result
     let sgm = Sgm::new(cfg);
     let mut times = Vec::new();
     let mut disp = None;
+    let mut cpu = 0.0;
     for _ in 0..repeats.max(1) {
-        let t = Instant::now();
+        let (t, c) = (Instant::now(), process_cpu_ms());
         disp = Some(sgm.disparity(&scene.left, &scene.right)?);
         times.push(t.elapsed().as_secs_f32() * 1e3);
+        cpu += process_cpu_ms() - c;
     }
     let disp = disp.expect("at least one run");
     Ok(MiddleburyReport {
         metrics: middlebury::metrics(&disp.disp, &scene.gt.data),
+        cpu_ms_per_pair: cpu / times.len() as f64,
         ms_per_pair: kitti::median(&mut times),
         ndisp: scene.calib.ndisp,
     })
@@ -44,6 +64,7 @@ pub struct KittiReport {
     #[serde(flatten)]
     pub metrics: kitti::KittiMetrics,
     pub ms_per_pair: f64,
+    pub cpu_ms_per_pair: f64,
     pub pairs_timed: usize,
     pub sequence: String,
     #[serde(skip)]
@@ -74,13 +95,15 @@ pub fn eval_kitti(
     let calib = s.calib().clone();
     let mut acc = kitti::Accumulator::default();
     let mut times = Vec::new();
+    let mut cpu = 0.0;
     for (n, &i) in chosen.iter().enumerate() {
         let (l, r) = s.stereo(i)?;
         let mut disp = None;
         for _ in 0..repeats.max(1) {
-            let t = Instant::now();
+            let (t, c) = (Instant::now(), process_cpu_ms());
             disp = Some(sgm.disparity(&l, &r)?);
             times.push(t.elapsed().as_secs_f32() * 1e3);
+            cpu += process_cpu_ms() - c;
         }
         let disp = disp.expect("at least one run");
         if let Some(cloud) = s.lidar(i)? {
@@ -91,6 +114,7 @@ pub fn eval_kitti(
     }
     Ok(KittiReport {
         metrics: acc.metrics(),
+        cpu_ms_per_pair: cpu / times.len() as f64,
         ms_per_pair: kitti::median(&mut times),
         pairs_timed: chosen.len(),
         sequence: s.name().to_string(),

@@ -1,0 +1,71 @@
+//! A short training run on the toy world: the loss goes down, validation Recall@1 ends above the
+//! untrained model's, and a run interrupted after an epoch and resumed gives the same weights
+//! as an uninterrupted one (bit for bit).
+
+use solvr_train::synthetic::{ToyConfig, toy_town};
+use solvr_train::{Event, TrainConfig, train};
+use std::path::Path;
+
+fn config(out: &Path, epochs: usize) -> TrainConfig {
+    let mut cfg = TrainConfig {
+        epochs,
+        batch_size: 6,
+        lr_drop_epoch: 3,
+        max_batches_per_epoch: 6,
+        out: out.to_path_buf(),
+        cache: out.parent().unwrap().join("cache"),
+        ..TrainConfig::default()
+    };
+    cfg.data.toy = small_toy();
+    cfg
+}
+
+fn small_toy() -> ToyConfig {
+    ToyConfig {
+        loop_half_x: 45.0,
+        loop_half_y: 25.0,
+        scan_step_m: 4.0,
+        submap_step_m: 6.0,
+        objects: 90,
+        ..ToyConfig::default()
+    }
+}
+
+fn run(cfg: &TrainConfig, resume: bool) -> solvr_train::Summary {
+    let toy = small_toy();
+    let tr = vec![toy_town(1, &toy)];
+    let val = vec![toy_town(1001, &toy)];
+    train(cfg, tr, val, resume, &mut |e| {
+        if let Event::Epoch(r) = e {
+            eprintln!("epoch {} loss {:.4} R@1 {:?} {:.1} s", r.epoch, r.losses.total, r.recall_at_1, r.seconds);
+        }
+    })
+    .unwrap()
+}
+
+#[test]
+fn learns_and_resumes_bit_identically() {
+    let root = std::env::temp_dir().join(format!("solvr-train-it-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    let epochs = 4;
+    let full = run(&config(&root.join("full"), epochs), false);
+    let first = full.history.first().unwrap().losses.total;
+    let last = full.history.last().unwrap().losses.total;
+    assert!(last < first, "loss did not decrease: {first} → {last}");
+    let untrained = full.untrained_recall_at_1.unwrap();
+    let trained = full.history.last().unwrap().recall_at_1.unwrap();
+    assert!(trained > untrained, "R@1 {untrained} → {trained}");
+
+    // Interrupted after 2 epochs, then resumed to the end.
+    let part = root.join("part");
+    run(&config(&part, 2), false);
+    let resumed = run(&config(&part, epochs), true);
+    let key = |s: &solvr_train::Summary| -> Vec<_> {
+        s.history.iter().map(|r| (r.epoch, r.losses, r.recall_at_1)).collect()
+    };
+    assert_eq!(key(&resumed), key(&full));
+    let a = std::fs::read(root.join("full/model.safetensors")).unwrap();
+    let b = std::fs::read(part.join("model.safetensors")).unwrap();
+    assert!(a == b, "resumed weights differ from the uninterrupted run");
+    let _ = std::fs::remove_dir_all(&root);
+}
