@@ -154,7 +154,16 @@ impl EvalReport {
 pub fn place_table(reports: &[&EvalReport]) -> Table {
     let mut t = Table::new(
         "Place recognition (recall %, positives within 5 m / 20 m in the ground plane)",
-        &["mode / descriptors / registration", "queries", "map", "R@1 5m", "R@5 5m", "R@1 20m", "R@5 20m"],
+        &[
+            "mode / descriptors / registration",
+            "queries",
+            "map",
+            "R@1 5m",
+            "R@5 5m",
+            "R@1 20m",
+            "R@5 20m",
+            "chance R@1 5m/20m",
+        ],
     );
     for r in reports {
         t.row(vec![
@@ -165,6 +174,7 @@ pub fn place_table(reports: &[&EvalReport]) -> Table {
             pct(r.recall.r5_5m),
             pct(r.recall.r1_20m),
             pct(r.recall.r5_20m),
+            format!("{}/{}", pct(r.recall.chance_r1_5m), pct(r.recall.chance_r1_20m)),
         ]);
     }
     t

@@ -14,7 +14,7 @@ pub(crate) fn parse_bin(path: &Path, bytes: &[u8]) -> Result<PointCloud> {
     if bytes.is_empty() {
         return Err(Error::file(path, "empty scan (0 bytes)"));
     }
-    if bytes.len() % 16 != 0 {
+    if !bytes.len().is_multiple_of(16) {
         return Err(Error::Binary {
             path: path.to_path_buf(),
             offset: (bytes.len() - bytes.len() % 16) as u64,
@@ -38,8 +38,10 @@ pub(crate) fn parse_bin(path: &Path, bytes: &[u8]) -> Result<PointCloud> {
 
 /// Number of points of a `.bin` scan from its size alone (no read).
 pub fn bin_point_count(path: &Path) -> Result<usize> {
-    let len = std::fs::metadata(path).map_err(|e| Error::io(path, e))?.len();
-    if len % 16 != 0 {
+    let len = std::fs::metadata(path)
+        .map_err(|e| Error::io(path, e))?
+        .len();
+    if !len.is_multiple_of(16) {
         return Err(Error::Binary {
             path: path.to_path_buf(),
             offset: len - len % 16,
@@ -96,7 +98,10 @@ mod tests {
 
         std::fs::write(&p, [0u8; 37]).unwrap();
         let e = read_bin(&p).unwrap_err().to_string();
-        assert!(e.contains("a.bin") && e.contains("byte 32") && e.contains("multiple of 16"), "{e}");
+        assert!(
+            e.contains("a.bin") && e.contains("byte 32") && e.contains("multiple of 16"),
+            "{e}"
+        );
         assert_eq!(e.lines().count(), 1);
 
         std::fs::write(&p, []).unwrap();

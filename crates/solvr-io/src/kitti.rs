@@ -1,10 +1,10 @@
 //! KITTI odometry layout: `ROOT/sequences/XX/{calib.txt,times.txt,image_0,image_1,velodyne}`
 //! and `ROOT/poses/XX.txt` (SPEC §0). Also the writers the simulator uses to produce it.
 
+use crate::Format;
 use crate::seq::{FrameSeq, ranges};
 use crate::text::{KeyFile, list_names};
 use crate::trajectory::write_text;
-use crate::Format;
 use solvr_core::calib::kitti_cam_from_velo;
 use solvr_core::se3::{iso_from_3x4, iso_to_3x4};
 use solvr_core::{Calibration, Error, Iso3, Result};
@@ -13,14 +13,24 @@ use std::path::{Path, PathBuf};
 /// Writes `calib.txt` with `P0:`..`P3:` and `Tr:`. P2/P3 repeat P0/P1 (the project has no colour
 /// cameras); `Tr` is `cam_from_velo`. Numbers are written to round-trip exactly.
 pub fn write_calib(path: &Path, calib: &Calibration) -> Result<()> {
-    calib.validate().map_err(|e| Error::invalid(format!("{}: {e}", path.display())))?;
+    calib
+        .validate()
+        .map_err(|e| Error::invalid(format!("{}: {e}", path.display())))?;
     let p = |tx: f64| -> [f64; 12] {
-        [calib.fx, 0.0, calib.cx, tx, 0.0, calib.fy, calib.cy, 0.0, 0.0, 0.0, 1.0, 0.0]
+        [
+            calib.fx, 0.0, calib.cx, tx, 0.0, calib.fy, calib.cy, 0.0, 0.0, 0.0, 1.0, 0.0,
+        ]
     };
     let p0 = p(0.0);
     let p1 = p(-calib.fx * calib.baseline);
     let line = |k: &str, v: &[f64]| {
-        format!("{k}: {}\n", v.iter().map(|x| format!("{x:e}")).collect::<Vec<_>>().join(" "))
+        format!(
+            "{k}: {}\n",
+            v.iter()
+                .map(|x| format!("{x:e}"))
+                .collect::<Vec<_>>()
+                .join(" ")
+        )
     };
     let text = [
         line("P0", &p0),
@@ -38,7 +48,10 @@ pub fn write_times(path: &Path, times: &[f64]) -> Result<()> {
     let mut out = String::with_capacity(times.len() * 16);
     for t in times {
         if !t.is_finite() {
-            return Err(Error::invalid(format!("{}: non-finite timestamp {t}", path.display())));
+            return Err(Error::invalid(format!(
+                "{}: non-finite timestamp {t}",
+                path.display()
+            )));
         }
         out.push_str(&format!("{t:e}\n"));
     }
@@ -55,7 +68,11 @@ pub fn read_times(path: &Path) -> Result<Vec<f64>> {
         }
         let v = crate::text::numbers(path, i + 1, l)?;
         if v.len() != 1 || !v[0].is_finite() {
-            return Err(Error::parse(path, i + 1, format!("expected one timestamp, got `{}`", l.trim())));
+            return Err(Error::parse(
+                path,
+                i + 1,
+                format!("expected one timestamp, got `{}`", l.trim()),
+            ));
         }
         out.push(v[0]);
     }
@@ -71,7 +88,10 @@ pub fn read_calib(path: &Path) -> Result<(Calibration, bool)> {
     let p1 = kf.get("P1", 12)?;
     let tr_key = ["Tr", "Tr_velo_to_cam"].into_iter().find(|k| kf.has(k));
     let (cam_from_velo, has_tr) = match tr_key {
-        Some(k) => (iso_from_3x4(&kf.get(k, 12)?).map_err(|e| kf.at(k, e))?, true),
+        Some(k) => (
+            iso_from_3x4(&kf.get(k, 12)?).map_err(|e| kf.at(k, e))?,
+            true,
+        ),
         None => (kitti_cam_from_velo(), false),
     };
     let calib = Calibration {
@@ -85,11 +105,14 @@ pub fn read_calib(path: &Path) -> Result<(Calibration, bool)> {
         cam_from_velo,
         cam_from_velo_is_default: !has_tr,
     };
-    if !(calib.baseline > 0.0) {
+    if calib.baseline.is_nan() || calib.baseline <= 0.0 {
         return Err(Error::parse(
             path,
             kf.line_of("P1"),
-            format!("stereo baseline −P1[0,3]/P1[0,0] = {} is not positive", calib.baseline),
+            format!(
+                "stereo baseline −P1[0,3]/P1[0,0] = {} is not positive",
+                calib.baseline
+            ),
         ));
     }
     Ok((calib, has_tr))
@@ -113,7 +136,10 @@ fn resolve(path: &Path, seq: Option<&str>) -> Result<(PathBuf, String, Vec<PathB
                     .find(|n| *n == s || Some(*n) == padded.as_ref())
                     .cloned()
                     .ok_or_else(|| {
-                        Error::file(&seqs_dir, format!("no sequence `{s}` (found: {})", names.join(", ")))
+                        Error::file(
+                            &seqs_dir,
+                            format!("no sequence `{s}` (found: {})", names.join(", ")),
+                        )
                     })?
             }
             None if names.len() == 1 => names[0].clone(),
@@ -121,12 +147,18 @@ fn resolve(path: &Path, seq: Option<&str>) -> Result<(PathBuf, String, Vec<PathB
             None => {
                 return Err(Error::file(
                     &seqs_dir,
-                    format!("several sequences ({}): choose one with --seq", names.join(", ")),
+                    format!(
+                        "several sequences ({}): choose one with --seq",
+                        names.join(", ")
+                    ),
                 ));
             }
         };
         let dir = seqs_dir.join(&name);
-        let poses = vec![path.join("poses").join(format!("{name}.txt")), dir.join("poses.txt")];
+        let poses = vec![
+            path.join("poses").join(format!("{name}.txt")),
+            dir.join("poses.txt"),
+        ];
         return Ok((dir, name, poses));
     }
     // The path is a sequence folder; its poses live in ../../poses/XX.txt.
@@ -138,7 +170,10 @@ fn resolve(path: &Path, seq: Option<&str>) -> Result<(PathBuf, String, Vec<PathB
         && s != name
         && s.parse::<u32>().ok() != name.parse::<u32>().ok()
     {
-        return Err(Error::file(path, format!("is sequence `{name}`, but --seq asks for `{s}`")));
+        return Err(Error::file(
+            path,
+            format!("is sequence `{name}`, but --seq asks for `{s}`"),
+        ));
     }
     let mut poses = vec![path.join("poses.txt")];
     if let Some(root) = path.parent().and_then(Path::parent) {
@@ -152,13 +187,17 @@ pub(crate) fn open_odometry(path: &Path, seq: Option<&str>) -> Result<FrameSeq> 
     let mut notes = Vec::new();
     let (mut calib, _) = read_calib(&dir.join("calib.txt"))?;
     if calib.cam_from_velo_is_default {
-        notes.push("calib.txt has no Tr: using KITTI's cam_from_velo (sequences 04–12)".to_string());
+        notes
+            .push("calib.txt has no Tr: using KITTI's cam_from_velo (sequences 04–12)".to_string());
     }
     let img0 = dir.join("image_0");
     let img1 = dir.join("image_1");
     for d in [&img0, &img1] {
         if !d.is_dir() {
-            return Err(Error::file(d, "no such folder (the rectified stereo images)"));
+            return Err(Error::file(
+                d,
+                "no such folder (the rectified stereo images)",
+            ));
         }
     }
     let names0 = list_names(&img0)?;
@@ -168,7 +207,9 @@ pub(crate) fn open_odometry(path: &Path, seq: Option<&str>) -> Result<FrameSeq> 
         read_times(&times_path)?
     } else {
         let n = names0.iter().filter(|n| n.ends_with(".png")).count();
-        notes.push(format!("no times.txt: timestamps assumed 0.1 s apart for {n} frames"));
+        notes.push(format!(
+            "no times.txt: timestamps assumed 0.1 s apart for {n} frames"
+        ));
         (0..n).map(|i| i as f64 * 0.1).collect()
     };
     let n = times.len();
@@ -181,7 +222,10 @@ pub(crate) fn open_odometry(path: &Path, seq: Option<&str>) -> Result<FrameSeq> 
         let f = format!("{i:06}.png");
         for (d, names, out) in [(&img0, &names0, &mut left), (&img1, &names1, &mut right)] {
             if !names.contains(&f) {
-                return Err(Error::file(d.join(&f), format!("missing image (frame {i} of {n})")));
+                return Err(Error::file(
+                    d.join(&f),
+                    format!("missing image (frame {i} of {n})"),
+                ));
             }
             out.push(d.join(&f));
         }
@@ -190,19 +234,32 @@ pub(crate) fn open_odometry(path: &Path, seq: Option<&str>) -> Result<FrameSeq> 
     calib.width = w;
     calib.height = h;
 
-    let pose_path = pose_candidates.iter().find(|p| p.is_file()).ok_or_else(|| {
-        Error::file(&pose_candidates[0], "no poses file (also looked for sequence/poses.txt)")
-    })?;
+    let pose_path = pose_candidates
+        .iter()
+        .find(|p| p.is_file())
+        .ok_or_else(|| {
+            Error::file(
+                &pose_candidates[0],
+                "no poses file (also looked for sequence/poses.txt)",
+            )
+        })?;
     let mut poses = read_kitti_poses(pose_path)?;
     if poses.len() < n {
         return Err(Error::parse(
             pose_path,
             poses.len() + 1,
-            format!("file ends after {} poses, the sequence has {n} frames", poses.len()),
+            format!(
+                "file ends after {} poses, the sequence has {n} frames",
+                poses.len()
+            ),
         ));
     }
     if poses.len() > n {
-        notes.push(format!("{}: {} poses for {n} frames, the rest ignored", pose_path.display(), poses.len()));
+        notes.push(format!(
+            "{}: {} poses for {n} frames, the rest ignored",
+            pose_path.display(),
+            poses.len()
+        ));
         poses.truncate(n);
     }
 
@@ -235,17 +292,27 @@ pub(crate) fn open_odometry(path: &Path, seq: Option<&str>) -> Result<FrameSeq> 
 fn read_kitti_poses(path: &Path) -> Result<Vec<Iso3>> {
     let traj = crate::trajectory::read_trajectory(path)?;
     if traj.first().is_some_and(|p| p.0.is_some()) {
-        return Err(Error::file(path, "TUM-format poses; KITTI odometry needs 12 numbers a line"));
+        return Err(Error::file(
+            path,
+            "TUM-format poses; KITTI odometry needs 12 numbers a line",
+        ));
     }
     Ok(traj.into_iter().map(|p| p.1).collect())
 }
 
-pub(crate) fn lidar_notes(notes: &mut Vec<String>, lidar: &[Option<PathBuf>], dir_exists: bool, what: &str) {
+pub(crate) fn lidar_notes(
+    notes: &mut Vec<String>,
+    lidar: &[Option<PathBuf>],
+    dir_exists: bool,
+    what: &str,
+) {
     let missing: Vec<usize> = (0..lidar.len()).filter(|&i| lidar[i].is_none()).collect();
     if !dir_exists {
         notes.push(format!("no LiDAR (no {what} folder)"));
     } else if missing.len() == lidar.len() {
-        notes.push(format!("no LiDAR (the {what} folder has no scan for any frame)"));
+        notes.push(format!(
+            "no LiDAR (the {what} folder has no scan for any frame)"
+        ));
     } else if !missing.is_empty() {
         notes.push(format!(
             "LiDAR scans for {} of {} frames; none for frames {}",

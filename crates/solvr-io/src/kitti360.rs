@@ -3,11 +3,11 @@
 //! Only some frames have poses; the others are skipped and said, never interpolated.
 //! Also a writer for a small tree in this layout (no real sample is available to test on).
 
+use crate::Format;
 use crate::kitti::lidar_notes;
 use crate::seq::{FrameSeq, ranges};
 use crate::text::{KeyFile, list_names, numbers};
 use crate::trajectory::write_text;
-use crate::Format;
 use nalgebra::{Matrix3, Vector3};
 use solvr_core::calib::kitti_cam_from_velo;
 use solvr_core::se3::{iso_from_3x4, iso_from_4x4, iso_from_rt, iso_to_3x4, iso_to_4x4};
@@ -31,13 +31,19 @@ fn resolve(root: &Path, seq: Option<&str>) -> Result<String> {
                 .find(|n| {
                     n == s
                         || (num.is_some()
-                            && n.split("_drive_").nth(1).and_then(|r| r.split('_').next()?.parse().ok()) == num)
+                            && n.split("_drive_")
+                                .nth(1)
+                                .and_then(|r| r.split('_').next()?.parse().ok())
+                                == num)
                 })
                 .ok_or_else(|| Error::file(&raw, format!("no drive `{s}` (found: {all})")))
         }
         None if drives.len() == 1 => Ok(drives.remove(0)),
         None if drives.is_empty() => Err(Error::file(&raw, "no drive folders")),
-        None => Err(Error::file(&raw, format!("several drives ({all}): choose one with --seq"))),
+        None => Err(Error::file(
+            &raw,
+            format!("several drives ({all}): choose one with --seq"),
+        )),
     }
 }
 
@@ -51,7 +57,14 @@ fn read_indexed(path: &Path, n: usize) -> Result<BTreeMap<usize, (usize, Vec<f64
         }
         let v = numbers(path, i + 1, l)?;
         if v.len() != n + 1 || v[0] < 0.0 || v[0].fract() != 0.0 {
-            return Err(Error::parse(path, i + 1, format!("expected a frame number and {n} numbers, got {} values", v.len())));
+            return Err(Error::parse(
+                path,
+                i + 1,
+                format!(
+                    "expected a frame number and {n} numbers, got {} values",
+                    v.len()
+                ),
+            ));
         }
         out.insert(v[0] as usize, (i + 1, v[1..].to_vec()));
     }
@@ -71,8 +84,8 @@ fn read_calib(root: &Path, notes: &mut Vec<String>) -> Result<Calib360> {
     let p1 = kf.get("P_rect_01", 12)?;
     let size = kf.get("S_rect_00", 2)?;
     let r = kf.get("R_rect_00", 9)?;
-    let rect_from_cam0 =
-        iso_from_rt(&Matrix3::from_row_slice(&r), &Vector3::zeros()).map_err(|e| kf.at("R_rect_00", e))?;
+    let rect_from_cam0 = iso_from_rt(&Matrix3::from_row_slice(&r), &Vector3::zeros())
+        .map_err(|e| kf.at("R_rect_00", e))?;
     let c2v = dir.join("calib_cam_to_velo.txt");
     let (cam_from_velo, default) = if c2v.is_file() {
         let text = crate::text::read_to_string(&c2v)?;
@@ -80,7 +93,9 @@ fn read_calib(root: &Path, notes: &mut Vec<String>) -> Result<Calib360> {
         let velo_from_cam0 = iso_from_3x4(&v).map_err(|e| Error::parse(&c2v, 1, e.to_string()))?;
         (rect_from_cam0 * velo_from_cam0.inverse(), false)
     } else {
-        notes.push("no calibration/calib_cam_to_velo.txt: using KITTI odometry's cam_from_velo".into());
+        notes.push(
+            "no calibration/calib_cam_to_velo.txt: using KITTI odometry's cam_from_velo".into(),
+        );
         (kitti_cam_from_velo(), true)
     };
     let c2p = dir.join("calib_cam_to_pose.txt");
@@ -101,19 +116,34 @@ fn read_calib(root: &Path, notes: &mut Vec<String>) -> Result<Calib360> {
         cam_from_velo,
         cam_from_velo_is_default: default,
     };
-    calib.validate().map_err(|e| Error::file(&kf.path, e.to_string()))?;
-    Ok(Calib360 { calib, rect_from_cam0, imu_from_cam0 })
+    calib
+        .validate()
+        .map_err(|e| Error::file(&kf.path, e.to_string()))?;
+    Ok(Calib360 {
+        calib,
+        rect_from_cam0,
+        imu_from_cam0,
+    })
 }
 
 pub(crate) fn open_kitti360(root: &Path, seq: Option<&str>) -> Result<FrameSeq> {
     let drive = resolve(root, seq)?;
     let mut notes = Vec::new();
     let c = read_calib(root, &mut notes)?;
-    let img0 = root.join("data_2d_raw").join(&drive).join("image_00/data_rect");
-    let img1 = root.join("data_2d_raw").join(&drive).join("image_01/data_rect");
+    let img0 = root
+        .join("data_2d_raw")
+        .join(&drive)
+        .join("image_00/data_rect");
+    let img1 = root
+        .join("data_2d_raw")
+        .join(&drive)
+        .join("image_01/data_rect");
     for d in [&img0, &img1] {
         if !d.is_dir() {
-            return Err(Error::file(d, "no such folder (the rectified stereo images)"));
+            return Err(Error::file(
+                d,
+                "no such folder (the rectified stereo images)",
+            ));
         }
     }
     let names1 = list_names(&img1)?;
@@ -132,11 +162,19 @@ pub(crate) fn open_kitti360(root: &Path, seq: Option<&str>) -> Result<FrameSeq> 
     let poses: BTreeMap<usize, Iso3> = if c2w.is_file() {
         read_indexed(&c2w, 16)?
             .into_iter()
-            .map(|(f, (line, v))| Ok((f, iso_from_4x4(&v).map_err(|e| Error::parse(&c2w, line, e.to_string()))?)))
+            .map(|(f, (line, v))| {
+                Ok((
+                    f,
+                    iso_from_4x4(&v).map_err(|e| Error::parse(&c2w, line, e.to_string()))?,
+                ))
+            })
             .collect::<Result<_>>()?
     } else if imu.is_file() {
         let imu_from_cam0 = c.imu_from_cam0.ok_or_else(|| {
-            Error::file(root.join("calibration/calib_cam_to_pose.txt"), "missing (needed to use poses.txt)")
+            Error::file(
+                root.join("calibration/calib_cam_to_pose.txt"),
+                "missing (needed to use poses.txt)",
+            )
         })?;
         let imu_from_rect = imu_from_cam0 * c.rect_from_cam0.inverse();
         read_indexed(&imu, 12)?
@@ -147,35 +185,59 @@ pub(crate) fn open_kitti360(root: &Path, seq: Option<&str>) -> Result<FrameSeq> 
             })
             .collect::<Result<_>>()?
     } else {
-        return Err(Error::file(&c2w, "no poses (neither cam0_to_world.txt nor poses.txt)"));
+        return Err(Error::file(
+            &c2w,
+            "no poses (neither cam0_to_world.txt nor poses.txt)",
+        ));
     };
-    let (ids, without): (Vec<usize>, Vec<usize>) = found.iter().partition(|id| poses.contains_key(id));
+    let (ids, without): (Vec<usize>, Vec<usize>) =
+        found.iter().partition(|id| poses.contains_key(id));
     if ids.is_empty() {
         return Err(Error::file(&pose_dir, "no frame with an image has a pose"));
     }
     if !without.is_empty() {
-        notes.push(format!("{} of {} frames have no pose and are skipped: {}", without.len(), found.len(), ranges(&without)));
+        notes.push(format!(
+            "{} of {} frames have no pose and are skipped: {}",
+            without.len(),
+            found.len(),
+            ranges(&without)
+        ));
     }
     for &id in &ids {
         let f = format!("{id:010}.png");
         if !names1.contains(&f) {
-            return Err(Error::file(img1.join(f), format!("missing image (frame {id})")));
+            return Err(Error::file(
+                img1.join(f),
+                format!("missing image (frame {id})"),
+            ));
         }
     }
-    let ts = root.join("data_2d_raw").join(&drive).join("image_00/timestamps.txt");
+    let ts = root
+        .join("data_2d_raw")
+        .join(&drive)
+        .join("image_00/timestamps.txt");
     let stamps: Vec<f64> = if ts.is_file() {
         let s = crate::text::read_datetimes(&ts)?;
         let last = *ids.last().expect("non-empty");
         if s.len() <= last {
-            return Err(Error::parse(&ts, s.len() + 1, format!("file ends, frame {last} needs a timestamp")));
+            return Err(Error::parse(
+                &ts,
+                s.len() + 1,
+                format!("file ends, frame {last} needs a timestamp"),
+            ));
         }
         s
     } else {
         notes.push("no image_00/timestamps.txt: timestamps assumed 0.1 s apart".into());
-        (0..=*ids.last().expect("non-empty")).map(|i| i as f64 * 0.1).collect()
+        (0..=*ids.last().expect("non-empty"))
+            .map(|i| i as f64 * 0.1)
+            .collect()
     };
     let t0 = stamps[ids[0]];
-    let velo = root.join("data_3d_raw").join(&drive).join("velodyne_points/data");
+    let velo = root
+        .join("data_3d_raw")
+        .join(&drive)
+        .join("velodyne_points/data");
     let vnames = list_names(&velo)?;
     let lidar: Vec<Option<PathBuf>> = ids
         .iter()
@@ -192,8 +254,14 @@ pub(crate) fn open_kitti360(root: &Path, seq: Option<&str>) -> Result<FrameSeq> 
         times: ids.iter().map(|&id| stamps[id] - t0).collect(),
         world_from_cam: ids.iter().map(|id| poses[id]).collect(),
         cam_from_pose_sensor: Iso3::identity(),
-        left: ids.iter().map(|id| img0.join(format!("{id:010}.png"))).collect(),
-        right: ids.iter().map(|id| img1.join(format!("{id:010}.png"))).collect(),
+        left: ids
+            .iter()
+            .map(|id| img0.join(format!("{id:010}.png")))
+            .collect(),
+        right: ids
+            .iter()
+            .map(|id| img1.join(format!("{id:010}.png")))
+            .collect(),
         ids,
         lidar,
         frames_found: found.len(),
@@ -215,7 +283,10 @@ pub struct Kitti360Frame<'a> {
 }
 
 fn line(v: &[f64]) -> String {
-    v.iter().map(|x| format!("{x:e}")).collect::<Vec<_>>().join(" ")
+    v.iter()
+        .map(|x| format!("{x:e}"))
+        .collect::<Vec<_>>()
+        .join(" ")
 }
 
 /// Writes a KITTI-360 tree under `root` for `drive`. `rect_from_cam0` is R_rect_00 (a pure
@@ -231,14 +302,27 @@ pub fn write_kitti360(
 ) -> Result<()> {
     let mk = |p: &Path| std::fs::create_dir_all(p).map_err(|e| Error::io(p, e));
     let cal = root.join("calibration");
-    let img0 = root.join("data_2d_raw").join(drive).join("image_00/data_rect");
-    let img1 = root.join("data_2d_raw").join(drive).join("image_01/data_rect");
-    let velo = root.join("data_3d_raw").join(drive).join("velodyne_points/data");
+    let img0 = root
+        .join("data_2d_raw")
+        .join(drive)
+        .join("image_00/data_rect");
+    let img1 = root
+        .join("data_2d_raw")
+        .join(drive)
+        .join("image_01/data_rect");
+    let velo = root
+        .join("data_3d_raw")
+        .join(drive)
+        .join("velodyne_points/data");
     let poses = root.join("data_poses").join(drive);
     for d in [&cal, &img0, &img1, &velo, &poses] {
         mk(d)?;
     }
-    let p = |tx: f64| [calib.fx, 0.0, calib.cx, tx, 0.0, calib.fy, calib.cy, 0.0, 0.0, 0.0, 1.0, 0.0];
+    let p = |tx: f64| {
+        [
+            calib.fx, 0.0, calib.cx, tx, 0.0, calib.fy, calib.cy, 0.0, 0.0, 0.0, 1.0, 0.0,
+        ]
+    };
     let r = rect_from_cam0.rotation.to_rotation_matrix().into_inner();
     let r_row: Vec<f64> = (0..9).map(|k| r[(k / 3, k % 3)]).collect();
     write_text(
@@ -256,8 +340,14 @@ pub fn write_kitti360(
     )?;
     // cam_from_velo = R_rect · (velo_from_cam0)⁻¹, so velo_from_cam0 = (cam_from_velo)⁻¹ · R_rect.
     let velo_from_cam0 = calib.cam_from_velo.inverse() * rect_from_cam0;
-    write_text(&cal.join("calib_cam_to_velo.txt"), &format!("{}\n", line(&iso_to_3x4(&velo_from_cam0))))?;
-    write_text(&cal.join("calib_cam_to_pose.txt"), &format!("image_00: {}\n", line(&iso_to_3x4(imu_from_cam0))))?;
+    write_text(
+        &cal.join("calib_cam_to_velo.txt"),
+        &format!("{}\n", line(&iso_to_3x4(&velo_from_cam0))),
+    )?;
+    write_text(
+        &cal.join("calib_cam_to_pose.txt"),
+        &format!("image_00: {}\n", line(&iso_to_3x4(imu_from_cam0))),
+    )?;
     let (mut c2w, mut imu, mut ts) = (String::new(), String::new(), BTreeMap::new());
     let imu_from_rect = imu_from_cam0 * rect_from_cam0.inverse();
     for f in frames {
@@ -269,10 +359,17 @@ pub fn write_kitti360(
         }
         if let Some(w) = f.world_from_cam {
             c2w.push_str(&format!("{} {}\n", f.frame, line(&iso_to_4x4(&w))));
-            imu.push_str(&format!("{} {}\n", f.frame, line(&iso_to_3x4(&(w * imu_from_rect.inverse())))));
+            imu.push_str(&format!(
+                "{} {}\n",
+                f.frame,
+                line(&iso_to_3x4(&(w * imu_from_rect.inverse())))
+            ));
         }
         if !(0.0..86000.0).contains(&f.time) {
-            return Err(Error::invalid(format!("frame {}: time {} s outside one day", f.frame, f.time)));
+            return Err(Error::invalid(format!(
+                "frame {}: time {} s outside one day",
+                f.frame, f.time
+            )));
         }
         ts.insert(f.frame, f.time);
     }
@@ -288,7 +385,16 @@ pub fn write_kitti360(
         }
         let (h, rem) = ((t / 3600.0).floor(), t % 3600.0);
         let (m, s) = ((rem / 60.0).floor(), rem % 60.0);
-        text.push_str(&format!("2013-05-28 {:02}:{:02}:{:012.9}\n", h as u32, m as u32, s));
+        text.push_str(&format!(
+            "2013-05-28 {:02}:{:02}:{:012.9}\n",
+            h as u32, m as u32, s
+        ));
     }
-    write_text(&root.join("data_2d_raw").join(drive).join("image_00/timestamps.txt"), &text)
+    write_text(
+        &root
+            .join("data_2d_raw")
+            .join(drive)
+            .join("image_00/timestamps.txt"),
+        &text,
+    )
 }

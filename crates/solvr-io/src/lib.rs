@@ -13,10 +13,10 @@ pub mod png;
 pub mod raw;
 mod seq;
 pub mod summary;
-mod text;
-pub mod trajectory;
 #[cfg(test)]
 mod testutil;
+mod text;
+pub mod trajectory;
 
 use solvr_core::{Calibration, Error, Gray8, Iso3, PointCloud, Result};
 use std::fmt;
@@ -168,7 +168,10 @@ pub fn read_cloud(path: &Path) -> Result<PointCloud> {
         "bin" => bin::read_bin(path),
         "ply" => ply::read_ply(path),
         "pcd" => pcd::read_pcd(path),
-        _ => Err(Error::file(path, "unknown point-cloud extension (.bin, .ply, .pcd)")),
+        _ => Err(Error::file(
+            path,
+            "unknown point-cloud extension (.bin, .ply, .pcd)",
+        )),
     }
 }
 

@@ -26,7 +26,9 @@ pub fn lidar_map(
     if let Some(v) = voxel
         && !(v > 0.0 && v.is_finite())
     {
-        return Err(Error::invalid(format!("voxel size must be positive, got {v}")));
+        return Err(Error::invalid(format!(
+            "voxel size must be positive, got {v}"
+        )));
     }
     let mut map = PointCloud::default();
     let mut used = 0;

@@ -57,7 +57,10 @@ pub fn read_pcd(path: &Path) -> Result<PointCloud> {
         let rest: Vec<&str> = w.collect();
         let ints = |v: &[&str]| -> Result<Vec<usize>> {
             v.iter()
-                .map(|t| t.parse().map_err(|_| perr(i + 1, format!("`{key}`: `{t}` is not a count"))))
+                .map(|t| {
+                    t.parse()
+                        .map_err(|_| perr(i + 1, format!("`{key}`: `{t}` is not a count")))
+                })
                 .collect()
         };
         match key {
@@ -77,7 +80,10 @@ pub fn read_pcd(path: &Path) -> Result<PointCloud> {
         counts = vec![1; fields.len()];
     }
     if sizes.len() != fields.len() || types.len() != fields.len() || counts.len() != fields.len() {
-        return Err(Error::file(path, "PCD FIELDS, SIZE, TYPE and COUNT differ in length"));
+        return Err(Error::file(
+            path,
+            "PCD FIELDS, SIZE, TYPE and COUNT differ in length",
+        ));
     }
     let mut scalars = Vec::new();
     for k in 0..fields.len() {
@@ -91,7 +97,10 @@ pub fn read_pcd(path: &Path) -> Result<PointCloud> {
             ("I", 2) => Scalar::I16,
             ("I", 4) => Scalar::I32,
             (t, s) => {
-                return Err(Error::file(path, format!("unsupported PCD field type {t}{s}")));
+                return Err(Error::file(
+                    path,
+                    format!("unsupported PCD field type {t}{s}"),
+                ));
             }
         };
         scalars.push(s);
@@ -115,15 +124,21 @@ pub fn read_pcd(path: &Path) -> Result<PointCloud> {
     match data.as_str() {
         "ascii" => {
             let text = String::from_utf8_lossy(&bytes[body..]);
-            let mut rows = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty());
+            let mut rows = text
+                .lines()
+                .enumerate()
+                .filter(|(_, l)| !l.trim().is_empty());
             for _ in 0..n {
                 let (li, l) = rows
                     .next()
                     .ok_or_else(|| Error::file(path, format!("PCD ends before its {n} points")))?;
-                let line = header_lines + 1 + li + 1;
+                let line = header_lines + li + 1;
                 let v = crate::text::numbers(path, line, l)?;
                 if v.len() < nvals {
-                    return Err(perr(line, format!("expected {nvals} values, got {}", v.len())));
+                    return Err(perr(
+                        line,
+                        format!("expected {nvals} values, got {}", v.len()),
+                    ));
                 }
                 pts.push([v[col[xi]] as f32, v[col[yi]] as f32, v[col[zi]] as f32]);
                 if let Some(ii) = ii {
@@ -151,7 +166,11 @@ pub fn read_pcd(path: &Path) -> Result<PointCloud> {
                         k += 1;
                     }
                 }
-                pts.push([vals[col[xi]] as f32, vals[col[yi]] as f32, vals[col[zi]] as f32]);
+                pts.push([
+                    vals[col[xi]] as f32,
+                    vals[col[yi]] as f32,
+                    vals[col[zi]] as f32,
+                ]);
                 if let Some(ii) = ii {
                     inten.push(vals[col[ii]] as f32);
                 }
@@ -178,7 +197,8 @@ mod tests {
     fn round_trip_and_ascii() {
         let dir = crate::testutil::tmpdir("pcd");
         let p = dir.join("a.pcd");
-        let c = PointCloud::with_intensity(vec![[1.0, 2.0, 3.0], [-4.0, 5.5, 1e-9]], vec![0.0, 1.0]);
+        let c =
+            PointCloud::with_intensity(vec![[1.0, 2.0, 3.0], [-4.0, 5.5, 1e-9]], vec![0.0, 1.0]);
         write_pcd(&p, &c).unwrap();
         assert_eq!(read_pcd(&p).unwrap(), c);
         let plain = PointCloud::new(vec![[7.0, 8.0, 9.0]]);

@@ -186,7 +186,12 @@ pub fn read_ply(path: &Path) -> Result<PointCloud> {
                     .props
                     .push((name.to_string(), Some(t)));
             }
-            _ => return Err(perr(i + 1, format!("unexpected header line `{}`", l.trim()))),
+            _ => {
+                return Err(perr(
+                    i + 1,
+                    format!("unexpected header line `{}`", l.trim()),
+                ));
+            }
         }
     }
     let encoding = encoding.ok_or_else(|| Error::file(path, "PLY header has no `format` line"))?;
@@ -201,7 +206,10 @@ pub fn read_ply(path: &Path) -> Result<PointCloud> {
     };
     let ii = INTENSITY_NAMES.iter().find_map(|n| col(n));
     if v.props.iter().any(|p| p.1.is_none()) {
-        return Err(Error::file(path, "PLY vertex element has a list property (unsupported)"));
+        return Err(Error::file(
+            path,
+            "PLY vertex element has a list property (unsupported)",
+        ));
     }
     let mut points = Vec::with_capacity(v.count);
     let mut intensity = Vec::with_capacity(if ii.is_some() { v.count } else { 0 });
@@ -210,7 +218,10 @@ pub fn read_ply(path: &Path) -> Result<PointCloud> {
         Encoding::Ascii => {
             let text = String::from_utf8_lossy(&bytes[body.min(bytes.len())..]);
             let header_lines = header.lines().count() + 1;
-            let mut rows = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty());
+            let mut rows = text
+                .lines()
+                .enumerate()
+                .filter(|(_, l)| !l.trim().is_empty());
             for e in &elements[..vi] {
                 for _ in 0..e.count {
                     rows.next();
@@ -223,7 +234,10 @@ pub fn read_ply(path: &Path) -> Result<PointCloud> {
                 let line = header_lines + li + 1;
                 let nums = crate::text::numbers(path, line, l)?;
                 if nums.len() < vals.len() {
-                    return Err(perr(line, format!("expected {} values, got {}", vals.len(), nums.len())));
+                    return Err(perr(
+                        line,
+                        format!("expected {} values, got {}", vals.len(), nums.len()),
+                    ));
                 }
                 points.push([nums[xi] as f32, nums[yi] as f32, nums[zi] as f32]);
                 if let Some(ii) = ii {
@@ -243,7 +257,11 @@ pub fn read_ply(path: &Path) -> Result<PointCloud> {
                 }
                 off += row * e.count;
             }
-            let types: Vec<Scalar> = v.props.iter().map(|p| p.1.expect("checked above")).collect();
+            let types: Vec<Scalar> = v
+                .props
+                .iter()
+                .map(|p| p.1.expect("checked above"))
+                .collect();
             let row: usize = types.iter().map(|t| t.size()).sum();
             let need = off + row * v.count;
             if bytes.len() < need {
@@ -284,7 +302,8 @@ mod tests {
     fn round_trip_binary() {
         let dir = crate::testutil::tmpdir("ply");
         let p = dir.join("a.ply");
-        let c = PointCloud::with_intensity(vec![[1.0, 2.0, 3.0], [-1.5, 1e-7, 4e6]], vec![0.1, 0.2]);
+        let c =
+            PointCloud::with_intensity(vec![[1.0, 2.0, 3.0], [-1.5, 1e-7, 4e6]], vec![0.1, 0.2]);
         write_ply(&p, &c, &[("sigma", &[0.5, 0.25])]).unwrap();
         assert_eq!(read_ply(&p).unwrap(), c);
         let plain = PointCloud::new(vec![[0.0, 0.0, 1.0]]);
@@ -319,7 +338,11 @@ mod tests {
         std::fs::write(&p, &b[..b.len() - 2]).unwrap();
         let e = read_ply(&p).unwrap_err().to_string();
         assert!(e.contains("a.ply") && e.contains("byte"), "{e}");
-        std::fs::write(&p, "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nend_header\n1\n").unwrap();
+        std::fs::write(
+            &p,
+            "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nend_header\n1\n",
+        )
+        .unwrap();
         assert!(read_ply(&p).unwrap_err().to_string().contains("lacks x"));
     }
 }

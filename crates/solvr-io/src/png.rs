@@ -31,13 +31,19 @@ pub fn image_size(path: &Path) -> Result<(usize, usize)> {
 
 pub fn write_gray8(path: &Path, img: &Gray8) -> Result<()> {
     check_len(path, img.width, img.height, 1, img.data.len())?;
-    encode(path, img.width, img.height, &img.data, ExtendedColorType::L8)
+    encode(
+        path,
+        img.width,
+        img.height,
+        &img.data,
+        ExtendedColorType::L8,
+    )
 }
 
 pub fn write_gray16(path: &Path, width: usize, height: usize, data: &[u16]) -> Result<()> {
     check_len(path, width, height, 1, data.len())?;
-    // PNG stores 16-bit samples big-endian.
-    let bytes: Vec<u8> = data.iter().flat_map(|v| v.to_be_bytes()).collect();
+    // The encoder takes native-endian samples and writes PNG's big-endian itself.
+    let bytes: Vec<u8> = data.iter().flat_map(|v| v.to_ne_bytes()).collect();
     encode(path, width, height, &bytes, ExtendedColorType::L16)
 }
 

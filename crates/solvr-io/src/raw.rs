@@ -1,10 +1,10 @@
 //! KITTI raw, synced + rectified (`ROOT/<date>/` with the calibration files and
 //! `<date>_drive_NNNN_sync/`). Poses come from OXTS by the devkit's rule (SPEC §0).
 
+use crate::Format;
 use crate::kitti::lidar_notes;
 use crate::seq::{FrameSeq, ranges};
 use crate::text::{KeyFile, list_names};
-use crate::Format;
 use nalgebra::{Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use solvr_core::calib::kitti_cam_from_velo;
 use solvr_core::se3::iso_from_rt;
@@ -26,7 +26,9 @@ fn drive_number(name: &str) -> Option<u32> {
 /// (date folder with the calibration files, drive folder).
 fn resolve(path: &Path, seq: Option<&str>) -> Result<(PathBuf, PathBuf)> {
     if is_drive(path) {
-        let date = path.parent().filter(|p| p.join("calib_cam_to_cam.txt").is_file());
+        let date = path
+            .parent()
+            .filter(|p| p.join("calib_cam_to_cam.txt").is_file());
         let date = match date {
             Some(d) => d.to_path_buf(),
             None if path.join("calib_cam_to_cam.txt").is_file() => path.to_path_buf(),
@@ -53,12 +55,25 @@ fn resolve(path: &Path, seq: Option<&str>) -> Result<(PathBuf, PathBuf)> {
     };
     let mut drives: Vec<(PathBuf, PathBuf)> = Vec::new();
     for d in &dates {
-        let mut names: Vec<String> = list_names(d)?.into_iter().filter(|n| is_drive(&d.join(n))).collect();
+        let mut names: Vec<String> = list_names(d)?
+            .into_iter()
+            .filter(|n| is_drive(&d.join(n)))
+            .collect();
         names.sort();
         drives.extend(names.into_iter().map(|n| (d.clone(), d.join(n))));
     }
-    let name_of = |p: &Path| p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    let all = || drives.iter().map(|d| name_of(&d.1)).collect::<Vec<_>>().join(", ");
+    let name_of = |p: &Path| {
+        p.file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default()
+    };
+    let all = || {
+        drives
+            .iter()
+            .map(|d| name_of(&d.1))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
     match seq {
         Some(s) => {
             let num = s.parse::<u32>().ok();
@@ -72,8 +87,14 @@ fn resolve(path: &Path, seq: Option<&str>) -> Result<(PathBuf, PathBuf)> {
                 .ok_or_else(|| Error::file(path, format!("no drive `{s}` (found: {})", all())))
         }
         None if drives.len() == 1 => Ok(drives[0].clone()),
-        None if drives.is_empty() => Err(Error::file(path, "no KITTI raw drive folder (…_drive_NNNN_sync)")),
-        None => Err(Error::file(path, format!("several drives ({}): choose one with --seq", all()))),
+        None if drives.is_empty() => Err(Error::file(
+            path,
+            "no KITTI raw drive folder (…_drive_NNNN_sync)",
+        )),
+        None => Err(Error::file(
+            path,
+            format!("several drives ({}): choose one with --seq", all()),
+        )),
     }
 }
 
@@ -82,7 +103,8 @@ fn read_rt(path: &Path) -> Result<Iso3> {
     let kf = KeyFile::read(path)?;
     let r = kf.get("R", 9)?;
     let t = kf.get("T", 3)?;
-    iso_from_rt(&Matrix3::from_row_slice(&r), &Vector3::from_row_slice(&t)).map_err(|e| kf.at("R", e))
+    iso_from_rt(&Matrix3::from_row_slice(&r), &Vector3::from_row_slice(&t))
+        .map_err(|e| kf.at("R", e))
 }
 
 /// Calibration of the rectified cam0 and `velo_from_imu`.
@@ -120,12 +142,23 @@ pub(crate) fn read_raw_calib(date: &Path, notes: &mut Vec<String>) -> Result<(Ca
 }
 
 /// The OXTS packet's pose by the devkit's rule, before making it relative to the first frame.
-pub fn oxts_pose(lat: f64, lon: f64, alt: f64, roll: f64, pitch: f64, yaw: f64, scale: f64) -> Iso3 {
+pub fn oxts_pose(
+    lat: f64,
+    lon: f64,
+    alt: f64,
+    roll: f64,
+    pitch: f64,
+    yaw: f64,
+    scale: f64,
+) -> Iso3 {
     let tx = scale * EARTH_RADIUS_M * lon.to_radians();
     let ty = scale * EARTH_RADIUS_M * (std::f64::consts::PI * (90.0 + lat) / 360.0).tan().ln();
     // nalgebra's Euler angles compose as Rz(yaw)·Ry(pitch)·Rx(roll), the devkit's order.
     let r = Rotation3::from_euler_angles(roll, pitch, yaw);
-    Iso3::from_parts(Translation3::new(tx, ty, alt), UnitQuaternion::from_rotation_matrix(&r))
+    Iso3::from_parts(
+        Translation3::new(tx, ty, alt),
+        UnitQuaternion::from_rotation_matrix(&r),
+    )
 }
 
 fn read_oxts(path: &Path) -> Result<[f64; 6]> {
@@ -133,24 +166,38 @@ fn read_oxts(path: &Path) -> Result<[f64; 6]> {
     let line = text.lines().next().unwrap_or("");
     let v = crate::text::numbers(path, 1, line)?;
     if v.len() < 6 {
-        return Err(Error::parse(path, 1, format!("{} fields, an OXTS packet has 30", v.len())));
+        return Err(Error::parse(
+            path,
+            1,
+            format!("{} fields, an OXTS packet has 30", v.len()),
+        ));
     }
     if v[..6].iter().any(|x| !x.is_finite()) || v[0].abs() >= 90.0 {
-        return Err(Error::parse(path, 1, "latitude/longitude/attitude not finite or out of range"));
+        return Err(Error::parse(
+            path,
+            1,
+            "latitude/longitude/attitude not finite or out of range",
+        ));
     }
     Ok([v[0], v[1], v[2], v[3], v[4], v[5]])
 }
 
 pub(crate) fn open_raw(path: &Path, seq: Option<&str>) -> Result<FrameSeq> {
     let (date, drive) = resolve(path, seq)?;
-    let drive_name = drive.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let drive_name = drive
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
     let mut notes = Vec::new();
     let (calib, velo_from_imu) = read_raw_calib(&date, &mut notes)?;
     let img0 = drive.join("image_00/data");
     let img1 = drive.join("image_01/data");
     for d in [&img0, &img1] {
         if !d.is_dir() {
-            return Err(Error::file(d, "no such folder (the rectified stereo images)"));
+            return Err(Error::file(
+                d,
+                "no such folder (the rectified stereo images)",
+            ));
         }
     }
     let names1 = list_names(&img1)?;
@@ -165,7 +212,10 @@ pub(crate) fn open_raw(path: &Path, seq: Option<&str>) -> Result<FrameSeq> {
     for &id in &found {
         let f = format!("{id:010}.png");
         if !names1.contains(&f) {
-            return Err(Error::file(img1.join(f), format!("missing image (frame {id})")));
+            return Err(Error::file(
+                img1.join(f),
+                format!("missing image (frame {id})"),
+            ));
         }
     }
     let ts_path = drive.join("image_00/timestamps.txt");
@@ -173,12 +223,18 @@ pub(crate) fn open_raw(path: &Path, seq: Option<&str>) -> Result<FrameSeq> {
         let s = crate::text::read_datetimes(&ts_path)?;
         let last = *found.last().expect("non-empty");
         if s.len() <= last {
-            return Err(Error::parse(&ts_path, s.len() + 1, format!("file ends, frame {last} needs a timestamp")));
+            return Err(Error::parse(
+                &ts_path,
+                s.len() + 1,
+                format!("file ends, frame {last} needs a timestamp"),
+            ));
         }
         s
     } else {
         notes.push("no image_00/timestamps.txt: timestamps assumed 0.1 s apart".into());
-        (0..=*found.last().expect("non-empty")).map(|i| i as f64 * 0.1).collect()
+        (0..=*found.last().expect("non-empty"))
+            .map(|i| i as f64 * 0.1)
+            .collect()
     };
     let t0 = stamps[found[0]];
 
@@ -197,10 +253,16 @@ pub(crate) fn open_raw(path: &Path, seq: Option<&str>) -> Result<FrameSeq> {
         }
     }
     if with_pose.is_empty() {
-        return Err(Error::file(&oxts_dir, "no OXTS packet for any frame: no poses"));
+        return Err(Error::file(
+            &oxts_dir,
+            "no OXTS packet for any frame: no poses",
+        ));
     }
     if !without.is_empty() {
-        notes.push(format!("no OXTS pose for frames {}: skipped", ranges(&without)));
+        notes.push(format!(
+            "no OXTS pose for frames {}: skipped",
+            ranges(&without)
+        ));
     }
     let scale = packets[0][0].to_radians().cos();
     let raw: Vec<Iso3> = packets
@@ -231,8 +293,14 @@ pub(crate) fn open_raw(path: &Path, seq: Option<&str>) -> Result<FrameSeq> {
         name: format!("kitti-raw/{drive_name}"),
         calib,
         times: with_pose.iter().map(|&id| stamps[id] - t0).collect(),
-        left: with_pose.iter().map(|id| img0.join(format!("{id:010}.png"))).collect(),
-        right: with_pose.iter().map(|id| img1.join(format!("{id:010}.png"))).collect(),
+        left: with_pose
+            .iter()
+            .map(|id| img0.join(format!("{id:010}.png")))
+            .collect(),
+        right: with_pose
+            .iter()
+            .map(|id| img1.join(format!("{id:010}.png")))
+            .collect(),
         ids: with_pose,
         world_from_cam,
         cam_from_pose_sensor: calib_cam_from_imu,

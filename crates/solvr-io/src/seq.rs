@@ -26,9 +26,15 @@ impl FrameSeq {
     pub fn finish(self) -> Result<Self> {
         let n = self.ids.len();
         debug_assert!(
-            [self.times.len(), self.world_from_cam.len(), self.left.len(), self.right.len(), self.lidar.len()]
-                .iter()
-                .all(|&l| l == n)
+            [
+                self.times.len(),
+                self.world_from_cam.len(),
+                self.left.len(),
+                self.right.len(),
+                self.lidar.len()
+            ]
+            .iter()
+            .all(|&l| l == n)
         );
         self.calib.validate()?;
         Ok(self)
@@ -81,7 +87,10 @@ impl Sequence for FrameSeq {
     }
     fn stereo(&self, i: usize) -> Result<(Gray8, Gray8)> {
         self.check(i)?;
-        Ok((self.read_image(&self.left[i])?, self.read_image(&self.right[i])?))
+        Ok((
+            self.read_image(&self.left[i])?,
+            self.read_image(&self.right[i])?,
+        ))
     }
     fn lidar(&self, i: usize) -> Result<Option<PointCloud>> {
         self.check(i)?;
@@ -126,7 +135,11 @@ pub(crate) fn ranges(ids: &[usize]) -> String {
         while j + 1 < ids.len() && ids[j + 1] == ids[j] + 1 {
             j += 1;
         }
-        out.push(if i == j { ids[i].to_string() } else { format!("{}–{}", ids[i], ids[j]) });
+        out.push(if i == j {
+            ids[i].to_string()
+        } else {
+            format!("{}–{}", ids[i], ids[j])
+        });
         i = j + 1;
     }
     out.join(", ")

@@ -32,7 +32,9 @@ pub struct Summary {
 pub fn summarize(seq: &dyn Sequence) -> Result<Summary> {
     let n = seq.len();
     let step = |f: &dyn Fn(usize) -> solvr_core::Iso3| -> f64 {
-        (1..n).map(|i| (f(i).translation.vector - f(i - 1).translation.vector).norm()).sum()
+        (1..n)
+            .map(|i| (f(i).translation.vector - f(i - 1).translation.vector).norm())
+            .sum()
     };
     let path = step(&|i| seq.world_from_pose_sensor(i));
     let cam_path = step(&|i| seq.world_from_cam(i));
@@ -49,7 +51,11 @@ pub fn summarize(seq: &dyn Sequence) -> Result<Summary> {
         format: seq.format().to_string(),
         frames: n,
         frames_found: seq.frames_found(),
-        duration_s: if n > 0 { seq.timestamp(n - 1) - seq.timestamp(0) } else { 0.0 },
+        duration_s: if n > 0 {
+            seq.timestamp(n - 1) - seq.timestamp(0)
+        } else {
+            0.0
+        },
         path_length_m: path,
         camera_path_length_m: cam_path,
         stereo_baseline_m: c.baseline,
@@ -58,7 +64,11 @@ pub fn summarize(seq: &dyn Sequence) -> Result<Summary> {
         image_height: c.height,
         frames_with_lidar: with,
         mean_lidar_points: (with > 0).then(|| pts as f64 / with as f64),
-        pose_coverage: if seq.frames_found() > 0 { n as f64 / seq.frames_found() as f64 } else { 0.0 },
+        pose_coverage: if seq.frames_found() > 0 {
+            n as f64 / seq.frames_found() as f64
+        } else {
+            0.0
+        },
         cam_from_velo_is_default: c.cam_from_velo_is_default,
         notes: seq.notes().to_vec(),
     })

@@ -1,10 +1,10 @@
 //! Trajectories in KITTI format (12 numbers a line, `world_from_cam` 3×4 row-major) and TUM
 //! format (`t tx ty tz qx qy qz qw`), as evo reads them.
 
+use nalgebra::{Quaternion, Translation3, UnitQuaternion};
 use solvr_core::atomic::AtomicFile;
 use solvr_core::se3::{iso_from_3x4, iso_to_3x4};
 use solvr_core::{Error, Iso3, Result};
-use nalgebra::{Quaternion, Translation3, UnitQuaternion};
 use std::io::Write;
 use std::path::Path;
 
@@ -35,7 +35,8 @@ pub fn write_tum(path: &Path, stamped: &[(f64, Iso3)]) -> Result<()> {
 
 pub(crate) fn write_text(path: &Path, text: &str) -> Result<()> {
     let mut f = AtomicFile::create(path)?;
-    f.write_all(text.as_bytes()).map_err(|e| Error::io(path, e))?;
+    f.write_all(text.as_bytes())
+        .map_err(|e| Error::io(path, e))?;
     f.commit()
 }
 
@@ -53,7 +54,11 @@ pub fn read_trajectory(path: &Path) -> Result<Vec<(Option<f64>, Iso3)>> {
         let v = crate::text::numbers(path, i + 1, l)?;
         let w = *width.get_or_insert(v.len());
         if v.len() != w {
-            return Err(Error::parse(path, i + 1, format!("{} numbers, earlier lines have {w}", v.len())));
+            return Err(Error::parse(
+                path,
+                i + 1,
+                format!("{} numbers, earlier lines have {w}", v.len()),
+            ));
         }
         out.push(parse_pose(path, i + 1, &v)?);
     }
@@ -62,7 +67,10 @@ pub fn read_trajectory(path: &Path) -> Result<Vec<(Option<f64>, Iso3)>> {
 
 fn parse_pose(path: &Path, line: usize, v: &[f64]) -> Result<(Option<f64>, Iso3)> {
     match v.len() {
-        12 => Ok((None, iso_from_3x4(v).map_err(|e| Error::parse(path, line, e.to_string()))?)),
+        12 => Ok((
+            None,
+            iso_from_3x4(v).map_err(|e| Error::parse(path, line, e.to_string()))?,
+        )),
         8 => {
             if v.iter().any(|x| !x.is_finite()) {
                 return Err(Error::parse(path, line, "non-finite number"));
@@ -98,7 +106,10 @@ mod tests {
         (0..5)
             .map(|i| {
                 let f = i as f64;
-                Iso3::new(Vector3::new(f, -2.0 * f, 0.1 * f), Vector3::new(0.01 * f, 0.3 * f, -0.2))
+                Iso3::new(
+                    Vector3::new(f, -2.0 * f, 0.1 * f),
+                    Vector3::new(0.01 * f, 0.3 * f, -0.2),
+                )
             })
             .collect()
     }
@@ -114,7 +125,11 @@ mod tests {
             assert!(t.is_none());
             assert!((a.to_homogeneous() - b.to_homogeneous()).abs().max() < 1e-14);
         }
-        let stamped: Vec<(f64, Iso3)> = poses().into_iter().enumerate().map(|(i, p)| (i as f64 * 0.1, p)).collect();
+        let stamped: Vec<(f64, Iso3)> = poses()
+            .into_iter()
+            .enumerate()
+            .map(|(i, p)| (i as f64 * 0.1, p))
+            .collect();
         let p = dir.join("t.txt");
         write_tum(&p, &stamped).unwrap();
         for ((ta, a), (tb, b)) in stamped.iter().zip(read_trajectory(&p).unwrap()) {
@@ -129,10 +144,23 @@ mod tests {
         let p = dir.join("k.txt");
         std::fs::write(&p, "1 0 0 0 0 1 0 0 0 0 1 0\n2 0 0 0 0 1 0 0 0 0 1 0\n").unwrap();
         let e = read_trajectory(&p).unwrap_err().to_string();
-        assert!(e.contains("k.txt:2:") && e.contains("not a rotation"), "{e}");
+        assert!(
+            e.contains("k.txt:2:") && e.contains("not a rotation"),
+            "{e}"
+        );
         std::fs::write(&p, "1 0 0 0 0 1 0 0 0 0 1 0\n0 0 0 0 0 0 0 1\n").unwrap();
-        assert!(read_trajectory(&p).unwrap_err().to_string().contains("k.txt:2:"));
+        assert!(
+            read_trajectory(&p)
+                .unwrap_err()
+                .to_string()
+                .contains("k.txt:2:")
+        );
         std::fs::write(&p, "0 0 0 0 0 0 0 2\n").unwrap();
-        assert!(read_trajectory(&p).unwrap_err().to_string().contains("not a rotation"));
+        assert!(
+            read_trajectory(&p)
+                .unwrap_err()
+                .to_string()
+                .contains("not a rotation")
+        );
     }
 }

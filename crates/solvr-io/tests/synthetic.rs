@@ -3,10 +3,10 @@
 
 mod common;
 use common::*;
-use solvr_io::kitti360::{Kitti360Frame, write_kitti360};
-use solvr_io::{Format, Sequence, open};
 use nalgebra::Vector3;
 use solvr_core::Iso3;
+use solvr_io::kitti360::{Kitti360Frame, write_kitti360};
+use solvr_io::{Format, Sequence, open};
 use std::path::Path;
 
 fn err_of(r: solvr_core::Result<Box<dyn Sequence>>) -> String {
@@ -28,13 +28,21 @@ fn odometry_tree_round_trip() {
     let root = tmpdir("odo");
     let s = write_odometry(&root, 6, Some(3));
     assert_eq!(solvr_io::detect(&root).unwrap(), Format::KittiOdometry);
-    for (path, q) in [(&root, Some("07")), (&root, None), (&root, Some("7")), (&s, None)] {
+    for (path, q) in [
+        (&root, Some("07")),
+        (&root, None),
+        (&root, Some("7")),
+        (&s, None),
+    ] {
         let seq = open(path, q, None).unwrap();
         assert_eq!(seq.name(), "kitti/07");
         assert_eq!(seq.len(), 6);
         let c = seq.calib();
         let w = calib();
-        assert_eq!((c.fx, c.fy, c.cx, c.cy, c.width, c.height), (w.fx, w.fy, w.cx, w.cy, w.width, w.height));
+        assert_eq!(
+            (c.fx, c.fy, c.cx, c.cy, c.width, c.height),
+            (w.fx, w.fy, w.cx, w.cy, w.width, w.height)
+        );
         assert!((c.baseline - w.baseline).abs() < 1e-12);
         assert!(close(&c.cam_from_velo, &w.cam_from_velo, 1e-12));
         for i in 0..6 {
@@ -46,7 +54,13 @@ fn odometry_tree_round_trip() {
         }
         assert_eq!(seq.lidar(2).unwrap().unwrap(), scan(2));
         assert!(seq.lidar(3).unwrap().is_none());
-        assert!(seq.notes().iter().any(|n| n.contains("5 of 6") && n.contains("frames 3")), "{:?}", seq.notes());
+        assert!(
+            seq.notes()
+                .iter()
+                .any(|n| n.contains("5 of 6") && n.contains("frames 3")),
+            "{:?}",
+            seq.notes()
+        );
     }
     let seq = open(&root, None, Some(Format::KittiOdometry)).unwrap();
     let (map, used) = solvr_io::lidar_map(seq.as_ref(), 0..6, None, &|_| {}).unwrap();
@@ -57,7 +71,9 @@ fn odometry_tree_round_trip() {
     let sum = solvr_io::summarize(seq.as_ref()).unwrap();
     assert_eq!((sum.frames, sum.frames_with_lidar), (6, 5));
     assert_eq!(sum.mean_lidar_points, Some(50.0));
-    let path: f64 = (1..6).map(|i| (pose(i).translation.vector - pose(i - 1).translation.vector).norm()).sum();
+    let path: f64 = (1..6)
+        .map(|i| (pose(i).translation.vector - pose(i - 1).translation.vector).norm())
+        .sum();
     assert!((sum.path_length_m - path).abs() < 1e-9);
 }
 
@@ -70,8 +86,14 @@ fn odometry_bad_input() {
     std::fs::write(s.join("velodyne/000001.bin"), vec![0u8; 16 * 3 + 5]).unwrap();
     std::fs::write(s.join("velodyne/000002.bin"), []).unwrap();
     let seq = open(&root, None, None).unwrap();
-    one_line(&seq.lidar(1).unwrap_err().to_string(), &["000001.bin", "byte 48", "multiple of 16"]);
-    one_line(&seq.lidar(2).unwrap_err().to_string(), &["000002.bin", "empty scan"]);
+    one_line(
+        &seq.lidar(1).unwrap_err().to_string(),
+        &["000001.bin", "byte 48", "multiple of 16"],
+    );
+    one_line(
+        &seq.lidar(2).unwrap_err().to_string(),
+        &["000002.bin", "empty scan"],
+    );
     assert!(solvr_io::summarize(seq.as_ref()).is_err());
 
     // A pose that is not a rotation.
@@ -79,42 +101,92 @@ fn odometry_bad_input() {
     let mut lines: Vec<String> = poses.lines().map(String::from).collect();
     lines[2] = "2 0 0 0 0 1 0 0 0 0 1 0".into();
     std::fs::write(root.join("poses/07.txt"), lines.join("\n")).unwrap();
-    one_line(&err_of(open(&root, None, None)), &["poses/07.txt:3:", "not a rotation"]);
+    one_line(
+        &err_of(open(&root, None, None)),
+        &["poses/07.txt:3:", "not a rotation"],
+    );
 
     // Fewer poses than frames.
-    std::fs::write(root.join("poses/07.txt"), poses.lines().take(3).collect::<Vec<_>>().join("\n")).unwrap();
-    one_line(&err_of(open(&root, None, None)), &["poses/07.txt:4:", "3 poses", "5 frames"]);
+    std::fs::write(
+        root.join("poses/07.txt"),
+        poses.lines().take(3).collect::<Vec<_>>().join("\n"),
+    )
+    .unwrap();
+    one_line(
+        &err_of(open(&root, None, None)),
+        &["poses/07.txt:4:", "3 poses", "5 frames"],
+    );
     std::fs::write(root.join("poses/07.txt"), &poses).unwrap();
     assert!(open(&root, None, None).is_ok());
 
     // A malformed calib.txt line.
     let calib_txt = std::fs::read_to_string(s.join("calib.txt")).unwrap();
-    std::fs::write(s.join("calib.txt"), calib_txt.replacen("P1: ", "P1: 7.0x ", 1)).unwrap();
-    one_line(&err_of(open(&root, None, None)), &["calib.txt:2:", "`7.0x` is not a number"]);
+    std::fs::write(
+        s.join("calib.txt"),
+        calib_txt.replacen("P1: ", "P1: 7.0x ", 1),
+    )
+    .unwrap();
+    one_line(
+        &err_of(open(&root, None, None)),
+        &["calib.txt:2:", "`7.0x` is not a number"],
+    );
     std::fs::write(s.join("calib.txt"), calib_txt.replacen("P1:", "P1", 1)).unwrap();
-    one_line(&err_of(open(&root, None, None)), &["calib.txt:2:", "KEY: values"]);
-    let short: String = calib_txt.lines().map(|l| if l.starts_with("P0") { "P0: 1 2 3\n".to_string() } else { format!("{l}\n") }).collect();
+    one_line(
+        &err_of(open(&root, None, None)),
+        &["calib.txt:2:", "KEY: values"],
+    );
+    let short: String = calib_txt
+        .lines()
+        .map(|l| {
+            if l.starts_with("P0") {
+                "P0: 1 2 3\n".to_string()
+            } else {
+                format!("{l}\n")
+            }
+        })
+        .collect();
     std::fs::write(s.join("calib.txt"), short).unwrap();
-    one_line(&err_of(open(&root, None, None)), &["calib.txt:1:", "needs 12 numbers"]);
+    one_line(
+        &err_of(open(&root, None, None)),
+        &["calib.txt:1:", "needs 12 numbers"],
+    );
     std::fs::write(s.join("calib.txt"), &calib_txt).unwrap();
 
     // A missing image: refused at open, naming the file.
     std::fs::remove_file(s.join("image_1/000003.png")).unwrap();
-    one_line(&err_of(open(&root, None, None)), &["image_1/000003.png", "missing image"]);
+    one_line(
+        &err_of(open(&root, None, None)),
+        &["image_1/000003.png", "missing image"],
+    );
     // An image that goes missing after open: refused when the frame is read.
     solvr_io::png::write_gray8(&s.join("image_1/000003.png"), &image(3, true)).unwrap();
     let seq = open(&root, None, None).unwrap();
     std::fs::remove_file(s.join("image_0/000004.png")).unwrap();
-    one_line(&seq.stereo(4).unwrap_err().to_string(), &["image_0/000004.png"]);
+    one_line(
+        &seq.stereo(4).unwrap_err().to_string(),
+        &["image_0/000004.png"],
+    );
     // A corrupt image.
     std::fs::write(s.join("image_0/000004.png"), b"\x89PNG garbage").unwrap();
-    one_line(&seq.stereo(4).unwrap_err().to_string(), &["image_0/000004.png", "decode"]);
+    one_line(
+        &seq.stereo(4).unwrap_err().to_string(),
+        &["image_0/000004.png", "decode"],
+    );
 
     // A folder that does not exist, and one that is no dataset.
     let nowhere = root.join("nowhere");
-    one_line(&err_of(open(&nowhere, None, None)), &["nowhere", "no such folder"]);
-    one_line(&err_of(open(&root.join("poses"), None, None)), &["poses", "--format"]);
-    one_line(&err_of(open(&root, Some("09"), None)), &["no sequence `09`", "07"]);
+    one_line(
+        &err_of(open(&nowhere, None, None)),
+        &["nowhere", "no such folder"],
+    );
+    one_line(
+        &err_of(open(&root.join("poses"), None, None)),
+        &["poses", "--format"],
+    );
+    one_line(
+        &err_of(open(&root, Some("09"), None)),
+        &["no sequence `09`", "07"],
+    );
 }
 
 #[test]
@@ -137,7 +209,15 @@ fn kitti360_tree_round_trip() {
             lidar: (k != 5).then(|| &scans[k]),
         })
         .collect();
-    write_kitti360(&root, drive, &calib(), &rect_from_cam0, &imu_from_cam0, &frames).unwrap();
+    write_kitti360(
+        &root,
+        drive,
+        &calib(),
+        &rect_from_cam0,
+        &imu_from_cam0,
+        &frames,
+    )
+    .unwrap();
     assert_eq!(solvr_io::detect(&root).unwrap(), Format::Kitti360);
     let check = |seq: &dyn Sequence, tol: f64| {
         assert_eq!(seq.name(), format!("kitti360/{drive}"));
@@ -153,15 +233,34 @@ fn kitti360_tree_round_trip() {
         }
         let c = seq.calib();
         let w = calib();
-        assert_eq!((c.fx, c.fy, c.cx, c.cy, c.width, c.height), (w.fx, w.fy, w.cx, w.cy, w.width, w.height));
+        assert_eq!(
+            (c.fx, c.fy, c.cx, c.cy, c.width, c.height),
+            (w.fx, w.fy, w.cx, w.cy, w.width, w.height)
+        );
         assert!((c.baseline - w.baseline).abs() < 1e-12);
         assert!(close(&c.cam_from_velo, &w.cam_from_velo, 1e-12));
-        assert!(seq.notes().iter().any(|n| n.contains("no pose") && n.contains("12")), "{:?}", seq.notes());
+        assert!(
+            seq.notes()
+                .iter()
+                .any(|n| n.contains("no pose") && n.contains("12")),
+            "{:?}",
+            seq.notes()
+        );
     };
     check(open(&root, None, None).unwrap().as_ref(), 1e-12);
-    check(open(&root, Some("3"), Some(Format::Kitti360)).unwrap().as_ref(), 1e-12);
+    check(
+        open(&root, Some("3"), Some(Format::Kitti360))
+            .unwrap()
+            .as_ref(),
+        1e-12,
+    );
     // Without cam0_to_world.txt the reader goes through poses.txt (world_from_imu) and the mounting.
-    std::fs::remove_file(root.join("data_poses").join(drive).join("cam0_to_world.txt")).unwrap();
+    std::fs::remove_file(
+        root.join("data_poses")
+            .join(drive)
+            .join("cam0_to_world.txt"),
+    )
+    .unwrap();
     check(open(&root, Some(drive), None).unwrap().as_ref(), 1e-9);
 }
 
@@ -178,7 +277,12 @@ fn cloud_files_round_trip_by_extension() {
         }
         assert_eq!(solvr_io::read_cloud(&p).unwrap(), c, "{ext}");
     }
-    assert!(solvr_io::read_cloud(Path::new("x.xyz")).unwrap_err().to_string().contains("x.xyz"));
+    assert!(
+        solvr_io::read_cloud(Path::new("x.xyz"))
+            .unwrap_err()
+            .to_string()
+            .contains("x.xyz")
+    );
     for f in ["kitti", "kitti360", "kitti-raw"] {
         assert_eq!(f.parse::<Format>().unwrap().to_string(), f);
     }

@@ -132,14 +132,23 @@ impl Model {
     /// The variables the optimiser should update (everything except BN running statistics,
     /// which are updated by `forward(.., train = true)` itself).
     pub fn trainable_vars(&self) -> Vec<Var> {
+        self.trainable_named_vars()
+            .into_iter()
+            .map(|(_, v)| v)
+            .collect()
+    }
+
+    /// [`Model::trainable_vars`] with their names, sorted by name (so that optimiser state, and
+    /// so training, is deterministic).
+    pub fn trainable_named_vars(&self) -> Vec<(String, Var)> {
         let data = self.varmap.data().lock().expect("varmap lock");
-        let mut named: Vec<(&String, &Var)> = data
+        let mut named: Vec<(String, Var)> = data
             .iter()
             .filter(|(k, _)| !k.contains("running_"))
+            .map(|(k, v)| (k.clone(), v.clone()))
             .collect();
-        // Sorted so that optimiser state (and so training) is deterministic.
-        named.sort_by(|a, b| a.0.cmp(b.0));
-        named.into_iter().map(|(_, v)| v.clone()).collect()
+        named.sort_by(|a, b| a.0.cmp(&b.0));
+        named
     }
 
     /// Number of scalar parameters (trainable ones).

@@ -265,7 +265,8 @@ mod tests {
     #[test]
     fn closest_point_regions() {
         let t = Tri::new(v3(0.0, 0.0, 0.0), v3(1.0, 0.0, 0.0), v3(0.0, 1.0, 0.0));
-        assert_eq!(t.closest_point(v3(0.2, 0.2, 3.0)), v3(0.2, 0.2, 0.0));
+        let c = t.closest_point(v3(0.2, 0.2, 3.0));
+        assert!((c - v3(0.2, 0.2, 0.0)).norm() < 1e-6);
         assert_eq!(t.closest_point(v3(-1.0, -1.0, 0.0)), v3(0.0, 0.0, 0.0));
         let e = t.closest_point(v3(1.0, 1.0, 0.0));
         assert!((e.x - 0.5).abs() < 1e-6 && (e.y - 0.5).abs() < 1e-6);

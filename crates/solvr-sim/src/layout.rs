@@ -119,6 +119,7 @@ pub enum BlockStyle {
 #[derive(Clone, Debug, Serialize)]
 pub struct Block {
     pub corners: [[f64; 2]; 4],
+    pub nodes: [usize; 4],
     pub streets: [Option<usize>; 4],
     pub style: BlockStyle,
     pub sidewalk: f64,
@@ -271,6 +272,7 @@ impl Layout {
                 };
                 blocks.push(Block {
                     corners: c.map(|n| nodes[n]),
+                    nodes: c,
                     streets,
                     style,
                     sidewalk: rng.random_range(2.5..4.0),

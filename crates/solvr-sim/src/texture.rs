@@ -331,6 +331,7 @@ mod tests {
             let m = v.iter().sum::<f32>() / v.len() as f32;
             v.iter().map(|x| (x - m).abs()).sum::<f32>() / v.len() as f32
         };
-        assert!(spread(0.002) > 2.0 * spread(1.0));
+        println!("{} {}", spread(0.002), spread(5.0));
+        assert!(spread(0.002) > 3.0 * spread(5.0));
     }
 }

@@ -157,11 +157,25 @@ fn terrain(b: &mut SceneBuilder, l: &Layout, cfg: &TownConfig, rng: &mut ChaCha8
 }
 
 /// The kerb line of a block: its quad inset by the half widths of the streets along it.
+/// A side without a street that ends at a ring-road corner (an L-junction) is inset too, or the
+/// block would cover the outside of the bend; it leaves an alley into the outskirts.
 pub fn outer_polygon(l: &Layout, bk: &crate::layout::Block) -> [[f64; 2]; 4] {
-    inset(
-        &bk.corners,
-        bk.streets.map(|s| s.map_or(0.0, |e| l.edges[e].half_width)),
-    )
+    inset(&bk.corners, block_insets(l, bk))
+}
+
+fn block_insets(l: &Layout, bk: &crate::layout::Block) -> [f64; 4] {
+    let mut d = [0.0; 4];
+    for k in 0..4 {
+        d[k] = match bk.streets[k] {
+            Some(e) => l.edges[e].half_width,
+            None => [bk.nodes[k], bk.nodes[(k + 1) % 4]]
+                .iter()
+                .filter(|&&n| l.adjacency[n].len() == 2)
+                .map(|&n| l.node_radius(n) - 1.5)
+                .fold(0.0, f64::max),
+        };
+    }
+    d
 }
 
 /// The quad `c` (CCW) with each side k moved inwards by `d[k]`.
@@ -230,12 +244,15 @@ fn build_block(
         _ => Surface::new(Material::Concrete, rng.random(), rng.random_range(0.35..0.55)),
     };
     let lot = b.surface(lot_surface);
+    let insets = block_insets(l, bk);
     for k in 0..4 {
+        let (o0, o1, i0, i1) = (outer[k], outer[(k + 1) % 4], inner[k], inner[(k + 1) % 4]);
+        if insets[k] > 0.0 {
+            b.kerb(o0, o1, 3.0, &h, KERB, kerb);
+        }
         if bk.streets[k].is_none() {
             continue;
         }
-        let (o0, o1, i0, i1) = (outer[k], outer[(k + 1) % 4], inner[k], inner[(k + 1) % 4]);
-        b.kerb(o0, o1, 3.0, &h, KERB, kerb);
         let len = dist(o0, o1);
         let dir = [(o1[0] - o0[0]) / len, (o1[1] - o0[1]) / len];
         let frame = Frame {

@@ -5,7 +5,10 @@ use solvr_stereo::{Sgm, SgmConfig};
 
 fn main() -> anyhow::Result<()> {
     let a: Vec<String> = std::env::args().collect();
-    anyhow::ensure!(a.len() >= 5, "usage: disp_png DATASET SEQ FRAME OUT.png [CONFIG_JSON]");
+    anyhow::ensure!(
+        a.len() >= 5,
+        "usage: disp_png DATASET SEQ FRAME OUT.png [CONFIG_JSON]"
+    );
     let seq = solvr_io::open(a[1].as_ref(), Some(&a[2]), None)?;
     let config: SgmConfig = match a.get(5) {
         Some(j) => serde_json::from_str(j)?,
@@ -19,6 +22,9 @@ fn main() -> anyhow::Result<()> {
         let bytes: Vec<u8> = d.disp.iter().flat_map(|v| v.to_le_bytes()).collect();
         std::fs::write(raw, bytes)?;
     }
-    println!("density {:.3}", d.valid_count() as f64 / d.disp.len() as f64);
+    println!(
+        "density {:.3}",
+        d.valid_count() as f64 / d.disp.len() as f64
+    );
     Ok(())
 }

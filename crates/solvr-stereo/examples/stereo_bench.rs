@@ -17,10 +17,18 @@ fn main() -> anyhow::Result<()> {
     let mut sigma_report = false;
     let mut args = std::env::args().skip(1);
     while let Some(a) = args.next() {
-        let mut val = || args.next().ok_or_else(|| anyhow::anyhow!("{a} needs a value"));
+        let mut val = || {
+            args.next()
+                .ok_or_else(|| anyhow::anyhow!("{a} needs a value"))
+        };
         match a.as_str() {
             "--data" => data = val()?.into(),
-            "--threads" => threads = val()?.split(',').map(|t| t.parse()).collect::<Result<_, _>>()?,
+            "--threads" => {
+                threads = val()?
+                    .split(',')
+                    .map(|t| t.parse())
+                    .collect::<Result<_, _>>()?
+            }
             "--repeats" => repeats = val()?.parse()?,
             "--frames" => frames = val()?.parse()?,
             "--config" => config = serde_json::from_str(&val()?)?,

@@ -41,7 +41,13 @@ pub fn census(data: &[u8], width: usize, height: usize, window: CensusWindow) ->
     out
 }
 
-pub fn census_into(data: &[u8], width: usize, height: usize, window: CensusWindow, out: &mut [u64]) {
+pub fn census_into(
+    data: &[u8],
+    width: usize,
+    height: usize,
+    window: CensusWindow,
+    out: &mut [u64],
+) {
     let (hw, hh) = window.half_size();
     out.par_chunks_mut(width).enumerate().for_each_init(
         || (vec![0u8; 8 * width], vec![0u8; width + 2 * hw]),

@@ -12,7 +12,11 @@ pub enum SigmaModel {
     Constant { sigma_d_px: f32 },
     /// σ_d = sqrt(scale / c) from the curvature c of the aggregated cost at the winner (a sharp
     /// minimum is a confident match), clamped to [min_px, max_px].
-    Curvature { scale: f32, min_px: f32, max_px: f32 },
+    Curvature {
+        scale: f32,
+        min_px: f32,
+        max_px: f32,
+    },
 }
 
 impl Default for SigmaModel {
@@ -54,7 +58,7 @@ pub fn disparity_to_depth(
     let fb = (calib.fx * calib.baseline) as f32;
     for i in 0..disp.disp.len() {
         let d = disp.disp[i];
-        if !(d > 0.0) {
+        if d.is_nan() || d <= 0.0 {
             continue;
         }
         let z = fb / d;

@@ -76,8 +76,8 @@ pub struct SgmConfig {
     /// Largest disparity step (px) inside one speckle region.
     pub speckle_range: f32,
     pub subpixel: Subpixel,
-    /// Row bands processed in parallel; 2 lets a top-down and a bottom-up band meet in the
-    /// middle, so the result does not depend on the thread count.
+    /// Row bands processed in parallel; 0 = one per rayon thread (then the few rows at band
+    /// seams differ slightly between thread counts; set it for bit-identical results).
     pub bands: usize,
     /// Rows of path warm-up before a band that does not start at an image edge.
     pub warmup_rows: usize,
@@ -93,7 +93,7 @@ impl Default for SgmConfig {
     fn default() -> Self {
         Self {
             max_disparity: 128,
-            paths: Paths::Five,
+            paths: Paths::Three,
             census: CensusWindow::W9x7,
             cost_box_radius: 2,
             p1: 6,
@@ -104,7 +104,7 @@ impl Default for SgmConfig {
             speckle_size: 100,
             speckle_range: 2.0,
             subpixel: Subpixel::Parabola,
-            bands: 2,
+            bands: 0,
             warmup_rows: 32,
             sigma: SigmaModel::default(),
             max_depth: 40.0,
@@ -203,7 +203,14 @@ impl Sgm {
         };
         let mut disp = vec![f32::NAN; w * h];
         let mut curvature = vec![0f32; w * h];
-        sgm::aggregate(&problem, c.paths, c.bands, c.warmup_rows, &mut disp, &mut curvature);
+        sgm::aggregate(
+            &problem,
+            c.paths,
+            c.bands,
+            c.warmup_rows,
+            &mut disp,
+            &mut curvature,
+        );
         speckle::filter_speckles(&mut disp, w, h, c.speckle_size, c.speckle_range);
         Ok(Disparity {
             width: w,

@@ -107,6 +107,11 @@ pub(crate) fn aggregate(
     disp: &mut [f32],
     curvature: &mut [f32],
 ) {
+    let bands = if bands == 0 {
+        rayon::current_num_threads()
+    } else {
+        bands
+    };
     let n_bands = bands.clamp(1, (p.h / 16).max(1));
     let rows_per = p.h.div_ceil(n_bands);
     let n_bands = p.h.div_ceil(rows_per);
@@ -194,7 +199,10 @@ fn band_impl(
     mut out: RowOut,
 ) {
     let (first, second) = plan(paths);
-    let n_vert = first.vert.len().max(second.as_ref().map_or(0, |s| s.vert.len()));
+    let n_vert = first
+        .vert
+        .len()
+        .max(second.as_ref().map_or(0, |s| s.vert.len()));
     let mut s = Scratch::new(p, n_vert);
     let row_len = p.w * p.nd;
     match second {
@@ -206,9 +214,8 @@ fn band_impl(
             let mut sum = std::mem::take(&mut s.sum);
             let mut prev = None;
             for &y in &rows {
-                sum.fill(0);
                 let wta = (y >= r0).then_some(y - r0);
-                sweep_row(p, &first, &mut s, y, prev, &mut sum, wta, &mut out);
+                sweep_row(p, &first, &mut s, y, prev, &mut sum, true, wta, &mut out);
                 prev = Some(y);
             }
         }
@@ -222,8 +229,7 @@ fn band_impl(
                 } else {
                     &mut dummy[..]
                 };
-                sum.fill(0);
-                sweep_row(p, &first, &mut s, y, prev, sum, None, &mut out);
+                sweep_row(p, &first, &mut s, y, prev, sum, true, None, &mut out);
                 prev = Some(y);
             }
             let mut prev = None;
@@ -232,10 +238,10 @@ fn band_impl(
                     let row = &mut volume[(y - r0) * row_len..(y - r0 + 1) * row_len];
                     (row, Some(y - r0))
                 } else {
-                    dummy.fill(0);
                     (&mut dummy[..], None)
                 };
-                sweep_row(p, &second, &mut s, y, prev, sum, wta, &mut out);
+                let fresh = wta.is_none();
+                sweep_row(p, &second, &mut s, y, prev, sum, fresh, wta, &mut out);
                 prev = Some(y);
             }
         }
@@ -256,7 +262,11 @@ struct CostCache {
 
 impl CostCache {
     fn new(p: &Problem) -> Self {
-        let n = if p.box_radius > 0 { 2 * p.box_radius + 2 } else { 0 };
+        let n = if p.box_radius > 0 {
+            2 * p.box_radius + 2
+        } else {
+            0
+        };
         Self {
             rows: (0..n).map(|_| vec![0u8; p.w * p.nd]).collect(),
             tags: vec![usize::MAX; n],
@@ -458,7 +468,11 @@ fn sweep_row(
         let mut first = fresh;
         if pass.lr {
             h_min = if x == 0 {
-                start::<false>(c, &mut s.h_cur, sx)
+                if first {
+                    start::<false>(c, &mut s.h_cur, sx)
+                } else {
+                    start::<true>(c, &mut s.h_cur, sx)
+                }
             } else {
                 let p2 = p.p2_lut[grey[x].abs_diff(grey[x - 1]) as usize];
                 if first {
@@ -467,12 +481,6 @@ fn sweep_row(
                     step::<true>(c, &s.h_prev, h_min, p.p1, p2, &mut s.h_cur, sx)
                 }
             };
-            if x == 0 && !first {
-                // start::<false> overwrote a sum that must be added to: redo as an add.
-                for (o, &v) in sx.iter_mut().zip(c) {
-                    *o = v;
-                }
-            }
             first = false;
             std::mem::swap(&mut s.h_prev, &mut s.h_cur);
         }
@@ -518,10 +526,10 @@ fn sweep_row(
         let sx = &mut sum[x * nd..(x + 1) * nd];
         if pass.rl {
             h_min = if x == w - 1 {
-                start(c, &mut s.h_cur, sx)
+                start::<true>(c, &mut s.h_cur, sx)
             } else {
                 let p2 = p.p2_lut[grey[x].abs_diff(grey[x + 1]) as usize];
-                step(c, &s.h_prev, h_min, p.p1, p2, &mut s.h_cur, sx)
+                step::<true>(c, &s.h_prev, h_min, p.p1, p2, &mut s.h_cur, sx)
             };
             std::mem::swap(&mut s.h_prev, &mut s.h_cur);
         }
@@ -539,7 +547,13 @@ fn sweep_row(
 /// Winner-take-all over the valid disparities of pixel `x`, the uniqueness test and the
 /// sub-pixel fit. Returns (disparity or NaN, curvature of the cost at the minimum).
 #[inline(always)]
-fn select(p: &Problem, sx: &[i16], x: usize, disp2: &mut [i16], disp2_cost: &mut [i16]) -> (f32, f32) {
+fn select(
+    p: &Problem,
+    sx: &[i16],
+    x: usize,
+    disp2: &mut [i16],
+    disp2_cost: &mut [i16],
+) -> (f32, f32) {
     let valid = p.nd.min(x + 1);
     let sv = &sx[..valid];
     // Cost in the high half, disparity in the low half: one vectorised min gives both, and
@@ -556,8 +570,13 @@ fn select(p: &Problem, sx: &[i16], x: usize, disp2: &mut [i16], disp2_cost: &mut
         disp2[xr] = best as i16;
     }
     if p.uniqueness_pct > 0 {
-        let lo = sv[..best.saturating_sub(1)].iter().copied().fold(i16::MAX, i16::min);
-        let hi = sv.get(best + 2..).map_or(i16::MAX, |t| t.iter().copied().fold(i16::MAX, i16::min));
+        let lo = sv[..best.saturating_sub(1)]
+            .iter()
+            .copied()
+            .fold(i16::MAX, i16::min);
+        let hi = sv
+            .get(best + 2..)
+            .map_or(i16::MAX, |t| t.iter().copied().fold(i16::MAX, i16::min));
         let second = lo.min(hi) as i32;
         if second * (100 - p.uniqueness_pct) < min_cost as i32 * 100 {
             return (f32::NAN, 0.0);
@@ -581,7 +600,11 @@ fn select(p: &Problem, sx: &[i16], x: usize, disp2: &mut [i16], disp2_cost: &mut
         }
         Subpixel::Equiangular => {
             let slope = (a - b).max(c - b);
-            if slope > 0.0 { (a - c) / (2.0 * slope) } else { 0.0 }
+            if slope > 0.0 {
+                (a - c) / (2.0 * slope)
+            } else {
+                0.0
+            }
         }
     };
     (best as f32 + offset, curvature)

@@ -19,9 +19,16 @@ fn middlebury_bad2_below_bound() {
     let Some(d) = data() else { return };
     let r = eval_middlebury(&SgmConfig::default(), &d.join("middlebury-motorcycle"), 1).unwrap();
     println!("{r:?}");
-    // BOUNDS: measured bad2 / mae, with margin; OpenCV StereoSGBM reaches 18.1–18.3 % / ~1.0 px.
-    assert!(r.metrics.bad2_pct < BAD2_BOUND, "bad-2.0 {} %", r.metrics.bad2_pct);
-    assert!(r.metrics.mae_px < MAE_BOUND, "mean abs. error {} px", r.metrics.mae_px);
+    assert!(
+        r.metrics.bad2_pct < BAD2_BOUND,
+        "bad-2.0 {} %",
+        r.metrics.bad2_pct
+    );
+    assert!(
+        r.metrics.mae_px < MAE_BOUND,
+        "mean abs. error {} px",
+        r.metrics.mae_px
+    );
 }
 
 #[test]
@@ -31,11 +38,25 @@ fn kitti_raw_depth_against_lidar() {
     let r = eval_kitti(&SgmConfig::default(), &raw, Some("0005"), 5, 1, &|_| {}).unwrap();
     println!("{:?}", r.metrics);
     assert_eq!(r.metrics.frames_used, 5);
-    assert!(r.metrics.median_rel_err < REL_BOUND, "median relative error {}", r.metrics.median_rel_err);
-    assert!(r.metrics.lidar_coverage > COV_BOUND, "coverage {}", r.metrics.lidar_coverage);
+    assert!(
+        r.metrics.median_rel_err < REL_BOUND,
+        "median relative error {}",
+        r.metrics.median_rel_err
+    );
+    assert!(
+        r.metrics.lidar_coverage > COV_BOUND,
+        "coverage {}",
+        r.metrics.lidar_coverage
+    );
 }
 
-const BAD2_BOUND: f64 = 100.0;
-const MAE_BOUND: f64 = 100.0;
-const REL_BOUND: f64 = 1.0;
-const COV_BOUND: f64 = 0.0;
+// Bounds from the measurement with the default configuration (2026-12-13, 2 threads): bad-2.0
+// 13.35 %, MAE 0.88 px; KITTI raw 0005 frames 0-4 median relative error 1.82 %, coverage 70.2 %.
+// The margins absorb band-seam differences between thread counts, and every bound stays on the
+// right side of OpenCV StereoSGBM's figures (bad-2.0 18.1 %, MAE 1.03 px), so a regression that
+// loses the lead over the peer fails here. Coverage and error are bounded together because each
+// can be bought with the other.
+const BAD2_BOUND: f64 = 15.0;
+const MAE_BOUND: f64 = 1.0;
+const REL_BOUND: f64 = 0.020;
+const COV_BOUND: f64 = 0.65;

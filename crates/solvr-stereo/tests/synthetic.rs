@@ -14,10 +14,14 @@ struct Texture {
 
 impl Texture {
     fn new(w: usize, h: usize, cell: f32, seed: u64) -> Self {
-        let mut s = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        let mut s = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
         let grid = (0..w * h)
             .map(|_| {
-                s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                s = s
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
                 (s >> 40) as f32 / (1u64 << 24) as f32
             })
             .collect();
@@ -83,8 +87,15 @@ fn planar_errors(cfg: SgmConfig) -> (Vec<f32>, usize) {
 
 #[test]
 fn planar_disparity_recovered_within_a_quarter_pixel() {
-    for paths in [solvr_stereo::Paths::Five, solvr_stereo::Paths::Eight] {
-        let cfg = SgmConfig { paths, ..config(64) };
+    for paths in [
+        solvr_stereo::Paths::Three,
+        solvr_stereo::Paths::Five,
+        solvr_stereo::Paths::Eight,
+    ] {
+        let cfg = SgmConfig {
+            paths,
+            ..config(64)
+        };
         let (mut errs, interior) = planar_errors(cfg);
         let density = errs.len() as f32 / interior as f32;
         errs.sort_by(f32::total_cmp);
@@ -107,7 +118,11 @@ fn left_right_check_drops_occluded_pixels() {
     let fg_val = |x: f32, y: f32| 0.2 + 0.6 * fg.at(x, y);
     let left = grey(w, h, |x, y| {
         let (xf, yf) = (x as f32, y as f32);
-        if (fg0..fg1).contains(&x) { fg_val(xf, yf) } else { scene(&bg1, &bg2, xf, yf) }
+        if (fg0..fg1).contains(&x) {
+            fg_val(xf, yf)
+        } else {
+            scene(&bg1, &bg2, xf, yf)
+        }
     });
     let right = grey(w, h, |x, y| {
         let (xf, yf) = (x as f32, y as f32);
@@ -150,7 +165,10 @@ fn left_right_check_drops_occluded_pixels() {
     let (occ_off, _) = run(-1);
     println!("valid fraction: occluded {occ_on:.3} (check off: {occ_off:.3}), visible {vis_on:.3}");
     assert!(occ_on < 0.2, "occluded pixels kept: {occ_on}");
-    assert!(occ_off > 0.8, "without the check the occluded pixels get a (wrong) match: {occ_off}");
+    assert!(
+        occ_off > 0.8,
+        "without the check the occluded pixels get a (wrong) match: {occ_off}"
+    );
     assert!(vis_on > 0.9, "visible pixels dropped: {vis_on}");
 }
 
@@ -179,11 +197,25 @@ fn depth_of_a_fronto_parallel_plane() {
     let c = calib(w, h, 0.5);
     let depth = Sgm::new(config(48)).estimate(&left, &right, &c).unwrap();
     let z_true = (c.fx * c.baseline) as f32 / d;
-    let mut rel: Vec<f32> = depth.depth.iter().filter(|z| z.is_finite()).map(|z| (z - z_true).abs() / z_true).collect();
+    let mut rel: Vec<f32> = depth
+        .depth
+        .iter()
+        .filter(|z| z.is_finite())
+        .map(|z| (z - z_true).abs() / z_true)
+        .collect();
     assert!(rel.len() > w * h / 2);
     rel.sort_by(f32::total_cmp);
-    assert!(rel[rel.len() / 2] < 0.01, "median relative error {}", rel[rel.len() / 2]);
-    let sigma_ok = depth.sigma.iter().zip(&depth.depth).filter(|(_, z)| z.is_finite()).all(|(s, _)| *s > 0.0);
+    assert!(
+        rel[rel.len() / 2] < 0.01,
+        "median relative error {}",
+        rel[rel.len() / 2]
+    );
+    let sigma_ok = depth
+        .sigma
+        .iter()
+        .zip(&depth.depth)
+        .filter(|(_, z)| z.is_finite())
+        .all(|(s, _)| *s > 0.0);
     assert!(sigma_ok, "every valid depth carries a positive σ_z");
     let cloud = depth.project(&c, None);
     assert_eq!(cloud.cloud.points.len(), depth.valid_count());
@@ -196,13 +228,29 @@ fn bad_input_is_an_error_not_a_panic() {
     let sgm = Sgm::new(config(16));
     let e = sgm.disparity(&a, &b).unwrap_err().to_string();
     assert!(e.contains("sizes differ") && e.contains("63x32"), "{e}");
-    let e = Sgm::new(config(64)).disparity(&a, &a).unwrap_err().to_string();
-    assert!(e.contains("disparity range 64") && e.contains("width 64"), "{e}");
-    let e = sgm.estimate(&a, &a, &calib(64, 32, 0.0)).unwrap_err().to_string();
+    let e = Sgm::new(config(64))
+        .disparity(&a, &a)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("disparity range 64") && e.contains("width 64"),
+        "{e}"
+    );
+    let e = sgm
+        .estimate(&a, &a, &calib(64, 32, 0.0))
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("baseline"), "{e}");
-    let e = sgm.estimate(&a, &a, &calib(65, 32, 0.5)).unwrap_err().to_string();
+    let e = sgm
+        .estimate(&a, &a, &calib(65, 32, 0.5))
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("calibration is for 65x32"), "{e}");
-    let broken = Gray8 { width: 64, height: 32, data: vec![0; 10] };
+    let broken = Gray8 {
+        width: 64,
+        height: 32,
+        data: vec![0; 10],
+    };
     assert!(sgm.disparity(&broken, &a).is_err());
     // Flat images are legal input: no texture, so (almost) nothing survives, but no panic.
     assert!(sgm.disparity(&a, &a).is_ok());

@@ -33,12 +33,12 @@ def main():
     for _ in range(repeats):
         tree = om.OcTree(res)
         t = time.perf_counter()
-        tree.insertPointCloud(pts0, o0, maxrange=max_range)
+        tree.insertPointCloud(pts0, o0, max_range=max_range)
         single.append((time.perf_counter() - t) * 1e3)
     tree = om.OcTree(res)
     t = time.perf_counter()
     for pts, o in frames:
-        tree.insertPointCloud(pts, o, maxrange=max_range)
+        tree.insertPointCloud(pts, o, max_range=max_range)
     all_ms = (time.perf_counter() - t) * 1e3
     print(json.dumps({
         "points_frame0": int(len(pts0)),

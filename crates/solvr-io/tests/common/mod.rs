@@ -28,17 +28,24 @@ pub fn calib() -> Calibration {
 
 pub fn pose(i: usize) -> Iso3 {
     let f = i as f64;
-    Iso3::new(Vector3::new(0.1 * f, -0.02 * f, 1.2 * f), Vector3::new(0.0, 0.05 * f, 0.01))
+    Iso3::new(
+        Vector3::new(0.1 * f, -0.02 * f, 1.2 * f),
+        Vector3::new(0.0, 0.05 * f, 0.01),
+    )
 }
 
 pub fn image(i: usize, right: bool) -> Gray8 {
     let c = calib();
-    let data = (0..c.width * c.height).map(|k| ((k * 7 + i * 13 + right as usize * 50) % 256) as u8).collect();
+    let data = (0..c.width * c.height)
+        .map(|k| ((k * 7 + i * 13 + right as usize * 50) % 256) as u8)
+        .collect();
     Gray8::new(c.width, c.height, data)
 }
 
 pub fn scan(i: usize) -> PointCloud {
-    let pts = (0..50).map(|k| [k as f32 * 0.5 + i as f32, (k % 7) as f32 - 3.0, -1.7]).collect();
+    let pts = (0..50)
+        .map(|k| [k as f32 * 0.5 + i as f32, (k % 7) as f32 - 3.0, -1.7])
+        .collect();
     PointCloud::with_intensity(pts, (0..50).map(|k| k as f32 / 50.0).collect())
 }
 
@@ -55,8 +62,10 @@ pub fn write_odometry(root: &Path, n: usize, no_scan: Option<usize>) -> PathBuf 
     let poses: Vec<Iso3> = (0..n).map(pose).collect();
     solvr_io::trajectory::write_kitti(&root.join("poses/07.txt"), &poses).unwrap();
     for i in 0..n {
-        solvr_io::png::write_gray8(&s.join(format!("image_0/{i:06}.png")), &image(i, false)).unwrap();
-        solvr_io::png::write_gray8(&s.join(format!("image_1/{i:06}.png")), &image(i, true)).unwrap();
+        solvr_io::png::write_gray8(&s.join(format!("image_0/{i:06}.png")), &image(i, false))
+            .unwrap();
+        solvr_io::png::write_gray8(&s.join(format!("image_1/{i:06}.png")), &image(i, true))
+            .unwrap();
         if Some(i) != no_scan {
             solvr_io::bin::write_bin(&s.join(format!("velodyne/{i:06}.bin")), &scan(i)).unwrap();
         }

@@ -163,7 +163,12 @@ mod tests {
             cam_from_velo_is_default: false,
         };
         // On the axis at 10 m → pixel (5, 5); one behind the camera and one outside the image.
-        let cloud = PointCloud::new(vec![[0.0, 0.0, 10.0], [0.0, 0.0, -3.0], [5.0, 0.0, 1.0], [0.1, 0.0, 50.0]]);
+        let cloud = PointCloud::new(vec![
+            [0.0, 0.0, 10.0],
+            [0.0, 0.0, -3.0],
+            [5.0, 0.0, 1.0],
+            [0.1, 0.0, 50.0],
+        ]);
         let t = lidar_truth(&cloud, &calib);
         assert_eq!(t.pixel, vec![(5, 5), (5, 5)]);
         let mut disp = Disparity {

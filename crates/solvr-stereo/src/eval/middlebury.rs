@@ -117,7 +117,11 @@ pub fn read_calib(path: &Path) -> Result<MiddleburyCalib> {
                 .collect::<std::result::Result<_, _>>()
                 .map_err(|_| Error::parse(path, n + 1, format!("bad number in {k}")))?;
             if nums.len() != 9 {
-                return Err(Error::parse(path, n + 1, format!("{k} needs 9 numbers, got {}", nums.len())));
+                return Err(Error::parse(
+                    path,
+                    n + 1,
+                    format!("{k} needs 9 numbers, got {}", nums.len()),
+                ));
             }
             if k == "cam0" {
                 cam0 = Some(nums);
@@ -134,7 +138,11 @@ pub fn read_calib(path: &Path) -> Result<MiddleburyCalib> {
     }
     let cam0 = cam0.ok_or_else(|| Error::file(path, "no cam0 line"))?;
     let cam1 = cam1.ok_or_else(|| Error::file(path, "no cam1 line"))?;
-    let get = |k: &str| kv.get(k).copied().ok_or_else(|| Error::file(path, format!("no {k} line")));
+    let get = |k: &str| {
+        kv.get(k)
+            .copied()
+            .ok_or_else(|| Error::file(path, format!("no {k} line")))
+    };
     Ok(MiddleburyCalib {
         fx: cam0[0],
         cx0: cam0[2],
@@ -184,7 +192,10 @@ pub fn load_scene(dir: &Path) -> Result<Scene> {
     if (gt.width, gt.height) != (left.width, left.height) {
         return Err(Error::file(
             &gt_path,
-            format!("ground truth is {}x{}, im0.png is {}x{}", gt.width, gt.height, left.width, left.height),
+            format!(
+                "ground truth is {}x{}, im0.png is {}x{}",
+                gt.width, gt.height, left.width, left.height
+            ),
         ));
     }
     Ok(Scene {
@@ -223,12 +234,26 @@ pub fn metrics(disp: &[f32], gt: &[f32]) -> MiddleburyMetrics {
             }
         }
     }
-    let pct = |a: usize, b: usize| if b > 0 { 100.0 * a as f64 / b as f64 } else { f64::NAN };
+    let pct = |a: usize, b: usize| {
+        if b > 0 {
+            100.0 * a as f64 / b as f64
+        } else {
+            f64::NAN
+        }
+    };
     MiddleburyMetrics {
         bad2_pct: pct(bad_valid + (n_gt - n_valid), n_gt),
         bad2_valid_pct: pct(bad_valid, n_valid),
-        density: if n_gt > 0 { n_valid as f64 / n_gt as f64 } else { f64::NAN },
-        mae_px: if n_valid > 0 { abs_sum / n_valid as f64 } else { f64::NAN },
+        density: if n_gt > 0 {
+            n_valid as f64 / n_gt as f64
+        } else {
+            f64::NAN
+        },
+        mae_px: if n_valid > 0 {
+            abs_sum / n_valid as f64
+        } else {
+            f64::NAN
+        },
     }
 }
 

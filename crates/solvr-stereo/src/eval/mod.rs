@@ -83,7 +83,10 @@ pub fn eval_kitti(
 ) -> Result<KittiReport> {
     let s = solvr_io::open(dataset, seq, None)?;
     let sgm = Sgm::new(config.clone());
-    let with_lidar: Vec<usize> = (0..s.len()).filter(|&i| s.has_lidar(i)).take(frames).collect();
+    let with_lidar: Vec<usize> = (0..s.len())
+        .filter(|&i| s.has_lidar(i))
+        .take(frames)
+        .collect();
     let chosen: Vec<usize> = if with_lidar.is_empty() {
         (0..s.len()).take(frames).collect()
     } else {
@@ -124,14 +127,17 @@ pub fn eval_kitti(
 
 /// Runs `f` on a rayon pool of `threads` workers (all cores when `None`), so that timings can be
 /// taken at a chosen thread count. Returns the result and the pool's size.
-pub fn with_threads<R: Send>(threads: Option<usize>, f: impl FnOnce() -> R + Send) -> Result<(R, usize)> {
+pub fn with_threads<R: Send>(
+    threads: Option<usize>,
+    f: impl FnOnce() -> R + Send,
+) -> Result<(R, usize)> {
     let mut builder = rayon::ThreadPoolBuilder::new();
     if let Some(t) = threads {
         builder = builder.num_threads(t);
     }
-    let pool = builder
-        .build()
-        .map_err(|e| solvr_core::Error::invalid(format!("cannot start {threads:?} threads: {e}")))?;
+    let pool = builder.build().map_err(|e| {
+        solvr_core::Error::invalid(format!("cannot start {threads:?} threads: {e}"))
+    })?;
     let n = pool.current_num_threads();
     Ok((pool.install(f), n))
 }

@@ -42,7 +42,12 @@ pub struct Args {
 pub fn run(args: Args) -> anyhow::Result<()> {
     let seq = solvr_io::open(&args.dataset, args.seq.as_deref(), args.format)?;
     if args.frame >= seq.len() {
-        anyhow::bail!("{}: frame {} out of range (0..{})", seq.name(), args.frame, seq.len());
+        anyhow::bail!(
+            "{}: frame {} out of range (0..{})",
+            seq.name(),
+            args.frame,
+            seq.len()
+        );
     }
     let mut config = SgmConfig::default();
     if let Some(p) = args.paths {
@@ -63,7 +68,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .disparity(&left, &right)
         .with_context(|| format!("{} frame {}", seq.name(), args.frame))?;
     let ms = t.elapsed().as_secs_f64() * 1e3;
-    let depth = disparity_to_depth(&disp, &calib, &config.sigma, config.max_depth, config.max_sigma_z);
+    let depth = disparity_to_depth(
+        &disp,
+        &calib,
+        &config.sigma,
+        config.max_depth,
+        config.max_sigma_z,
+    );
     if let Some(out) = &args.out {
         let rgb = solvr_stereo::colormap::disparity_rgb(&disp.disp, config.max_disparity as f32);
         solvr_io::png::write_rgb8(out, disp.width, disp.height, &rgb)?;

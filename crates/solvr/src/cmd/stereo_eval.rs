@@ -5,12 +5,14 @@ use solvr_stereo::eval::{eval_kitti, eval_middlebury, with_threads};
 use std::path::PathBuf;
 
 #[derive(clap::Args)]
-#[command(long_about = "Measure the stereo matcher. Middlebury: bad-2.0 (pixels without a disparity \
+#[command(
+    long_about = "Measure the stereo matcher. Middlebury: bad-2.0 (pixels without a disparity \
     counted as bad), bad-2.0 over valid pixels, density and mean absolute error, with the scene's ndisp. \
     KITTI (odometry, raw or KITTI-360): the LiDAR points projected into the rectified left image are \
     the ground truth; coverage = fraction of them with a stereo depth, median relative depth error over \
     the covered ones, overall and within 30 m (no depth cut is applied). A sequence without LiDAR is \
-    only timed. ms_per_pair is the median time of the matcher alone (KITTI when given).")]
+    only timed. ms_per_pair is the median time of the matcher alone (KITTI when given)."
+)]
 pub struct Args {
     /// Middlebury scene folder (im0.png, im1.png, disp0GT.pfm, calib.txt).
     #[arg(long)]
@@ -56,9 +58,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
         if let Some(ds) = &args.kitti {
             let pb = crate::progress::bar(args.frames as u64, "stereo");
-            let r = eval_kitti(&config, ds, args.seq.as_deref(), args.frames, args.repeats, &|k| {
-                pb.set_position(k as u64)
-            })?;
+            let r = eval_kitti(
+                &config,
+                ds,
+                args.seq.as_deref(),
+                args.frames,
+                args.repeats,
+                &|k| pb.set_position(k as u64),
+            )?;
             pb.finish_and_clear();
             ms = Some(r.ms_per_pair);
             out.insert("kitti".into(), serde_json::to_value(&r)?);
