@@ -27,8 +27,11 @@ fn scene(seed: u64) -> Vec<[f32; 3]> {
 fn view(base: &[[f32; 3]], rng: &mut ChaCha8Rng) -> PointCloud {
     PointCloud::new(
         base.iter()
-            .filter(|_| rng.random_range(0.0..1.0) > 0.1)
-            .map(|p| [p[0] + rng.random_range(-0.05..0.05), p[1] + rng.random_range(-0.05..0.05), p[2]])
+            .filter_map(|p| {
+                let keep = rng.random_range(0.0..1.0) > 0.1;
+                let j = [rng.random_range(-0.05..0.05), rng.random_range(-0.05..0.05)];
+                keep.then_some([p[0] + j[0], p[1] + j[1], p[2]])
+            })
             .collect(),
     )
 }

@@ -20,12 +20,19 @@ use std::time::Instant;
 
 fn arg(name: &str, default: &str) -> String {
     let args: Vec<String> = std::env::args().collect();
-    args.iter().position(|a| a == name).and_then(|i| args.get(i + 1).cloned()).unwrap_or(default.into())
+    args.iter()
+        .position(|a| a == name)
+        .and_then(|i| args.get(i + 1).cloned())
+        .unwrap_or(default.into())
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
-    if v.is_empty() { f64::NAN } else { v[v.len() / 2] }
+    if v.is_empty() {
+        f64::NAN
+    } else {
+        v[v.len() / 2]
+    }
 }
 
 fn main() -> std::io::Result<()> {
@@ -35,10 +42,15 @@ fn main() -> std::io::Result<()> {
     std::fs::create_dir_all(&out)?;
     let sc = SpectralConfig::default();
     let rc = RansacConfig::default();
-    let rc10k = RansacConfig { confidence: 1.0, ..Default::default() };
+    let rc10k = RansacConfig {
+        confidence: 1.0,
+        ..Default::default()
+    };
 
     println!("## Robustness: 1,000 correspondences, σ = 0.05 m, {trials} trials per ratio\n");
-    println!("| outliers | spectral success | RANSAC success | spectral ms (median) | RANSAC ms (median) |");
+    println!(
+        "| outliers | spectral success | RANSAC success | spectral ms (median) | RANSAC ms (median) |"
+    );
     println!("|---:|---:|---:|---:|---:|");
     for ratio in [0.1, 0.3, 0.5, 0.7, 0.8, 0.9, 0.95, 0.97] {
         let mut rng = ChaCha8Rng::seed_from_u64((ratio * 1000.0) as u64);
@@ -62,8 +74,12 @@ fn main() -> std::io::Result<()> {
         );
     }
 
-    println!("\n## Speed (ms, median over {instances} instances; spectral: median of 5 repeats each)\n");
-    println!("| n | outliers | spectral | RANSAC-10k | RANSAC (0.999) | 10k / spectral | spectral ok | 10k ok | 0.999 ok |");
+    println!(
+        "\n## Speed (ms, median over {instances} instances; spectral: median of 5 repeats each)\n"
+    );
+    println!(
+        "| n | outliers | spectral | RANSAC-10k | RANSAC (0.999) | 10k / spectral | spectral ok | 10k ok | 0.999 ok |"
+    );
     println!("|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
     let mut json = Vec::new();
     for n in [128usize, 256, 1000, 5000] {
@@ -73,7 +89,10 @@ fn main() -> std::io::Result<()> {
             let (mut ok_s, mut ok_10k, mut ok_r) = (0, 0, 0);
             for k in 0..instances {
                 let s = synth_pairs(&mut rng, n, ratio, 0.05);
-                write_pairs(&out.join(format!("pairs_{n}_{:.0}_{k}.bin", ratio * 100.0)), &s)?;
+                write_pairs(
+                    &out.join(format!("pairs_{n}_{:.0}_{k}.bin", ratio * 100.0)),
+                    &s,
+                )?;
                 let mut reps = Vec::new();
                 let mut res = None;
                 for _ in 0..5 {
@@ -82,15 +101,18 @@ fn main() -> std::io::Result<()> {
                     reps.push(t0.elapsed().as_secs_f64() * 1e3);
                 }
                 t_s.push(median(reps));
-                ok_s += res.is_some_and(|r| success(&r.target_from_source, &s.target_from_source)) as usize;
+                ok_s += res.is_some_and(|r| success(&r.target_from_source, &s.target_from_source))
+                    as usize;
                 let t0 = Instant::now();
                 let r = ransac(&s.src, &s.dst, &rc10k, k as u64);
                 t_10k.push(t0.elapsed().as_secs_f64() * 1e3);
-                ok_10k += r.is_ok_and(|r| success(&r.target_from_source, &s.target_from_source)) as usize;
+                ok_10k +=
+                    r.is_ok_and(|r| success(&r.target_from_source, &s.target_from_source)) as usize;
                 let t0 = Instant::now();
                 let r = ransac(&s.src, &s.dst, &rc, k as u64);
                 t_r.push(t0.elapsed().as_secs_f64() * 1e3);
-                ok_r += r.is_ok_and(|r| success(&r.target_from_source, &s.target_from_source)) as usize;
+                ok_r +=
+                    r.is_ok_and(|r| success(&r.target_from_source, &s.target_from_source)) as usize;
             }
             let (ms, m10k, mr) = (median(t_s), median(t_10k), median(t_r));
             println!(
@@ -104,7 +126,10 @@ fn main() -> std::io::Result<()> {
             ));
         }
     }
-    std::fs::write(out.join("solvr_speed.json"), format!("[{}]\n", json.join(",\n")))?;
+    std::fs::write(
+        out.join("solvr_speed.json"),
+        format!("[{}]\n", json.join(",\n")),
+    )?;
     Ok(())
 }
 

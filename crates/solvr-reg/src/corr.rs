@@ -27,7 +27,10 @@ impl Keypoints {
     pub fn is_consistent(&self) -> bool {
         self.dim > 0
             && self.desc.len() == self.xyz.len() * self.dim
-            && self.sigma.as_ref().is_none_or(|s| s.len() == self.xyz.len())
+            && self
+                .sigma
+                .as_ref()
+                .is_none_or(|s| s.len() == self.xyz.len())
     }
 
     fn row(&self, i: usize) -> &[f32] {
@@ -38,16 +41,24 @@ impl Keypoints {
     pub fn select(&self, idx: &[usize]) -> Keypoints {
         Keypoints {
             xyz: idx.iter().map(|&i| self.xyz[i]).collect(),
-            desc: idx.iter().flat_map(|&i| self.row(i).iter().copied()).collect(),
+            desc: idx
+                .iter()
+                .flat_map(|&i| self.row(i).iter().copied())
+                .collect(),
             dim: self.dim,
-            sigma: self.sigma.as_ref().map(|s| idx.iter().map(|&i| s[i]).collect()),
+            sigma: self
+                .sigma
+                .as_ref()
+                .map(|s| idx.iter().map(|&i| s[i]).collect()),
         }
     }
 }
 
 /// The `n` keypoints with the smallest σ (all of them, in order, without σ or when fewer).
 pub fn top_n_by_saliency(kp: &Keypoints, n: usize) -> Keypoints {
-    let Some(sigma) = &kp.sigma else { return kp.clone() };
+    let Some(sigma) = &kp.sigma else {
+        return kp.clone();
+    };
     if kp.len() <= n {
         return kp.clone();
     }
@@ -84,7 +95,12 @@ impl Blocked {
             }
             norm2[i] = row.iter().map(|v| v * v).sum();
         }
-        Blocked { data, norm2, n, dim }
+        Blocked {
+            data,
+            norm2,
+            n,
+            dim,
+        }
     }
 
     /// Index of the row nearest to `q` in L2 (ties to the lower index).
@@ -119,14 +135,22 @@ pub fn nearest_rows(queries: &[f32], base: &[f32], dim: usize) -> Vec<usize> {
         return Vec::new();
     }
     let blocked = Blocked::new(base, dim);
-    queries.par_chunks_exact(dim).map(|q| blocked.nearest(q)).collect()
+    queries
+        .par_chunks_exact(dim)
+        .map(|q| blocked.nearest(q))
+        .collect()
 }
 
 /// (source index, target index) pairs: each source keypoint with its nearest target keypoint in
 /// descriptor space; with `mutual`, only pairs that are each other's nearest. Empty when either
 /// side is empty or the descriptors disagree in dimension.
 pub fn correspondences(src: &Keypoints, dst: &Keypoints, mutual: bool) -> Vec<(usize, usize)> {
-    if src.is_empty() || dst.is_empty() || src.dim != dst.dim || !src.is_consistent() || !dst.is_consistent() {
+    if src.is_empty()
+        || dst.is_empty()
+        || src.dim != dst.dim
+        || !src.is_consistent()
+        || !dst.is_consistent()
+    {
         return Vec::new();
     }
     let fwd = nearest_rows(&src.desc, &dst.desc, src.dim);
@@ -134,11 +158,18 @@ pub fn correspondences(src: &Keypoints, dst: &Keypoints, mutual: bool) -> Vec<(u
         return fwd.into_iter().enumerate().collect();
     }
     let back = nearest_rows(&dst.desc, &src.desc, src.dim);
-    fwd.into_iter().enumerate().filter(|&(i, j)| back[j] == i).collect()
+    fwd.into_iter()
+        .enumerate()
+        .filter(|&(i, j)| back[j] == i)
+        .collect()
 }
 
 /// The paired coordinate arrays the solvers take.
-pub fn paired_points(src: &Keypoints, dst: &Keypoints, pairs: &[(usize, usize)]) -> (Vec<[f32; 3]>, Vec<[f32; 3]>) {
+pub fn paired_points(
+    src: &Keypoints,
+    dst: &Keypoints,
+    pairs: &[(usize, usize)],
+) -> (Vec<[f32; 3]>, Vec<[f32; 3]>) {
     pairs.iter().map(|&(i, j)| (src.xyz[i], dst.xyz[j])).unzip()
 }
 
@@ -151,7 +182,9 @@ mod tests {
     fn random_kp(rng: &mut ChaCha8Rng, n: usize, dim: usize) -> Keypoints {
         Keypoints {
             xyz: vec![[0.0; 3]; n],
-            desc: (0..n * dim).map(|_| rng.random_range(-1.0f32..1.0)).collect(),
+            desc: (0..n * dim)
+                .map(|_| rng.random_range(-1.0f32..1.0))
+                .collect(),
             dim,
             sigma: Some((0..n).map(|_| rng.random_range(0.0f32..1.0)).collect()),
         }
@@ -165,7 +198,11 @@ mod tests {
             let c = correspondences(&a, &b, false);
             assert_eq!(c.len(), n);
             for &(i, j) in &c {
-                let d = |k: usize| (0..dim).map(|x| (a.row(i)[x] - b.row(k)[x]).powi(2)).sum::<f32>();
+                let d = |k: usize| {
+                    (0..dim)
+                        .map(|x| (a.row(i)[x] - b.row(k)[x]).powi(2))
+                        .sum::<f32>()
+                };
                 let brute = (0..m).min_by(|&x, &y| d(x).total_cmp(&d(y))).unwrap();
                 assert!(d(j) <= d(brute) + 1e-4, "dim {dim}: {j} vs {brute}");
             }

@@ -26,7 +26,11 @@ pub enum KeypointMode {
     Uniform { voxel: f32 },
     /// Intrinsic Shape Signatures (Zhong 2009) on the normal-radius scatter: λ₂/λ₁ < γ₂₁,
     /// λ₃/λ₂ < γ₃₂, then non-maximum suppression of λ₃ within `nms_radius`.
-    Iss { nms_radius: f32, gamma21: f32, gamma32: f32 },
+    Iss {
+        nms_radius: f32,
+        gamma21: f32,
+        gamma32: f32,
+    },
 }
 
 /// How the sign of a PCA normal is chosen (FPFH is sign-sensitive).
@@ -81,18 +85,30 @@ pub fn estimate_normals(
         .par_iter()
         .map(|p| {
             let nb = tree.nearest_k(p, max_nn);
-            let nb: Vec<usize> = nb.iter().filter(|(_, d)| *d <= radius).map(|(i, _)| *i).collect();
+            let nb: Vec<usize> = nb
+                .iter()
+                .filter(|(_, d)| *d <= radius)
+                .map(|(i, _)| *i)
+                .collect();
             if nb.len() < 3 {
                 return ([0.0; 3], [0.0; 3]);
             }
             let mut c = Vector3::<f64>::zeros();
             for &i in &nb {
-                c += Vector3::new(points[i][0] as f64, points[i][1] as f64, points[i][2] as f64);
+                c += Vector3::new(
+                    points[i][0] as f64,
+                    points[i][1] as f64,
+                    points[i][2] as f64,
+                );
             }
             c /= nb.len() as f64;
             let mut cov = Matrix3::<f64>::zeros();
             for &i in &nb {
-                let d = Vector3::new(points[i][0] as f64, points[i][1] as f64, points[i][2] as f64) - c;
+                let d = Vector3::new(
+                    points[i][0] as f64,
+                    points[i][1] as f64,
+                    points[i][2] as f64,
+                ) - c;
                 cov += d * d.transpose();
             }
             cov /= nb.len() as f64;
@@ -131,7 +147,11 @@ fn pair_features(p1: &[f32; 3], n1: &[f32; 3], p2: &[f32; 3], n2: &[f32; 3]) -> 
     }
     let dot = |a: &[f32; 3], b: &[f32; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
     let cross = |a: &[f32; 3], b: &[f32; 3]| {
-        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+        [
+            a[1] * b[2] - a[2] * b[1],
+            a[2] * b[0] - a[0] * b[2],
+            a[0] * b[1] - a[1] * b[0],
+        ]
     };
     let a1 = dot(n1, &d) / len;
     let a2 = dot(n2, &d) / len;
@@ -161,7 +181,12 @@ fn bin(x: f32) -> usize {
 }
 
 /// Hybrid neighbourhoods (index, squared distance), self excluded.
-fn neighbourhoods(points: &[[f32; 3]], tree: &KdTree3, radius: f32, max_nn: usize) -> Vec<Vec<(u32, f32)>> {
+fn neighbourhoods(
+    points: &[[f32; 3]],
+    tree: &KdTree3,
+    radius: f32,
+    max_nn: usize,
+) -> Vec<Vec<(u32, f32)>> {
     points
         .par_iter()
         .enumerate()
@@ -176,7 +201,11 @@ fn neighbourhoods(points: &[[f32; 3]], tree: &KdTree3, radius: f32, max_nn: usiz
         .collect()
 }
 
-fn spfh(points: &[[f32; 3]], normals: &[[f32; 3]], nbrs: &[Vec<(u32, f32)>]) -> Vec<[f32; FPFH_DIM]> {
+fn spfh(
+    points: &[[f32; 3]],
+    normals: &[[f32; 3]],
+    nbrs: &[Vec<(u32, f32)>],
+) -> Vec<[f32; FPFH_DIM]> {
     (0..points.len())
         .into_par_iter()
         .map(|i| {
@@ -191,7 +220,9 @@ fn spfh(points: &[[f32; 3]], normals: &[[f32; 3]], nbrs: &[Vec<(u32, f32)>]) -> 
                 if normals[j] == [0.0; 3] {
                     continue;
                 }
-                let Some([alpha, phi, theta]) = pair_features(&points[i], &normals[i], &points[j], &normals[j]) else {
+                let Some([alpha, phi, theta]) =
+                    pair_features(&points[i], &normals[i], &points[j], &normals[j])
+                else {
                     continue;
                 };
                 h[bin((alpha + std::f32::consts::PI) / std::f32::consts::TAU)] += inc;
@@ -224,7 +255,14 @@ fn uniform_keypoints(points: &[[f32; 3]], voxel: f32) -> Vec<usize> {
     order.iter().map(|k| best[k].0).collect()
 }
 
-fn iss_keypoints(points: &[[f32; 3]], tree: &KdTree3, ev: &[[f32; 3]], nms: f32, g21: f32, g32: f32) -> Vec<usize> {
+fn iss_keypoints(
+    points: &[[f32; 3]],
+    tree: &KdTree3,
+    ev: &[[f32; 3]],
+    nms: f32,
+    g21: f32,
+    g32: f32,
+) -> Vec<usize> {
     let cand: Vec<bool> = ev
         .iter()
         .map(|e| e[0] > 0.0 && e[1] > 0.0 && e[2] > 0.0 && e[1] / e[0] < g21 && e[2] / e[1] < g32)
@@ -233,35 +271,59 @@ fn iss_keypoints(points: &[[f32; 3]], tree: &KdTree3, ev: &[[f32; 3]], nms: f32,
         .into_par_iter()
         .filter(|&i| {
             cand[i]
-                && tree
-                    .within(&points[i], nms)
-                    .iter()
-                    .all(|&(j, _)| j == i || !cand[j] || ev[j][2] < ev[i][2] || (ev[j][2] == ev[i][2] && j > i))
+                && tree.within(&points[i], nms).iter().all(|&(j, _)| {
+                    j == i || !cand[j] || ev[j][2] < ev[i][2] || (ev[j][2] == ev[i][2] && j > i)
+                })
         })
         .collect()
 }
 
 /// FPFH keypoints of a cloud (downsampled, normals, features), in the cloud's own frame.
 pub fn fpfh_keypoints(cloud: &PointCloud, cfg: &FpfhConfig) -> Keypoints {
+    let t0 = std::time::Instant::now();
     let finite = cloud.finite();
-    let ds = if cfg.voxel > 0.0 { voxel_downsample(&finite, cfg.voxel) } else { finite };
+    let ds = if cfg.voxel > 0.0 {
+        voxel_downsample(&finite, cfg.voxel)
+    } else {
+        finite
+    };
     let points = ds.points;
     if points.is_empty() {
-        return Keypoints { xyz: Vec::new(), desc: Vec::new(), dim: FPFH_DIM, sigma: None };
+        return Keypoints {
+            xyz: Vec::new(),
+            desc: Vec::new(),
+            dim: FPFH_DIM,
+            sigma: None,
+        };
     }
+    let t1 = std::time::Instant::now();
     let tree = KdTree3::new(&points);
-    let (normals, ev) = estimate_normals(&points, &tree, cfg.normal_radius, cfg.normal_max_nn, &cfg.orientation);
+    let (normals, ev) = estimate_normals(
+        &points,
+        &tree,
+        cfg.normal_radius,
+        cfg.normal_max_nn,
+        &cfg.orientation,
+    );
+    let t2 = std::time::Instant::now();
     let nbrs = neighbourhoods(&points, &tree, cfg.feature_radius, cfg.feature_max_nn);
     let keys: Vec<usize> = match &cfg.keypoints {
         KeypointMode::All => (0..points.len()).collect(),
         KeypointMode::Uniform { voxel } => uniform_keypoints(&points, *voxel),
-        KeypointMode::Iss { nms_radius, gamma21, gamma32 } => {
-            iss_keypoints(&points, &tree, &ev, *nms_radius, *gamma21, *gamma32)
-        }
+        KeypointMode::Iss {
+            nms_radius,
+            gamma21,
+            gamma32,
+        } => iss_keypoints(&points, &tree, &ev, *nms_radius, *gamma21, *gamma32),
     };
     // Points without a normal have no meaningful histogram: they are not keypoints.
-    let keys: Vec<usize> = keys.into_iter().filter(|&i| normals[i] != [0.0; 3] && !nbrs[i].is_empty()).collect();
+    let keys: Vec<usize> = keys
+        .into_iter()
+        .filter(|&i| normals[i] != [0.0; 3] && !nbrs[i].is_empty())
+        .collect();
+    let t3 = std::time::Instant::now();
     let sp = spfh(&points, &normals, &nbrs);
+    let t4 = std::time::Instant::now();
     let desc: Vec<f32> = keys
         .par_iter()
         .flat_map_iter(|&i| {
@@ -285,7 +347,13 @@ pub fn fpfh_keypoints(cloud: &PointCloud, cfg: &FpfhConfig) -> Keypoints {
             f
         })
         .collect();
-    Keypoints { xyz: keys.iter().map(|&i| points[i]).collect(), desc, dim: FPFH_DIM, sigma: None }
+    eprintln!("PROFILE n {} ds {:?} normals {:?} nbrs {:?} spfh {:?} fpfh {:?}", points.len(), t1-t0, t2-t1, t3-t2, t4-t3, t4.elapsed());
+    Keypoints {
+        xyz: keys.iter().map(|&i| points[i]).collect(),
+        desc,
+        dim: FPFH_DIM,
+        sigma: None,
+    }
 }
 
 #[cfg(test)]
@@ -299,7 +367,10 @@ mod tests {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
         let mut pts = Vec::new();
         for _ in 0..10_000 {
-            let (u, v) = (rng.random_range(-5.0f32..5.0), rng.random_range(-5.0f32..5.0));
+            let (u, v) = (
+                rng.random_range(-5.0f32..5.0),
+                rng.random_range(-5.0f32..5.0),
+            );
             let h = rng.random_range(0.0f32..4.0);
             pts.push([u, v, 0.0]);
             pts.push([u, -5.0, h * 0.5]);
@@ -312,7 +383,10 @@ mod tests {
 
     #[test]
     fn descriptors_are_invariant_to_rigid_motion() {
-        let t = Iso3::new(nalgebra::Vector3::new(3.0, -2.0, 0.5), nalgebra::Vector3::new(0.1, 0.0, 1.1));
+        let t = Iso3::new(
+            nalgebra::Vector3::new(3.0, -2.0, 0.5),
+            nalgebra::Vector3::new(0.1, 0.0, 1.1),
+        );
         let view = nalgebra::Point3::new(0.3f64, 0.2, 1.7);
         let moved = t * view;
         let cfg = |v: nalgebra::Point3<f64>| FpfhConfig {
@@ -322,7 +396,10 @@ mod tests {
             ..Default::default()
         };
         let c = scene();
-        let (a, b) = (fpfh_keypoints(&c, &cfg(view)), fpfh_keypoints(&c.transformed(&t), &cfg(moved)));
+        let (a, b) = (
+            fpfh_keypoints(&c, &cfg(view)),
+            fpfh_keypoints(&c.transformed(&t), &cfg(moved)),
+        );
         assert_eq!(a.len(), b.len());
         assert!(a.len() > 30_000);
         let mut changed = 0;
@@ -330,26 +407,47 @@ mod tests {
             let s: f32 = a.desc[i * 33..(i + 1) * 33].iter().sum();
             // Three histograms, each summing to 100, plus the neighbour sum of the same size: ≤ 600.
             assert!(s > 0.0 && s <= 600.0 + 1e-2, "{s}");
-            let d: f32 = (0..33).map(|k| (a.desc[i * 33 + k] - b.desc[i * 33 + k]).abs()).sum();
+            let d: f32 = (0..33)
+                .map(|k| (a.desc[i * 33 + k] - b.desc[i * 33 + k]).abs())
+                .sum();
             changed += (d / s > 0.01) as usize;
         }
         // Only round-off at the radius boundary may change a neighbourhood.
-        assert!(changed * 100 < a.len(), "{changed} of {} descriptors changed", a.len());
+        assert!(
+            changed * 100 < a.len(),
+            "{changed} of {} descriptors changed",
+            a.len()
+        );
     }
 
     #[test]
     fn keypoint_modes_and_empty_input() {
         let c = scene();
-        let all = fpfh_keypoints(&c, &FpfhConfig { keypoints: KeypointMode::All, ..Default::default() });
+        let all = fpfh_keypoints(
+            &c,
+            &FpfhConfig {
+                keypoints: KeypointMode::All,
+                ..Default::default()
+            },
+        );
         let uni = fpfh_keypoints(&c, &FpfhConfig::default());
         let iss = fpfh_keypoints(
             &c,
             &FpfhConfig {
-                keypoints: KeypointMode::Iss { nms_radius: 1.0, gamma21: 0.975, gamma32: 0.975 },
+                keypoints: KeypointMode::Iss {
+                    nms_radius: 1.0,
+                    gamma21: 0.975,
+                    gamma32: 0.975,
+                },
                 ..Default::default()
             },
         );
-        assert!(uni.len() < all.len() / 3 && !uni.is_empty(), "{} {}", uni.len(), all.len());
+        assert!(
+            uni.len() < all.len() / 3 && !uni.is_empty(),
+            "{} {}",
+            uni.len(),
+            all.len()
+        );
         assert!(iss.len() < all.len() && !iss.is_empty());
         assert!(all.is_consistent() && uni.is_consistent() && iss.is_consistent());
         assert!(fpfh_keypoints(&PointCloud::default(), &FpfhConfig::default()).is_empty());

@@ -33,7 +33,14 @@ pub struct IcpConfig {
 
 impl Default for IcpConfig {
     fn default() -> Self {
-        Self { method: IcpMethod::PointToPlane, max_corr_dist: 1.0, max_iters: 30, tol: 1e-6, voxel: 0.3, normal_radius: 1.0 }
+        Self {
+            method: IcpMethod::PointToPlane,
+            max_corr_dist: 1.0,
+            max_iters: 30,
+            tol: 1e-6,
+            voxel: 0.3,
+            normal_radius: 1.0,
+        }
     }
 }
 
@@ -52,10 +59,19 @@ fn p3(p: &[f32; 3]) -> Point3<f64> {
 }
 
 /// Refines `init` (`target_from_source`) by ICP of `source` onto `target`.
-pub fn icp(source: &PointCloud, target: &PointCloud, init: &Iso3, cfg: &IcpConfig) -> Result<IcpResult> {
+pub fn icp(
+    source: &PointCloud,
+    target: &PointCloud,
+    init: &Iso3,
+    cfg: &IcpConfig,
+) -> Result<IcpResult> {
     let prep = |c: &PointCloud| {
         let f = c.finite();
-        if cfg.voxel > 0.0 { voxel_downsample(&f, cfg.voxel).points } else { f.points }
+        if cfg.voxel > 0.0 {
+            voxel_downsample(&f, cfg.voxel).points
+        } else {
+            f.points
+        }
     };
     let (src, dst) = (prep(source), prep(target));
     if src.len() < 3 || dst.len() < 3 {
@@ -68,7 +84,14 @@ pub fn icp(source: &PointCloud, target: &PointCloud, init: &Iso3, cfg: &IcpConfi
     let tree = KdTree3::new(&dst);
     let normals = match cfg.method {
         IcpMethod::PointToPlane => {
-            estimate_normals(&dst, &tree, cfg.normal_radius, 30, &NormalOrientation::Arbitrary).0
+            estimate_normals(
+                &dst,
+                &tree,
+                cfg.normal_radius,
+                30,
+                &NormalOrientation::Arbitrary,
+            )
+            .0
         }
         IcpMethod::PointToPoint => Vec::new(),
     };
@@ -88,7 +111,9 @@ pub fn icp(source: &PointCloud, target: &PointCloud, init: &Iso3, cfg: &IcpConfi
             })
             .collect();
         fitness = pairs.len() as f64 / src.len() as f64;
-        rmse = (pairs.iter().map(|p| (p.2 as f64).powi(2)).sum::<f64>() / pairs.len().max(1) as f64).sqrt();
+        rmse = (pairs.iter().map(|p| (p.2 as f64).powi(2)).sum::<f64>()
+            / pairs.len().max(1) as f64)
+            .sqrt();
         let step = match cfg.method {
             IcpMethod::PointToPoint => {
                 let a: Vec<[f32; 3]> = pairs.iter().map(|&(i, _, _)| src[i]).collect();
@@ -115,7 +140,12 @@ pub fn icp(source: &PointCloud, target: &PointCloud, init: &Iso3, cfg: &IcpConfi
             break;
         }
     }
-    Ok(IcpResult { target_from_source: t, fitness, rmse, iters })
+    Ok(IcpResult {
+        target_from_source: t,
+        fitness,
+        rmse,
+        iters,
+    })
 }
 
 /// One Gauss–Newton step of Σ ((R p + t − q)·n)² about the current estimate.
@@ -128,7 +158,11 @@ fn point_to_plane_step(
 ) -> Result<Iso3> {
     let (mut h, mut g, mut used) = (Matrix6::<f64>::zeros(), Vector6::<f64>::zeros(), 0usize);
     for &(i, j, _) in pairs {
-        let n = Vector3::new(normals[j][0] as f64, normals[j][1] as f64, normals[j][2] as f64);
+        let n = Vector3::new(
+            normals[j][0] as f64,
+            normals[j][1] as f64,
+            normals[j][2] as f64,
+        );
         if n.norm_squared() == 0.0 {
             continue;
         }
@@ -141,9 +175,14 @@ fn point_to_plane_step(
         used += 1;
     }
     if used < 6 {
-        return Err(Error::invalid(format!("{used} point-to-plane pairs, at least 6 are needed")));
+        return Err(Error::invalid(format!(
+            "{used} point-to-plane pairs, at least 6 are needed"
+        )));
     }
-    let x = h.cholesky().ok_or_else(|| Error::invalid("point-to-plane system is degenerate"))?.solve(&(-g));
+    let x = h
+        .cholesky()
+        .ok_or_else(|| Error::invalid("point-to-plane system is degenerate"))?
+        .solve(&(-g));
     if !x.iter().all(|v| v.is_finite()) {
         return Err(Error::invalid("point-to-plane step is not finite"));
     }
@@ -162,7 +201,10 @@ mod tests {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         let mut pts = Vec::new();
         for _ in 0..n {
-            let (u, v) = (rng.random_range(-6.0f32..6.0), rng.random_range(-6.0f32..6.0));
+            let (u, v) = (
+                rng.random_range(-6.0f32..6.0),
+                rng.random_range(-6.0f32..6.0),
+            );
             let h = rng.random_range(0.0f32..4.0);
             pts.push([u, v, 0.3 * (-(u * u + v * v) / 4.0).exp()]);
             pts.push([u, -6.0, h]);
@@ -178,14 +220,38 @@ mod tests {
         let gt = Iso3::new(Vector3::new(0.3, -0.2, 0.1), Vector3::new(0.0, 0.02, 0.05));
         let source = scene(2, 3_000).transformed(&gt.inverse());
         for method in [IcpMethod::PointToPoint, IcpMethod::PointToPlane] {
-            let cfg = IcpConfig { method, voxel: 0.0, max_iters: 100, ..Default::default() };
+            let cfg = IcpConfig {
+                method,
+                voxel: 0.0,
+                max_iters: 100,
+                ..Default::default()
+            };
             let r = icp(&source, &target, &Iso3::identity(), &cfg).unwrap();
-            let (rre, rte) = (rre_deg(&r.target_from_source, &gt), rte(&r.target_from_source, &gt));
+            let (rre, rte) = (
+                rre_deg(&r.target_from_source, &gt),
+                rte(&r.target_from_source, &gt),
+            );
             // Point-to-point keeps a sampling bias (nearest points are not the true ones).
-            let (max_rre, max_rte) = if method == IcpMethod::PointToPlane { (0.05, 0.01) } else { (0.3, 0.05) };
-            assert!(rre < max_rre && rte < max_rte, "{method:?}: {rre}° {rte} m after {} iterations", r.iters);
+            let (max_rre, max_rte) = if method == IcpMethod::PointToPlane {
+                (0.05, 0.01)
+            } else {
+                (0.3, 0.05)
+            };
+            assert!(
+                rre < max_rre && rte < max_rte,
+                "{method:?}: {rre}° {rte} m after {} iterations",
+                r.iters
+            );
             assert!(r.fitness > 0.9);
         }
-        assert!(icp(&PointCloud::default(), &target, &Iso3::identity(), &IcpConfig::default()).is_err());
+        assert!(
+            icp(
+                &PointCloud::default(),
+                &target,
+                &Iso3::identity(),
+                &IcpConfig::default()
+            )
+            .is_err()
+        );
     }
 }

@@ -13,7 +13,11 @@ const IDENTICAL_M2: f64 = 1e-12;
 /// `target_from_source` from paired points. `weights` (one per pair, ≥ 0) defaults to all ones;
 /// pairs with zero weight do not count. Errors (never NaN) on unequal lengths, fewer than three
 /// weighted pairs, non-finite input, or collinear / coincident points.
-pub fn weighted_kabsch(src: &[[f32; 3]], dst: &[[f32; 3]], weights: Option<&[f64]>) -> Result<Iso3> {
+pub fn weighted_kabsch(
+    src: &[[f32; 3]],
+    dst: &[[f32; 3]],
+    weights: Option<&[f64]>,
+) -> Result<Iso3> {
     if src.len() != dst.len() || weights.is_some_and(|w| w.len() != src.len()) {
         return Err(Error::invalid(format!(
             "kabsch: {} source points, {} target points and {} weights (they must be equal)",
@@ -41,12 +45,17 @@ fn v(p: &[f32; 3]) -> Vector3<f64> {
     Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64)
 }
 
-fn solve(pairs: impl Iterator<Item = ([f32; 3], [f32; 3], f64)> + Clone, checks: bool) -> Result<Iso3> {
+fn solve(
+    pairs: impl Iterator<Item = ([f32; 3], [f32; 3], f64)> + Clone,
+    checks: bool,
+) -> Result<Iso3> {
     let (mut wsum, mut n) = (0.0, 0usize);
     let (mut cp, mut cq) = (Vector3::zeros(), Vector3::zeros());
     for (p, q, w) in pairs.clone() {
         if !(w.is_finite() && w >= 0.0) || !p.iter().chain(&q).all(|x| x.is_finite()) {
-            return Err(Error::invalid("kabsch: non-finite point or negative weight"));
+            return Err(Error::invalid(
+                "kabsch: non-finite point or negative weight",
+            ));
         }
         if w > 0.0 {
             wsum += w;
@@ -71,14 +80,21 @@ fn solve(pairs: impl Iterator<Item = ([f32; 3], [f32; 3], f64)> + Clone, checks:
             sqq += w * b * b.transpose();
         }
     }
-    for (scatter, which) in [(spp, "source"), (sqq, "target")].into_iter().filter(|_| checks) {
+    for (scatter, which) in [(spp, "source"), (sqq, "target")]
+        .into_iter()
+        .filter(|_| checks)
+    {
         let mut ev = scatter.symmetric_eigenvalues();
         ev.as_mut_slice().sort_by(|a, b| b.total_cmp(a));
         if ev[0] / wsum <= IDENTICAL_M2 {
-            return Err(Error::invalid(format!("kabsch: all {which} points coincide")));
+            return Err(Error::invalid(format!(
+                "kabsch: all {which} points coincide"
+            )));
         }
         if ev[1] <= COLLINEAR_RATIO * ev[0] {
-            return Err(Error::invalid(format!("kabsch: the {which} points are collinear")));
+            return Err(Error::invalid(format!(
+                "kabsch: the {which} points are collinear"
+            )));
         }
     }
     let svd = h.svd(true, true);
@@ -121,17 +137,39 @@ mod tests {
     /// reference for the SVD route.
     fn horn(src: &[[f32; 3]], dst: &[[f32; 3]], w: &[f64]) -> Iso3 {
         let ws: f64 = w.iter().sum();
-        let cp = src.iter().zip(w).map(|(p, w)| *w * v(p)).sum::<Vector3<f64>>() / ws;
-        let cq = dst.iter().zip(w).map(|(q, w)| *w * v(q)).sum::<Vector3<f64>>() / ws;
+        let cp = src
+            .iter()
+            .zip(w)
+            .map(|(p, w)| *w * v(p))
+            .sum::<Vector3<f64>>()
+            / ws;
+        let cq = dst
+            .iter()
+            .zip(w)
+            .map(|(q, w)| *w * v(q))
+            .sum::<Vector3<f64>>()
+            / ws;
         let mut s = Matrix3::zeros();
         for ((p, q), w) in src.iter().zip(dst).zip(w) {
             s += *w * (v(p) - cp) * (v(q) - cq).transpose();
         }
         let n = Matrix4::new(
-            s[(0, 0)] + s[(1, 1)] + s[(2, 2)], s[(1, 2)] - s[(2, 1)], s[(2, 0)] - s[(0, 2)], s[(0, 1)] - s[(1, 0)],
-            s[(1, 2)] - s[(2, 1)], s[(0, 0)] - s[(1, 1)] - s[(2, 2)], s[(0, 1)] + s[(1, 0)], s[(2, 0)] + s[(0, 2)],
-            s[(2, 0)] - s[(0, 2)], s[(0, 1)] + s[(1, 0)], -s[(0, 0)] + s[(1, 1)] - s[(2, 2)], s[(1, 2)] + s[(2, 1)],
-            s[(0, 1)] - s[(1, 0)], s[(2, 0)] + s[(0, 2)], s[(1, 2)] + s[(2, 1)], -s[(0, 0)] - s[(1, 1)] + s[(2, 2)],
+            s[(0, 0)] + s[(1, 1)] + s[(2, 2)],
+            s[(1, 2)] - s[(2, 1)],
+            s[(2, 0)] - s[(0, 2)],
+            s[(0, 1)] - s[(1, 0)],
+            s[(1, 2)] - s[(2, 1)],
+            s[(0, 0)] - s[(1, 1)] - s[(2, 2)],
+            s[(0, 1)] + s[(1, 0)],
+            s[(2, 0)] + s[(0, 2)],
+            s[(2, 0)] - s[(0, 2)],
+            s[(0, 1)] + s[(1, 0)],
+            -s[(0, 0)] + s[(1, 1)] - s[(2, 2)],
+            s[(1, 2)] + s[(2, 1)],
+            s[(0, 1)] - s[(1, 0)],
+            s[(2, 0)] + s[(0, 2)],
+            s[(1, 2)] + s[(2, 1)],
+            -s[(0, 0)] - s[(1, 1)] + s[(2, 2)],
         );
         let eig = n.symmetric_eigen();
         let k = eig.eigenvalues.imax();
@@ -149,8 +187,9 @@ mod tests {
                 Vector3::from_fn(|_, _| rng.random_range(-3.0..3.0)),
             );
             let n = 5 + trial * 3;
-            let src: Vec<[f32; 3]> =
-                (0..n).map(|_| std::array::from_fn(|_| rng.random_range(-10.0f32..10.0))).collect();
+            let src: Vec<[f32; 3]> = (0..n)
+                .map(|_| std::array::from_fn(|_| rng.random_range(-10.0f32..10.0)))
+                .collect();
             let dst: Vec<[f32; 3]> = src
                 .iter()
                 .map(|p| {
@@ -161,8 +200,14 @@ mod tests {
             let w: Vec<f64> = (0..n).map(|_| rng.random_range(0.1..2.0)).collect();
             let est = weighted_kabsch(&src, &dst, Some(&w)).unwrap();
             let reference = horn(&src, &dst, &w);
-            assert!(crate::metrics::rre_deg(&est, &reference) < 1e-5, "trial {trial}");
-            assert!(crate::metrics::rte(&est, &reference) < 1e-5, "trial {trial}");
+            assert!(
+                crate::metrics::rre_deg(&est, &reference) < 1e-5,
+                "trial {trial}"
+            );
+            assert!(
+                crate::metrics::rte(&est, &reference) < 1e-5,
+                "trial {trial}"
+            );
             // Brute force: no nearby transform has a lower weighted cost.
             let c0 = cost(&est, &src, &dst, &w);
             for _ in 0..200 {
@@ -178,7 +223,12 @@ mod tests {
     #[test]
     fn reflection_guard() {
         // Planar points mirrored in z: the unguarded solution is a reflection, the guarded one a rotation.
-        let src = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 2.0, 0.0], [1.0, 1.0, 0.1]];
+        let src = [
+            [0.0, 0.0, 0.0],
+            [1.0, 0.0, 0.0],
+            [0.0, 2.0, 0.0],
+            [1.0, 1.0, 0.1],
+        ];
         let dst: Vec<[f32; 3]> = src.iter().map(|p| [p[0], p[1], -p[2]]).collect();
         let est = weighted_kabsch(&src, &dst, None).unwrap();
         let r = est.rotation.to_rotation_matrix().into_inner();
@@ -187,11 +237,21 @@ mod tests {
 
     #[test]
     fn degenerate_input_is_an_error() {
-        let line = [[0.0, 0.0, 0.0], [1.0, 1.0, 1.0], [2.0, 2.0, 2.0], [3.5, 3.5, 3.5]];
+        let line = [
+            [0.0, 0.0, 0.0],
+            [1.0, 1.0, 1.0],
+            [2.0, 2.0, 2.0],
+            [3.5, 3.5, 3.5],
+        ];
         let e = weighted_kabsch(&line, &line, None).unwrap_err().to_string();
         assert!(e.contains("collinear"), "{e}");
         let same = [[1.0, 2.0, 3.0]; 5];
-        assert!(weighted_kabsch(&same, &same, None).unwrap_err().to_string().contains("coincide"));
+        assert!(
+            weighted_kabsch(&same, &same, None)
+                .unwrap_err()
+                .to_string()
+                .contains("coincide")
+        );
         let two = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]];
         assert!(weighted_kabsch(&two, &two, None).is_err());
         let tri = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]];

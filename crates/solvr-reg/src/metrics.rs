@@ -37,16 +37,25 @@ mod tests {
         assert!(rre_deg(&gt, &gt) < 1e-5);
         assert_eq!(rte(&gt, &gt), 0.0);
         // 4° more yaw and 1.5 m off along x: still a success; 6° is not.
-        let off = Iso3::new(Vector3::new(2.5, 2.0, 3.0), Vector3::new(0.0, 0.0, 0.3 + 4f64.to_radians()));
+        let off = Iso3::new(
+            Vector3::new(2.5, 2.0, 3.0),
+            Vector3::new(0.0, 0.0, 0.3 + 4f64.to_radians()),
+        );
         assert_relative_eq!(rre_deg(&off, &gt), 4.0, epsilon = 1e-9);
         assert_relative_eq!(rte(&off, &gt), 1.5, epsilon = 1e-12);
         assert!(success(&off, &gt));
-        let bad = Iso3::new(Vector3::new(1.0, 2.0, 3.0), Vector3::new(6f64.to_radians(), 0.0, 0.3));
+        let bad = Iso3::new(
+            Vector3::new(1.0, 2.0, 3.0),
+            Vector3::new(6f64.to_radians(), 0.0, 0.3),
+        );
         assert!(!success(&bad, &gt));
         let far = Iso3::new(Vector3::new(1.0, 4.1, 3.0), Vector3::new(0.0, 0.0, 0.3));
         assert!(!success(&far, &gt));
         // A half turn is 180°, not NaN, even with round-off beyond the arccos domain.
-        let flip = Iso3::new(Vector3::zeros(), Vector3::new(0.0, 0.0, std::f64::consts::PI));
+        let flip = Iso3::new(
+            Vector3::zeros(),
+            Vector3::new(0.0, 0.0, std::f64::consts::PI),
+        );
         assert_relative_eq!(rre_deg(&flip, &Iso3::identity()), 180.0, epsilon = 1e-6);
     }
 }

@@ -3,7 +3,9 @@
 
 use crate::fpfh::{FpfhConfig, fpfh_keypoints};
 use crate::icp::{IcpConfig, icp};
-use crate::{RansacConfig, RegResult, SpectralConfig, correspondences, paired_points, ransac, spectral};
+use crate::{
+    RansacConfig, RegResult, SpectralConfig, correspondences, paired_points, ransac, spectral,
+};
 use serde::{Deserialize, Serialize};
 use solvr_core::{PointCloud, Result};
 use std::str::FromStr;
@@ -77,9 +79,16 @@ pub struct PipelineStats {
 }
 
 /// `target_from_source` of two clouds; `RegResult::ms` is the whole run, features included.
-pub fn register_clouds(source: &PointCloud, target: &PointCloud, cfg: &PipelineConfig) -> Result<(RegResult, PipelineStats)> {
+pub fn register_clouds(
+    source: &PointCloud,
+    target: &PointCloud,
+    cfg: &PipelineConfig,
+) -> Result<(RegResult, PipelineStats)> {
     let t0 = Instant::now();
-    let (ks, kt) = rayon::join(|| fpfh_keypoints(source, &cfg.fpfh), || fpfh_keypoints(target, &cfg.fpfh));
+    let (ks, kt) = rayon::join(
+        || fpfh_keypoints(source, &cfg.fpfh),
+        || fpfh_keypoints(target, &cfg.fpfh),
+    );
     let t1 = Instant::now();
     let pairs = correspondences(&ks, &kt, cfg.mutual);
     let (a, b) = paired_points(&ks, &kt, &pairs);
@@ -90,7 +99,8 @@ pub fn register_clouds(source: &PointCloud, target: &PointCloud, cfg: &PipelineC
     };
     let t3 = Instant::now();
     if let Some(icfg) = &cfg.icp {
-        res.target_from_source = icp(source, target, &res.target_from_source, icfg)?.target_from_source;
+        res.target_from_source =
+            icp(source, target, &res.target_from_source, icfg)?.target_from_source;
     }
     let t4 = Instant::now();
     let ms = |a: Instant, b: Instant| (b - a).as_secs_f64() * 1e3;

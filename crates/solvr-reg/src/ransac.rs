@@ -28,7 +28,13 @@ pub struct RansacConfig {
 
 impl Default for RansacConfig {
     fn default() -> Self {
-        Self { max_iters: 10_000, confidence: 0.999, inlier_dist: 0.5, edge_similarity: Some(0.8), distance_check: true }
+        Self {
+            max_iters: 10_000,
+            confidence: 0.999,
+            inlier_dist: 0.5,
+            edge_similarity: Some(0.8),
+            distance_check: true,
+        }
     }
 }
 
@@ -39,17 +45,37 @@ struct Soa {
 }
 
 fn soa(p: &[[f32; 3]]) -> Soa {
-    Soa { x: p.iter().map(|p| p[0]).collect(), y: p.iter().map(|p| p[1]).collect(), z: p.iter().map(|p| p[2]).collect() }
+    Soa {
+        x: p.iter().map(|p| p[0]).collect(),
+        y: p.iter().map(|p| p[1]).collect(),
+        z: p.iter().map(|p| p[2]).collect(),
+    }
 }
 
 /// Inlier count and summed squared residual of the inliers under `t` (vectorisable f32 loop).
 fn evaluate(t: &Iso3, s: &Soa, d: &Soa, thr2: f32) -> (usize, f64) {
     let m = t.to_homogeneous().cast::<f32>();
-    let (r00, r01, r02, r10, r11, r12, r20, r21, r22) =
-        (m[(0, 0)], m[(0, 1)], m[(0, 2)], m[(1, 0)], m[(1, 1)], m[(1, 2)], m[(2, 0)], m[(2, 1)], m[(2, 2)]);
+    let (r00, r01, r02, r10, r11, r12, r20, r21, r22) = (
+        m[(0, 0)],
+        m[(0, 1)],
+        m[(0, 2)],
+        m[(1, 0)],
+        m[(1, 1)],
+        m[(1, 2)],
+        m[(2, 0)],
+        m[(2, 1)],
+        m[(2, 2)],
+    );
     let (tx, ty, tz) = (m[(0, 3)], m[(1, 3)], m[(2, 3)]);
     let n = s.x.len();
-    let (sx, sy, sz, dx, dy, dz) = (&s.x[..n], &s.y[..n], &s.z[..n], &d.x[..n], &d.y[..n], &d.z[..n]);
+    let (sx, sy, sz, dx, dy, dz) = (
+        &s.x[..n],
+        &s.y[..n],
+        &s.z[..n],
+        &d.x[..n],
+        &d.y[..n],
+        &d.z[..n],
+    );
     let (mut count, mut sse) = (0u32, 0.0f32);
     for k in 0..n {
         let ex = r00 * sx[k] + r01 * sy[k] + r02 * sz[k] + tx - dx[k];
@@ -74,14 +100,23 @@ fn collinear(p: &[[f32; 3]], idx: &[usize; 3]) -> bool {
     let (a, b, c) = (p[idx[0]], p[idx[1]], p[idx[2]]);
     let u = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
     let v = [c[0] - a[0], c[1] - a[1], c[2] - a[2]];
-    let cr = [u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]];
+    let cr = [
+        u[1] * v[2] - u[2] * v[1],
+        u[2] * v[0] - u[0] * v[2],
+        u[0] * v[1] - u[1] * v[0],
+    ];
     let area2 = cr[0] * cr[0] + cr[1] * cr[1] + cr[2] * cr[2];
     let l2 = (u[0] * u[0] + u[1] * u[1] + u[2] * u[2]).max(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]);
     !(area2 > THIN_SAMPLE * l2 * l2)
 }
 
 /// RANSAC over paired correspondences `src[i] ↔ dst[i]`, reproducible for a given `seed`.
-pub fn ransac(src: &[[f32; 3]], dst: &[[f32; 3]], cfg: &RansacConfig, seed: u64) -> Result<RegResult> {
+pub fn ransac(
+    src: &[[f32; 3]],
+    dst: &[[f32; 3]],
+    cfg: &RansacConfig,
+    seed: u64,
+) -> Result<RegResult> {
     let t0 = Instant::now();
     check_pairs(src, dst)?;
     let n = src.len();
@@ -114,7 +149,9 @@ pub fn ransac(src: &[[f32; 3]], dst: &[[f32; 3]], cfg: &RansacConfig, seed: u64)
         if collinear(src, &idx) || collinear(dst, &idx) {
             continue;
         }
-        let Ok(t) = kabsch_sample(src, dst, &idx) else { continue };
+        let Ok(t) = kabsch_sample(src, dst, &idx) else {
+            continue;
+        };
         if cfg.distance_check {
             let m = t.to_homogeneous().cast::<f32>();
             let ok = idx.iter().all(|&i| {
@@ -142,10 +179,14 @@ pub fn ransac(src: &[[f32; 3]], dst: &[[f32; 3]], cfg: &RansacConfig, seed: u64)
         }
     }
     let Some((count, _, t)) = best else {
-        solvr_core::invalid!("ransac: no hypothesis passed the checkers in {it} iterations ({n} correspondences)");
+        solvr_core::invalid!(
+            "ransac: no hypothesis passed the checkers in {it} iterations ({n} correspondences)"
+        );
     };
     if count < 3 {
-        solvr_core::invalid!("ransac: the best hypothesis has {count} inliers, at least 3 are needed");
+        solvr_core::invalid!(
+            "ransac: the best hypothesis has {count} inliers, at least 3 are needed"
+        );
     }
     let m = t.to_homogeneous().cast::<f32>();
     let inliers: Vec<usize> = (0..n)

@@ -34,7 +34,14 @@ pub struct SpectralConfig {
 
 impl Default for SpectralConfig {
     fn default() -> Self {
-        Self { d_thr: 0.5, max_iters: 10, tol: 1e-4, tau: 0.05, tau_max_fraction: Some(0.5), refine_factor: Some(3.0) }
+        Self {
+            d_thr: 0.5,
+            max_iters: 10,
+            tol: 1e-4,
+            tau: 0.05,
+            tau_max_fraction: Some(0.5),
+            refine_factor: Some(3.0),
+        }
     }
 }
 
@@ -43,7 +50,11 @@ enum Consistency {
     /// Row i holds columns i+1..n, rows concatenated.
     Packed { n: usize, vals: Vec<f32> },
     /// Row i holds (column > i, value) pairs.
-    Sparse { row_ptr: Vec<u32>, cols: Vec<u32>, vals: Vec<f32> },
+    Sparse {
+        row_ptr: Vec<u32>,
+        cols: Vec<u32>,
+        vals: Vec<f32>,
+    },
 }
 
 /// Dense packed storage above this density (the sparse product gathers and scatters, the
@@ -60,7 +71,11 @@ struct Soa {
 
 impl Soa {
     fn new(p: &[[f32; 3]]) -> Self {
-        Soa { x: p.iter().map(|p| p[0]).collect(), y: p.iter().map(|p| p[1]).collect(), z: p.iter().map(|p| p[2]).collect() }
+        Soa {
+            x: p.iter().map(|p| p[0]).collect(),
+            y: p.iter().map(|p| p[1]).collect(),
+            z: p.iter().map(|p| p[2]).collect(),
+        }
     }
 }
 
@@ -74,7 +89,14 @@ fn row_values(a: &Soa, b: &Soa, i: usize, inv_thr2: f32, out: &mut [f32]) {
     let (axs, ays, azs) = (&a.x[s..], &a.y[s..], &a.z[s..]);
     let (bxs, bys, bzs) = (&b.x[s..], &b.y[s..], &b.z[s..]);
     let n = out.len();
-    let (axs, ays, azs, bxs, bys, bzs) = (&axs[..n], &ays[..n], &azs[..n], &bxs[..n], &bys[..n], &bzs[..n]);
+    let (axs, ays, azs, bxs, bys, bzs) = (
+        &axs[..n],
+        &ays[..n],
+        &azs[..n],
+        &bxs[..n],
+        &bys[..n],
+        &bzs[..n],
+    );
     for k in 0..n {
         let (dx, dy, dz) = (axs[k] - ax, ays[k] - ay, azs[k] - az);
         let (ex, ey, ez) = (bxs[k] - bx, bys[k] - by, bzs[k] - bz);
@@ -99,7 +121,11 @@ fn build(src: &[[f32; 3]], dst: &[[f32; 3]], d_thr: f32) -> Consistency {
         if nnz as f64 >= PACKED_MIN_DENSITY * vals.len() as f64 {
             return Consistency::Packed { n, vals };
         }
-        let (mut row_ptr, mut cols, mut out) = (Vec::with_capacity(n + 1), Vec::with_capacity(nnz), Vec::with_capacity(nnz));
+        let (mut row_ptr, mut cols, mut out) = (
+            Vec::with_capacity(n + 1),
+            Vec::with_capacity(nnz),
+            Vec::with_capacity(nnz),
+        );
         row_ptr.push(0u32);
         let mut off = 0;
         for i in 0..n {
@@ -108,7 +134,11 @@ fn build(src: &[[f32; 3]], dst: &[[f32; 3]], d_thr: f32) -> Consistency {
             off += len;
             row_ptr.push(cols.len() as u32);
         }
-        return Consistency::Sparse { row_ptr, cols, vals: out };
+        return Consistency::Sparse {
+            row_ptr,
+            cols,
+            vals: out,
+        };
     }
     let mut row = vec![0.0f32; n];
     let (mut row_ptr, mut cols, mut vals) = (vec![0u32], Vec::new(), Vec::new());
@@ -118,7 +148,11 @@ fn build(src: &[[f32; 3]], dst: &[[f32; 3]], d_thr: f32) -> Consistency {
         compact(&row[..len], i + 1, &mut cols, &mut vals);
         row_ptr.push(cols.len() as u32);
     }
-    Consistency::Sparse { row_ptr, cols, vals }
+    Consistency::Sparse {
+        row_ptr,
+        cols,
+        vals,
+    }
 }
 
 fn compact(row: &[f32], first_col: usize, cols: &mut Vec<u32>, vals: &mut Vec<f32>) {
@@ -160,7 +194,11 @@ impl Consistency {
                     y[i] += dot;
                 }
             }
-            Consistency::Sparse { row_ptr, cols, vals } => {
+            Consistency::Sparse {
+                row_ptr,
+                cols,
+                vals,
+            } => {
                 for i in 0..row_ptr.len() - 1 {
                     let (s, e) = (row_ptr[i] as usize, row_ptr[i + 1] as usize);
                     let xi = x[i];
@@ -190,7 +228,11 @@ pub fn power_iteration(
     let mut y = vec![0.0f32; n];
     for it in 1..=max_iters.max(1) {
         matvec(&x, &mut y);
-        let norm = y.iter().map(|v| (*v as f64) * (*v as f64)).sum::<f64>().sqrt() as f32;
+        let norm = y
+            .iter()
+            .map(|v| (*v as f64) * (*v as f64))
+            .sum::<f64>()
+            .sqrt() as f32;
         if !(norm > 0.0 && norm.is_finite()) {
             return None;
         }
@@ -209,7 +251,11 @@ pub fn power_iteration(
 }
 
 /// The inlier likelihoods e (unit norm) of paired correspondences, and the iterations used.
-pub fn inlier_likelihood(src: &[[f32; 3]], dst: &[[f32; 3]], cfg: &SpectralConfig) -> Result<(Vec<f32>, usize)> {
+pub fn inlier_likelihood(
+    src: &[[f32; 3]],
+    dst: &[[f32; 3]],
+    cfg: &SpectralConfig,
+) -> Result<(Vec<f32>, usize)> {
     check_pairs(src, dst)?;
     if !(cfg.d_thr > 0.0 && cfg.d_thr.is_finite()) {
         solvr_core::invalid!("spectral: d_thr must be positive, got {}", cfg.d_thr);
@@ -224,7 +270,9 @@ pub fn spectral(src: &[[f32; 3]], dst: &[[f32; 3]], cfg: &SpectralConfig) -> Res
     let t0 = Instant::now();
     let (e, _) = inlier_likelihood(src, dst, cfg)?;
     let max_e = e.iter().copied().fold(0.0f32, f32::max);
-    let thr = cfg.tau_max_fraction.map_or(cfg.tau, |f| cfg.tau.min(f * max_e));
+    let thr = cfg
+        .tau_max_fraction
+        .map_or(cfg.tau, |f| cfg.tau.min(f * max_e));
     let keep: Vec<usize> = (0..e.len()).filter(|&i| e[i] > thr).collect();
     if keep.len() < 3 {
         solvr_core::invalid!(
@@ -250,7 +298,11 @@ pub fn spectral(src: &[[f32; 3]], dst: &[[f32; 3]], cfg: &SpectralConfig) -> Res
         let mut sorted = res.clone();
         sorted.sort_by(f32::total_cmp);
         let thr = cfg.d_thr.min((k * sorted[sorted.len() / 2]).max(1e-3));
-        let wr: Vec<f64> = w.iter().zip(&res).map(|(w, r)| if *r < thr { *w } else { 0.0 }).collect();
+        let wr: Vec<f64> = w
+            .iter()
+            .zip(&res)
+            .map(|(w, r)| if *r < thr { *w } else { 0.0 })
+            .collect();
         let n = wr.iter().filter(|w| **w > 0.0).count();
         // A degenerate refined set keeps the plain fit rather than failing.
         if let Ok(t) = weighted_kabsch(&ks, &kd, Some(&wr)) {
@@ -258,7 +310,11 @@ pub fn spectral(src: &[[f32; 3]], dst: &[[f32; 3]], cfg: &SpectralConfig) -> Res
             inliers = n;
         }
     }
-    Ok(RegResult { target_from_source, inliers, ms: t0.elapsed().as_secs_f64() * 1e3 })
+    Ok(RegResult {
+        target_from_source,
+        inliers,
+        ms: t0.elapsed().as_secs_f64() * 1e3,
+    })
 }
 
 #[cfg(test)]
@@ -270,7 +326,9 @@ mod tests {
 
     fn dense(src: &[[f32; 3]], dst: &[[f32; 3]], d_thr: f32) -> DMatrix<f64> {
         let n = src.len();
-        let d = |p: &[f32; 3], q: &[f32; 3]| ((0..3).map(|k| ((p[k] - q[k]) as f64).powi(2)).sum::<f64>()).sqrt();
+        let d = |p: &[f32; 3], q: &[f32; 3]| {
+            ((0..3).map(|k| ((p[k] - q[k]) as f64).powi(2)).sum::<f64>()).sqrt()
+        };
         DMatrix::from_fn(n, n, |i, j| {
             if i == j {
                 return 0.0;
@@ -281,7 +339,9 @@ mod tests {
     }
 
     fn cloud(rng: &mut ChaCha8Rng, n: usize, half: f32) -> Vec<[f32; 3]> {
-        (0..n).map(|_| std::array::from_fn(|_| rng.random_range(-half..half))).collect()
+        (0..n)
+            .map(|_| std::array::from_fn(|_| rng.random_range(-half..half)))
+            .collect()
     }
 
     #[test]
@@ -299,7 +359,10 @@ mod tests {
             let xr = nalgebra::DVector::from_iterator(60, x.iter().map(|v| *v as f64));
             let yr = &reference * xr;
             for i in 0..60 {
-                assert!((y[i] as f64 - yr[i]).abs() < 1e-4 * (1.0 + yr[i].abs()), "{half} {i}");
+                assert!(
+                    (y[i] as f64 - yr[i]).abs() < 1e-4 * (1.0 + yr[i].abs()),
+                    "{half} {i}"
+                );
             }
         }
     }
@@ -313,7 +376,11 @@ mod tests {
             let mut a = DMatrix::<f64>::zeros(n, n);
             for i in 0..n {
                 for j in i + 1..n {
-                    let v = if rng.random_range(0.0..1.0) < 0.3 { 0.0 } else { rng.random_range(0.0..1.0) };
+                    let v = if rng.random_range(0.0..1.0) < 0.3 {
+                        0.0
+                    } else {
+                        rng.random_range(0.0..1.0)
+                    };
                     a[(i, j)] = v;
                     a[(j, i)] = v;
                 }
@@ -337,7 +404,12 @@ mod tests {
                 v = -v;
             }
             for i in 0..n {
-                assert!((e[i] as f64 - v[i]).abs() < 1e-4, "trial {trial} i {i}: {} vs {}", e[i], v[i]);
+                assert!(
+                    (e[i] as f64 - v[i]).abs() < 1e-4,
+                    "trial {trial} i {i}: {} vs {}",
+                    e[i],
+                    v[i]
+                );
                 assert!(e[i] >= 0.0);
             }
         }
@@ -362,18 +434,31 @@ mod tests {
     #[test]
     fn errors_not_nan() {
         let c = SpectralConfig::default();
-        let p = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+        let p = [
+            [0.0, 0.0, 0.0],
+            [1.0, 0.0, 0.0],
+            [0.0, 1.0, 0.0],
+            [0.0, 0.0, 1.0],
+        ];
         assert!(spectral(&p[..2], &p[..2], &c).is_err());
         assert!(spectral(&p, &p[..3], &c).is_err());
         let mut nan = p;
         nan[2][1] = f32::NAN;
         assert!(spectral(&nan, &p, &c).is_err());
         let line: Vec<[f32; 3]> = (0..10).map(|i| [i as f32, 0.0, 0.0]).collect();
-        assert!(spectral(&line, &line, &c).unwrap_err().to_string().contains("collinear"));
+        assert!(
+            spectral(&line, &line, &c)
+                .unwrap_err()
+                .to_string()
+                .contains("collinear")
+        );
         let same = [[2.0f32, 2.0, 2.0]; 6];
         assert!(spectral(&same, &same, &c).is_err());
         // Every pair inconsistent: no eigenvector, an error rather than a division by zero.
-        let far: Vec<[f32; 3]> = p.iter().map(|q| [q[0] * 100.0, q[1] * 300.0, q[2] * 900.0]).collect();
+        let far: Vec<[f32; 3]> = p
+            .iter()
+            .map(|q| [q[0] * 100.0, q[1] * 300.0, q[2] * 900.0])
+            .collect();
         assert!(spectral(&p, &far, &c).is_err());
         assert!(spectral(&p, &p, &c).is_ok());
     }

@@ -27,7 +27,11 @@ pub fn random_transform(rng: &mut impl Rng) -> Iso3 {
         rng.random_range(-a..a),
         rng.random_range(-std::f64::consts::PI..std::f64::consts::PI),
     );
-    let t = Vector3::new(rng.random_range(-10.0..10.0), rng.random_range(-10.0..10.0), rng.random_range(-1.0..1.0));
+    let t = Vector3::new(
+        rng.random_range(-10.0..10.0),
+        rng.random_range(-10.0..10.0),
+        rng.random_range(-1.0..1.0),
+    );
     Iso3::from_parts(t.into(), rot)
 }
 
@@ -40,10 +44,18 @@ pub fn synth_pairs(rng: &mut impl Rng, n: usize, outlier_ratio: f64, sigma: f64)
     let mut dst = Vec::with_capacity(n);
     let mut is_inlier = Vec::with_capacity(n);
     for i in 0..n {
-        let p = Point3::new(rng.random_range(-30.0..30.0), rng.random_range(-30.0..30.0), rng.random_range(-3.0..3.0));
+        let p = Point3::new(
+            rng.random_range(-30.0..30.0),
+            rng.random_range(-30.0..30.0),
+            rng.random_range(-3.0..3.0),
+        );
         let q = if i < n - n_out {
             let q = gt * p;
-            Point3::new(q.x + sigma * gauss(rng), q.y + sigma * gauss(rng), q.z + sigma * gauss(rng))
+            Point3::new(
+                q.x + sigma * gauss(rng),
+                q.y + sigma * gauss(rng),
+                q.z + sigma * gauss(rng),
+            )
         } else {
             let c = gt.translation.vector;
             Point3::new(
@@ -56,5 +68,10 @@ pub fn synth_pairs(rng: &mut impl Rng, n: usize, outlier_ratio: f64, sigma: f64)
         dst.push([q.x as f32, q.y as f32, q.z as f32]);
         is_inlier.push(i < n - n_out);
     }
-    SynthPairs { src, dst, target_from_source: gt, is_inlier }
+    SynthPairs {
+        src,
+        dst,
+        target_from_source: gt,
+        is_inlier,
+    }
 }

@@ -26,10 +26,22 @@ fn fpfh_registers_scan_0_to_4_after_a_large_move() {
     let source = s0.transformed(&moved_from_velo0);
     let gt = gt_raw * moved_from_velo0.inverse();
     for method in [Method::Spectral, Method::Ransac] {
-        let cfg = PipelineConfig { method, ..Default::default() };
+        let cfg = PipelineConfig {
+            method,
+            ..Default::default()
+        };
         let (r, stats) = register_clouds(&source, &s4, &cfg).unwrap();
-        let (e_r, e_t) = (rre_deg(&r.target_from_source, &gt), rte(&r.target_from_source, &gt));
-        eprintln!("{method}: {e_r:.2}° {e_t:.2} m, {} inliers, {:.0} ms ({stats:?})", r.inliers, r.ms);
-        assert!(success(&r.target_from_source, &gt), "{method}: {e_r}° {e_t} m");
+        let (e_r, e_t) = (
+            rre_deg(&r.target_from_source, &gt),
+            rte(&r.target_from_source, &gt),
+        );
+        eprintln!(
+            "{method}: {e_r:.2}° {e_t:.2} m, {} inliers, {:.0} ms ({stats:?})",
+            r.inliers, r.ms
+        );
+        assert!(
+            success(&r.target_from_source, &gt),
+            "{method}: {e_r}° {e_t} m"
+        );
     }
 }

@@ -12,16 +12,44 @@ fn noise_free_inliers_with_90_percent_outliers_are_exact() {
     for trial in 0..10 {
         let s = synth_pairs(&mut rng, 1000, 0.9, 0.0);
         let r = spectral(&s.src, &s.dst, &SpectralConfig::default()).unwrap();
-        let (e_r, e_t) = (rre_deg(&r.target_from_source, &s.target_from_source), rte(&r.target_from_source, &s.target_from_source));
-        assert!(e_r < 0.01 && e_t < 1e-3, "spectral trial {trial}: {e_r}° {e_t} m");
-        assert!(r.inliers >= 90, "spectral kept {} of 100 inliers", r.inliers);
+        let (e_r, e_t) = (
+            rre_deg(&r.target_from_source, &s.target_from_source),
+            rte(&r.target_from_source, &s.target_from_source),
+        );
+        assert!(
+            e_r < 0.01 && e_t < 1e-3,
+            "spectral trial {trial}: {e_r}° {e_t} m"
+        );
+        assert!(
+            r.inliers >= 90,
+            "spectral kept {} of 100 inliers",
+            r.inliers
+        );
         let r = ransac(&s.src, &s.dst, &RansacConfig::default(), trial).unwrap();
-        let (e_r, e_t) = (rre_deg(&r.target_from_source, &s.target_from_source), rte(&r.target_from_source, &s.target_from_source));
-        assert!(e_r < 0.01 && e_t < 1e-3, "ransac trial {trial}: {e_r}° {e_t} m");
-        assert_eq!(r.inliers, 100 + s.is_inlier.iter().zip(&s.src).zip(&s.dst).filter(|((inl, p), q)| {
-            let m = r.target_from_source * nalgebra::Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
-            !**inl && (m - nalgebra::Point3::new(q[0] as f64, q[1] as f64, q[2] as f64)).norm() < 0.5
-        }).count());
+        let (e_r, e_t) = (
+            rre_deg(&r.target_from_source, &s.target_from_source),
+            rte(&r.target_from_source, &s.target_from_source),
+        );
+        assert!(
+            e_r < 0.01 && e_t < 1e-3,
+            "ransac trial {trial}: {e_r}° {e_t} m"
+        );
+        assert_eq!(
+            r.inliers,
+            100 + s
+                .is_inlier
+                .iter()
+                .zip(&s.src)
+                .zip(&s.dst)
+                .filter(|((inl, p), q)| {
+                    let m = r.target_from_source
+                        * nalgebra::Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+                    !**inl
+                        && (m - nalgebra::Point3::new(q[0] as f64, q[1] as f64, q[2] as f64)).norm()
+                            < 0.5
+                })
+                .count()
+        );
     }
 }
 
@@ -33,7 +61,10 @@ fn many_inliers_survive_the_threshold() {
     let r = spectral(&s.src, &s.dst, &SpectralConfig::default()).unwrap();
     assert!(rre_deg(&r.target_from_source, &s.target_from_source) < 0.5);
     assert!(rte(&r.target_from_source, &s.target_from_source) < 0.1);
-    let literal = SpectralConfig { tau_max_fraction: None, ..Default::default() };
+    let literal = SpectralConfig {
+        tau_max_fraction: None,
+        ..Default::default()
+    };
     assert!(spectral(&s.src, &s.dst, &literal).is_err());
 }
 
@@ -42,7 +73,10 @@ fn ransac_is_reproducible_for_a_seed() {
     let mut rng = ChaCha8Rng::seed_from_u64(3);
     let s = synth_pairs(&mut rng, 300, 0.7, 0.05);
     let cfg = RansacConfig::default();
-    let (a, b) = (ransac(&s.src, &s.dst, &cfg, 9).unwrap(), ransac(&s.src, &s.dst, &cfg, 9).unwrap());
+    let (a, b) = (
+        ransac(&s.src, &s.dst, &cfg, 9).unwrap(),
+        ransac(&s.src, &s.dst, &cfg, 9).unwrap(),
+    );
     assert_eq!(a.target_from_source, b.target_from_source);
     assert_eq!(a.inliers, b.inliers);
 }

@@ -25,7 +25,12 @@ fn row(name: &str, s: &ScanStats) {
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().collect();
-    let get = |k: &str| args.iter().position(|a| a == k).and_then(|i| args.get(i + 1)).cloned();
+    let get = |k: &str| {
+        args.iter()
+            .position(|a| a == k)
+            .and_then(|i| args.get(i + 1))
+            .cloned()
+    };
     let seed: u64 = get("--seed").map_or(Ok(7), |s| s.parse())?;
     let frames: usize = get("--frames").map_or(Ok(20), |s| s.parse())?;
     let real = get("--real").or_else(|| {
@@ -33,24 +38,35 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             format!("{d}/kitti-raw/2011_09_26/2011_09_26_drive_0005_sync/velodyne_points/data")
         })
     });
-    println!("| scans | points | range p10 / p50 / p90 (m) | max (m) | within 40 m | ground (z < −1.5 m) | elevation p0.5 … p99.5 | mean reflectance |");
+    println!(
+        "| scans | points | range p10 / p50 / p90 (m) | max (m) | within 40 m | ground (z < −1.5 m) | elevation p0.5 … p99.5 | mean reflectance |"
+    );
     println!("|---|---|---|---|---|---|---|---|");
     if let Some(dir) = real {
-        let mut files: Vec<_> = std::fs::read_dir(&dir)?.filter_map(|e| e.ok().map(|e| e.path())).collect();
+        let mut files: Vec<_> = std::fs::read_dir(&dir)?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .collect();
         files.sort();
         let stats: Vec<ScanStats> = files
             .iter()
             .filter(|p| p.extension().is_some_and(|e| e == "bin"))
             .map(|p| solvr_io::bin::read_bin(p).map(|c| scan_stats(&c)))
             .collect::<Result<_, _>>()?;
-        row(&format!("KITTI raw 0005 ({} scans)", stats.len()), &mean_stats(&stats));
+        row(
+            &format!("KITTI raw 0005 ({} scans)", stats.len()),
+            &mean_stats(&stats),
+        );
     } else {
         println!("(real scans skipped: SOLVR_DATA unset and no --real)");
     }
     let t = Instant::now();
     let sim = Simulation::new(&SimConfig {
         seed,
-        runs: RunConfig { frames_mapping: frames, frames_query: frames, ..RunConfig::default() },
+        runs: RunConfig {
+            frames_mapping: frames,
+            frames_query: frames,
+            ..RunConfig::default()
+        },
         ..SimConfig::default()
     })?;
     let town_s = t.elapsed().as_secs_f64();
@@ -62,7 +78,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
     }
     let lidar_fps = stats.len() as f64 / t.elapsed().as_secs_f64();
-    row(&format!("simulated, seed {seed} ({} scans)", stats.len()), &mean_stats(&stats));
+    row(
+        &format!("simulated, seed {seed} ({} scans)", stats.len()),
+        &mean_stats(&stats),
+    );
     let t = Instant::now();
     let n_st = frames.min(10);
     for i in 0..n_st {

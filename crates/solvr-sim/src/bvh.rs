@@ -299,7 +299,11 @@ mod tests {
         let tris = random_tris(3000);
         let bvh = Bvh::build(&tris);
         for r in 0..500u64 {
-            let o = v3(unit(r * 5 + 100000) * 100.0, unit(r * 5 + 100001) * 100.0, 10.0);
+            let o = v3(
+                unit(r * 5 + 100000) * 100.0,
+                unit(r * 5 + 100001) * 100.0,
+                10.0,
+            );
             let d = v3(
                 unit(r * 5 + 100002) - 0.5,
                 unit(r * 5 + 100003) - 0.5,

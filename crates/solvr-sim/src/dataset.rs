@@ -131,18 +131,29 @@ impl Simulation {
     }
 
     fn key(&self, id: RunId, i: usize) -> u64 {
-        geom::hash64(self.config.seed ^ ((id as u64 + 1) << 56) ^ (i as u64).wrapping_mul(0x9E37_79B9))
+        geom::hash64(
+            self.config.seed ^ ((id as u64 + 1) << 56) ^ (i as u64).wrapping_mul(0x9E37_79B9),
+        )
     }
 
     /// The LiDAR scan of frame `i` (LiDAR frame, intensity = reflectance).
     pub fn lidar(&self, id: RunId, i: usize) -> PointCloud {
-        self.town.render_lidar(&self.run(id).town_from_velo[i], &self.config.lidar, self.key(id, i))
+        self.town.render_lidar(
+            &self.run(id).town_from_velo[i],
+            &self.config.lidar,
+            self.key(id, i),
+        )
     }
 
     /// The stereo pair of frame `i` and the left camera's true depth.
     pub fn stereo(&self, id: RunId, i: usize) -> StereoFrame {
         let p = &self.run(id).town_from_cam[i];
-        self.town.render_stereo(p, &self.calib, &self.config.camera, self.key(id, i) ^ 0xC0FFEE)
+        self.town.render_stereo(
+            p,
+            &self.calib,
+            &self.config.camera,
+            self.key(id, i) ^ 0xC0FFEE,
+        )
     }
 
     /// Distance (m) from a world-frame point to the nearest true surface, if within `max_dist`.
@@ -198,7 +209,10 @@ pub fn prepare_output(out: &Path, force: bool) -> Result<()> {
             .next()
             .is_some();
         if non_empty && !force {
-            return Err(Error::file(out, "folder is not empty (use --force to overwrite)"));
+            return Err(Error::file(
+                out,
+                "folder is not empty (use --force to overwrite)",
+            ));
         }
         if non_empty {
             // Only what a previous simulation wrote, so stale frames cannot outlive it.
@@ -277,7 +291,10 @@ pub fn write_dataset(
         solvr_io::kitti::write_calib(&seq.join("calib.txt"), &sim.calib)?;
         solvr_io::kitti::write_times(&seq.join("times.txt"), &run.times)?;
         let poses: Vec<Iso3> = (0..run.len()).map(|i| sim.world_from_cam(id, i)).collect();
-        solvr_io::trajectory::write_kitti(&out.join("poses").join(format!("{}.txt", id.sequence())), &poses)?;
+        solvr_io::trajectory::write_kitti(
+            &out.join("poses").join(format!("{}.txt", id.sequence())),
+            &poses,
+        )?;
         for i in 0..run.len() {
             let name = format!("{i:06}");
             if cfg.write_lidar {
@@ -337,7 +354,11 @@ fn write_stereo(seq: &Path, name: &str, st: &StereoFrame, depth: bool) -> Result
                     .iter()
                     .map(|&z| {
                         let v = (z as f64 * 1000.0).round();
-                        if z.is_finite() && v >= 1.0 && v <= 65535.0 { v as u16 } else { 0 }
+                        if z.is_finite() && v >= 1.0 && v <= 65535.0 {
+                            v as u16
+                        } else {
+                            0
+                        }
                     })
                     .collect();
                 solvr_io::png::write_gray16(&file("depth_0"), st.depth.width, st.depth.height, &mm)

@@ -62,7 +62,12 @@ impl Terrain {
             let wl = rng.random_range(150.0..300.0);
             let th = rng.random_range(0.0..std::f64::consts::TAU);
             let k = std::f64::consts::TAU / wl;
-            *w = [a, k * th.cos(), k * th.sin(), rng.random_range(0.0..std::f64::consts::TAU)];
+            *w = [
+                a,
+                k * th.cos(),
+                k * th.sin(),
+                rng.random_range(0.0..std::f64::consts::TAU),
+            ];
         }
         Terrain {
             tilt: [g * dir.cos(), g * dir.sin()],
@@ -169,8 +174,14 @@ impl Layout {
         let cross_section = |rng: &mut ChaCha8Rng| {
             let lanes = if rng.random_bool(0.25) { 2 } else { 1 };
             let lane_width = rng.random_range(2.9..3.5);
-            let parking = if rng.random_bool(0.65) { 2.2 } else { 0.0 };
-            (lanes, lane_width, parking, rng.random_bool(0.5), rng.random_bool(0.6))
+            let parking = if rng.random_bool(0.8) { 2.2 } else { 0.0 };
+            (
+                lanes,
+                lane_width,
+                parking,
+                rng.random_bool(0.5),
+                rng.random_bool(0.6),
+            )
         };
         let hline: Vec<_> = (0..gy).map(|_| cross_section(rng)).collect();
         let vline: Vec<_> = (0..gx).map(|_| cross_section(rng)).collect();
@@ -376,7 +387,9 @@ pub fn seg_dist(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
 
 /// Seeded generator for one purpose of one town, so adding a consumer does not shift the others.
 pub fn rng_for(seed: u64, purpose: u64) -> ChaCha8Rng {
-    ChaCha8Rng::seed_from_u64(crate::geom::hash64(seed ^ purpose.wrapping_mul(0xA076_1D64_78BD_642F)))
+    ChaCha8Rng::seed_from_u64(crate::geom::hash64(
+        seed ^ purpose.wrapping_mul(0xA076_1D64_78BD_642F),
+    ))
 }
 
 #[cfg(test)]
@@ -390,7 +403,12 @@ mod tests {
             let l = Layout::generate(&mut rng, &TownConfig::default());
             let alive = vec![true; l.edges.len()];
             assert!(connected(&l.edges, &alive, l.nodes.len()));
-            let degrees: Vec<usize> = l.adjacency.iter().map(Vec::len).filter(|&d| d > 0).collect();
+            let degrees: Vec<usize> = l
+                .adjacency
+                .iter()
+                .map(Vec::len)
+                .filter(|&d| d > 0)
+                .collect();
             assert!(degrees.iter().all(|&d| d >= 2));
             assert!(degrees.contains(&2), "ring corners are L-junctions");
             assert!(degrees.contains(&4));
@@ -402,7 +420,9 @@ mod tests {
         let mut rng = rng_for(3, 1);
         let l = Layout::generate(&mut rng, &TownConfig::default());
         for i in 0..100 {
-            let g = l.terrain.gradient(i as f64 * 7.0 - 300.0, i as f64 * 3.0 - 150.0);
+            let g = l
+                .terrain
+                .gradient(i as f64 * 7.0 - 300.0, i as f64 * 3.0 - 150.0);
             assert!(g[0].hypot(g[1]) < 0.08);
         }
     }

@@ -18,6 +18,7 @@ pub mod bvh;
 pub mod dataset;
 pub mod geom;
 pub mod layout;
+mod props;
 pub mod raster;
 pub mod render;
 pub mod runs;
@@ -27,9 +28,11 @@ pub mod surface;
 pub mod texture;
 pub mod town;
 
+pub use dataset::{
+    RunId, SimConfig, SimReport, Simulation, prepare_output, read_depth_png, write_dataset,
+};
 pub use layout::TownConfig;
 pub use render::{CameraConfig, LidarConfig, StereoFrame, kitti_calibration};
 pub use runs::{Run, RunConfig, Runs, plan_runs, revisit_distances};
-pub use town::{Town, TownStats};
-pub use dataset::{RunId, SimConfig, SimReport, Simulation, prepare_output, read_depth_png, write_dataset};
 pub use stats::{ScanStats, scan_stats};
+pub use town::{Town, TownStats};

@@ -84,16 +84,23 @@ pub fn visible_triangles(tris: &[Tri], town_from_cam: &Iso3, calib: &Calibration
             out
         })
         .collect();
+    // Bin the triangles by the bands of rows they touch, so each band reads only its own.
+    let n_bands = h.div_ceil(BAND);
+    let mut bins: Vec<Vec<u32>> = vec![Vec::new(); n_bands];
+    for (i, st) in screen.iter().enumerate() {
+        let b0 = ((st.vmin.max(0.0) / BAND as f64) as usize).min(n_bands - 1);
+        let b1 = ((st.vmax.max(0.0) / BAND as f64) as usize).min(n_bands - 1);
+        for bin in &mut bins[b0..=b1] {
+            bin.push(i as u32);
+        }
+    }
     let mut ids = vec![u32::MAX; w * h];
     ids.par_chunks_mut(w * BAND).enumerate().for_each(|(band, out)| {
         let v0 = band * BAND;
         let v1 = (v0 + BAND).min(h);
         let mut zbuf = vec![0.0f64; out.len()];
-        for st in &screen {
-            if st.vmax < v0 as f64 - 0.5 || st.vmin > v1 as f64 {
-                continue;
-            }
-            raster(st, v0, v1, w, &mut zbuf, out);
+        for &i in &bins[band] {
+            raster(&screen[i as usize], v0, v1, w, &mut zbuf, out);
         }
     });
     ids
@@ -122,7 +129,11 @@ fn raster(st: &ScreenTri, v0: usize, v1: usize, w: usize, zbuf: &mut [f64], out:
     let edge = |p: [f64; 3], q: [f64; 3]| {
         let (du, dv) = (q[0] - p[0], q[1] - p[1]);
         // w(u, v) = (du (v − p.v) − dv (u − p.u)) / area
-        (-dv * inv_area, du * inv_area, (dv * p[0] - du * p[1]) * inv_area)
+        (
+            -dv * inv_area,
+            du * inv_area,
+            (dv * p[0] - du * p[1]) * inv_area,
+        )
     };
     let wa = edge(b, c);
     let wb = edge(c, a);
@@ -182,4 +193,3 @@ pub fn plane_t(tri: &Tri, o: V3, d: V3) -> Option<f32> {
     let t = n.dot(tri.v0 - o) / den;
     (t > 0.0).then_some(t)
 }
-

@@ -36,7 +36,7 @@ impl Default for LidarConfig {
             elevation_max_deg: 2.0,
             elevation_min_deg: -24.8,
             elevation_split_deg: -8.5,
-            azimuth_steps: 2000,
+            azimuth_steps: 2083,
             min_range: 2.5,
             max_range: 80.0,
             range_sigma: 0.02,
@@ -52,7 +52,11 @@ impl LidarConfig {
         let n = self.beams.max(1);
         let upper = n / 2;
         let lower = n - upper;
-        let (hi, split, lo) = (self.elevation_max_deg, self.elevation_split_deg, self.elevation_min_deg);
+        let (hi, split, lo) = (
+            self.elevation_max_deg,
+            self.elevation_split_deg,
+            self.elevation_min_deg,
+        );
         let mut out = Vec::with_capacity(n);
         // HDL-64E: about 1/3° spacing in the upper block, 1/2° in the lower one.
         let (up_end, low_start) = (split + 0.17, split - 0.33);
@@ -124,7 +128,13 @@ pub(crate) struct SurfaceHit {
 }
 
 impl Town {
-    pub(crate) fn cast(&self, o: V3, d: V3, t_max: f32, footprint_per_t: f32) -> Option<SurfaceHit> {
+    pub(crate) fn cast(
+        &self,
+        o: V3,
+        d: V3,
+        t_max: f32,
+        footprint_per_t: f32,
+    ) -> Option<SurfaceHit> {
         let hit = self.bvh.intersect(o, d, 1e-3, t_max)?;
         Some(self.shade_at(hit.tri as usize, o, d, hit.t, footprint_per_t))
     }
@@ -139,7 +149,11 @@ impl Town {
         let cos = (info.normal.dot(d) / dn).abs().max(0.1);
         let f = t * footprint_per_t / cos;
         let look = shade(&self.surfaces[info.surface as usize], s, tt, f);
-        let normal = if info.normal.dot(d) > 0.0 { -info.normal } else { info.normal };
+        let normal = if info.normal.dot(d) > 0.0 {
+            -info.normal
+        } else {
+            info.normal
+        };
         SurfaceHit { t, normal, look }
     }
 
@@ -176,12 +190,12 @@ impl Town {
                     }
                     let cos = h.normal.dot(-dw).clamp(0.0, 1.0);
                     let mut range = h.t;
-                    let mut refl = h.look.reflectance * (0.55 + 0.45 * cos);
+                    let mut refl = h.look.reflectance * (0.75 + 0.25 * cos);
                     if cfg.noise {
                         let rr = h.t / cfg.max_range as f32;
                         let p_drop = cfg.dropout as f32
                             + h.look.dropout
-                            + 0.3 * (1.0 - cos / 0.15).max(0.0)
+                            + 0.4 * (1.0 - cos / 0.15).max(0.0)
                             + 0.3 * rr * rr * rr * (1.0 - refl).max(0.0);
                         if unit(k) < p_drop {
                             continue;
@@ -220,9 +234,18 @@ impl Town {
         key: u64,
     ) -> (Gray8, DepthImage) {
         let (w, h) = (calib.width, calib.height);
-        let m = town_from_cam.rotation.to_rotation_matrix().matrix().cast::<f32>();
+        let m = town_from_cam
+            .rotation
+            .to_rotation_matrix()
+            .matrix()
+            .cast::<f32>();
         let o = V3::from_f64(&town_from_cam.translation.vector);
-        let (fx, fy, cx, cy) = (calib.fx as f32, calib.fy as f32, calib.cx as f32, calib.cy as f32);
+        let (fx, fy, cx, cy) = (
+            calib.fx as f32,
+            calib.fy as f32,
+            calib.cx as f32,
+            calib.cy as f32,
+        );
         let sun = self.sun;
         let mut grey = vec![0u8; w * h];
         let mut depth = vec![f32::NAN; w * h];
@@ -264,21 +287,34 @@ impl Town {
                     let r2 = ((u as f32 - cx).powi(2) + (v as f32 - cy).powi(2)) / diag2;
                     let vig = 1.0 - cfg.vignetting * r2;
                     let k = key ^ ((v * w + u) as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
-                    let g = 255.0 * radiance * cfg.exposure * gain * vig + cfg.noise_sigma * gauss(k);
+                    let g =
+                        255.0 * radiance * cfg.exposure * gain * vig + cfg.noise_sigma * gauss(k);
                     grow[u] = g.round().clamp(0.0, 255.0) as u8;
                 }
             });
         let mut depth_img = DepthImage::new(w, h);
-        depth_img.sigma = depth.iter().map(|z| if z.is_finite() { 0.001 } else { f32::NAN }).collect();
+        depth_img.sigma = depth
+            .iter()
+            .map(|z| if z.is_finite() { 0.001 } else { f32::NAN })
+            .collect();
         depth_img.depth = depth;
         (Gray8::new(w, h, grey), depth_img)
     }
 
     /// Traversal only (no shading), for profiling: the number of pixels that hit a surface.
     pub fn depth_only(&self, town_from_cam: &Iso3, calib: &Calibration) -> usize {
-        let m = town_from_cam.rotation.to_rotation_matrix().matrix().cast::<f32>();
+        let m = town_from_cam
+            .rotation
+            .to_rotation_matrix()
+            .matrix()
+            .cast::<f32>();
         let o = V3::from_f64(&town_from_cam.translation.vector);
-        let (fx, fy, cx, cy) = (calib.fx as f32, calib.fy as f32, calib.cx as f32, calib.cy as f32);
+        let (fx, fy, cx, cy) = (
+            calib.fx as f32,
+            calib.fy as f32,
+            calib.cx as f32,
+            calib.cy as f32,
+        );
         (0..calib.height)
             .into_par_iter()
             .map(|v| {
@@ -305,12 +341,17 @@ impl Town {
         cfg: &CameraConfig,
         key: u64,
     ) -> StereoFrame {
-        let (left, depth) = self.render_camera(town_from_cam, calib, cfg, 1.0, hash64(key ^ 0x1EF7));
+        let (left, depth) =
+            self.render_camera(town_from_cam, calib, cfg, 1.0, hash64(key ^ 0x1EF7));
         // The right camera sits `baseline` along the left camera's +x.
-        let town_from_right =
-            town_from_cam * Iso3::translation(calib.baseline, 0.0, 0.0);
-        let (right, _) =
-            self.render_camera(&town_from_right, calib, cfg, cfg.right_gain, hash64(key ^ 0x7167));
+        let town_from_right = town_from_cam * Iso3::translation(calib.baseline, 0.0, 0.0);
+        let (right, _) = self.render_camera(
+            &town_from_right,
+            calib,
+            cfg,
+            cfg.right_gain,
+            hash64(key ^ 0x7167),
+        );
         StereoFrame { left, right, depth }
     }
 }

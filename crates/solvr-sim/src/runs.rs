@@ -88,9 +88,21 @@ pub fn plan_runs(town: &Town, cfg: &RunConfig, cam_from_velo: &Iso3) -> Result<R
     let need_m = cfg.frames_mapping as f64 * cfg.spacing + 20.0;
     let start = pick_start(l, &mut rng);
     let mapping = walk(l, start, need_m, &mut rng, &[], |e| inner_lane(l, e));
-    let mapping_run = sample(town, &mapping, cfg, cfg.frames_mapping, cam_from_velo, &mut rng);
+    let mapping_run = sample(
+        town,
+        &mapping,
+        cfg,
+        cfg.frames_mapping,
+        cam_from_velo,
+        &mut rng,
+    );
     let query_run = if cfg.frames_query > 0 {
-        let q = plan_query(l, &mapping, cfg.frames_query as f64 * cfg.spacing + 20.0, &mut rng);
+        let q = plan_query(
+            l,
+            &mapping,
+            cfg.frames_query as f64 * cfg.spacing + 20.0,
+            &mut rng,
+        );
         sample(town, &q, cfg, cfg.frames_query, cam_from_velo, &mut rng)
     } else {
         Run {
@@ -113,7 +125,11 @@ fn inner_lane(l: &Layout, e: usize) -> f64 {
 
 fn pick_start(l: &Layout, rng: &mut ChaCha8Rng) -> Leg {
     let e = rng.random_range(0..l.edges.len());
-    let from = if rng.random_bool(0.5) { l.edges[e].a } else { l.edges[e].b };
+    let from = if rng.random_bool(0.5) {
+        l.edges[e].a
+    } else {
+        l.edges[e].b
+    };
     Leg {
         edge: e,
         from,
@@ -161,7 +177,11 @@ fn choose_next(
     avoid: &[usize],
     rng: &mut ChaCha8Rng,
 ) -> usize {
-    let options: Vec<usize> = l.adjacency[node].iter().copied().filter(|&e| e != came).collect();
+    let options: Vec<usize> = l.adjacency[node]
+        .iter()
+        .copied()
+        .filter(|&e| e != came)
+        .collect();
     if options.is_empty() {
         return came;
     }
@@ -212,9 +232,7 @@ fn plan_query(l: &Layout, m: &[Leg], need: f64, rng: &mut ChaCha8Rng) -> Vec<Leg
     let target = (1..nodes.len())
         .filter(|&j| dist[nodes[j]].is_finite() && j > i.min(nodes.len() - 1) / 2)
         .min_by(|&a, &b| {
-            let score = |j: usize| {
-                dist[nodes[j]] + 3.0 * (0.35 * need - reverse_len(j)).max(0.0)
-            };
+            let score = |j: usize| dist[nodes[j]] + 3.0 * (0.35 * need - reverse_len(j)).max(0.0);
             score(a).total_cmp(&score(b))
         });
     if let Some(j) = target {
@@ -252,7 +270,9 @@ fn plan_query(l: &Layout, m: &[Leg], need: f64, rng: &mut ChaCha8Rng) -> Vec<Leg
             from: node,
             offset: (inner_lane(l, next), inner_lane(l, next)),
         };
-        let rest = walk(l, first, need - leg_len(l, &q), rng, &m_edges, |e| inner_lane(l, e));
+        let rest = walk(l, first, need - leg_len(l, &q), rng, &m_edges, |e| {
+            inner_lane(l, e)
+        });
         q.extend(rest);
     }
     q
@@ -383,7 +403,8 @@ fn sample(
         let (a, b) = (at(s - 1.0), at(s + 1.0));
         let yaw = (b[1] - a[1]).atan2(b[0] - a[0]);
         let g = terrain.gradient(p[0], p[1]);
-        let fwd = Vector3::new(yaw.cos(), yaw.sin(), g[0] * yaw.cos() + g[1] * yaw.sin()).normalize();
+        let fwd =
+            Vector3::new(yaw.cos(), yaw.sin(), g[0] * yaw.cos() + g[1] * yaw.sin()).normalize();
         let left0 = Vector3::new(-yaw.sin(), yaw.cos(), -g[0] * yaw.sin() + g[1] * yaw.cos());
         let up = fwd.cross(&left0).normalize();
         let left = up.cross(&fwd);

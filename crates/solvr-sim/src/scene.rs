@@ -101,7 +101,12 @@ impl SceneBuilder {
                 c[1] + a * half[0] * sy + b * half[1] * cy,
             ]
         };
-        let k = [corner(-1.0, -1.0), corner(1.0, -1.0), corner(1.0, 1.0), corner(-1.0, 1.0)];
+        let k = [
+            corner(-1.0, -1.0),
+            corner(1.0, -1.0),
+            corner(1.0, 1.0),
+            corner(-1.0, 1.0),
+        ];
         for i in 0..4 {
             self.wall(k[i], k[(i + 1) % 4], z[0], z[1], sides, z[0]);
         }
@@ -131,12 +136,30 @@ impl SceneBuilder {
             let (a, b) = (pt(i), pt(i + 1));
             // Texture wraps around the circumference so bark streaks run vertically.
             let len = crate::layout::dist(a, b);
-            let f = Frame::wall(a, [(b[0] - a[0]) / len, (b[1] - a[1]) / len], z[0], -(i as f64) * len);
-            self.quad(p3(a, z[0]), p3(b, z[0]), p3(b, z[1]), p3(a, z[1]), surface, f);
+            let f = Frame::wall(
+                a,
+                [(b[0] - a[0]) / len, (b[1] - a[1]) / len],
+                z[0],
+                -(i as f64) * len,
+            );
+            self.quad(
+                p3(a, z[0]),
+                p3(b, z[0]),
+                p3(b, z[1]),
+                p3(a, z[1]),
+                surface,
+                f,
+            );
         }
         let top = p3(c, z[1]);
         for i in 0..n {
-            self.tri(p3(pt(i), z[1]), p3(pt(i + 1), z[1]), top, surface, Frame::GROUND);
+            self.tri(
+                p3(pt(i), z[1]),
+                p3(pt(i + 1), z[1]),
+                top,
+                surface,
+                Frame::GROUND,
+            );
         }
     }
 
@@ -200,7 +223,14 @@ impl SceneBuilder {
         };
         for j in 0..nv {
             for i in 0..nu {
-                self.quad(at(i, j), at(i + 1, j), at(i + 1, j + 1), at(i, j + 1), surface, frame);
+                self.quad(
+                    at(i, j),
+                    at(i + 1, j),
+                    at(i + 1, j + 1),
+                    at(i, j + 1),
+                    surface,
+                    frame,
+                );
             }
         }
     }

@@ -23,7 +23,8 @@ pub fn sample(town: &Town, spacing: f64, poses: &[[f64; 2]], radius: f64) -> Poi
         (-1..=1).any(|di| {
             (-1..=1).any(|dj| {
                 grid.get(&(i + di, j + dj)).is_some_and(|ps| {
-                    ps.iter().any(|p| (p[0] - x).powi(2) + (p[1] - y).powi(2) <= radius * radius)
+                    ps.iter()
+                        .any(|p| (p[0] - x).powi(2) + (p[1] - y).powi(2) <= radius * radius)
                 })
             })
         })
@@ -51,7 +52,10 @@ pub fn sample(town: &Town, spacing: f64, poses: &[[f64; 2]], radius: f64) -> Poi
                 };
                 let surf = &town.surfaces[info.surface as usize];
                 for s in 0..n {
-                    let (mut a, mut b) = (unit(key ^ (2 * s as u64 + 1)), unit(key ^ (2 * s as u64 + 2)));
+                    let (mut a, mut b) = (
+                        unit(key ^ (2 * s as u64 + 1)),
+                        unit(key ^ (2 * s as u64 + 2)),
+                    );
                     if a + b > 1.0 {
                         a = 1.0 - a;
                         b = 1.0 - b;

@@ -73,7 +73,9 @@ pub struct Look {
 #[inline]
 fn h2(seed: u32, i: i64, j: i64) -> f32 {
     let k = hash64(
-        (seed as u64) << 40 ^ (i as u64).wrapping_mul(0x9E37_79B9) ^ (j as u64).wrapping_mul(0x85EB_CA6B) << 1,
+        (seed as u64) << 40
+            ^ (i as u64).wrapping_mul(0x9E37_79B9)
+            ^ (j as u64).wrapping_mul(0x85EB_CA6B) << 1,
     );
     (k >> 40) as f32 * (1.0 / (1u64 << 24) as f32)
 }
@@ -162,8 +164,8 @@ pub fn shade(surf: &Surface, s: f32, t: f32, f: f32) -> Look {
                 if lanes >= 2.0 {
                     mark += pulse(t, 1e6, -0.25, 0.12, f) + pulse(t, 1e6, 0.13, 0.12, f);
                     for k in [-1.0f32, 1.0] {
-                        mark += pulse(t, 1e6, k * lane_w - 0.06, 0.12, f)
-                            * pulse(s, 9.0, 0.0, 3.0, f);
+                        mark +=
+                            pulse(t, 1e6, k * lane_w - 0.06, 0.12, f) * pulse(s, 9.0, 0.0, 3.0, f);
                     }
                 } else {
                     mark += pulse(t, 1e6, -0.06, 0.12, f) * pulse(s, 9.0, 0.0, 3.0, f);
@@ -184,14 +186,18 @@ pub fn shade(surf: &Surface, s: f32, t: f32, f: f32) -> Look {
             }
             let mark = mark.clamp(0.0, 1.0);
             a = mix(a, 0.75 + grain * 0.5, mark * 0.85);
-            look(a, mix(0.20 + grain * 0.3, 0.55, mark), 0.0)
+            look(a, mix(0.27 + grain * 0.3, 0.6, mark), 0.0)
         }
         Material::Sidewalk => {
             let joints = pulse(s, 0.4, 0.0, 0.015, f).max(pulse(t, 0.4, 0.0, 0.015, f));
-            let tile = mix(h2(sd, (s / 0.4).floor() as i64, (t / 0.4).floor() as i64), 0.5, band(0.4, f));
+            let tile = mix(
+                0.5,
+                h2(sd, (s / 0.4).floor() as i64, (t / 0.4).floor() as i64),
+                band(0.4, f),
+            );
             let n = fbm(sd, s, t, 0.5, 4, f) * 0.15;
             let a = base * (1.0 + n + (tile - 0.5) * 0.12) * (1.0 - 0.35 * joints);
-            look(a, 0.27 + n * 0.2, 0.0)
+            look(a, 0.31 + n * 0.2, 0.0)
         }
         Material::Kerb => {
             let n = fbm(sd, s, t, 0.3, 4, f) * 0.2;
@@ -221,7 +227,11 @@ pub fn shade(surf: &Surface, s: f32, t: f32, f: f32) -> Look {
         }
         Material::Metal | Material::Sign => {
             let n = fbm(sd, s, t, 0.5, 2, f) * 0.06;
-            let r = if surf.material == Material::Sign { 0.7 } else { 0.32 };
+            let r = if surf.material == Material::Sign {
+                0.7
+            } else {
+                0.32
+            };
             look(base * (1.0 + n), r, 0.0)
         }
         Material::CarPaint => look(base * (1.0 + fbm(sd, s, t, 1.0, 2, f) * 0.04), 0.10, 0.02),
@@ -238,7 +248,7 @@ fn facade_look(surf: &Surface, s: f32, t: f32, f: f32) -> Look {
     let (style, floor_h, period, win_w, win_h, wall_len) = (p[0], p[1], p[2], p[3], p[4], p[5]);
     let dirt = fbm(sd ^ 0xD1, s, t, 4.0, 3, f) * 0.10 + fbm(sd ^ 0x7A, s, t, 0.4, 3, f) * 0.04;
     let mut wall = surf.tone * (1.0 + dirt);
-    let mut refl = 0.28;
+    let mut refl = 0.32;
     if style == facade::PLAIN {
         // Untextured render: only very weak, slow variation.
         return Look {
@@ -252,7 +262,11 @@ fn facade_look(surf: &Surface, s: f32, t: f32, f: f32) -> Look {
         let row = (t / row_h).floor();
         let shift = if (row as i64) & 1 == 0 { 0.0 } else { 0.12 };
         let mortar = pulse(t, row_h, 0.0, 0.012, f).max(pulse(s + shift, 0.24, 0.0, 0.012, f));
-        let brick = mix(h2(sd, ((s + shift) / 0.24).floor() as i64, row as i64), 0.5, band(0.24, f));
+        let brick = mix(
+            0.5,
+            h2(sd, ((s + shift) / 0.24).floor() as i64, row as i64),
+            band(0.24, f),
+        );
         wall = wall * (1.0 + (brick - 0.5) * 0.3) * (1.0 - 0.35 * mortar);
         refl = 0.30;
     }
@@ -287,8 +301,15 @@ fn facade_look(surf: &Surface, s: f32, t: f32, f: f32) -> Look {
         - cov;
     let (ci, fi) = ((ws / period).floor() as i64, (wt / floor_h).floor() as i64);
     // Each pane differs (curtains, reflections), which is what makes real facades matchable.
-    let pane = mix(h2(sd ^ 0xAB, ci, fi), 0.5, band(period, f));
-    let inner = fbm(sd ^ (ci as u32).wrapping_mul(31) ^ (fi as u32), ws, wt, 0.6, 3, f) * 0.3;
+    let pane = mix(0.5, h2(sd ^ 0xAB, ci, fi), band(period, f));
+    let inner = fbm(
+        sd ^ (ci as u32).wrapping_mul(31) ^ (fi as u32),
+        ws,
+        wt,
+        0.6,
+        3,
+        f,
+    ) * 0.3;
     let glass = 0.07 + 0.35 * pane * pane + inner * 0.1;
     let frame_tone = 0.55 + 0.2 * h2(sd, 1, 2);
     let a = wall * (1.0 - cov - frame.max(0.0)) + glass * cov + frame_tone * frame.max(0.0);
@@ -331,7 +352,6 @@ mod tests {
             let m = v.iter().sum::<f32>() / v.len() as f32;
             v.iter().map(|x| (x - m).abs()).sum::<f32>() / v.len() as f32
         };
-        println!("{} {}", spread(0.002), spread(5.0));
         assert!(spread(0.002) > 3.0 * spread(5.0));
     }
 }

@@ -5,6 +5,7 @@ use crate::bvh::Bvh;
 use crate::geom::{V3, v3};
 use crate::layout::{BlockStyle, Layout, TownConfig, dist, rng_for};
 use crate::scene::{Frame, SceneBuilder, TriInfo, lerp2, p3};
+use crate::props::{car, street_furniture, tree};
 use crate::texture::{Material, Surface, facade};
 use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
@@ -104,16 +105,17 @@ fn terrain(b: &mut SceneBuilder, l: &Layout, cfg: &TownConfig, rng: &mut ChaCha8
             let e = &l.edges[k];
             let (ra, rb) = (l.node_radius(e.a), l.node_radius(e.b));
             let z = |rng: &mut ChaCha8Rng| if rng.random_bool(0.35) { 1.0 } else { 0.0 };
-            let s = Surface::new(Material::Road, rng.random(), rng.random_range(0.22..0.32)).with([
-                l.edge_length(k) as f32,
-                e.half_width as f32,
-                ra as f32,
-                rb as f32,
-                e.lanes as f32,
-                e.lane_width as f32,
-                z(rng),
-                z(rng),
-            ]);
+            let s =
+                Surface::new(Material::Road, rng.random(), rng.random_range(0.22..0.32)).with([
+                    l.edge_length(k) as f32,
+                    e.half_width as f32,
+                    ra as f32,
+                    rb as f32,
+                    e.lanes as f32,
+                    e.lane_width as f32,
+                    z(rng),
+                    z(rng),
+                ]);
             b.surface(s)
         })
         .collect();
@@ -213,7 +215,11 @@ fn overlap(a: &[[f64; 2]; 4], b: &[[f64; 2]; 4]) -> bool {
             let (p, q) = (poly[k], poly[(k + 1) % 4]);
             let n = [-(q[1] - p[1]), q[0] - p[0]];
             let proj = |x: &[[f64; 2]; 4]| {
-                x.iter().map(|v| v[0] * n[0] + v[1] * n[1]).fold((f64::INFINITY, f64::NEG_INFINITY), |m, d| (m.0.min(d), m.1.max(d)))
+                x.iter()
+                    .map(|v| v[0] * n[0] + v[1] * n[1])
+                    .fold((f64::INFINITY, f64::NEG_INFINITY), |m, d| {
+                        (m.0.min(d), m.1.max(d))
+                    })
             };
             let (ra, rb) = (proj(a), proj(b));
             if ra.1 < rb.0 + 1e-6 || rb.1 < ra.0 + 1e-6 {
@@ -233,15 +239,29 @@ fn build_block(
 ) {
     let h = |x: f64, y: f64| l.terrain.height(x, y);
     let outer = outer_polygon(l, bk);
-    let walk = bk.streets.map(|s| if s.is_some() { bk.sidewalk } else { 0.0 });
+    let walk = bk
+        .streets
+        .map(|s| if s.is_some() { bk.sidewalk } else { 0.0 });
     let inner = inset(&outer, walk);
-    let kerb = b.surface(Surface::new(Material::Kerb, rng.random(), rng.random_range(0.45..0.6)));
-    let paving = b.surface(Surface::new(Material::Sidewalk, rng.random(), rng.random_range(0.4..0.6)));
+    let kerb = b.surface(Surface::new(
+        Material::Kerb,
+        rng.random(),
+        rng.random_range(0.45..0.6),
+    ));
+    let paving = b.surface(Surface::new(
+        Material::Sidewalk,
+        rng.random(),
+        rng.random_range(0.4..0.6),
+    ));
     let lot_surface = match bk.style {
         BlockStyle::Park | BlockStyle::Residential => {
             Surface::new(Material::Grass, rng.random(), rng.random_range(0.22..0.35))
         }
-        _ => Surface::new(Material::Concrete, rng.random(), rng.random_range(0.35..0.55)),
+        _ => Surface::new(
+            Material::Concrete,
+            rng.random(),
+            rng.random_range(0.35..0.55),
+        ),
     };
     let lot = b.surface(lot_surface);
     let insets = block_insets(l, bk);
@@ -272,6 +292,34 @@ fn build_block(
             }
         }
     }
+    // Front fences, hedges and low walls along residential and industrial lots: the clutter
+    // near the kerb that hides much of the ground from a real street's LiDAR.
+    if matches!(bk.style, BlockStyle::Residential | BlockStyle::Industrial) {
+        for k in 0..4 {
+            if bk.streets[k].is_none() || !rng.random_bool(0.75) {
+                continue;
+            }
+            let (a, e) = (inner[k], inner[(k + 1) % 4]);
+            let len = dist(a, e);
+            let u = [(e[0] - a[0]) / len, (e[1] - a[1]) / len];
+            let n = [-u[1], u[0]];
+            let material = if rng.random_bool(0.5) { Material::Hedge } else { Material::Concrete };
+            let surf = b.surface(Surface::new(material, rng.random(), rng.random_range(0.25..0.5)));
+            let height = rng.random_range(0.8..1.8);
+            let mut s = rng.random_range(1.0..4.0);
+            while s < len - 3.0 {
+                let seg = rng.random_range(6.0..15.0f64).min(len - 1.0 - s);
+                let c = [
+                    a[0] + u[0] * (s + 0.5 * seg) + n[0] * 0.4,
+                    a[1] + u[1] * (s + 0.5 * seg) + n[1] * 0.4,
+                ];
+                let z0 = h(c[0], c[1]) + KERB - 0.1;
+                let yaw = u[1].atan2(u[0]);
+                b.oriented_box(c, yaw, [0.5 * seg, 0.3], [z0, z0 + height], surf, surf);
+                s += seg + rng.random_range(2.5..5.0);
+            }
+        }
+    }
     // Trees in parks and yards: rejection sampling, clear of buildings.
     let (tries, min_gap) = match bk.style {
         BlockStyle::Park => (160, 6.0),
@@ -282,7 +330,10 @@ fn build_block(
     let (lo, hi) = bbox(&inner);
     let mut trees: Vec<[f64; 2]> = Vec::new();
     for _ in 0..tries {
-        let p = [rng.random_range(lo[0]..hi[0]), rng.random_range(lo[1]..hi[1])];
+        let p = [
+            rng.random_range(lo[0]..hi[0]),
+            rng.random_range(lo[1]..hi[1]),
+        ];
         let clear = inside(&inset(&inner, [1.5; 4]), p)
             && trees.iter().all(|t| dist(*t, p) > min_gap)
             && footprints.iter().all(|f| !inside(&inset(f, [-2.5; 4]), p));
@@ -302,11 +353,20 @@ fn build_block(
                     continue;
                 }
                 let (a, bb) = (col as f64 * 2.7, row as f64 * 6.0);
-                let p = [c[0] + a * yaw.cos() - bb * yaw.sin(), c[1] + a * yaw.sin() + bb * yaw.cos()];
+                let p = [
+                    c[0] + a * yaw.cos() - bb * yaw.sin(),
+                    c[1] + a * yaw.sin() + bb * yaw.cos(),
+                ];
                 let clear = inside(&inset(&inner, [3.0; 4]), p)
                     && footprints.iter().all(|f| !inside(&inset(f, [-3.0; 4]), p));
                 if clear {
-                    car(b, p, yaw + std::f64::consts::FRAC_PI_2, h(p[0], p[1]) + KERB, rng);
+                    car(
+                        b,
+                        p,
+                        yaw + std::f64::consts::FRAC_PI_2,
+                        h(p[0], p[1]) + KERB,
+                        rng,
+                    );
                     stats.cars += 1;
                 }
             }
@@ -348,9 +408,21 @@ fn buildings_along(
             BlockStyle::Downtown => (
                 rng.random_range(10.0..26.0),
                 rng.random_range(10.0..20.0),
-                if rng.random_bool(0.75) { 0.0 } else { rng.random_range(0.0..3.0) },
-                if rng.random_bool(0.2) { rng.random_range(20.0..32.0) } else { rng.random_range(9.0..20.0) },
-                if rng.random_bool(0.2) { rng.random_range(2.0..6.0) } else { 0.0 },
+                if rng.random_bool(0.75) {
+                    0.0
+                } else {
+                    rng.random_range(0.0..3.0)
+                },
+                if rng.random_bool(0.2) {
+                    rng.random_range(20.0..32.0)
+                } else {
+                    rng.random_range(9.0..20.0)
+                },
+                if rng.random_bool(0.2) {
+                    rng.random_range(2.0..6.0)
+                } else {
+                    0.0
+                },
             ),
             BlockStyle::Residential => (
                 rng.random_range(8.0..14.0),
@@ -372,7 +444,12 @@ fn buildings_along(
         let mut dd = d;
         for _ in 0..3 {
             let p = |x: f64, y: f64| [a[0] + u[0] * x + n[0] * y, a[1] + u[1] * x + n[1] * y];
-            let fp = [p(s, setback), p(s + w, setback), p(s + w, setback + dd), p(s, setback + dd)];
+            let fp = [
+                p(s, setback),
+                p(s + w, setback),
+                p(s + w, setback + dd),
+                p(s, setback + dd),
+            ];
             if w > 5.0
                 && fp.iter().all(|q| inside(inner, *q))
                 && footprints.iter().all(|f| !overlap(f, &fp))
@@ -386,11 +463,25 @@ fn buildings_along(
             dd *= 0.65;
         }
         if hedge_side && setback > 2.0 && placed {
-            let hedge = b.surface(Surface::new(Material::Hedge, rng.random(), rng.random_range(0.15..0.3)));
-            let c = [a[0] + u[0] * (s + 0.5 * w) + n[0] * 0.6, a[1] + u[1] * (s + 0.5 * w) + n[1] * 0.6];
+            let hedge = b.surface(Surface::new(
+                Material::Hedge,
+                rng.random(),
+                rng.random_range(0.15..0.3),
+            ));
+            let c = [
+                a[0] + u[0] * (s + 0.5 * w) + n[0] * 0.6,
+                a[1] + u[1] * (s + 0.5 * w) + n[1] * 0.6,
+            ];
             let z0 = l.terrain.height(c[0], c[1]) + KERB - 0.1;
             let hh = rng.random_range(0.8..1.6);
-            b.oriented_box(c, u[1].atan2(u[0]), [0.5 * w - 1.0, 0.35], [z0, z0 + hh], hedge, hedge);
+            b.oriented_box(
+                c,
+                u[1].atan2(u[0]),
+                [0.5 * w - 1.0, 0.35],
+                [z0, z0 + hh],
+                hedge,
+                hedge,
+            );
         }
         s += w + gap + if placed { 0.0 } else { 2.0 };
     }
@@ -443,8 +534,16 @@ fn building(
     for k in 0..4 {
         let (p0, p1) = (fp[k], fp[(k + 1) % 4]);
         // Side walls of a terrace are often blank; the street face always carries the style.
-        let kind_k = if k == 0 || rng.random_bool(0.6) { kind } else { facade::PLAIN };
-        let wh = if kind == facade::PANELS { industrial_windows } else { win_h };
+        let kind_k = if k == 0 || rng.random_bool(0.6) {
+            kind
+        } else {
+            facade::PLAIN
+        };
+        let wh = if kind == facade::PANELS {
+            industrial_windows
+        } else {
+            win_h
+        };
         let s = Surface::new(Material::Facade, seed.wrapping_add(k as u32), tone).with([
             kind_k,
             floor_h as f32,
@@ -458,136 +557,46 @@ fn building(
         let id = b.surface(s);
         b.wall(p0, p1, base, top, id, ground);
     }
-    let roof = b.surface(Surface::new(Material::Roof, rng.random(), rng.random_range(0.15..0.35)));
+    let roof = b.surface(Surface::new(
+        Material::Roof,
+        rng.random(),
+        rng.random_range(0.15..0.35),
+    ));
     let gabled = style == BlockStyle::Residential && rng.random_bool(0.6);
     if gabled {
         // Ridge parallel to the street, gables on the two short sides.
         let rise = 0.35 * dist(fp[1], fp[2]);
         let m0 = lerp2(fp[0], fp[3], 0.5);
         let m1 = lerp2(fp[1], fp[2], 0.5);
-        b.quad(p3(fp[0], top), p3(fp[1], top), p3(m1, top + rise), p3(m0, top + rise), roof, Frame::GROUND);
-        b.quad(p3(fp[2], top), p3(fp[3], top), p3(m0, top + rise), p3(m1, top + rise), roof, Frame::GROUND);
+        b.quad(
+            p3(fp[0], top),
+            p3(fp[1], top),
+            p3(m1, top + rise),
+            p3(m0, top + rise),
+            roof,
+            Frame::GROUND,
+        );
+        b.quad(
+            p3(fp[2], top),
+            p3(fp[3], top),
+            p3(m0, top + rise),
+            p3(m1, top + rise),
+            roof,
+            Frame::GROUND,
+        );
         let gable = b.surface(Surface::new(Material::Facade, seed ^ 0xFF, tone));
         let f = Frame::wall(fp[1], [0.0, 0.0], ground, 0.0);
         b.tri(p3(fp[1], top), p3(fp[2], top), p3(m1, top + rise), gable, f);
         b.tri(p3(fp[3], top), p3(fp[0], top), p3(m0, top + rise), gable, f);
     } else {
-        b.quad(p3(fp[0], top), p3(fp[1], top), p3(fp[2], top), p3(fp[3], top), roof, Frame::GROUND);
-    }
-}
-
-fn tree(b: &mut SceneBuilder, p: [f64; 2], z: f64, rng: &mut ChaCha8Rng) {
-    let bark = b.surface(Surface::new(Material::Bark, rng.random(), rng.random_range(0.18..0.3)));
-    let leaves = b.surface(Surface::new(Material::Leaves, rng.random(), rng.random_range(0.25..0.42)));
-    let trunk_h = rng.random_range(1.8..3.5);
-    let r = rng.random_range(1.5..3.5);
-    b.prism(p, rng.random_range(0.12..0.3), 6, [z - 0.2, z + trunk_h + 0.5 * r], bark);
-    let centre = v3(p[0] as f32, p[1] as f32, (z + trunk_h + r) as f32);
-    let lumps = rng.random_range(2..5);
-    for i in 0..lumps {
-        let off = if i == 0 {
-            v3(0.0, 0.0, 0.0)
-        } else {
-            v3(rng.random_range(-0.6..0.6), rng.random_range(-0.6..0.6), rng.random_range(-0.4..0.5)) * r as f32
-        };
-        let rr = r as f32 * rng.random_range(0.55..0.85);
-        let squash = rng.random_range(0.7..1.1);
-        b.blob(centre + off, v3(rr, rr, rr * squash), 0.18, rng.random(), leaves);
-    }
-}
-
-fn car(b: &mut SceneBuilder, p: [f64; 2], yaw: f64, z: f64, rng: &mut ChaCha8Rng) {
-    let paint = b.surface(Surface::new(Material::CarPaint, rng.random(), rng.random_range(0.08..0.8)));
-    let glass = b.surface(Surface::new(Material::CarGlass, rng.random(), 0.2));
-    let tyre = b.surface(Surface::new(Material::Metal, rng.random(), 0.06));
-    let (len, wid) = (rng.random_range(3.9..4.9), rng.random_range(1.7..1.95));
-    let tall = rng.random_bool(0.2);
-    let body_top = z + if tall { 1.2 } else { 1.0 };
-    b.oriented_box(p, yaw, [0.5 * len, 0.5 * wid], [z + 0.32, body_top], paint, paint);
-    let (c, s) = (yaw.cos(), yaw.sin());
-    let back = -0.1 * len;
-    let cab = [p[0] + back * c, p[1] + back * s];
-    let cab_h = if tall { 0.75 } else { rng.random_range(0.4..0.55) };
-    b.oriented_box(cab, yaw, [0.28 * len, 0.45 * wid], [body_top, body_top + cab_h], glass, paint);
-    for (fx, fy) in [(0.33, 0.45), (0.33, -0.45), (-0.33, 0.45), (-0.33, -0.45)] {
-        let w = [
-            p[0] + fx * len * c - fy * wid * s,
-            p[1] + fx * len * s + fy * wid * c,
-        ];
-        b.oriented_box(w, yaw, [0.32, 0.1], [z, z + 0.62], tyre, tyre);
-    }
-}
-
-fn street_furniture(b: &mut SceneBuilder, l: &Layout, e: usize, rng: &mut ChaCha8Rng, stats: &mut TownStats) {
-    let edge = l.edges[e].clone();
-    let (pa, pb) = (l.nodes[edge.a], l.nodes[edge.b]);
-    let len = dist(pa, pb);
-    let u = [(pb[0] - pa[0]) / len, (pb[1] - pa[1]) / len];
-    let n = [-u[1], u[0]];
-    let (ra, rb) = (l.node_radius(edge.a), l.node_radius(edge.b));
-    let at = |s: f64, t: f64| [pa[0] + u[0] * s + n[0] * t, pa[1] + u[1] * s + n[1] * t];
-    let yaw = u[1].atan2(u[0]);
-    let h = |p: [f64; 2]| l.terrain.height(p[0], p[1]);
-    if edge.parking > 0.0 {
-        for side in [-1.0, 1.0] {
-            let mut s = ra + rng.random_range(1.0..5.0);
-            while s < len - rb - 5.0 {
-                let clen = 4.4;
-                if rng.random_bool(0.7) {
-                    let p = at(s + 0.5 * clen, side * (edge.half_width - 0.5 * edge.parking + 0.1));
-                    let flip = if rng.random_bool(0.15) { std::f64::consts::PI } else { 0.0 };
-                    let yj = rng.random_range(-0.04..0.04);
-                    car(b, p, yaw + flip + yj, h(p), rng);
-                    stats.cars += 1;
-                }
-                s += clen + rng.random_range(0.6..6.0);
-            }
-        }
-    }
-    if edge.street_trees {
-        for side in [-1.0, 1.0] {
-            let mut s = ra + rng.random_range(3.0..8.0);
-            while s < len - rb - 3.0 {
-                let p = at(s, side * (edge.half_width + 1.1));
-                tree(b, p, h(p) + KERB, rng);
-                stats.trees += 1;
-                s += rng.random_range(8.0..15.0);
-            }
-        }
-    }
-    if edge.lamps {
-        let metal = b.surface(Surface::new(Material::Metal, rng.random(), rng.random_range(0.3..0.5)));
-        let mut s = ra + rng.random_range(2.0..10.0);
-        let mut side = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
-        while s < len - rb - 2.0 {
-            let p = at(s, side * (edge.half_width + 0.5));
-            let z = h(p) + KERB;
-            let tall = rng.random_range(6.0..8.5);
-            b.prism(p, 0.09, 8, [z - 0.1, z + tall], metal);
-            // Arm over the road and the lamp head.
-            let arm = at(s, side * (edge.half_width - 0.8));
-            let mid = lerp2(p, arm, 0.5);
-            b.oriented_box(mid, yaw + std::f64::consts::FRAC_PI_2, [0.7, 0.05], [z + tall - 0.1, z + tall], metal, metal);
-            b.oriented_box(arm, yaw, [0.3, 0.15], [z + tall - 0.25, z + tall], metal, metal);
-            stats.poles += 1;
-            side = -side;
-            s += rng.random_range(22.0..35.0);
-        }
-    }
-    // Signs at the approach to each end, on the right-hand sidewalk.
-    for (end, s, t) in [(edge.b, len - rb - 1.0, -1.0), (edge.a, ra + 1.0, 1.0)] {
-        if l.adjacency[end].len() < 3 || !rng.random_bool(0.5) {
-            continue;
-        }
-        let metal = b.surface(Surface::new(Material::Metal, rng.random(), 0.45));
-        let plate = b.surface(Surface::new(Material::Sign, rng.random(), rng.random_range(0.5..0.9)));
-        let p = at(s, t * (edge.half_width + 0.6));
-        let z = h(p) + KERB;
-        b.prism(p, 0.04, 6, [z - 0.1, z + 2.6], metal);
-        let facing = yaw + if t < 0.0 { 0.0 } else { std::f64::consts::PI };
-        let q = [p[0] - 0.06 * facing.cos(), p[1] - 0.06 * facing.sin()];
-        b.oriented_box(q, facing, [0.02, 0.35], [z + 2.0, z + 2.7], plate, plate);
-        stats.poles += 1;
+        b.quad(
+            p3(fp[0], top),
+            p3(fp[1], top),
+            p3(fp[2], top),
+            p3(fp[3], top),
+            roof,
+            Frame::GROUND,
+        );
     }
 }
 
@@ -615,7 +624,11 @@ mod tests {
         let b = Town::generate(2, &cfg);
         for t in [&a, &b] {
             assert!(t.stats.buildings > 10, "{:?}", t.stats);
-            assert!(t.stats.trees > 10 && t.stats.cars > 5 && t.stats.poles > 2, "{:?}", t.stats);
+            assert!(
+                t.stats.trees > 10 && t.stats.cars > 5 && t.stats.poles > 2,
+                "{:?}",
+                t.stats
+            );
         }
         assert_ne!(a.stats.triangles, b.stats.triangles);
         // The road is at the terrain height.

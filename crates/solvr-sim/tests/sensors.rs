@@ -17,21 +17,31 @@ fn depth_at(d: &solvr_core::DepthImage, u: f64, v: f64) -> Option<f64> {
     if u0 < 0 || v0 < 0 || u0 + 1 >= d.width as isize || v0 + 1 >= d.height as isize {
         return None;
     }
-    let z = |du: isize, dv: isize| d.depth[(v0 + dv) as usize * d.width + (u0 + du) as usize] as f64;
+    let z =
+        |du: isize, dv: isize| d.depth[(v0 + dv) as usize * d.width + (u0 + du) as usize] as f64;
     let zs = [z(0, 0), z(1, 0), z(0, 1), z(1, 1)];
     if zs.iter().any(|z| !z.is_finite()) {
         return None;
     }
-    let (lo, hi) = zs.iter().fold((f64::INFINITY, 0.0f64), |m, &z| (m.0.min(z), m.1.max(z)));
+    let (lo, hi) = zs
+        .iter()
+        .fold((f64::INFINITY, 0.0f64), |m, &z| (m.0.min(z), m.1.max(z)));
     if hi / lo > 1.02 {
         return None;
     }
     let (fu, fv) = (u - u0 as f64, v - v0 as f64);
-    let iz = (1.0 - fu) * (1.0 - fv) / zs[0] + fu * (1.0 - fv) / zs[1] + (1.0 - fu) * fv / zs[2] + fu * fv / zs[3];
+    let iz = (1.0 - fu) * (1.0 - fv) / zs[0]
+        + fu * (1.0 - fv) / zs[1]
+        + (1.0 - fu) * fv / zs[2]
+        + fu * fv / zs[3];
     Some(1.0 / iz)
 }
 
-fn lidar_depth_errors(sim: &Simulation, scan: &PointCloud, depth: &solvr_core::DepthImage) -> Vec<f64> {
+fn lidar_depth_errors(
+    sim: &Simulation,
+    scan: &PointCloud,
+    depth: &solvr_core::DepthImage,
+) -> Vec<f64> {
     let c = &sim.calib;
     let cam = scan.transformed(&c.cam_from_velo);
     cam.points
@@ -56,12 +66,24 @@ fn lidar_agrees_with_true_depth() {
     let scan = sim.lidar(RunId::Mapping, i);
     let st = sim.stereo(RunId::Mapping, i);
     let err = lidar_depth_errors(&sim, &scan, &st.depth);
-    assert!(err.len() > 5000, "only {} LiDAR points project into the image", err.len());
+    assert!(
+        err.len() > 5000,
+        "only {} LiDAR points project into the image",
+        err.len()
+    );
     let m = median(err.clone());
-    println!("noise-free LiDAR vs true depth: {} points, median |Δz| {:.4} m", err.len(), m);
+    println!(
+        "noise-free LiDAR vs true depth: {} points, median |Δz| {:.4} m",
+        err.len(),
+        m
+    );
     assert!(m < 0.01, "median error {m} m");
     // With the sensor noise on, the error is the noise (σ = 2 cm, median |N| ≈ 1.35 cm).
-    let noisy = sim.town.render_lidar(&sim.runs.mapping.town_from_velo[i], &LidarConfig::default(), 9);
+    let noisy = sim.town.render_lidar(
+        &sim.runs.mapping.town_from_velo[i],
+        &LidarConfig::default(),
+        9,
+    );
     let m2 = median(lidar_depth_errors(&sim, &noisy, &st.depth));
     println!("noisy LiDAR vs true depth: median |Δz| {m2:.4} m");
     assert!(m2 > 0.005 && m2 < 0.03, "median error with noise {m2} m");
@@ -81,19 +103,28 @@ fn the_two_runs_lidar_maps_overlay() {
     let qpos = sim.world_from_velo(RunId::Query, q).translation.vector;
     let near = (0..sim.runs.mapping.len())
         .min_by(|&a, &b| {
-            let d = |k: usize| (sim.world_from_velo(RunId::Mapping, k).translation.vector - qpos).norm();
+            let d = |k: usize| {
+                (sim.world_from_velo(RunId::Mapping, k).translation.vector - qpos).norm()
+            };
             d(a).total_cmp(&d(b))
         })
         .unwrap();
     let mut map = PointCloud::default();
     for k in near.saturating_sub(12)..(near + 12).min(sim.runs.mapping.len()) {
-        map.extend(&sim.lidar(RunId::Mapping, k).transformed(&sim.world_from_velo(RunId::Mapping, k)));
+        map.extend(
+            &sim.lidar(RunId::Mapping, k)
+                .transformed(&sim.world_from_velo(RunId::Mapping, k)),
+        );
     }
     let scan = sim.lidar(RunId::Query, q);
     let close = scan.filtered(|p| p[0] * p[0] + p[1] * p[1] < 20.0 * 20.0);
     let world = close.transformed(&sim.world_from_velo(RunId::Query, q));
     let tree = KdTree3::new(&map.points);
-    let d: Vec<f64> = tree.nearest_distances(&world.points).into_iter().map(|x| x as f64).collect();
+    let d: Vec<f64> = tree
+        .nearest_distances(&world.points)
+        .into_iter()
+        .map(|x| x as f64)
+        .collect();
     let m = median(d);
     println!("query frame {q} vs mapping frames around {near}: median NN {m:.4} m");
     assert!(m < 0.05, "median nearest-neighbour distance {m} m");
@@ -112,11 +143,22 @@ fn query_run_revisits_at_all_distances_and_in_reverse() {
         let rev = revisit_distances(&runs);
         let near = rev.iter().filter(|(d, _)| *d <= 5.0).count();
         let mid = rev.iter().filter(|(d, _)| *d > 5.0 && *d <= 20.0).count();
-        let reverse = rev.iter().filter(|(d, h)| *d <= 20.0 && *h > 135f64.to_radians()).count();
+        let reverse = rev
+            .iter()
+            .filter(|(d, h)| *d <= 20.0 && *h > 135f64.to_radians())
+            .count();
         println!("seed {seed}: {near} within 5 m, {mid} at 5–20 m, {reverse} reverse");
-        assert!(near >= 30 && mid >= 10 && reverse >= 30, "seed {seed}: {near} / {mid} / {reverse}");
+        assert!(
+            near >= 30 && mid >= 10 && reverse >= 30,
+            "seed {seed}: {near} / {mid} / {reverse}"
+        );
         // The car stays on the road: the LiDAR is 1.73 m above the ground below it.
-        for p in runs.query.town_from_velo.iter().chain(&runs.mapping.town_from_velo) {
+        for p in runs
+            .query
+            .town_from_velo
+            .iter()
+            .chain(&runs.mapping.town_from_velo)
+        {
             let t = p.translation.vector;
             let ground = town.ground_height(t.x, t.y);
             assert!((t.z - ground - 1.73).abs() < 0.01);

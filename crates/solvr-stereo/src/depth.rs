@@ -21,7 +21,7 @@ pub enum SigmaModel {
 
 impl Default for SigmaModel {
     fn default() -> Self {
-        SigmaModel::Constant { sigma_d_px: 0.3 }
+        SigmaModel::Constant { sigma_d_px: 0.5 }
     }
 }
 

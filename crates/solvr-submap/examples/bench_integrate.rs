@@ -98,22 +98,27 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     );
     println!("|---|---|---|---|---|---|---|---|---|---|---|");
     for &voxel in &voxels {
-        let mut time_on =
-            |threads: usize| -> Result<(f64, usize, usize), Box<dyn std::error::Error>> {
-                let pool = rayon::ThreadPoolBuilder::new()
-                    .num_threads(threads)
-                    .build()?;
-                let mut ms = Vec::new();
-                let mut last = (0, 0);
-                for _ in 0..repeats {
-                    let mut map = OccupancyMap::new(voxel);
-                    let t = Instant::now();
-                    pool.install(|| map.integrate(&depths[0].0, &depths[0].1, &calib, &model))?;
-                    ms.push(t.elapsed().as_secs_f64() * 1e3);
-                    last = (map.block_count(), map.memory_bytes());
-                }
-                Ok((median(ms), last.0, last.1))
-            };
+        let time_on = |threads: usize| -> Result<(f64, usize, usize), Box<dyn std::error::Error>> {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()?;
+            let mut ms = Vec::new();
+            let mut last = (0, 0);
+            let mut phases: Vec<(f64, f64, usize)> = Vec::new();
+            for _ in 0..repeats {
+                let mut map = OccupancyMap::new(voxel);
+                let t = Instant::now();
+                let st = pool.install(|| map.integrate(&depths[0].0, &depths[0].1, &calib, &model))?;
+                ms.push(t.elapsed().as_secs_f64() * 1e3);
+                phases.push((st.alloc_ms, st.update_ms, st.voxels_updated));
+                last = (map.block_count(), map.memory_bytes());
+            }
+            let (a, u, n) = phases[phases.len() / 2];
+            eprintln!(
+                "voxel {voxel}, {threads} thread(s): allocation {a:.1} ms, update {u:.1} ms, {n} voxel updates"
+            );
+            Ok((median(ms), last.0, last.1))
+        };
         let (ms1, blocks, bytes) = time_on(1)?;
         let (ms2, _, _) = time_on(2)?;
         let mut map = OccupancyMap::new(voxel);

@@ -30,22 +30,48 @@ fn variants(voxels: &[f32], window: usize, extra: bool) -> Vec<Variant> {
     let mut out = Vec::new();
     for &voxel in voxels {
         for mode in [Mode::Single, Mode::Naive, Mode::Bayes] {
-            let config = SubmapConfig { mode, voxel, window, ..Default::default() };
-            out.push(Variant { name: mode.to_string(), config });
+            let config = SubmapConfig {
+                mode,
+                voxel,
+                window,
+                ..Default::default()
+            };
+            out.push(Variant {
+                name: mode.to_string(),
+                config,
+            });
         }
         if extra {
-            let mut c = SubmapConfig { voxel, window, surface_only: false, ..Default::default() };
-            out.push(Variant { name: "bayes, all occupied".into(), config: c.clone() });
+            let mut c = SubmapConfig {
+                voxel,
+                window,
+                surface_only: false,
+                ..Default::default()
+            };
+            out.push(Variant {
+                name: "bayes, all occupied".into(),
+                config: c.clone(),
+            });
             c.surface_only = true;
             c.sensor.sigma_source = SigmaSource::Stereo;
-            out.push(Variant { name: "bayes, stereo σ".into(), config: c });
+            out.push(Variant {
+                name: "bayes, stereo σ".into(),
+                config: c,
+            });
         }
     }
     out
 }
 
-fn stereo_depths(n: usize, mut pair: impl FnMut(usize) -> (solvr_core::Gray8, solvr_core::Gray8), calib: &Calibration) -> Vec<DepthImage> {
-    let sgm = Sgm::new(SgmConfig { max_depth: 40.0, ..SgmConfig::default() });
+fn stereo_depths(
+    n: usize,
+    mut pair: impl FnMut(usize) -> (solvr_core::Gray8, solvr_core::Gray8),
+    calib: &Calibration,
+) -> Vec<DepthImage> {
+    let sgm = Sgm::new(SgmConfig {
+        max_depth: 40.0,
+        ..SgmConfig::default()
+    });
     let t = Instant::now();
     let d: Vec<DepthImage> = (0..n)
         .map(|i| {
@@ -59,7 +85,9 @@ fn stereo_depths(n: usize, mut pair: impl FnMut(usize) -> (solvr_core::Gray8, so
 
 fn header(what: &str) {
     println!("\n{what}\n");
-    println!("| mode | voxel (m) | window | submaps | points (mean) | precision@0.3 m | completeness@0.3 m | fusion ms/frame | MB/submap |");
+    println!(
+        "| mode | voxel (m) | window | submaps | points (mean) | precision@0.3 m | completeness@0.3 m | fusion ms/frame | MB/submap |"
+    );
     println!("|---|---|---|---|---|---|---|---|---|");
 }
 
@@ -84,7 +112,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             "--real-window" => real_window = args.next().ok_or("--real-window N")?.parse()?,
             "--sim-frames" => sim_frames = args.next().ok_or("--sim-frames N")?.parse()?,
             "--sim-window" => sim_window = args.next().ok_or("--sim-window N")?.parse()?,
-            "--voxels" => voxels = args.next().ok_or("--voxels list")?.split(',').map(|s| s.parse()).collect::<Result<_, _>>()?,
+            "--voxels" => {
+                voxels = args
+                    .next()
+                    .ok_or("--voxels list")?
+                    .split(',')
+                    .map(|s| s.parse())
+                    .collect::<Result<_, _>>()?
+            }
             "--skip-real" => skip_real = true,
             "--skip-sim" => skip_sim = true,
             "--variants" => extra = true,
@@ -94,7 +129,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     println!("machine: 2 cores shared with other jobs (timings noisy)");
 
     if !skip_real {
-        let data = data.clone().ok_or("give the data folder or set SOLVR_DATA")?;
+        let data = data
+            .clone()
+            .ok_or("give the data folder or set SOLVR_DATA")?;
         let seq = solvr_io::open(&data.join("kitti-raw/2011_09_26"), Some("0005"), None)?;
         let calib = seq.calib().clone();
         let n = seq.len();
@@ -102,17 +139,36 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let depths = stereo_depths(n, |i| seq.stereo(i).expect("stereo pair"), &calib);
         let scans: Vec<(usize, Iso3, PointCloud)> = (0..n)
             .filter(|&j| seq.has_lidar(j))
-            .filter_map(|j| seq.lidar(j).ok().flatten().map(|s| (j, seq.world_from_velo(j), s)))
+            .filter_map(|j| {
+                seq.lidar(j)
+                    .ok()
+                    .flatten()
+                    .map(|s| (j, seq.world_from_velo(j), s))
+            })
             .collect();
-        header(&format!("{} ({n} frames), reference: its {} LiDAR scans", seq.name(), scans.len()));
+        header(&format!(
+            "{} ({n} frames), reference: its {} LiDAR scans",
+            seq.name(),
+            scans.len()
+        ));
         for v in variants(&voxels, real_window, extra) {
             let t = Instant::now();
-            let r = build_submaps_report(&mut |i| Ok(depths[i].clone()), n, &poses, &calib, &v.config, &|_| {})?;
+            let r = build_submaps_report(
+                &mut |i| Ok(depths[i].clone()),
+                n,
+                &poses,
+                &calib,
+                &v.config,
+                &|_| {},
+            )?;
             let _ = t;
             let mut evals = Vec::new();
             for s in &r.submaps {
-                let sc: Vec<(Iso3, PointCloud)> =
-                    scans.iter().filter(|(j, _, _)| s.frames.contains(j)).map(|(_, p, c)| (*p, c.clone())).collect();
+                let sc: Vec<(Iso3, PointCloud)> = scans
+                    .iter()
+                    .filter(|(j, _, _)| s.frames.contains(j))
+                    .map(|(_, p, c)| (*p, c.clone()))
+                    .collect();
                 if sc.is_empty() {
                     continue;
                 }
@@ -136,10 +192,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 evals.iter().map(|e| e.precision).sum::<f64>() / k,
                 evals.iter().map(|e| e.completeness).sum::<f64>() / k,
                 r.frame_ms.iter().sum::<f64>() / n as f64,
-                r.submap_bytes.iter().sum::<usize>() as f64 / r.submap_bytes.len().max(1) as f64 / 1e6,
+                r.submap_bytes.iter().sum::<usize>() as f64
+                    / r.submap_bytes.len().max(1) as f64
+                    / 1e6,
             );
             if v.config.mode == Mode::Bayes && v.name == "bayes" {
-                let parts: Vec<String> = r.partials.iter().map(|p| format!("{}..{}", p.frames.start, p.frames.end)).collect();
+                let parts: Vec<String> = r
+                    .partials
+                    .iter()
+                    .map(|p| format!("{}..{}", p.frames.start, p.frames.end))
+                    .collect();
                 eprintln!("real partials: {}", parts.join(" "));
             }
         }
@@ -150,7 +212,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let calib = solvr_sim::kitti_calibration();
         let runs = solvr_sim::plan_runs(
             &town,
-            &solvr_sim::RunConfig { frames_mapping: sim_frames, frames_query: 0, ..Default::default() },
+            &solvr_sim::RunConfig {
+                frames_mapping: sim_frames,
+                frames_query: 0,
+                ..Default::default()
+            },
             &calib.cam_from_velo,
         )?;
         let poses = runs.world_from_cam(&runs.mapping);
@@ -164,17 +230,34 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             .enumerate()
             .map(|(i, p)| town.render_stereo(p, &calib, &cam, i as u64))
             .collect();
-        eprintln!("render: {} frames in {:.1} s", frames.len(), t.elapsed().as_secs_f64());
+        eprintln!(
+            "render: {} frames in {:.1} s",
+            frames.len(),
+            t.elapsed().as_secs_f64()
+        );
         for f in &frames {
             true_depths.push(f.depth.clone());
         }
-        let depths = stereo_depths(frames.len(), |i| (frames[i].left.clone(), frames[i].right.clone()), &calib);
+        let depths = stereo_depths(
+            frames.len(),
+            |i| (frames[i].left.clone(), frames[i].right.clone()),
+            &calib,
+        );
         drop(frames);
         let n = depths.len();
-        header(&format!("simulated town seed 7, mapping run ({n} frames, 1 m apart), reference: true surfaces"));
+        header(&format!(
+            "simulated town seed 7, mapping run ({n} frames, 1 m apart), reference: true surfaces"
+        ));
         let town_from_world = runs.town_from_world;
         for v in variants(&voxels, sim_window, extra) {
-            let r = build_submaps_report(&mut |i| Ok(depths[i].clone()), n, &poses, &calib, &v.config, &|_| {})?;
+            let r = build_submaps_report(
+                &mut |i| Ok(depths[i].clone()),
+                n,
+                &poses,
+                &calib,
+                &v.config,
+                &|_| {},
+            )?;
             let (mut p_sum, mut c_sum, mut pts) = (0.0, 0.0, 0.0);
             for s in &r.submaps {
                 let town_from_vvelo = town_from_world * s.world_from_vvelo;
@@ -182,7 +265,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 let precise = in_town
                     .points
                     .iter()
-                    .filter(|p| town.surface_distance([p[0] as f64, p[1] as f64, p[2] as f64], 0.3).is_some_and(|d| d <= 0.3))
+                    .filter(|p| {
+                        town.surface_distance([p[0] as f64, p[1] as f64, p[2] as f64], 0.3)
+                            .is_some_and(|d| d <= 0.3)
+                    })
                     .count();
                 p_sum += precise as f64 / s.cloud.len().max(1) as f64;
                 pts += s.cloud.len() as f64;
@@ -190,13 +276,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 let mut truth = PointCloud::default();
                 let vvelo_from_world = s.world_from_vvelo.inverse();
                 for j in s.frames.clone() {
-                    let seen = true_depths[j]
-                        .project(&calib, None)
-                        .cloud
-                        .filtered(|p| p[2] >= v.config.sensor.near && p[2] <= v.config.sensor.max_depth);
+                    let seen = true_depths[j].project(&calib, None).cloud.filtered(|p| {
+                        p[2] >= v.config.sensor.near && p[2] <= v.config.sensor.max_depth
+                    });
                     truth.extend(&seen.transformed(&(vvelo_from_world * poses[j])));
                 }
-                let truth = solvr_core::voxel::voxel_downsample(&truth, 0.1).cropped_xy(v.config.radius);
+                let truth =
+                    solvr_core::voxel::voxel_downsample(&truth, 0.1).cropped_xy(v.config.radius);
                 let tree = KdTree3::new(&s.cloud.points);
                 let d = tree.nearest_distances(&truth.points);
                 c_sum += d.iter().filter(|d| **d <= 0.3).count() as f64 / d.len().max(1) as f64;
@@ -209,10 +295,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 p_sum / k,
                 c_sum / k,
                 r.frame_ms.iter().sum::<f64>() / n as f64,
-                r.submap_bytes.iter().sum::<usize>() as f64 / r.submap_bytes.len().max(1) as f64 / 1e6,
+                r.submap_bytes.iter().sum::<usize>() as f64
+                    / r.submap_bytes.len().max(1) as f64
+                    / 1e6,
             );
             if v.name == "bayes" {
-                let parts: Vec<String> = r.partials.iter().map(|p| format!("{}..{}", p.frames.start, p.frames.end)).collect();
+                let parts: Vec<String> = r
+                    .partials
+                    .iter()
+                    .map(|p| format!("{}..{}", p.frames.start, p.frames.end))
+                    .collect();
                 eprintln!("sim partials: {}", parts.join(" "));
             }
         }

@@ -43,15 +43,29 @@ impl Voxel {
     pub fn free(&self) -> bool {
         self.w > 0 && self.occ < 0.0
     }
+    /// occ ← (occ·(w − 1) + s)/w after w += 1 (below the cap), written as occ + (s − occ)/w.
     #[inline]
     pub fn update(&mut self, s: f32) {
         if self.w < W_MAX {
             self.w += 1;
         }
-        let w = self.w as f32;
-        self.occ = (self.occ * (w - 1.0) + s) / w;
+        let inv_w = INV_W
+            .get(self.w as usize)
+            .copied()
+            .unwrap_or(1.0 / self.w as f32);
+        self.occ += (s - self.occ) * inv_w;
     }
 }
+
+const INV_W: [f32; W_MAX as usize + 1] = {
+    let mut a = [0.0; W_MAX as usize + 1];
+    let mut i = 1;
+    while i <= W_MAX as usize {
+        a[i] = 1.0 / i as f32;
+        i += 1;
+    }
+    a
+};
 
 pub type Block = [Voxel; BLOCK_VOXELS];
 
@@ -83,6 +97,9 @@ pub struct IntegrateStats {
     pub blocks_allocated: usize,
     pub blocks_visited: usize,
     pub voxels_updated: usize,
+    /// Time spent allocating the band's blocks and updating the visited blocks.
+    pub alloc_ms: f64,
+    pub update_ms: f64,
 }
 
 #[derive(Clone, Debug)]
@@ -284,6 +301,7 @@ impl OccupancyMap {
 
         // Allocate the blocks of the band around each measured surface point.
         let world_from_cam_f = world_from_cam.to_homogeneous().cast::<f32>();
+        let t_alloc = std::time::Instant::now();
         let row_keys: Vec<Vec<[i32; 3]>> = (0..depth.height)
             .into_par_iter()
             .map(|v| {
@@ -342,6 +360,10 @@ impl OccupancyMap {
 
         // Visit every allocated block the frustum touches (old ones too: that is how free space
         // seen by a later frame carves voxels an earlier frame got wrong).
+        let alloc_ms = t_alloc.elapsed().as_secs_f64() * 1e3;
+        let t_update = std::time::Instant::now();
+        // Inverse depth once per pixel: the interpolation below works on it (linear on planes).
+        let inv_depth: Vec<f32> = depth.depth.par_iter().map(|z| 1.0 / z).collect();
         let half_diag = 0.5 * block_size * 3f32.sqrt();
         let mut visit: Vec<(&[i32; 3], &mut Box<Block>)> = self
             .blocks
@@ -358,12 +380,17 @@ impl OccupancyMap {
         let visited = visit.len();
         let updated: usize = visit
             .par_iter_mut()
-            .map(|(key, block)| update_block(key, block, &view, depth, model, voxel, far))
+            .map(|(key, block)| {
+                update_block(key, block, &view, depth, &inv_depth, model, voxel, far)
+            })
             .sum();
+        let update_ms = t_update.elapsed().as_secs_f64() * 1e3;
         Ok(IntegrateStats {
             blocks_allocated: allocated,
             blocks_visited: visited,
             voxels_updated: updated,
+            alloc_ms,
+            update_ms,
         })
     }
 
@@ -482,29 +509,29 @@ impl OccupancyMap {
 /// surface (largest / smallest depth < 1.25). Nearest-pixel depth alone puts voxels on grazing
 /// surfaces (the road far ahead) up to half a pixel's depth step off, which at 30 m is metres.
 #[inline]
-fn interpolated_depth(depth: &DepthImage, uf: f32, vf: f32) -> Option<f32> {
+fn interpolated_depth(depth: &DepthImage, inv_depth: &[f32], uf: f32, vf: f32) -> Option<f32> {
     let (u0, v0) = (uf.floor(), vf.floor());
     if u0 < 0.0 || v0 < 0.0 || u0 + 1.0 >= depth.width as f32 || v0 + 1.0 >= depth.height as f32 {
         return None;
     }
     let (a, b) = (uf - u0, vf - v0);
     let i = v0 as usize * depth.width + u0 as usize;
-    let z = [
-        depth.depth[i],
-        depth.depth[i + 1],
-        depth.depth[i + depth.width],
-        depth.depth[i + depth.width + 1],
+    let w = depth.width;
+    let q = [
+        inv_depth[i],
+        inv_depth[i + 1],
+        inv_depth[i + w],
+        inv_depth[i + w + 1],
     ];
-    if !z.iter().all(|z| z.is_finite()) {
+    // NaN (no depth) fails the comparison, so an invalid neighbour falls back as well.
+    let (lo, hi) = (
+        q[0].min(q[1]).min(q[2]).min(q[3]),
+        q[0].max(q[1]).max(q[2]).max(q[3]),
+    );
+    if !(q.iter().all(|v| v.is_finite()) && lo > 0.0 && hi < 1.25 * lo) {
         return None;
     }
-    let (lo, hi) = z
-        .iter()
-        .fold((f32::INFINITY, 0f32), |(lo, hi), &z| (lo.min(z), hi.max(z)));
-    if !(lo > 0.0 && hi < 1.25 * lo) {
-        return None;
-    }
-    let inv = (1.0 - b) * ((1.0 - a) / z[0] + a / z[1]) + b * ((1.0 - a) / z[2] + a / z[3]);
+    let inv = (1.0 - b) * ((1.0 - a) * q[0] + a * q[1]) + b * ((1.0 - a) * q[2] + a * q[3]);
     Some(1.0 / inv)
 }
 
@@ -513,6 +540,7 @@ fn update_block(
     block: &mut Block,
     view: &View,
     depth: &DepthImage,
+    inv_depth: &[f32],
     model: &SensorModel,
     voxel: f32,
     far: f32,
@@ -560,7 +588,7 @@ fn update_block(
                 if !(nearest >= model.near && nearest <= model.max_depth) {
                     continue;
                 }
-                let zm = interpolated_depth(depth, uf, vf).unwrap_or(nearest);
+                let zm = interpolated_depth(depth, inv_depth, uf, vf).unwrap_or(nearest);
                 let (sigma, tau) = model.sigma_tau(zm, depth.sigma[px], voxel);
                 let range = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
                 let delta = (p[2] - zm) * range * inv_z;

@@ -20,6 +20,15 @@ fn main() {
         pts(&set.scans),
         t.elapsed().as_secs_f64()
     );
+    let cfg = InlierConfig::default();
+    let t = Instant::now();
+    let a = solvr_train::inlier::prepare(&set.submaps[0].cloud, &cfg);
+    let b = solvr_train::inlier::prepare(&set.scans[0].cloud, &cfg);
+    println!("prepare two clouds: {:.3} s ({} / {} pts)", t.elapsed().as_secs_f64(), a.points.len(), b.points.len());
+    let t = Instant::now();
+    let gt = set.scans[0].world_from_frame.inverse() * set.submaps[0].world_from_frame;
+    let r = solvr_train::inlier::ratio_prepared(&a, &b, &gt, &cfg);
+    println!("one pair: ratio {r:.3} in {:.4} s", t.elapsed().as_secs_f64());
     let t = Instant::now();
     let table = compute_table(&set.submap_pairs(), &set.scan_pairs(), &InlierConfig::default());
     println!("inlier table: {} pairs > 0 in {:.2} s", table.pairs.len(), t.elapsed().as_secs_f64());

@@ -12,7 +12,7 @@ use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use solvr_core::voxel::voxel_downsample;
-use solvr_core::{Iso3, PointCloud};
+use solvr_core::{Iso3, KdTree3, PointCloud};
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -165,6 +165,7 @@ fn world_points(cfg: &ToyConfig, rng: &mut ChaCha8Rng, total: f64) -> Vec<[f32; 
 
 fn sample(
     world: &[[f32; 3]],
+    tree: &KdTree3,
     world_from_frame: &Iso3,
     radius: f32,
     sector_deg: Option<f64>,
@@ -175,7 +176,16 @@ fn sample(
     let r2 = radius * radius;
     let half = sector_deg.map(|d| d.to_radians() / 2.0);
     let mut out = Vec::new();
-    for p in world {
+    // Objects are at most 9 m tall, so a sphere of radius + 10 m holds every candidate.
+    let t = world_from_frame.translation.vector;
+    let mut near: Vec<usize> = tree
+        .within(&[t.x as f32, t.y as f32, t.z as f32], radius + 10.0)
+        .into_iter()
+        .map(|(i, _)| i)
+        .collect();
+    // kiddo returns them unordered: sort for a deterministic noise sequence.
+    near.sort_unstable();
+    for p in near.iter().map(|&i| &world[i]) {
         let q = frame_from_world.transform_point(&nalgebra::Point3::new(p[0], p[1], p[2]));
         if q.x * q.x + q.y * q.y > r2 {
             continue;
@@ -196,13 +206,14 @@ pub fn toy_town(seed: u64, cfg: &ToyConfig) -> TrainSet {
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x70_7974_6f77_6e);
     let total = loop_length(cfg);
     let world = world_points(cfg, &mut rng, total);
+    let tree = KdTree3::new(&world);
     let h = cfg.sensor_height;
     let mut scans = Vec::new();
     let mut s = 0.0;
     while s < total - 0.5 * cfg.scan_step_m {
         let (p, yaw) = on_loop(cfg, s, 0.0);
         let world_from_velo = pose(p, yaw, h);
-        let pts = sample(&world, &world_from_velo, cfg.radius, None, 0.02, &mut rng);
+        let pts = sample(&world, &tree, &world_from_velo, cfg.radius, None, 0.02, &mut rng);
         let cloud = voxel_downsample(&PointCloud::new(pts), cfg.voxel);
         scans.push(Place {
             cloud,
@@ -220,7 +231,7 @@ pub fn toy_town(seed: u64, cfg: &ToyConfig) -> TrainSet {
         for k in -3i32..=3 {
             let (pk, yk) = on_loop(cfg, s + k as f64 * 1.5, cfg.lateral_m);
             let world_from_cam = pose(pk, yk, h);
-            let cam_pts = sample(&world, &world_from_cam, 25.0, Some(90.0), 0.05, &mut rng);
+            let cam_pts = sample(&world, &tree, &world_from_cam, 25.0, Some(90.0), 0.05, &mut rng);
             let vvelo_from_cam = world_from_vvelo.inverse() * world_from_cam;
             pts.extend(PointCloud::new(cam_pts).transformed(&vvelo_from_cam).points);
         }

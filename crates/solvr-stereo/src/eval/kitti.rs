@@ -128,8 +128,8 @@ pub fn median(v: &mut [f32]) -> f64 {
 /// checks' business, not σ's), with the model's overall scale fitted. Lower is better.
 pub fn sigma_nll(samples: &[Sample], sigma_d: impl Fn(f32) -> f32, clip_px: f32) -> (f64, f64) {
     let mut best = (f64::INFINITY, 1.0);
-    for k in 0..80 {
-        let scale = 0.05 * 1.08f64.powi(k);
+    for k in 0..240 {
+        let scale = 1e-3 * 1.08f64.powi(k);
         let mut nll = 0.0;
         for s in samples {
             let sig = (sigma_d(s.curvature) as f64 * scale).max(1e-3);

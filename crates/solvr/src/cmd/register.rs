@@ -7,13 +7,15 @@ use solvr_reg::{Method, PipelineConfig, register_clouds};
 use std::path::PathBuf;
 
 #[derive(clap::Args)]
-#[command(long_about = "Estimate target_from_source, the rigid transform that maps SOURCE points \
+#[command(
+    long_about = "Estimate target_from_source, the rigid transform that maps SOURCE points \
     into TARGET's frame. Both clouds (.bin, .ply, .pcd) are voxel-downsampled, described with FPFH \
     (normals 1.0 m, features 1.5 m) on uniformly sampled keypoints, matched by mutual nearest \
     neighbour in descriptor space and registered by spectral matching + weighted least squares \
     (default) or RANSAC (3-point samples, 10,000 iterations, 0.5 m). --icp refines the result \
     point-to-plane against the full clouds. --json prints one object: target_from_source (4×4 \
-    row-major), inliers, ms.")]
+    row-major), inliers, ms."
+)]
 pub struct Args {
     /// Cloud to move.
     pub source: PathBuf,
@@ -49,21 +51,33 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if !(args.voxel > 0.0 && args.keypoint_voxel > 0.0) {
         bail!("--voxel and --keypoint-voxel must be positive");
     }
-    let read = |p: &PathBuf| solvr_io::read_cloud(p).with_context(|| format!("reading {}", p.display()));
+    let read =
+        |p: &PathBuf| solvr_io::read_cloud(p).with_context(|| format!("reading {}", p.display()));
     let (source, target) = (read(&args.source)?, read(&args.target)?);
     let cfg = PipelineConfig {
         fpfh: FpfhConfig {
             voxel: args.voxel,
-            keypoints: solvr_reg::fpfh::KeypointMode::Uniform { voxel: args.keypoint_voxel },
+            keypoints: solvr_reg::fpfh::KeypointMode::Uniform {
+                voxel: args.keypoint_voxel,
+            },
             ..Default::default()
         },
         method: args.method,
         seed: args.seed,
-        icp: args.icp.then(|| IcpConfig { method: IcpMethod::PointToPlane, voxel: args.voxel, ..Default::default() }),
+        icp: args.icp.then(|| IcpConfig {
+            method: IcpMethod::PointToPlane,
+            voxel: args.voxel,
+            ..Default::default()
+        }),
         ..Default::default()
     };
-    let (res, stats) = register_clouds(&source, &target, &cfg)
-        .with_context(|| format!("registering {} to {}", args.source.display(), args.target.display()))?;
+    let (res, stats) = register_clouds(&source, &target, &cfg).with_context(|| {
+        format!(
+            "registering {} to {}",
+            args.source.display(),
+            args.target.display()
+        )
+    })?;
     let m = solvr_core::se3::iso_to_4x4(&res.target_from_source);
     if args.json {
         let v = serde_json::json!({
@@ -78,10 +92,19 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     println!("target_from_source:");
     for r in 0..4 {
-        println!("  {:>12.6} {:>12.6} {:>12.6} {:>12.6}", m[r * 4], m[r * 4 + 1], m[r * 4 + 2], m[r * 4 + 3]);
+        println!(
+            "  {:>12.6} {:>12.6} {:>12.6} {:>12.6}",
+            m[r * 4],
+            m[r * 4 + 1],
+            m[r * 4 + 2],
+            m[r * 4 + 3]
+        );
     }
     println!("method            {}", args.method);
-    println!("keypoints         {} source, {} target", stats.source_keypoints, stats.target_keypoints);
+    println!(
+        "keypoints         {} source, {} target",
+        stats.source_keypoints, stats.target_keypoints
+    );
     println!("correspondences   {}", stats.correspondences);
     println!("inliers           {}", res.inliers);
     println!(

@@ -46,8 +46,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     cfg.write_stereo = !args.no_stereo;
     let total = (cfg.runs.frames_mapping + cfg.runs.frames_query) as u64;
     let bar = crate::progress::bar(total, "simulate");
-    let report = write_dataset(&args.out, &cfg, args.force, &|done| bar.set_position(done as u64))
-        .with_context(|| format!("simulate into {}", args.out.display()))?;
+    let report = write_dataset(&args.out, &cfg, args.force, &|done| {
+        bar.set_position(done as u64)
+    })
+    .with_context(|| format!("simulate into {}", args.out.display()))?;
     bar.finish_and_clear();
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
@@ -57,20 +59,44 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     println!("wrote {}", report.out.display());
     println!(
         "  town       seed {}, {:.0} × {:.0} m, {} streets, {} intersections, {} buildings, {} trees, {} poles, {} cars, {} triangles",
-        args.seed, t.extent_m[0], t.extent_m[1], t.streets, t.intersections, t.buildings, t.trees, t.poles, t.cars, t.triangles
+        args.seed,
+        t.extent_m[0],
+        t.extent_m[1],
+        t.streets,
+        t.intersections,
+        t.buildings,
+        t.trees,
+        t.poles,
+        t.cars,
+        t.triangles
     );
-    println!("  frames     {} mapping (00), {} query (01)", report.frames_mapping, report.frames_query);
+    println!(
+        "  frames     {} mapping (00), {} query (01)",
+        report.frames_mapping, report.frames_query
+    );
     println!(
         "  revisits   {} query frames within 5 m, {} at 5–20 m, {} beyond 20 m; {} in reverse",
-        report.revisits_0_5m, report.revisits_5_20m, report.novel_over_20m, report.reverse_within_20m
+        report.revisits_0_5m,
+        report.revisits_5_20m,
+        report.novel_over_20m,
+        report.reverse_within_20m
     );
     if cfg.write_lidar {
-        println!("  lidar      {:.0} points per scan, {:.1} frames/s", report.lidar_points_mean, report.lidar_fps);
+        println!(
+            "  lidar      {:.0} points per scan, {:.1} frames/s",
+            report.lidar_points_mean, report.lidar_fps
+        );
     }
     if cfg.write_stereo {
-        println!("  stereo     {:.1} frames/s (pair + true depth)", report.stereo_fps);
+        println!(
+            "  stereo     {:.1} frames/s (pair + true depth)",
+            report.stereo_fps
+        );
     }
-    println!("  surfaces   {} ground-truth samples (gt_surface.ply)", report.surface_points);
+    println!(
+        "  surfaces   {} ground-truth samples (gt_surface.ply)",
+        report.surface_points
+    );
     println!("  total      {:.1} s", report.seconds);
     Ok(())
 }

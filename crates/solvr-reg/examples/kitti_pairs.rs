@@ -1,0 +1,155 @@
+//! FPFH registration of the real KITTI raw scans (drive 0005, frames 0–4): every ordered pair,
+//! the source moved by a random yaw (±180°) and shift (±10 m) the method is not told.
+//!
+//! cargo run --release -p solvr-reg --example kitti_pairs -- \
+//!     [--data /work/shared/data/kitti-raw/2011_09_26] [--draws 10] [--out target/reg-bench/kitti]
+//!
+//! Writes each moved source as DIR/src_I_J_D.bin and DIR/manifest.jsonl (source, target, gt) so
+//! that bench/open3d_fpfh.py runs Open3D's FPFH + RANSAC on identical input.
+
+use nalgebra::Vector3;
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use solvr_core::Iso3;
+use solvr_reg::metrics::{rre_deg, rte, success};
+use solvr_reg::{Method, PipelineConfig, register_clouds};
+use std::io::Write;
+use std::path::PathBuf;
+
+fn arg(name: &str, default: &str) -> String {
+    let args: Vec<String> = std::env::args().collect();
+    args.iter()
+        .position(|a| a == name)
+        .and_then(|i| args.get(i + 1).cloned())
+        .unwrap_or(default.into())
+}
+
+#[derive(Default)]
+struct Tally {
+    ok: usize,
+    runs: usize,
+    rre: Vec<f64>,
+    rte: Vec<f64>,
+    ms: Vec<f64>,
+    feat_ms: Vec<f64>,
+    corr: Vec<f64>,
+}
+
+fn median(v: &[f64]) -> f64 {
+    let mut v = v.to_vec();
+    v.sort_by(f64::total_cmp);
+    if v.is_empty() {
+        f64::NAN
+    } else {
+        v[v.len() / 2]
+    }
+}
+
+fn mean(v: &[f64]) -> f64 {
+    v.iter().sum::<f64>() / v.len().max(1) as f64
+}
+
+fn main() -> anyhow::Result<()> {
+    let data = PathBuf::from(arg("--data", "/work/shared/data/kitti-raw/2011_09_26"));
+    let draws: usize = arg("--draws", "10").parse()?;
+    let out = PathBuf::from(arg("--out", "target/reg-bench/kitti"));
+    std::fs::create_dir_all(&out)?;
+    let seq = solvr_io::open(&data, None, None)?;
+    let frames: Vec<usize> = (0..seq.len())
+        .filter(|&i| seq.has_lidar(i))
+        .take(5)
+        .collect();
+    let scans: Vec<_> = frames
+        .iter()
+        .map(|&i| seq.lidar(i).map(|s| s.expect("has_lidar")))
+        .collect::<Result<_, _>>()?;
+    let scan_path = |i: usize| {
+        data.join(format!(
+            "2011_09_26_drive_0005_sync/velodyne_points/data/{i:010}.bin"
+        ))
+    };
+    let mut manifest = std::io::BufWriter::new(std::fs::File::create(out.join("manifest.jsonl"))?);
+    let mut rng = ChaCha8Rng::seed_from_u64(2026);
+    let mut tallies = [Tally::default(), Tally::default()];
+    for (a, &fa) in frames.iter().enumerate() {
+        for (b, &fb) in frames.iter().enumerate() {
+            if a == b {
+                continue;
+            }
+            let gt_raw = seq.world_from_velo(fb).inverse() * seq.world_from_velo(fa);
+            for d in 0..draws {
+                let mv = Iso3::new(
+                    Vector3::new(
+                        rng.random_range(-10.0..10.0),
+                        rng.random_range(-10.0..10.0),
+                        0.0,
+                    ),
+                    Vector3::new(
+                        0.0,
+                        0.0,
+                        rng.random_range(-std::f64::consts::PI..std::f64::consts::PI),
+                    ),
+                );
+                let source = scans[a].transformed(&mv);
+                let gt = gt_raw * mv.inverse();
+                let src_path = out.join(format!("src_{fa}_{fb}_{d}.bin"));
+                solvr_io::bin::write_bin(&src_path, &source)?;
+                writeln!(
+                    manifest,
+                    "{{\"source\":{:?},\"target\":{:?},\"gt\":{:?}}}",
+                    src_path.display().to_string(),
+                    scan_path(fb).display().to_string(),
+                    solvr_core::se3::iso_to_4x4(&gt)
+                )?;
+                for (k, method) in [Method::Spectral, Method::Ransac].into_iter().enumerate() {
+                    let cfg = PipelineConfig {
+                        method,
+                        seed: d as u64,
+                        ..Default::default()
+                    };
+                    let t = &mut tallies[k];
+                    t.runs += 1;
+                    match register_clouds(&source, &scans[b], &cfg) {
+                        Ok((r, st)) => {
+                            let (er, et) = (
+                                rre_deg(&r.target_from_source, &gt),
+                                rte(&r.target_from_source, &gt),
+                            );
+                            if success(&r.target_from_source, &gt) {
+                                t.ok += 1;
+                                t.rre.push(er);
+                                t.rte.push(et);
+                            }
+                            t.ms.push(r.ms);
+                            t.feat_ms.push(st.features_ms);
+                            t.corr.push(st.correspondences as f64);
+                            eprintln!(
+                                "{fa}->{fb} #{d} {method}: {er:.2}° {et:.2} m {:.0} ms",
+                                r.ms
+                            );
+                        }
+                        Err(e) => eprintln!("{fa}->{fb} #{d} {method}: error: {e}"),
+                    }
+                }
+            }
+        }
+    }
+    manifest.flush()?;
+    println!(
+        "| method | success | RRE ° (mean, successes) | RTE m (mean, successes) | ms end to end (median) | features ms (median) | correspondences (median) |"
+    );
+    println!("|---|---:|---:|---:|---:|---:|---:|");
+    for (t, name) in tallies.iter().zip(["FPFH + spectral", "FPFH + RANSAC"]) {
+        println!(
+            "| {name} | {}/{} | {:.2} | {:.2} | {:.0} | {:.0} | {:.0} |",
+            t.ok,
+            t.runs,
+            mean(&t.rre),
+            mean(&t.rte),
+            median(&t.ms),
+            median(&t.feat_ms),
+            median(&t.corr)
+        );
+    }
+    Ok(())
+}
