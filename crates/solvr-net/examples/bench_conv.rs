@@ -3,7 +3,7 @@
 //! Also writes the pairs, features, weights and output to a folder for the PyTorch peer
 //! (`bench/torch_conv.py`).
 //!
-//! cargo run --release -p solvr-net --example bench_conv -- [SCAN.bin] [OUT_DIR] [RUNS]
+//! cargo run --release -p solvr-net --example bench_conv -- [SCAN.bin] [OUT_DIR] [RUNS] [no-ground]
 //! (RAYON_NUM_THREADS sets the thread count; the scan defaults to $SOLVR_DATA's raw drive frame 0.)
 
 use candle_core::{DType, Device, Tensor, Var};
@@ -52,7 +52,13 @@ fn main() {
     std::fs::create_dir_all(&out_dir).unwrap();
 
     let cloud = read_bin(&scan);
-    let q = Quantisation::default();
+    // `no-ground` keeps the ground and drops the radius crop: ~2× the voxels of SPEC §3's
+    // pre-processing, the size of the CRATES.md measurement.
+    let mut q = Quantisation::default();
+    if args.get(4).map(String::as_str) == Some("no-ground") {
+        q.ground_z = f32::NEG_INFINITY;
+        q.radius = f32::INFINITY;
+    }
     let (cells, _) = q.quantise(&q.preprocess(&cloud));
     let coords: Vec<[i32; 4]> = cells.iter().map(|c| [0, c[0], c[1], c[2]]).collect();
     let set = CoordSet::new(coords, 1, 1).unwrap();

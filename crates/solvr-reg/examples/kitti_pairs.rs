@@ -53,6 +53,9 @@ fn main() -> anyhow::Result<()> {
     let data = PathBuf::from(arg("--data", "/work/shared/data/kitti-raw/2011_09_26"));
     let draws: usize = arg("--draws", "10").parse()?;
     let out = PathBuf::from(arg("--out", "target/reg-bench/kitti"));
+    let keypoint_voxel: f32 = arg("--keypoint-voxel", "1.0").parse()?;
+    let mut base = PipelineConfig::default();
+    base.fpfh.keypoints = solvr_reg::fpfh::KeypointMode::Uniform { voxel: keypoint_voxel };
     std::fs::create_dir_all(&out)?;
     let seq = solvr_io::open(&data, None, None)?;
     let frames: Vec<usize> = (0..seq.len())

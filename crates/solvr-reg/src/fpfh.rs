@@ -73,7 +73,7 @@ impl Default for FpfhConfig {
 }
 
 /// Unit normals (zero where the neighbourhood is degenerate) and the descending scatter
-/// eigenvalues of every point.
+/// eigenvalues of every point, from the `max_nn` nearest points within `radius`.
 pub fn estimate_normals(
     points: &[[f32; 3]],
     tree: &KdTree3,
@@ -84,57 +84,85 @@ pub fn estimate_normals(
     points
         .par_iter()
         .map(|p| {
-            let nb = tree.nearest_k(p, max_nn);
-            let nb: Vec<usize> = nb
-                .iter()
-                .filter(|(_, d)| *d <= radius)
-                .map(|(i, _)| *i)
-                .collect();
-            if nb.len() < 3 {
-                return ([0.0; 3], [0.0; 3]);
-            }
-            let mut c = Vector3::<f64>::zeros();
-            for &i in &nb {
-                c += Vector3::new(
-                    points[i][0] as f64,
-                    points[i][1] as f64,
-                    points[i][2] as f64,
-                );
-            }
-            c /= nb.len() as f64;
-            let mut cov = Matrix3::<f64>::zeros();
-            for &i in &nb {
-                let d = Vector3::new(
-                    points[i][0] as f64,
-                    points[i][1] as f64,
-                    points[i][2] as f64,
-                ) - c;
-                cov += d * d.transpose();
-            }
-            cov /= nb.len() as f64;
-            let eig = cov.symmetric_eigen();
-            let mut order = [0usize, 1, 2];
-            order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
-            let ev = [
-                eig.eigenvalues[order[0]] as f32,
-                eig.eigenvalues[order[1]] as f32,
-                eig.eigenvalues[order[2]] as f32,
-            ];
-            let n = eig.eigenvectors.column(order[2]);
-            let mut n = [n[0] as f32, n[1] as f32, n[2] as f32];
-            let flip = match orientation {
-                NormalOrientation::Arbitrary => false,
-                NormalOrientation::Up => n[2] < 0.0,
-                NormalOrientation::Towards(v) => {
-                    n[0] * (v[0] - p[0]) + n[1] * (v[1] - p[1]) + n[2] * (v[2] - p[2]) < 0.0
-                }
-            };
-            if flip {
-                n = [-n[0], -n[1], -n[2]];
-            }
-            (n, ev)
+            let mut nb = tree.within(p, radius);
+            nearest_first(&mut nb, max_nn);
+            let idx: Vec<usize> = nb.iter().map(|(i, _)| *i).collect();
+            normal_of(points, p, &idx, orientation)
         })
         .unzip()
+}
+
+/// Keeps the `k` nearest of an unsorted (index, distance) list, in no particular order.
+fn nearest_first(nb: &mut Vec<(usize, f32)>, k: usize) {
+    if nb.len() > k {
+        if k == 0 {
+            nb.clear();
+            return;
+        }
+        nb.select_nth_unstable_by(k - 1, |a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)));
+        nb.truncate(k);
+    }
+}
+
+fn normal_of(points: &[[f32; 3]], p: &[f32; 3], nb: &[usize], orientation: &NormalOrientation) -> ([f32; 3], [f32; 3]) {
+    if nb.len() < 3 {
+        return ([0.0; 3], [0.0; 3]);
+    }
+    let mut c = Vector3::<f64>::zeros();
+    for &i in nb {
+        c += Vector3::new(points[i][0] as f64, points[i][1] as f64, points[i][2] as f64);
+    }
+    c /= nb.len() as f64;
+    let mut cov = Matrix3::<f64>::zeros();
+    for &i in nb {
+        let d = Vector3::new(points[i][0] as f64, points[i][1] as f64, points[i][2] as f64) - c;
+        cov += d * d.transpose();
+    }
+    cov /= nb.len() as f64;
+    let eig = cov.symmetric_eigen();
+    let mut order = [0usize, 1, 2];
+    order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
+    let ev = [eig.eigenvalues[order[0]] as f32, eig.eigenvalues[order[1]] as f32, eig.eigenvalues[order[2]] as f32];
+    let n = eig.eigenvectors.column(order[2]);
+    let mut n = [n[0] as f32, n[1] as f32, n[2] as f32];
+    let flip = match orientation {
+        NormalOrientation::Arbitrary => false,
+        NormalOrientation::Up => n[2] < 0.0,
+        NormalOrientation::Towards(v) => n[0] * (v[0] - p[0]) + n[1] * (v[1] - p[1]) + n[2] * (v[2] - p[2]) < 0.0,
+    };
+    if flip {
+        n = [-n[0], -n[1], -n[2]];
+    }
+    (n, ev)
+}
+
+/// One radius query per point serves both neighbourhoods: the normal's (the `normal_max_nn`
+/// nearest within `normal_radius`) and the feature's (the `feature_max_nn` nearest within
+/// `feature_radius`, self excluded, with squared distances).
+fn normals_and_neighbourhoods(
+    points: &[[f32; 3]],
+    tree: &KdTree3,
+    cfg: &FpfhConfig,
+) -> (Vec<[f32; 3]>, Vec<[f32; 3]>, Vec<Vec<(u32, f32)>>) {
+    let outer = cfg.feature_radius.max(cfg.normal_radius);
+    let per_point: Vec<(([f32; 3], [f32; 3]), Vec<(u32, f32)>)> = points
+        .par_iter()
+        .enumerate()
+        .map(|(i, p)| {
+            let all = tree.within(p, outer);
+            let mut nn: Vec<(usize, f32)> = all.iter().copied().filter(|(_, d)| *d <= cfg.normal_radius).collect();
+            nearest_first(&mut nn, cfg.normal_max_nn);
+            let idx: Vec<usize> = nn.iter().map(|(j, _)| *j).collect();
+            let normal = normal_of(points, p, &idx, &cfg.orientation);
+            let mut fb: Vec<(usize, f32)> =
+                all.into_iter().filter(|&(j, d)| j != i && d <= cfg.feature_radius).collect();
+            nearest_first(&mut fb, cfg.feature_max_nn);
+            (normal, fb.into_iter().map(|(j, d)| (j as u32, d * d)).collect())
+        })
+        .collect();
+    let (nev, nbrs): (Vec<_>, Vec<_>) = per_point.into_iter().unzip();
+    let (normals, ev) = nev.into_iter().unzip();
+    (normals, ev, nbrs)
 }
 
 /// Open3D's pair feature (α, φ, θ) of a point pair with normals; `None` when undefined.
@@ -178,27 +206,6 @@ fn pair_features(p1: &[f32; 3], n1: &[f32; 3], p2: &[f32; 3], n2: &[f32; 3]) -> 
 #[inline]
 fn bin(x: f32) -> usize {
     ((11.0 * x).floor().max(0.0) as usize).min(10)
-}
-
-/// Hybrid neighbourhoods (index, squared distance), self excluded.
-fn neighbourhoods(
-    points: &[[f32; 3]],
-    tree: &KdTree3,
-    radius: f32,
-    max_nn: usize,
-) -> Vec<Vec<(u32, f32)>> {
-    points
-        .par_iter()
-        .enumerate()
-        .map(|(i, p)| {
-            tree.nearest_k(p, max_nn + 1)
-                .into_iter()
-                .filter(|&(j, d)| j != i && d <= radius)
-                .take(max_nn)
-                .map(|(j, d)| (j as u32, d * d))
-                .collect()
-        })
-        .collect()
 }
 
 fn spfh(
@@ -280,7 +287,6 @@ fn iss_keypoints(
 
 /// FPFH keypoints of a cloud (downsampled, normals, features), in the cloud's own frame.
 pub fn fpfh_keypoints(cloud: &PointCloud, cfg: &FpfhConfig) -> Keypoints {
-    let t0 = std::time::Instant::now();
     let finite = cloud.finite();
     let ds = if cfg.voxel > 0.0 {
         voxel_downsample(&finite, cfg.voxel)
@@ -296,17 +302,8 @@ pub fn fpfh_keypoints(cloud: &PointCloud, cfg: &FpfhConfig) -> Keypoints {
             sigma: None,
         };
     }
-    let t1 = std::time::Instant::now();
     let tree = KdTree3::new(&points);
-    let (normals, ev) = estimate_normals(
-        &points,
-        &tree,
-        cfg.normal_radius,
-        cfg.normal_max_nn,
-        &cfg.orientation,
-    );
-    let t2 = std::time::Instant::now();
-    let nbrs = neighbourhoods(&points, &tree, cfg.feature_radius, cfg.feature_max_nn);
+    let (normals, ev, nbrs) = normals_and_neighbourhoods(&points, &tree, cfg);
     let keys: Vec<usize> = match &cfg.keypoints {
         KeypointMode::All => (0..points.len()).collect(),
         KeypointMode::Uniform { voxel } => uniform_keypoints(&points, *voxel),
@@ -321,9 +318,7 @@ pub fn fpfh_keypoints(cloud: &PointCloud, cfg: &FpfhConfig) -> Keypoints {
         .into_iter()
         .filter(|&i| normals[i] != [0.0; 3] && !nbrs[i].is_empty())
         .collect();
-    let t3 = std::time::Instant::now();
     let sp = spfh(&points, &normals, &nbrs);
-    let t4 = std::time::Instant::now();
     let desc: Vec<f32> = keys
         .par_iter()
         .flat_map_iter(|&i| {
@@ -347,7 +342,6 @@ pub fn fpfh_keypoints(cloud: &PointCloud, cfg: &FpfhConfig) -> Keypoints {
             f
         })
         .collect();
-    eprintln!("PROFILE n {} ds {:?} normals {:?} nbrs {:?} spfh {:?} fpfh {:?}", points.len(), t1-t0, t2-t1, t3-t2, t4-t3, t4.elapsed());
     Keypoints {
         xyz: keys.iter().map(|&i| points[i]).collect(),
         desc,

@@ -85,7 +85,9 @@ pub fn plan_runs(town: &Town, cfg: &RunConfig, cam_from_velo: &Iso3) -> Result<R
     }
     let l = &town.layout;
     let mut rng = rng_for(town.seed, 10);
-    let need_m = cfg.frames_mapping as f64 * cfg.spacing + 20.0;
+    // Margin for the speed variation and for the corners the curves cut.
+    let need = |frames: usize| frames as f64 * cfg.spacing * 1.25 + 60.0;
+    let need_m = need(cfg.frames_mapping);
     let start = pick_start(l, &mut rng);
     let mapping = walk(l, start, need_m, &mut rng, &[], |e| inner_lane(l, e));
     let mapping_run = sample(
@@ -100,7 +102,7 @@ pub fn plan_runs(town: &Town, cfg: &RunConfig, cam_from_velo: &Iso3) -> Result<R
         let q = plan_query(
             l,
             &mapping,
-            cfg.frames_query as f64 * cfg.spacing + 20.0,
+            need(cfg.frames_query),
             &mut rng,
         );
         sample(town, &q, cfg, cfg.frames_query, cam_from_velo, &mut rng)

@@ -152,6 +152,13 @@ fn query_run_revisits_at_all_distances_and_in_reverse() {
             near >= 30 && mid >= 10 && reverse >= 30,
             "seed {seed}: {near} / {mid} / {reverse}"
         );
+        // The car keeps moving (the route is long enough for every frame).
+        for run in [&runs.mapping, &runs.query] {
+            for w in run.town_from_velo.windows(2) {
+                let step = (w[1].translation.vector - w[0].translation.vector).norm();
+                assert!(step > 0.6 && step < 1.4, "step {step} m");
+            }
+        }
         // The car stays on the road: the LiDAR is 1.73 m above the ground below it.
         for p in runs
             .query

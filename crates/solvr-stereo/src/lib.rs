@@ -85,8 +85,8 @@ pub struct SgmConfig {
     pub sigma: SigmaModel,
     /// Depths beyond this (m) are dropped.
     pub max_depth: f32,
-    /// Depths with a larger σ_z (m) are dropped.
-    pub max_sigma_z: f32,
+    /// Depths with a larger σ_z (m) are dropped; `None`: no bound.
+    pub max_sigma_z: Option<f32>,
 }
 
 impl Default for SgmConfig {
@@ -108,7 +108,7 @@ impl Default for SgmConfig {
             warmup_rows: 32,
             sigma: SigmaModel::default(),
             max_depth: 40.0,
-            max_sigma_z: f32::INFINITY,
+            max_sigma_z: None,
         }
     }
 }
@@ -239,7 +239,7 @@ impl DepthEstimator for Sgm {
             calib,
             &self.config.sigma,
             self.config.max_depth,
-            self.config.max_sigma_z,
+            self.config.max_sigma_z.unwrap_or(f32::INFINITY),
         ))
     }
 }

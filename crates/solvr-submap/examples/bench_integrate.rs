@@ -108,7 +108,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             for _ in 0..repeats {
                 let mut map = OccupancyMap::new(voxel);
                 let t = Instant::now();
-                let st = pool.install(|| map.integrate(&depths[0].0, &depths[0].1, &calib, &model))?;
+                let st =
+                    pool.install(|| map.integrate(&depths[0].0, &depths[0].1, &calib, &model))?;
                 ms.push(t.elapsed().as_secs_f64() * 1e3);
                 phases.push((st.alloc_ms, st.update_ms, st.voxels_updated));
                 last = (map.block_count(), map.memory_bytes());

@@ -15,6 +15,8 @@ pub const L_MAX: f32 = 5.015;
 pub const W_MAX: u16 = 20;
 /// Voxels per block edge.
 pub const BLOCK: i32 = 8;
+/// Pixel stride of the block allocation pass.
+const ALLOC_STRIDE: usize = 2;
 const BLOCK_VOXELS: usize = (BLOCK * BLOCK * BLOCK) as usize;
 
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -302,12 +304,17 @@ impl OccupancyMap {
         // Allocate the blocks of the band around each measured surface point.
         let world_from_cam_f = world_from_cam.to_homogeneous().cast::<f32>();
         let t_alloc = std::time::Instant::now();
+        let m = world_from_cam_f;
+        let inv_block = 1.0 / block_size;
+        // Every second pixel and row: a block (0.8 m at 0.1 m voxels) spans many pixels even at
+        // the far limit (a pixel is ~5 cm at 40 m), so the band's blocks are all still found.
         let row_keys: Vec<Vec<[i32; 3]>> = (0..depth.height)
             .into_par_iter()
+            .step_by(ALLOC_STRIDE)
             .map(|v| {
                 let mut keys = Vec::new();
                 let mut last = [i32::MIN; 3];
-                for u in 0..depth.width {
+                for u in (0..depth.width).step_by(ALLOC_STRIDE) {
                     let z = depth.depth[v * depth.width + u];
                     if !(z >= model.near && z <= model.max_depth) {
                         continue;
@@ -320,20 +327,21 @@ impl OccupancyMap {
                         z,
                     ];
                     let range = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
+                    // The ray in the world: origin t, point at scale f is t + f·R·p.
+                    let rp = [
+                        m[(0, 0)] * p[0] + m[(0, 1)] * p[1] + m[(0, 2)] * p[2],
+                        m[(1, 0)] * p[0] + m[(1, 1)] * p[1] + m[(1, 2)] * p[2],
+                        m[(2, 0)] * p[0] + m[(2, 1)] * p[1] + m[(2, 2)] * p[2],
+                    ];
                     let (lo, hi) = (-3.0 * sigma, tau);
                     let steps = ((hi - lo) / (0.5 * block_size)).ceil().max(1.0) as usize;
                     for k in 0..=steps {
                         let delta = lo + (hi - lo) * k as f32 / steps as f32;
                         let f = 1.0 + delta / range;
-                        let q = world_from_cam_f.transform_point(&nalgebra::Point3::new(
-                            p[0] * f,
-                            p[1] * f,
-                            p[2] * f,
-                        ));
                         let key = [
-                            (q.x / block_size).floor() as i32,
-                            (q.y / block_size).floor() as i32,
-                            (q.z / block_size).floor() as i32,
+                            ((m[(0, 3)] + f * rp[0]) * inv_block).floor() as i32,
+                            ((m[(1, 3)] + f * rp[1]) * inv_block).floor() as i32,
+                            ((m[(2, 3)] + f * rp[2]) * inv_block).floor() as i32,
                         ];
                         if key != last {
                             keys.push(key);

@@ -8,10 +8,14 @@ use solvr_train::tuples::{Thresholds, mine};
 use std::time::Instant;
 
 fn main() {
-    let seed = std::env::args().nth(1).and_then(|s| s.parse().ok()).unwrap_or(1);
+    let seed = std::env::args()
+        .nth(1)
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(1);
     let t = Instant::now();
     let set = toy_town(seed, &ToyConfig::default());
-    let pts = |v: &[solvr_train::Place]| v.iter().map(|p| p.cloud.len()).sum::<usize>() / v.len().max(1);
+    let pts =
+        |v: &[solvr_train::Place]| v.iter().map(|p| p.cloud.len()).sum::<usize>() / v.len().max(1);
     println!(
         "toy/{seed}: {} submaps (mean {} pts), {} scans (mean {} pts), built in {:.2} s",
         set.submaps.len(),
@@ -24,17 +28,37 @@ fn main() {
     let t = Instant::now();
     let a = solvr_train::inlier::prepare(&set.submaps[0].cloud, &cfg);
     let b = solvr_train::inlier::prepare(&set.scans[0].cloud, &cfg);
-    println!("prepare two clouds: {:.3} s ({} / {} pts)", t.elapsed().as_secs_f64(), a.points.len(), b.points.len());
+    println!(
+        "prepare two clouds: {:.3} s ({} / {} pts)",
+        t.elapsed().as_secs_f64(),
+        a.points.len(),
+        b.points.len()
+    );
     let t = Instant::now();
     let gt = set.scans[0].world_from_frame.inverse() * set.submaps[0].world_from_frame;
     let r = solvr_train::inlier::ratio_prepared(&a, &b, &gt, &cfg);
-    println!("one pair: ratio {r:.3} in {:.4} s", t.elapsed().as_secs_f64());
+    println!(
+        "one pair: ratio {r:.3} in {:.4} s",
+        t.elapsed().as_secs_f64()
+    );
     let t = Instant::now();
-    let table = compute_table(&set.submap_pairs(), &set.scan_pairs(), &InlierConfig::default());
-    println!("inlier table: {} pairs > 0 in {:.2} s", table.pairs.len(), t.elapsed().as_secs_f64());
+    let table = compute_table(
+        &set.submap_pairs(),
+        &set.scan_pairs(),
+        &InlierConfig::default(),
+    );
+    println!(
+        "inlier table: {} pairs > 0 in {:.2} s",
+        table.pairs.len(),
+        t.elapsed().as_secs_f64()
+    );
     let subs: Vec<_> = set.submaps.iter().map(|p| p.world_from_frame).collect();
     let scans: Vec<_> = set.scans.iter().map(|p| p.world_from_frame).collect();
-    for th in [Thresholds::default(), Thresholds::single(0.1), Thresholds::single(0.3)] {
+    for th in [
+        Thresholds::default(),
+        Thresholds::single(0.1),
+        Thresholds::single(0.3),
+    ] {
         let tu = mine(&table, &subs, &scans, &th);
         let n = tu.len() as f64;
         println!(
@@ -47,7 +71,12 @@ fn main() {
         );
     }
     let model = Model::new(ModelConfig::small(), 1).unwrap();
-    let clouds: Vec<_> = set.submaps.iter().take(8).map(|p| p.cloud.clone()).collect();
+    let clouds: Vec<_> = set
+        .submaps
+        .iter()
+        .take(8)
+        .map(|p| p.cloud.clone())
+        .collect();
     let scans_c: Vec<_> = set.scans.iter().take(8).map(|p| p.cloud.clone()).collect();
     for _ in 0..2 {
         let t = Instant::now();

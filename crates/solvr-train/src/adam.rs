@@ -88,7 +88,8 @@ impl Adam {
     /// Restores moments written by [`Adam::state`]; every variable must be present.
     pub fn load_state(&mut self, state: &HashMap<String, Tensor>, step_t: u64) -> Result<()> {
         for (n, _) in &self.vars {
-            let (Some(m), Some(v)) = (state.get(&format!("m.{n}")), state.get(&format!("v.{n}"))) else {
+            let (Some(m), Some(v)) = (state.get(&format!("m.{n}")), state.get(&format!("v.{n}")))
+            else {
                 candle_core::bail!("optimiser state has no moments for {n}");
             };
             self.moments.insert(n.clone(), (m.clone(), v.clone()));

@@ -64,7 +64,11 @@ fn yaw_shift(yaw_deg: f64, t: [f64; 3]) -> Iso3 {
 /// An augmented copy of `cloud` and the rigid transform `aug_from_orig` it underwent (jitter,
 /// point and box removal are not rigid and are not part of it). Intensities are dropped: the
 /// network's input feature is the constant 1.
-pub fn augment(cloud: &PointCloud, cfg: &AugmentConfig, rng: &mut ChaCha8Rng) -> (PointCloud, Iso3) {
+pub fn augment(
+    cloud: &PointCloud,
+    cfg: &AugmentConfig,
+    rng: &mut ChaCha8Rng,
+) -> (PointCloud, Iso3) {
     if !cfg.enabled {
         return (PointCloud::new(cloud.points.clone()), Iso3::identity());
     }
@@ -74,7 +78,8 @@ pub fn augment(cloud: &PointCloud, cfg: &AugmentConfig, rng: &mut ChaCha8Rng) ->
         .map(|p| {
             let mut q = *p;
             for v in &mut q {
-                let j = (normal(rng) as f32 * cfg.jitter_sigma).clamp(-cfg.jitter_clip, cfg.jitter_clip);
+                let j = (normal(rng) as f32 * cfg.jitter_sigma)
+                    .clamp(-cfg.jitter_clip, cfg.jitter_clip);
                 *v += j;
             }
             q
@@ -94,7 +99,12 @@ pub fn augment(cloud: &PointCloud, cfg: &AugmentConfig, rng: &mut ChaCha8Rng) ->
         for &i in &order[..n_remove] {
             keep[i] = false;
         }
-        pts = pts.into_iter().zip(keep).filter(|(_, k)| *k).map(|(p, _)| p).collect();
+        pts = pts
+            .into_iter()
+            .zip(keep)
+            .filter(|(_, k)| *k)
+            .map(|(p, _)| p)
+            .collect();
     }
     // Random box erasure in xy over the cloud's extent (EgoNN's RemoveRandomBlock).
     if rng.random_bool(cfg.block_p.clamp(0.0, 1.0))
@@ -102,7 +112,9 @@ pub fn augment(cloud: &PointCloud, cfg: &AugmentConfig, rng: &mut ChaCha8Rng) ->
     {
         let (w, h) = ((hi[0] - lo[0]) as f64, (hi[1] - lo[1]) as f64);
         let area = w * h * rng.random_range(cfg.block_scale[0]..=cfg.block_scale[1]);
-        let ratio = rng.random_range(cfg.block_ratio[0].ln()..=cfg.block_ratio[1].ln()).exp();
+        let ratio = rng
+            .random_range(cfg.block_ratio[0].ln()..=cfg.block_ratio[1].ln())
+            .exp();
         let (bw, bh) = ((area * ratio).sqrt().min(w), (area / ratio).sqrt().min(h));
         let x0 = lo[0] as f64 + rng.random::<f64>() * (w - bw);
         let y0 = lo[1] as f64 + rng.random::<f64>() * (h - bh);
@@ -118,7 +130,10 @@ pub fn augment(cloud: &PointCloud, cfg: &AugmentConfig, rng: &mut ChaCha8Rng) ->
         normal(rng) * cfg.translation_sigma,
     ];
     let aug_from_orig = yaw_shift(yaw, t);
-    (PointCloud::new(pts).transformed(&aug_from_orig), aug_from_orig)
+    (
+        PointCloud::new(pts).transformed(&aug_from_orig),
+        aug_from_orig,
+    )
 }
 
 /// The extra rigid motion given to the scan of a local pair.
@@ -128,7 +143,10 @@ pub fn pair_motion(cfg: &AugmentConfig, rng: &mut ChaCha8Rng) -> Iso3 {
     }
     let yaw = rng.random_range(-cfg.pair_yaw_deg..=cfg.pair_yaw_deg);
     let s = cfg.pair_shift_m;
-    yaw_shift(yaw, [rng.random_range(-s..=s), rng.random_range(-s..=s), 0.0])
+    yaw_shift(
+        yaw,
+        [rng.random_range(-s..=s), rng.random_range(-s..=s), 0.0],
+    )
 }
 
 #[cfg(test)]
@@ -141,7 +159,11 @@ mod tests {
             (0..2000)
                 .map(|i| {
                     let f = i as f32;
-                    [(f * 0.37).sin() * 20.0, (f * 0.13).cos() * 20.0, (f * 0.01).sin()]
+                    [
+                        (f * 0.37).sin() * 20.0,
+                        (f * 0.13).cos() * 20.0,
+                        (f * 0.01).sin(),
+                    ]
                 })
                 .collect(),
         )

@@ -55,12 +55,15 @@ pub fn write(out: &Path, model: &Model, opt: &Adam, state: &State) -> Result<()>
 pub fn read(dir: &Path, cfg: &TrainConfig) -> Result<(Model, HashMap<String, Tensor>, State)> {
     let spath = dir.join("state.json");
     let bytes = std::fs::read(&spath).map_err(|e| Error::io(&spath, e))?;
-    let state: State =
-        serde_json::from_slice(&bytes).map_err(|e| Error::parse(&spath, e.line(), e.to_string()))?;
+    let state: State = serde_json::from_slice(&bytes)
+        .map_err(|e| Error::parse(&spath, e.line(), e.to_string()))?;
     let mut a = state.config.clone();
     a.epochs = cfg.epochs;
     if a != *cfg {
-        return Err(Error::file(&spath, "checkpoint was written with a different training config"));
+        return Err(Error::file(
+            &spath,
+            "checkpoint was written with a different training config",
+        ));
     }
     let model = Model::load(&dir.join("model.safetensors"))?;
     let optim = dir.join("optim.safetensors");

@@ -90,7 +90,9 @@ impl TrainConfig {
     pub fn load(path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
         let mut cfg: TrainConfig = toml::from_str(&text).map_err(|e| {
-            let line = e.span().map_or(0, |s| text[..s.start].lines().count().max(1));
+            let line = e
+                .span()
+                .map_or(0, |s| text[..s.start].lines().count().max(1));
             Error::parse(path, line, e.message().to_string())
         })?;
         let base = path.parent().unwrap_or(Path::new("."));
@@ -109,7 +111,9 @@ impl TrainConfig {
             solvr_core::invalid!("train config: thresholds must lie in [0, 1]");
         }
         if self.batch_size < 2 {
-            solvr_core::invalid!("train config: batch_size must be at least 2 (triplets need negatives)");
+            solvr_core::invalid!(
+                "train config: batch_size must be at least 2 (triplets need negatives)"
+            );
         }
         if self.epochs == 0 {
             solvr_core::invalid!("train config: epochs must be at least 1");

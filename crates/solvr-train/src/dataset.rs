@@ -19,10 +19,16 @@ pub struct TrainSet {
 
 impl TrainSet {
     pub fn submap_pairs(&self) -> Vec<(&PointCloud, Iso3)> {
-        self.submaps.iter().map(|p| (&p.cloud, p.world_from_frame)).collect()
+        self.submaps
+            .iter()
+            .map(|p| (&p.cloud, p.world_from_frame))
+            .collect()
     }
     pub fn scan_pairs(&self) -> Vec<(&PointCloud, Iso3)> {
-        self.scans.iter().map(|p| (&p.cloud, p.world_from_frame)).collect()
+        self.scans
+            .iter()
+            .map(|p| (&p.cloud, p.world_from_frame))
+            .collect()
     }
 }
 

@@ -1,6 +1,7 @@
 //! The inlier ratio of a (submap, scan) pair under the ground-truth transform (SPEC §4).
 //!
 //! Definition (this project's; the paper borrows the idea from GeoAdapt without defining it):
+//! 0. drop the ground (z ≤ `ground_z`, −1.5 m as the network does; configurable);
 //! 1. crop both clouds to `radius` in the xy plane around their own origin (the model's radius);
 //! 2. voxel-downsample both at `voxel` (0.3 m; centroids, `solvr_core::voxel::voxel_downsample`);
 //! 3. move the submap into the scan's frame by `scan_from_submap`;
@@ -11,14 +12,19 @@
 //! in xy cannot share a point after the crop and are not computed (ratio 0), which is exact.
 
 use rayon::prelude::*;
+use rustc_hash::FxHashMap;
 use serde::{Deserialize, Serialize};
-use solvr_core::voxel::voxel_downsample;
-use solvr_core::{Iso3, KdTree3, PointCloud, Result};
+use solvr_core::voxel::{voxel_downsample, voxel_key};
+use solvr_core::{Iso3, PointCloud, Result};
 use std::path::Path;
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct InlierConfig {
+    /// Points at or below this z (m, the (virtual) LiDAR frame) are dropped first, as the network
+    /// drops them (solvr-net's `ground_z`); `-inf` keeps the ground. SPEC §4 is silent on the
+    /// ground; kept, it dominates the ratio (every pair within ~35 m of flat road scores > 0.3).
+    pub ground_z: f32,
     pub radius: f32,
     pub voxel: f32,
     pub inlier_dist: f32,
@@ -27,6 +33,7 @@ pub struct InlierConfig {
 impl Default for InlierConfig {
     fn default() -> Self {
         Self {
+            ground_z: -1.5,
             // solvr-net's crop radius (Quantisation::default): the same region the network sees.
             radius: 40.0,
             voxel: 0.3,
@@ -35,18 +42,55 @@ impl Default for InlierConfig {
     }
 }
 
-/// A cloud cropped and downsampled once, reused for every pair it takes part in.
+/// A cloud cropped and downsampled once, reused for every pair it takes part in. Its points are
+/// also hashed into cubes of side `inlier_dist`, so "is there a point within `inlier_dist`" is
+/// answered exactly from the 27 cubes around a query (several times faster than a kd-tree
+/// nearest-neighbour search, which finds the distance we do not need).
 pub struct Prepared {
     pub points: Vec<[f32; 3]>,
-    tree: KdTree3,
+    cell: f32,
+    grid: FxHashMap<[i32; 3], Vec<u32>>,
 }
 
 pub fn prepare(cloud: &PointCloud, cfg: &InlierConfig) -> Prepared {
-    let c = voxel_downsample(&cloud.finite().cropped_xy(cfg.radius), cfg.voxel);
-    let tree = KdTree3::new(&c.points);
+    let g = cfg.ground_z;
+    let c = voxel_downsample(
+        &cloud.finite().cropped_xy(cfg.radius).filtered(|p| p[2] > g),
+        cfg.voxel,
+    );
+    let cell = cfg.inlier_dist.max(1e-3);
+    let mut grid: FxHashMap<[i32; 3], Vec<u32>> = FxHashMap::default();
+    for (i, p) in c.points.iter().enumerate() {
+        grid.entry(voxel_key(p, cell)).or_default().push(i as u32);
+    }
     Prepared {
         points: c.points,
-        tree,
+        cell,
+        grid,
+    }
+}
+
+impl Prepared {
+    /// Whether some point lies within `dist` (≤ the cube side) of `q`.
+    fn has_neighbour(&self, q: &[f32; 3], dist: f32) -> bool {
+        let k = voxel_key(q, self.cell);
+        let d2 = dist * dist;
+        for dx in -1..=1 {
+            for dy in -1..=1 {
+                for dz in -1..=1 {
+                    if let Some(ids) = self.grid.get(&[k[0] + dx, k[1] + dy, k[2] + dz])
+                        && ids.iter().any(|&i| {
+                            let p = self.points[i as usize];
+                            (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)
+                                <= d2
+                        })
+                    {
+                        return true;
+                    }
+                }
+            }
+        }
+        false
     }
 }
 
@@ -67,9 +111,7 @@ pub fn ratio_prepared(
         .iter()
         .filter(|p| {
             let q = m.transform_point(&nalgebra::Point3::new(p[0], p[1], p[2]));
-            scan.tree
-                .nearest(&[q.x, q.y, q.z])
-                .is_some_and(|(_, d)| d <= cfg.inlier_dist)
+            scan.has_neighbour(&[q.x, q.y, q.z], cfg.inlier_dist)
         })
         .count();
     inliers as f32 / submap.points.len() as f32
@@ -82,7 +124,12 @@ pub fn inlier_ratio(
     scan_from_submap: &Iso3,
     cfg: &InlierConfig,
 ) -> f32 {
-    ratio_prepared(&prepare(submap, cfg), &prepare(scan, cfg), scan_from_submap, cfg)
+    ratio_prepared(
+        &prepare(submap, cfg),
+        &prepare(scan, cfg),
+        scan_from_submap,
+        cfg,
+    )
 }
 
 /// Sparse inlier ratios of every (submap, scan) pair that can overlap: `(submap, scan, ratio)`
@@ -99,7 +146,10 @@ impl InlierTable {
     pub fn row(&self, submap: usize) -> Vec<f32> {
         let mut row = vec![0.0; self.n_scans];
         let lo = self.pairs.partition_point(|p| (p.0 as usize) < submap);
-        for p in self.pairs[lo..].iter().take_while(|p| p.0 as usize == submap) {
+        for p in self.pairs[lo..]
+            .iter()
+            .take_while(|p| p.0 as usize == submap)
+        {
             row[p.1 as usize] = p.2;
         }
         row
@@ -125,8 +175,8 @@ pub fn compute_table(
             for (s, (_, world_from_scan)) in scans.iter().enumerate() {
                 // The crop is in each cloud's own xy plane; origins farther apart than `reach`
                 // in 3-D are certainly disjoint, which is a sufficient (conservative) test.
-                let gap = (world_from_sub.translation.vector - world_from_scan.translation.vector)
-                    .norm();
+                let gap =
+                    (world_from_sub.translation.vector - world_from_scan.translation.vector).norm();
                 if gap > reach {
                     continue;
                 }
@@ -164,7 +214,7 @@ pub fn table_key(
     cfg: &InlierConfig,
 ) -> u64 {
     let mut h = FNV_OFFSET;
-    for p in [cfg.radius, cfg.voxel, cfg.inlier_dist] {
+    for p in [cfg.ground_z, cfg.radius, cfg.voxel, cfg.inlier_dist] {
         h = fnv1a(&p.to_le_bytes(), h);
     }
     for set in [submaps, scans] {
@@ -250,6 +300,34 @@ mod tests {
     }
 
     #[test]
+    fn grid_test_matches_brute_force() {
+        let cfg = InlierConfig::default();
+        let pts: Vec<[f32; 3]> = (0..3000)
+            .map(|i| {
+                let f = i as f32;
+                [
+                    (f * 0.37).sin() * 8.0,
+                    (f * 0.11).cos() * 8.0,
+                    (f * 0.07).sin() * 2.0,
+                ]
+            })
+            .collect();
+        let scan = prepare(&PointCloud::new(pts), &cfg);
+        for i in 0..500 {
+            let f = i as f32;
+            let q = [
+                (f * 0.23).cos() * 9.0,
+                (f * 0.41).sin() * 9.0,
+                (f * 0.05).cos() * 2.0,
+            ];
+            let brute = scan.points.iter().any(|p| {
+                (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2) <= 0.25
+            });
+            assert_eq!(scan.has_neighbour(&q, 0.5), brute, "query {q:?}");
+        }
+    }
+
+    #[test]
     fn crop_and_voxel_apply() {
         let cfg = InlierConfig {
             radius: 5.0,
@@ -277,7 +355,8 @@ mod tests {
             .collect();
         // Each cloud is the same world patch expressed in its own frame.
         let clouds: Vec<PointCloud> = poses.iter().map(|p| a.transformed(&p.inverse())).collect();
-        let set: Vec<(&PointCloud, Iso3)> = clouds.iter().zip(&poses).map(|(c, p)| (c, *p)).collect();
+        let set: Vec<(&PointCloud, Iso3)> =
+            clouds.iter().zip(&poses).map(|(c, p)| (c, *p)).collect();
         let t = compute_table(&set, &set, &cfg);
         for (i, j, r) in &t.pairs {
             let want = inlier_ratio(

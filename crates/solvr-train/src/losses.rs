@@ -54,7 +54,11 @@ pub fn triplet_loss(
     let a = vals2(anchors)?;
     let c = vals2(candidates)?;
     let dist = |x: &[f32], y: &[f32]| -> f32 {
-        x.iter().zip(y).map(|(p, q)| (p - q) * (p - q)).sum::<f32>().sqrt()
+        x.iter()
+            .zip(y)
+            .map(|(p, q)| (p - q) * (p - q))
+            .sum::<f32>()
+            .sqrt()
     };
     let (mut ia, mut ip, mut inn) = (Vec::new(), Vec::new(), Vec::new());
     for (i, ai) in a.iter().enumerate() {
@@ -152,7 +156,12 @@ pub fn descriptor_loss(
 
 /// One direction of the probabilistic chamfer loss: mean over `from` of
 /// `ln σ̄ + d/σ̄`, d the distance to the nearest `to` point, σ̄ the mean of both σ (floored at 1e-6).
-fn chamfer_one_way(from: &Tensor, sig_from: &Tensor, to: &Tensor, sig_to: &Tensor) -> Result<Tensor> {
+fn chamfer_one_way(
+    from: &Tensor,
+    sig_from: &Tensor,
+    to: &Tensor,
+    sig_to: &Tensor,
+) -> Result<Tensor> {
     let f = as_points(&vals2(from)?);
     let t = as_points(&vals2(to)?);
     let nn: Vec<usize> = nearest_all(&f, &t)

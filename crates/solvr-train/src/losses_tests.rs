@@ -38,7 +38,10 @@ fn check_grad(x: &Tensor, f: &dyn Fn(&Tensor) -> Tensor) {
         max_g = max_g.max(g[k].abs());
     }
     assert!(max_g > 1e-3, "gradient is trivially zero");
-    assert!(max_err < 1e-5 * (1.0 + max_g), "max |fd − autograd| = {max_err}");
+    assert!(
+        max_err < 1e-5 * (1.0 + max_g),
+        "max |fd − autograd| = {max_err}"
+    );
 }
 
 fn iso(yaw: f64, t: [f64; 3]) -> Iso3 {
@@ -48,7 +51,10 @@ fn iso(yaw: f64, t: [f64; 3]) -> Iso3 {
     )
 }
 
-fn rel(pos: &'static [(usize, usize)], neg: &'static [(usize, usize)]) -> impl Fn(usize, usize) -> Relation {
+fn rel(
+    pos: &'static [(usize, usize)],
+    neg: &'static [(usize, usize)],
+) -> impl Fn(usize, usize) -> Relation {
     move |a, c| {
         if pos.contains(&(a, c)) {
             Relation::Positive
@@ -69,7 +75,13 @@ fn triplet_hand_computed() {
     let r = rel(&[(0, 0), (1, 2)], &[(0, 1), (0, 2), (1, 0)]);
     let (l, s) = triplet_loss(&a, &c, &r, 0.2).unwrap();
     assert!((scalar(&l) - 0.7).abs() < 1e-9, "{}", scalar(&l));
-    assert_eq!(s, TripletStats { triplets: 2, nonzero: 1 });
+    assert_eq!(
+        s,
+        TripletStats {
+            triplets: 2,
+            nonzero: 1
+        }
+    );
     // No negatives at all: no triplets, a zero loss that still back-propagates.
     let (l, s) = triplet_loss(&a, &c, &rel(&[(0, 0)], &[]), 0.2).unwrap();
     assert_eq!(scalar(&l), 0.0);
@@ -101,7 +113,8 @@ fn descriptor_hand_computed() {
     assert!((scalar(&l) - want).abs() < 1e-9, "{} vs {want}", scalar(&l));
     // The transform decides the matching: moving the submap by +5 m in x pairs anchor 0 with
     // scan keypoint 1 (the "wrong" descriptor, lower loss since l_a·l_p1 = 0.8).
-    let (l, n) = descriptor_loss(&kp_a, &la, &kp_p, &lp, &iso(0.0, [5.0, 0.0, 0.0]), 0.5, 4.0).unwrap();
+    let (l, n) =
+        descriptor_loss(&kp_a, &la, &kp_p, &lp, &iso(0.0, [5.0, 0.0, 0.0]), 0.5, 4.0).unwrap();
     assert_eq!(n, 1);
     let want = -(z1 - (z0.exp() + z1.exp()).ln());
     assert!((scalar(&l) - want).abs() < 1e-9);
@@ -111,16 +124,34 @@ fn descriptor_hand_computed() {
 fn descriptor_finite_differences() {
     let kp_a = t64(&[0.0, 0.0, 0.0, 3.0, 1.0, 0.0, -2.0, 0.5, 0.2], (3, 3));
     let t = iso(0.3, [1.0, -0.5, 0.0]);
-    let moved: Vec<f64> = transform_points(&kp_a, &t).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+    let moved: Vec<f64> = transform_points(&kp_a, &t)
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .to_vec1()
+        .unwrap();
     let mut kp_p = moved.clone();
     kp_p[0] += 0.1;
     kp_p.extend([9.0, 9.0, 0.0]);
     let kp_p = t64(&kp_p, (4, 3));
     let la = t64(&[0.2, 0.3, -0.1, 0.5, 0.1, 0.4, -0.3, 0.2, 0.25], (3, 3));
-    let lp = t64(&[0.3, -0.2, 0.1, 0.1, 0.4, 0.2, 0.2, 0.1, -0.3, 0.05, 0.05, 0.3], (4, 3));
+    let lp = t64(
+        &[
+            0.3, -0.2, 0.1, 0.1, 0.4, 0.2, 0.2, 0.1, -0.3, 0.05, 0.05, 0.3,
+        ],
+        (4, 3),
+    );
     // β = 1 keeps the softmax away from saturation so the differences are informative.
-    check_grad(&la, &|x| descriptor_loss(&kp_a, x, &kp_p, &lp, &t, 0.5, 1.0).unwrap().0);
-    check_grad(&lp, &|x| descriptor_loss(&kp_a, &la, &kp_p, x, &t, 0.5, 1.0).unwrap().0);
+    check_grad(&la, &|x| {
+        descriptor_loss(&kp_a, x, &kp_p, &lp, &t, 0.5, 1.0)
+            .unwrap()
+            .0
+    });
+    check_grad(&lp, &|x| {
+        descriptor_loss(&kp_a, &la, &kp_p, x, &t, 0.5, 1.0)
+            .unwrap()
+            .0
+    });
 }
 
 #[test]
@@ -145,7 +176,10 @@ fn chamfer_hand_computed() {
 fn chamfer_finite_differences() {
     let t = iso(-0.4, [0.5, 0.2, 0.1]);
     let kp_a = t64(&[0.0, 0.1, 0.0, 2.0, 1.0, 0.3, -1.5, 0.5, 0.2], (3, 3));
-    let kp_p = t64(&[0.3, 0.5, 0.0, 2.5, 0.2, 0.1, -1.0, -1.0, 0.4, 4.0, 3.0, 0.0], (4, 3));
+    let kp_p = t64(
+        &[0.3, 0.5, 0.0, 2.5, 0.2, 0.1, -1.0, -1.0, 0.4, 4.0, 3.0, 0.0],
+        (4, 3),
+    );
     let sa = Tensor::new(&[0.5f64, 1.2, 0.8], &Device::Cpu).unwrap();
     let sp = Tensor::new(&[0.7f64, 0.3, 1.1, 0.9], &Device::Cpu).unwrap();
     check_grad(&kp_a, &|x| chamfer_loss(x, &sa, &kp_p, &sp, &t).unwrap());

@@ -22,7 +22,12 @@ pub fn recall_at_1(
         let best = db_desc
             .iter()
             .enumerate()
-            .map(|(i, d)| (i, d.iter().zip(q).map(|(a, b)| (a - b) * (a - b)).sum::<f32>()))
+            .map(|(i, d)| {
+                (
+                    i,
+                    d.iter().zip(q).map(|(a, b)| (a - b) * (a - b)).sum::<f32>(),
+                )
+            })
             .min_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)));
         if let Some((i, _)) = best
             && d3(&db_pos[i], qp) <= radius

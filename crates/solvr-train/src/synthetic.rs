@@ -49,7 +49,43 @@ impl Default for ToyConfig {
 
 /// Position and heading on the loop at arc length `s` (wraps), `offset` to the left.
 fn on_loop(cfg: &ToyConfig, s: f64, offset: f64) -> ([f64; 2], f64) {
-    // An ellipse-like superellipse gives bends of several curvatures.
+    thread_local! {
+        static CACHE: std::cell::RefCell<Option<((u64, u64), Vec<[f64; 2]>, f64)>> =
+            const { std::cell::RefCell::new(None) };
+    }
+    let key = (cfg.loop_half_x.to_bits(), cfg.loop_half_y.to_bits());
+    CACHE.with(|c| {
+        let mut c = c.borrow_mut();
+        if c.as_ref().is_none_or(|(k, _, _)| *k != key) {
+            let pts = loop_polyline(cfg);
+            let len = pts.windows(2).map(|w| dist2(w[0], w[1])).sum();
+            *c = Some((key, pts, len));
+        }
+        let (_, pts, len) = c.as_ref().expect("filled above");
+        point_on(pts, *len, s, offset)
+    })
+}
+
+fn point_on(pts: &[[f64; 2]], len: f64, s: f64, offset: f64) -> ([f64; 2], f64) {
+    let mut s = s.rem_euclid(len);
+    for w in pts.windows(2) {
+        let d = dist2(w[0], w[1]);
+        if s <= d {
+            let f = s / d;
+            let p = [
+                w[0][0] + f * (w[1][0] - w[0][0]),
+                w[0][1] + f * (w[1][1] - w[0][1]),
+            ];
+            let yaw = (w[1][1] - w[0][1]).atan2(w[1][0] - w[0][0]);
+            return ([p[0] - yaw.sin() * offset, p[1] + yaw.cos() * offset], yaw);
+        }
+        s -= d;
+    }
+    (pts[0], 0.0)
+}
+
+fn loop_polyline(cfg: &ToyConfig) -> Vec<[f64; 2]> {
+    // A superellipse gives bends of several curvatures.
     let n = 600;
     let pts: Vec<[f64; 2]> = (0..=n)
         .map(|k| {
@@ -62,19 +98,7 @@ fn on_loop(cfg: &ToyConfig, s: f64, offset: f64) -> ([f64; 2], f64) {
             ]
         })
         .collect();
-    let len: f64 = pts.windows(2).map(|w| dist2(w[0], w[1])).sum();
-    let mut s = s.rem_euclid(len);
-    for w in pts.windows(2) {
-        let d = dist2(w[0], w[1]);
-        if s <= d {
-            let f = s / d;
-            let p = [w[0][0] + f * (w[1][0] - w[0][0]), w[0][1] + f * (w[1][1] - w[0][1])];
-            let yaw = (w[1][1] - w[0][1]).atan2(w[1][0] - w[0][0]);
-            return ([p[0] - yaw.sin() * offset, p[1] + yaw.cos() * offset], yaw);
-        }
-        s -= d;
-    }
-    (pts[0], 0.0)
+    pts
 }
 
 fn dist2(a: [f64; 2], b: [f64; 2]) -> f64 {
@@ -82,25 +106,10 @@ fn dist2(a: [f64; 2], b: [f64; 2]) -> f64 {
 }
 
 fn loop_length(cfg: &ToyConfig) -> f64 {
-    // Perimeter by sampling (the same polyline as `on_loop`).
-    let mut len = 0.0;
-    let mut prev = on_loop(cfg, 0.0, 0.0).0;
-    let mut s = 0.0;
-    let total_guess = 4.0 * (cfg.loop_half_x + cfg.loop_half_y);
-    while s < total_guess * 1.5 {
-        s += 0.5;
-        let p = on_loop(cfg, s, 0.0).0;
-        let d = dist2(prev, p);
-        if d < 0.1 {
-            break;
-        }
-        len += d;
-        prev = p;
-        if s > 10.0 && dist2(p, on_loop(cfg, 0.0, 0.0).0) < 0.6 {
-            break;
-        }
-    }
-    len
+    loop_polyline(cfg)
+        .windows(2)
+        .map(|w| dist2(w[0], w[1]))
+        .sum()
 }
 
 fn pose(xy: [f64; 2], yaw: f64, z: f64) -> Iso3 {
@@ -113,11 +122,11 @@ fn pose(xy: [f64; 2], yaw: f64, z: f64) -> Iso3 {
 /// The world surfaces as points (world frame, ground at z = 0).
 fn world_points(cfg: &ToyConfig, rng: &mut ChaCha8Rng, total: f64) -> Vec<[f32; 3]> {
     let mut pts = Vec::new();
-    let step = 0.25;
+    let step = 0.35;
     // Ground: a band along the road.
     let mut s = 0.0;
     while s < total {
-        for k in -40..=40 {
+        for k in -24..=24 {
             let (p, _) = on_loop(cfg, s, k as f64 * step);
             pts.push([p[0] as f32, p[1] as f32, 0.0]);
         }
@@ -131,8 +140,12 @@ fn world_points(cfg: &ToyConfig, rng: &mut ChaCha8Rng, total: f64) -> Vec<[f32; 
         let kind = rng.random_range(0..3u32);
         let (len, depth, height) = match kind {
             0 => (rng.random_range(4.0..16.0), 0.3, rng.random_range(3.0..9.0)), // wall
-            1 => (rng.random_range(2.0..5.0), rng.random_range(1.5..3.0), rng.random_range(1.2..2.5)), // box
-            _ => (0.3, 0.3, rng.random_range(3.0..8.0)), // pole
+            1 => (
+                rng.random_range(2.0..5.0),
+                rng.random_range(1.5..3.0),
+                rng.random_range(1.2..2.5),
+            ), // box
+            _ => (0.3, 0.3, rng.random_range(3.0..8.0)),                         // pole
         };
         let rot = yaw + rng.random_range(-0.4..0.4);
         let (cs, sn) = (rot.cos(), rot.sin());
@@ -213,7 +226,15 @@ pub fn toy_town(seed: u64, cfg: &ToyConfig) -> TrainSet {
     while s < total - 0.5 * cfg.scan_step_m {
         let (p, yaw) = on_loop(cfg, s, 0.0);
         let world_from_velo = pose(p, yaw, h);
-        let pts = sample(&world, &tree, &world_from_velo, cfg.radius, None, 0.02, &mut rng);
+        let pts = sample(
+            &world,
+            &tree,
+            &world_from_velo,
+            cfg.radius,
+            None,
+            0.02,
+            &mut rng,
+        );
         let cloud = voxel_downsample(&PointCloud::new(pts), cfg.voxel);
         scans.push(Place {
             cloud,
@@ -231,7 +252,15 @@ pub fn toy_town(seed: u64, cfg: &ToyConfig) -> TrainSet {
         for k in -3i32..=3 {
             let (pk, yk) = on_loop(cfg, s + k as f64 * 1.5, cfg.lateral_m);
             let world_from_cam = pose(pk, yk, h);
-            let cam_pts = sample(&world, &tree, &world_from_cam, 25.0, Some(90.0), 0.05, &mut rng);
+            let cam_pts = sample(
+                &world,
+                &tree,
+                &world_from_cam,
+                25.0,
+                Some(90.0),
+                0.05,
+                &mut rng,
+            );
             let vvelo_from_cam = world_from_vvelo.inverse() * world_from_cam;
             pts.extend(PointCloud::new(cam_pts).transformed(&vvelo_from_cam).points);
         }

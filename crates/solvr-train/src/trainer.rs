@@ -109,13 +109,18 @@ pub fn model_config(name: &str) -> Result<ModelConfig> {
     match name {
         "small" => Ok(ModelConfig::small()),
         "paper" => Ok(ModelConfig::paper()),
-        _ => Err(Error::invalid(format!("unknown model {name:?} (small or paper)"))),
+        _ => Err(Error::invalid(format!(
+            "unknown model {name:?} (small or paper)"
+        ))),
     }
 }
 
 /// Mixes the seed and the epoch into the epoch's RNG seed (SplitMix64's finaliser).
 pub fn epoch_seed(seed: u64, epoch: usize) -> u64 {
-    let mut z = seed ^ (epoch as u64).wrapping_add(1).wrapping_mul(0x9e37_79b9_7f4a_7c15);
+    let mut z = seed
+        ^ (epoch as u64)
+            .wrapping_add(1)
+            .wrapping_mul(0x9e37_79b9_7f4a_7c15);
     z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
     z ^ (z >> 31)
@@ -130,7 +135,12 @@ fn mine_sets(cfg: &TrainConfig, sets: Vec<TrainSet>) -> Result<(Vec<Mined>, Vec<
     let mut out = Vec::new();
     let mut stats = Vec::new();
     for set in sets {
-        let table = cached_table(&cfg.cache, &set.submap_pairs(), &set.scan_pairs(), &cfg.inlier)?;
+        let table = cached_table(
+            &cfg.cache,
+            &set.submap_pairs(),
+            &set.scan_pairs(),
+            &cfg.inlier,
+        )?;
         let subs: Vec<Iso3> = set.submaps.iter().map(|p| p.world_from_frame).collect();
         let scans: Vec<Iso3> = set.scans.iter().map(|p| p.world_from_frame).collect();
         let tuples = mine(&table, &subs, &scans, &cfg.thresholds);
@@ -139,9 +149,14 @@ fn mine_sets(cfg: &TrainConfig, sets: Vec<TrainSet>) -> Result<(Vec<Mined>, Vec<
             set: set.name.clone(),
             submaps: set.submaps.len(),
             scans: set.scans.len(),
-            anchors_with_reg_positive: tuples.iter().filter(|t| !t.reg_positives.is_empty()).count(),
-            mean_pr_positives: tuples.iter().map(|t| t.pr_positives.len()).sum::<usize>() as f64 / n,
-            mean_reg_positives: tuples.iter().map(|t| t.reg_positives.len()).sum::<usize>() as f64 / n,
+            anchors_with_reg_positive: tuples
+                .iter()
+                .filter(|t| !t.reg_positives.is_empty())
+                .count(),
+            mean_pr_positives: tuples.iter().map(|t| t.pr_positives.len()).sum::<usize>() as f64
+                / n,
+            mean_reg_positives: tuples.iter().map(|t| t.reg_positives.len()).sum::<usize>() as f64
+                / n,
         });
         out.push(Mined { set, tuples });
     }
@@ -149,7 +164,12 @@ fn mine_sets(cfg: &TrainConfig, sets: Vec<TrainSet>) -> Result<(Vec<Mined>, Vec<
 }
 
 /// The model's global descriptors of many clouds, in chunks, without gradients.
-pub fn globals(model: &Model, clouds: &[PointCloud], branch: Branch, chunk: usize) -> Result<Vec<Vec<f32>>> {
+pub fn globals(
+    model: &Model,
+    clouds: &[PointCloud],
+    branch: Branch,
+    chunk: usize,
+) -> Result<Vec<Vec<f32>>> {
     let mut out = Vec::new();
     for c in clouds.chunks(chunk.max(1)) {
         let b = model.forward(c, branch, false)?;
@@ -159,7 +179,12 @@ pub fn globals(model: &Model, clouds: &[PointCloud], branch: Branch, chunk: usiz
 }
 
 /// Validation Recall@1 over sets: queries = submaps, database = scans of the same set.
-pub fn validate(model: &Model, sets: &[TrainSet], radius: f64, chunk: usize) -> Result<Option<f64>> {
+pub fn validate(
+    model: &Model,
+    sets: &[TrainSet],
+    radius: f64,
+    chunk: usize,
+) -> Result<Option<f64>> {
     let (mut hits, mut n) = (0.0, 0usize);
     for s in sets {
         let sub: Vec<PointCloud> = s.submaps.iter().map(|p| p.cloud.clone()).collect();
@@ -172,9 +197,15 @@ pub fn validate(model: &Model, sets: &[TrainSet], radius: f64, chunk: usize) -> 
         };
         let qp: Vec<[f64; 3]> = s.submaps.iter().map(pos).collect();
         let dp: Vec<[f64; 3]> = s.scans.iter().map(pos).collect();
-        let evaluated = qp.iter().filter(|q| dp.iter().any(|d| {
-            ((d[0] - q[0]).powi(2) + (d[1] - q[1]).powi(2) + (d[2] - q[2]).powi(2)).sqrt() <= radius
-        })).count();
+        let evaluated = qp
+            .iter()
+            .filter(|q| {
+                dp.iter().any(|d| {
+                    ((d[0] - q[0]).powi(2) + (d[1] - q[1]).powi(2) + (d[2] - q[2]).powi(2)).sqrt()
+                        <= radius
+                })
+            })
+            .count();
         if let Some(r) = recall_at_1(&qd, &qp, &dd, &dp, radius) {
             hits += r * evaluated as f64;
             n += evaluated;
@@ -185,12 +216,19 @@ pub fn validate(model: &Model, sets: &[TrainSet], radius: f64, chunk: usize) -> 
 
 fn named_trainable(model: &Model) -> Vec<(String, Var)> {
     let data = model.varmap().data().lock().expect("varmap lock");
-    let names: std::collections::HashMap<_, _> =
-        data.iter().map(|(k, v)| (v.as_tensor().id(), k.clone())).collect();
+    let names: std::collections::HashMap<_, _> = data
+        .iter()
+        .map(|(k, v)| (v.as_tensor().id(), k.clone()))
+        .collect();
     model
         .trainable_vars()
         .into_iter()
-        .map(|v| (names.get(&v.as_tensor().id()).cloned().unwrap_or_default(), v))
+        .map(|v| {
+            (
+                names.get(&v.as_tensor().id()).cloned().unwrap_or_default(),
+                v,
+            )
+        })
         .collect()
 }
 
@@ -226,7 +264,11 @@ fn train_batch(
     let relation = |i: usize, j: usize| {
         let (si, a) = batch[i];
         let (sj, s) = scan_ids[j];
-        if si != sj { Relation::Negative } else { sets[si].tuples[a].relation(s) }
+        if si != sj {
+            Relation::Negative
+        } else {
+            sets[si].tuples[a].relation(s)
+        }
     };
     let f = || -> candle_core::Result<(Tensor, Losses)> {
         let (trip, _) = triplet_loss(&out_a.global, &out_p.global, &relation, cfg.margin)?;
@@ -246,7 +288,13 @@ fn train_batch(
             if n > 0 {
                 desc.push(d);
             }
-            pc.push(chamfer_loss(&out_a.keypoints[i], &sig_a, &out_p.keypoints[i], &sig_p, &scan_from_sub[i])?);
+            pc.push(chamfer_loss(
+                &out_a.keypoints[i],
+                &sig_a,
+                &out_p.keypoints[i],
+                &sig_p,
+                &scan_from_sub[i],
+            )?);
             let la = point_to_point_loss(&out_a.keypoints[i], &out_a.inputs[i])?;
             let lp = point_to_point_loss(&out_p.keypoints[i], &out_p.inputs[i])?;
             p2p.push(((la + lp)? * 0.5)?);
@@ -272,7 +320,9 @@ fn train_batch(
     };
     let (total, losses) = f().map_err(ce)?;
     if !losses.total.is_finite() {
-        return Err(Error::invalid(format!("training: non-finite loss {losses:?}")));
+        return Err(Error::invalid(format!(
+            "training: non-finite loss {losses:?}"
+        )));
     }
     let grads = total.backward().map_err(ce)?;
     opt.step(&grads).map_err(ce)?;
@@ -296,7 +346,10 @@ pub fn train(
         .iter()
         .enumerate()
         .flat_map(|(si, m)| {
-            m.tuples.iter().filter(|t| !t.reg_positives.is_empty()).map(move |t| (si, t.anchor))
+            m.tuples
+                .iter()
+                .filter(|t| !t.reg_positives.is_empty())
+                .map(move |t| (si, t.anchor))
         })
         .collect();
     if anchors.len() < cfg.batch_size {
@@ -315,7 +368,8 @@ pub fn train(
         Some(dir) => {
             let (model, moments, state) = checkpoint::read(&dir, cfg)?;
             let mut opt = Adam::new(named_trainable(&model), params).map_err(ce)?;
-            opt.load_state(&moments, state.step_t).map_err(|e| Error::file(&dir, e.to_string()))?;
+            opt.load_state(&moments, state.step_t)
+                .map_err(|e| Error::file(&dir, e.to_string()))?;
             (model, opt, state)
         }
         None => {
@@ -344,7 +398,11 @@ pub fn train(
     });
     for epoch in state.epochs_done..cfg.epochs {
         let t0 = Instant::now();
-        let lr = if epoch < cfg.lr_drop_epoch { cfg.lr } else { cfg.lr_after };
+        let lr = if epoch < cfg.lr_drop_epoch {
+            cfg.lr
+        } else {
+            cfg.lr_after
+        };
         opt.params.lr = lr;
         let mut rng = ChaCha8Rng::seed_from_u64(epoch_seed(cfg.seed, epoch));
         let mut order = anchors.clone();
@@ -352,10 +410,18 @@ pub fn train(
             order.swap(i, rng.random_range(0..=i));
         }
         let mut sum = Losses::default();
-        for (b, batch) in order.chunks_exact(cfg.batch_size).take(per_epoch).enumerate() {
+        for (b, batch) in order
+            .chunks_exact(cfg.batch_size)
+            .take(per_epoch)
+            .enumerate()
+        {
             let l = train_batch(cfg, &model, &mut opt, &sets, batch, &mut rng)?;
             sum.add(&l);
-            progress(Event::Batch { epoch, batch: b, losses: &l });
+            progress(Event::Batch {
+                epoch,
+                batch: b,
+                losses: &l,
+            });
         }
         let recall = validate(&model, &val, cfg.val_radius, cfg.batch_size)?;
         let rec = EpochRecord {

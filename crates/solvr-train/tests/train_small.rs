@@ -27,6 +27,7 @@ fn small_toy() -> ToyConfig {
         scan_step_m: 4.0,
         submap_step_m: 6.0,
         objects: 90,
+        radius: 25.0,
         ..ToyConfig::default()
     }
 }
@@ -37,7 +38,10 @@ fn run(cfg: &TrainConfig, resume: bool) -> solvr_train::Summary {
     let val = vec![toy_town(1001, &toy)];
     train(cfg, tr, val, resume, &mut |e| {
         if let Event::Epoch(r) = e {
-            eprintln!("epoch {} loss {:.4} R@1 {:?} {:.1} s", r.epoch, r.losses.total, r.recall_at_1, r.seconds);
+            eprintln!(
+                "epoch {} loss {:.4} R@1 {:?} {:.1} s",
+                r.epoch, r.losses.total, r.recall_at_1, r.seconds
+            );
         }
     })
     .unwrap()
@@ -61,7 +65,10 @@ fn learns_and_resumes_bit_identically() {
     run(&config(&part, 2), false);
     let resumed = run(&config(&part, epochs), true);
     let key = |s: &solvr_train::Summary| -> Vec<_> {
-        s.history.iter().map(|r| (r.epoch, r.losses, r.recall_at_1)).collect()
+        s.history
+            .iter()
+            .map(|r| (r.epoch, r.losses, r.recall_at_1))
+            .collect()
     };
     assert_eq!(key(&resumed), key(&full));
     let a = std::fs::read(root.join("full/model.safetensors")).unwrap();

@@ -73,10 +73,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         &calib,
         &config.sigma,
         config.max_depth,
-        config.max_sigma_z,
+        config.max_sigma_z.unwrap_or(f32::INFINITY),
     );
     if let Some(out) = &args.out {
-        let rgb = solvr_stereo::colormap::disparity_rgb(&disp.disp, config.max_disparity as f32);
+        // Scaled to the largest disparity found, so that near objects are red in every scene.
+        let max_d = disp.disp.iter().copied().filter(|d| d.is_finite()).fold(1.0, f32::max);
+        let rgb = solvr_stereo::colormap::disparity_rgb(&disp.disp, max_d);
         solvr_io::png::write_rgb8(out, disp.width, disp.height, &rgb)?;
     }
     if let Some(ply) = &args.ply {

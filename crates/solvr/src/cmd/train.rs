@@ -64,7 +64,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 b.inc(1);
                 b.set_message(format!(
                     "ep {epoch} L {:.3} (trip {:.3} desc {:.3} pc {:.3} p2p {:.3})",
-                    losses.total, losses.triplet, losses.descriptor, losses.chamfer, losses.point_to_point
+                    losses.total,
+                    losses.triplet,
+                    losses.descriptor,
+                    losses.chamfer,
+                    losses.point_to_point
                 ));
             }
         }
@@ -98,9 +102,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     } else {
         println!("weights   {}", summary.weights.display());
         println!("summary   {}", cfg.out.join("summary.json").display());
-        println!("untrained R@1 {}", fmt_recall(summary.untrained_recall_at_1));
+        println!(
+            "untrained R@1 {}",
+            fmt_recall(summary.untrained_recall_at_1)
+        );
         if let Some(last) = summary.history.last() {
-            println!("final     loss {:.4}  R@1 {}", last.losses.total, fmt_recall(last.recall_at_1));
+            println!(
+                "final     loss {:.4}  R@1 {}",
+                last.losses.total,
+                fmt_recall(last.recall_at_1)
+            );
         }
     }
     Ok(())
