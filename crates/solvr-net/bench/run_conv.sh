@@ -8,4 +8,4 @@ OUT=target/bench-conv
 RAYON_NUM_THREADS=$T cargo run --release -q -p solvr-net --example bench_conv -- \
        "$SOLVR_DATA/kitti-raw/2011_09_26/2011_09_26_drive_0005_sync/velodyne_points/data/0000000000.bin" "$OUT" 15
 [ -x target/venv-torch/bin/python ] || crates/solvr-net/bench/setup_venv.sh
-OMP_NUM_THREADS=$T target/venv-torch/bin/python crates/solvr-net/bench/torch_conv.py "$OUT" "$T" 15
+OMP_WAIT_POLICY=PASSIVE OMP_NUM_THREADS=$T target/venv-torch/bin/python crates/solvr-net/bench/torch_conv.py "$OUT" "$T" 15

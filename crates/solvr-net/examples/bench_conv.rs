@@ -46,8 +46,13 @@ fn main() {
     let default_scan = std::env::var("SOLVR_DATA").map(|d| {
         format!("{d}/kitti-raw/2011_09_26/2011_09_26_drive_0005_sync/velodyne_points/data/0000000000.bin")
     });
-    let scan = args.get(1).cloned().or(default_scan.ok()).expect("give a scan or set SOLVR_DATA");
-    let out_dir = std::path::PathBuf::from(args.get(2).cloned().unwrap_or("target/bench-conv".into()));
+    let scan = args
+        .get(1)
+        .cloned()
+        .or(default_scan.ok())
+        .expect("give a scan or set SOLVR_DATA");
+    let out_dir =
+        std::path::PathBuf::from(args.get(2).cloned().unwrap_or("target/bench-conv".into()));
     let runs: usize = args.get(3).map(|s| s.parse().unwrap()).unwrap_or(15);
     std::fs::create_dir_all(&out_dir).unwrap();
 
@@ -85,7 +90,16 @@ fn main() {
 
     let fused = sparse_conv(&x, &w, &map).unwrap();
     let reference = sparse_conv_reference(&x, &w, &map).unwrap();
-    let diff: f32 = (&fused - &reference).unwrap().abs().unwrap().flatten_all().unwrap().max(0).unwrap().to_scalar().unwrap();
+    let diff: f32 = (&fused - &reference)
+        .unwrap()
+        .abs()
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .max(0)
+        .unwrap()
+        .to_scalar()
+        .unwrap();
     println!("fused vs stock forward max |Δ| = {diff:.2e}");
 
     let fwd = median_ms(runs, || {
@@ -109,8 +123,16 @@ fn main() {
     println!("| candle stock index_select/matmul/index_add | {ref_fwd:.1} | {ref_fwd_bwd:.1} |");
 
     // Export for the PyTorch peer: triples (in, out, k) as u32, then f32 features, weights, G, output.
-    let triples: Vec<u32> = map.triples().into_iter().flat_map(|(i, o, k)| [i, o, k]).collect();
-    std::fs::write(out_dir.join("pairs.u32"), bytemuck::cast_slice::<u32, u8>(&triples)).unwrap();
+    let triples: Vec<u32> = map
+        .triples()
+        .into_iter()
+        .flat_map(|(i, o, k)| [i, o, k])
+        .collect();
+    std::fs::write(
+        out_dir.join("pairs.u32"),
+        bytemuck::cast_slice::<u32, u8>(&triples),
+    )
+    .unwrap();
     write_f32(&out_dir.join("x.f32"), &x);
     write_f32(&out_dir.join("w.f32"), &w);
     write_f32(&out_dir.join("g.f32"), &g);

@@ -33,7 +33,11 @@ fn peak_rss_mb() -> f64 {
 /// A randomly yawed, shifted and jittered copy: stands in for another scan of the same place.
 fn augmented(cloud: &PointCloud, rng: &mut ChaCha8Rng) -> PointCloud {
     let yaw = rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
-    let t = nalgebra::Vector3::new(rng.random_range(-0.5..0.5), rng.random_range(-0.5..0.5), 0.0);
+    let t = nalgebra::Vector3::new(
+        rng.random_range(-0.5..0.5),
+        rng.random_range(-0.5..0.5),
+        0.0,
+    );
     let iso = Iso3::new(t, nalgebra::Vector3::z() * yaw);
     let mut c = cloud.transformed(&iso);
     for p in &mut c.points {
@@ -59,7 +63,11 @@ fn main() {
     let default_scan = std::env::var("SOLVR_DATA").map(|d| {
         format!("{d}/kitti-raw/2011_09_26/2011_09_26_drive_0005_sync/velodyne_points/data/0000000000.bin")
     });
-    let scan = args.get(3).cloned().or(default_scan.ok()).expect("give a scan or set SOLVR_DATA");
+    let scan = args
+        .get(3)
+        .cloned()
+        .or(default_scan.ok())
+        .expect("give a scan or set SOLVR_DATA");
     let runs: usize = args.get(4).map(|s| s.parse().unwrap()).unwrap_or(5);
     let cloud = read_bin(&scan);
     let name = config.name.clone();
@@ -68,7 +76,9 @@ fn main() {
     let rss0 = peak_rss_mb();
     if mode == "forward" {
         let d = model.describe(&cloud, Branch::Lidar).unwrap();
-        let out = model.forward(std::slice::from_ref(&cloud), Branch::Lidar, false).unwrap();
+        let out = model
+            .forward(std::slice::from_ref(&cloud), Branch::Lidar, false)
+            .unwrap();
         let voxels = out.inputs[0].len();
         let cells = out.keypoints[0].dims()[0];
         drop(out);
@@ -90,7 +100,15 @@ fn main() {
         );
     } else {
         let mut rng = ChaCha8Rng::seed_from_u64(1);
-        let mut opt = AdamW::new(model.trainable_vars(), ParamsAdamW { lr: 1e-3, weight_decay: 1e-4, ..Default::default() }).unwrap();
+        let mut opt = AdamW::new(
+            model.trainable_vars(),
+            ParamsAdamW {
+                lr: 1e-3,
+                weight_decay: 1e-4,
+                ..Default::default()
+            },
+        )
+        .unwrap();
         let mut times = Vec::new();
         for _ in 0..runs {
             let subs: Vec<PointCloud> = (0..8).map(|_| augmented(&cloud, &mut rng)).collect();
@@ -99,7 +117,13 @@ fn main() {
             let a = model.forward(&subs, Branch::Submap, true).unwrap();
             let p = model.forward(&scans, Branch::Lidar, true).unwrap();
             // A stand-in loss that reaches every output (the real losses live in solvr-train).
-            let mut loss = ((&a.global - &p.global).unwrap().sqr().unwrap().mean_all().unwrap()).clone();
+            let mut loss = ((&a.global - &p.global)
+                .unwrap()
+                .sqr()
+                .unwrap()
+                .mean_all()
+                .unwrap())
+            .clone();
             for out in [&a, &p] {
                 for b in 0..8 {
                     let t = (out.descriptors[b].mean_all().unwrap()

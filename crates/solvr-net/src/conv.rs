@@ -381,7 +381,13 @@ mod tests {
         let mut seen = rustc_hash::FxHashSet::default();
         for b in 0..batches {
             let mut tries = 0;
-            while coords.iter().filter(|c: &&[i32; 4]| c[0] == b as i32).count() < n && tries < 10 * n {
+            while coords
+                .iter()
+                .filter(|c: &&[i32; 4]| c[0] == b as i32)
+                .count()
+                < n
+                && tries < 10 * n
+            {
                 tries += 1;
                 let c = [
                     b as i32,
@@ -434,7 +440,12 @@ mod tests {
             let reference = sparse_conv_reference(&x, &w, &map).unwrap();
             assert!(max_abs_diff(&fused, &reference) < 1e-5);
             let gf = (fused * &g).unwrap().sum_all().unwrap().backward().unwrap();
-            let gr = (reference * &g).unwrap().sum_all().unwrap().backward().unwrap();
+            let gr = (reference * &g)
+                .unwrap()
+                .sum_all()
+                .unwrap()
+                .backward()
+                .unwrap();
             for v in [&x, &w] {
                 let d = max_abs_diff(gf.get(v).unwrap(), gr.get(v).unwrap());
                 assert!(d < 1e-4, "{dtype:?} gradient differs by {d}");
@@ -470,7 +481,13 @@ mod tests {
                 .backward()
                 .unwrap();
             for (v, other, is_x) in [(&x, &w, true), (&w, &x, false)] {
-                let analytic: Vec<f64> = grads.get(v).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+                let analytic: Vec<f64> = grads
+                    .get(v)
+                    .unwrap()
+                    .flatten_all()
+                    .unwrap()
+                    .to_vec1()
+                    .unwrap();
                 let base: Vec<f64> = v.flatten_all().unwrap().to_vec1().unwrap();
                 let eps = 1e-6;
                 for j in (0..base.len()).step_by(3) {

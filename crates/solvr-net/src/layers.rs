@@ -213,10 +213,7 @@ pub fn eca(x: &Tensor, w: &Tensor, k: usize, coords: &CoordSet) -> candle_core::
 /// Generalised-mean pooling per cloud with a learnable exponent p: (mean xᵖ)^(1/p).
 pub fn gem(x: &Tensor, p: &Tensor, eps: f64, coords: &CoordSet) -> candle_core::Result<Tensor> {
     let xp = x.maximum(eps)?.log()?.broadcast_mul(p)?.exp()?;
-    segment_mean(&xp, coords)?
-        .log()?
-        .broadcast_div(p)?
-        .exp()
+    segment_mean(&xp, coords)?.log()?.broadcast_div(p)?.exp()
 }
 
 /// A fully connected layer with bias.
@@ -310,7 +307,11 @@ impl SparseConv {
     }
 
     /// Applies the convolution; `Up` needs the finer target set.
-    pub fn forward(&self, x: &SparseTensor, target: Option<&Arc<CoordSet>>) -> Result<SparseTensor> {
+    pub fn forward(
+        &self,
+        x: &SparseTensor,
+        target: Option<&Arc<CoordSet>>,
+    ) -> Result<SparseTensor> {
         match self.kind {
             ConvKind::Pointwise => Ok(x.with_feats(x.feats.matmul(&self.w).map_err(ce)?)),
             ConvKind::Sub(k) => {
@@ -405,15 +406,34 @@ mod tests {
     }
 
     /// Central finite differences of `Σ f(x) ⊙ G` against autograd, every element, in f64.
-    fn check_grad(shape: &[usize], seed: u64, shift: f64, f: &dyn Fn(&Tensor) -> candle_core::Result<Tensor>) {
+    fn check_grad(
+        shape: &[usize],
+        seed: u64,
+        shift: f64,
+        f: &dyn Fn(&Tensor) -> candle_core::Result<Tensor>,
+    ) {
         let n: usize = shape.iter().product();
         let base: Vec<f64> = rand_vec(n, seed).into_iter().map(|v| v + shift).collect();
         let x = Var::from_vec(base.clone(), shape, &Device::Cpu).unwrap();
         let y = f(&x).unwrap();
-        let g = Tensor::from_vec(rand_vec(y.elem_count(), seed + 1), y.shape(), &Device::Cpu).unwrap();
-        let loss = |t: &Tensor| -> f64 { (f(t).unwrap() * &g).unwrap().sum_all().unwrap().to_scalar().unwrap() };
+        let g =
+            Tensor::from_vec(rand_vec(y.elem_count(), seed + 1), y.shape(), &Device::Cpu).unwrap();
+        let loss = |t: &Tensor| -> f64 {
+            (f(t).unwrap() * &g)
+                .unwrap()
+                .sum_all()
+                .unwrap()
+                .to_scalar()
+                .unwrap()
+        };
         let grads = (y * &g).unwrap().sum_all().unwrap().backward().unwrap();
-        let analytic: Vec<f64> = grads.get(&x).unwrap().flatten_all().unwrap().to_vec1().unwrap();
+        let analytic: Vec<f64> = grads
+            .get(&x)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
         let eps = 1e-6;
         for j in 0..n {
             let mut p = base.clone();
@@ -423,12 +443,22 @@ mod tests {
             let lm = loss(&Tensor::from_vec(p, shape, &Device::Cpu).unwrap());
             let numeric = (lp - lm) / (2.0 * eps);
             let tol = 1e-6 * (1.0 + numeric.abs());
-            assert!((numeric - analytic[j]).abs() < tol, "element {j}: numeric {numeric}, analytic {}", analytic[j]);
+            assert!(
+                (numeric - analytic[j]).abs() < tol,
+                "element {j}: numeric {numeric}, analytic {}",
+                analytic[j]
+            );
         }
     }
 
     fn two_clouds() -> CoordSet {
-        let coords = vec![[0, 0, 0, 0], [0, 1, 0, 0], [0, 0, 2, 1], [1, 0, 0, 0], [1, 3, 3, 3]];
+        let coords = vec![
+            [0, 0, 0, 0],
+            [0, 1, 0, 0],
+            [0, 0, 2, 1],
+            [1, 0, 0, 0],
+            [1, 3, 3, 3],
+        ];
         CoordSet::new(coords, 1, 2).unwrap()
     }
 
@@ -444,7 +474,10 @@ mod tests {
         let varmap = VarMap::new();
         let mut pb = ParamBuilder::new(&varmap, 1, DType::F64);
         let bn = BatchNorm::new(&mut pb, "bn", 3).unwrap();
-        check_grad(&[5, 3], 2, 0.0, &|x| bn.forward(x, true).map_err(|e| candle_core::Error::Msg(e.to_string())));
+        check_grad(&[5, 3], 2, 0.0, &|x| {
+            bn.forward(x, true)
+                .map_err(|e| candle_core::Error::Msg(e.to_string()))
+        });
         let x = Tensor::from_vec(rand_vec(15, 3), (5, 3), &Device::Cpu).unwrap();
         let y = bn.forward(&x, true).unwrap();
         let mean: Vec<f64> = y.mean(0).unwrap().to_vec1().unwrap();
@@ -459,7 +492,9 @@ mod tests {
         let varmap = VarMap::new();
         let mut pb = ParamBuilder::new(&varmap, 1, DType::F64);
         let eca_layer = Eca::new(&mut pb, "eca", 4).unwrap();
-        check_grad(&[5, 4], 4, 0.0, &|x| eca(x, &eca_layer.w, eca_layer.k, &set));
+        check_grad(&[5, 4], 4, 0.0, &|x| {
+            eca(x, &eca_layer.w, eca_layer.k, &set)
+        });
         check_grad(&[3], 5, 0.0, &|w| {
             let x = Tensor::from_vec(rand_vec(20, 6), (5, 4), &Device::Cpu)?;
             eca(&x, w, 3, &set)
@@ -473,7 +508,17 @@ mod tests {
         });
         check_grad(&[4, 3], 10, 0.0, &|x| softplus(&(x * 5.0)?));
         check_grad(&[4, 3], 11, 0.0, &l2_normalise);
-        check_grad(&[4, 3], 12, 0.0, &|x| segment_mean(x, &CoordSet::new(vec![[0, 0, 0, 0], [0, 1, 0, 0], [1, 0, 0, 0], [1, 0, 0, 1]], 1, 2).unwrap()));
+        check_grad(&[4, 3], 12, 0.0, &|x| {
+            segment_mean(
+                x,
+                &CoordSet::new(
+                    vec![[0, 0, 0, 0], [0, 1, 0, 0], [1, 0, 0, 0], [1, 0, 0, 1]],
+                    1,
+                    2,
+                )
+                .unwrap(),
+            )
+        });
     }
 
     #[test]
@@ -493,7 +538,11 @@ mod tests {
         let mut pb = ParamBuilder::new(&varmap, 1, DType::F64);
         let down = SparseConv::new(&mut pb, "down", ConvKind::Down, 2, 3).unwrap();
         let up = SparseConv::new(&mut pb, "up", ConvKind::Up, 3, 2).unwrap();
-        let x = SparseTensor::new(fine.clone(), Tensor::ones((5, 2), DType::F64, &Device::Cpu).unwrap()).unwrap();
+        let x = SparseTensor::new(
+            fine.clone(),
+            Tensor::ones((5, 2), DType::F64, &Device::Cpu).unwrap(),
+        )
+        .unwrap();
         let c = down.forward(&x, None).unwrap();
         assert_eq!(c.coords.stride, 2);
         let f = up.forward(&c, Some(&fine)).unwrap();

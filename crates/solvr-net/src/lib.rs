@@ -39,7 +39,9 @@ impl std::str::FromStr for Branch {
         match s {
             "submap" => Ok(Branch::Submap),
             "lidar" => Ok(Branch::Lidar),
-            _ => Err(Error::invalid(format!("unknown branch {s:?} (submap or lidar)"))),
+            _ => Err(Error::invalid(format!(
+                "unknown branch {s:?} (submap or lidar)"
+            ))),
         }
     }
 }
@@ -158,7 +160,12 @@ impl Model {
 
     /// Runs a batch through one branch with autograd. `train` uses batch statistics in BN (and
     /// updates the running ones); `false` uses the running statistics.
-    pub fn forward(&self, clouds: &[PointCloud], branch: Branch, train: bool) -> Result<BatchOutput> {
+    pub fn forward(
+        &self,
+        clouds: &[PointCloud],
+        branch: Branch,
+        train: bool,
+    ) -> Result<BatchOutput> {
         self.branches.forward(&self.config, clouds, branch, train)
     }
 
@@ -181,7 +188,10 @@ impl Model {
             Ok(Description {
                 global,
                 keypoints: order.iter().map(|&i| xyz[i]).collect(),
-                descriptors: order.iter().flat_map(|&i| desc[i].iter().copied()).collect(),
+                descriptors: order
+                    .iter()
+                    .flat_map(|&i| desc[i].iter().copied())
+                    .collect(),
                 sigma: order.iter().map(|&i| sigma[i]).collect(),
             })
         };
@@ -247,11 +257,16 @@ impl Model {
                 if t.dims() != var.dims() {
                     return Err(Error::file(
                         path,
-                        format!("tensor {name} has shape {:?}, the config wants {:?}", t.dims(), var.dims()),
+                        format!(
+                            "tensor {name} has shape {:?}, the config wants {:?}",
+                            t.dims(),
+                            var.dims()
+                        ),
                     ));
                 }
                 let t = t.to_dtype(var.dtype()).map_err(ce)?;
-                var.set(&t).map_err(|e| Error::file(path, format!("tensor {name}: {e}")))?;
+                var.set(&t)
+                    .map_err(|e| Error::file(path, format!("tensor {name}: {e}")))?;
             }
             if let Some(extra) = tensors.keys().find(|k| !data.contains_key(*k)) {
                 return Err(Error::file(path, format!("unexpected tensor {extra}")));

@@ -2,7 +2,9 @@
 //! head (GeM-pooled 256-d descriptor) and an FPN local head (one keypoint per stride-8 cell with
 //! a 128-d descriptor and an uncertainty σ). Two branches of this design, separate weights.
 
-use crate::layers::{BatchNorm, ConvKind, Mlp, ParamBuilder, ResBlock, SparseConv, ce, gem, l2_normalise, softplus};
+use crate::layers::{
+    BatchNorm, ConvKind, Mlp, ParamBuilder, ResBlock, SparseConv, ce, gem, l2_normalise, softplus,
+};
 use crate::quant::Quantisation;
 use crate::sparse::{Coord, CoordSet, SparseTensor};
 use crate::{BatchOutput, Branch};
@@ -97,7 +99,7 @@ impl ModelConfig {
                 l
             );
         }
-        if self.conv0_kernel % 2 == 0 {
+        if self.conv0_kernel.is_multiple_of(2) {
             invalid!("model config {}: conv0_kernel must be odd", self.name);
         }
         if self.channels.contains(&0) || self.global_dim == 0 || self.desc_dim == 0 {
@@ -121,14 +123,26 @@ struct Fpn {
 }
 
 impl Fpn {
-    fn new(pb: &mut ParamBuilder, name: &str, cfg: &ModelConfig, levels: [usize; 2], c: usize) -> Result<Self> {
+    fn new(
+        pb: &mut ParamBuilder,
+        name: &str,
+        cfg: &ModelConfig,
+        levels: [usize; 2],
+        c: usize,
+    ) -> Result<Self> {
         pb.push(name);
         let top = SparseConv::new(pb, "top", ConvKind::Pointwise, cfg.channels[levels[1]], c)?;
         let mut steps = Vec::new();
         for l in (levels[0]..levels[1]).rev() {
             steps.push((
                 SparseConv::new(pb, &format!("up{l}"), ConvKind::Up, c, c)?,
-                SparseConv::new(pb, &format!("lateral{l}"), ConvKind::Pointwise, cfg.channels[l], c)?,
+                SparseConv::new(
+                    pb,
+                    &format!("lateral{l}"),
+                    ConvKind::Pointwise,
+                    cfg.channels[l],
+                    c,
+                )?,
             ));
         }
         pb.pop();
@@ -175,8 +189,18 @@ impl Net {
             ));
             pb.pop();
         }
-        let global = Fpn::new(pb, "global_fpn", cfg, cfg.global_levels, cfg.global_channels)?;
-        let global_mlp = Mlp::new(pb, "global_mlp", [cfg.global_channels, cfg.global_hidden, cfg.global_dim])?;
+        let global = Fpn::new(
+            pb,
+            "global_fpn",
+            cfg,
+            cfg.global_levels,
+            cfg.global_channels,
+        )?;
+        let global_mlp = Mlp::new(
+            pb,
+            "global_mlp",
+            [cfg.global_channels, cfg.global_hidden, cfg.global_dim],
+        )?;
         let gem_p = pb.var("gem_p", &[1], crate::layers::Init::Const(cfg.gem_p))?;
         let local = Fpn::new(pb, "local_fpn", cfg, cfg.local_levels, cfg.local_channels)?;
         let lc = cfg.local_channels;
@@ -235,17 +259,23 @@ pub fn voxelise(
 }
 
 /// Keypoints of the stride-s cells: p = (C + s/2 + s/2·o)·step in cylindrical space → Cartesian.
-fn keypoint_positions(cells: &CoordSet, offset: &Tensor, quant: &Quantisation) -> candle_core::Result<Tensor> {
+fn keypoint_positions(
+    cells: &CoordSet,
+    offset: &Tensor,
+    quant: &Quantisation,
+) -> candle_core::Result<Tensor> {
     let half = cells.stride as f64 / 2.0;
     let corner: Vec<f32> = cells
         .coords
         .iter()
         .flat_map(|c| [c[1] as f32, c[2] as f32, c[3] as f32])
         .collect();
-    let corner = Tensor::from_vec(corner, (cells.len(), 3), offset.device())?.to_dtype(offset.dtype())?;
+    let corner =
+        Tensor::from_vec(corner, (cells.len(), 3), offset.device())?.to_dtype(offset.dtype())?;
     let p = ((corner + half)? + (offset * half)?)?;
     let s = quant.steps;
-    let theta = ((p.narrow(1, 0, 1)? * (s[0] as f64 * std::f64::consts::PI / 180.0))? - std::f64::consts::PI)?;
+    let theta = ((p.narrow(1, 0, 1)? * (s[0] as f64 * std::f64::consts::PI / 180.0))?
+        - std::f64::consts::PI)?;
     let r = (p.narrow(1, 1, 1)? * s[1] as f64)?;
     let z = (p.narrow(1, 2, 1)? * s[2] as f64)?;
     Tensor::cat(&[(&r * theta.cos()?)?, (&r * theta.sin()?)?, z], 1)
@@ -309,7 +339,12 @@ impl Branches {
             out.keypoints.push(xyz.narrow(0, s, n).map_err(ce)?);
             out.descriptors.push(desc.narrow(0, s, n).map_err(ce)?);
             out.sigma.push(sigma.narrow(0, s, n).map_err(ce)?);
-            out.cells.push(l.coords.coords[r.clone()].iter().map(|c| [c[1], c[2], c[3]]).collect());
+            out.cells.push(
+                l.coords.coords[r.clone()]
+                    .iter()
+                    .map(|c| [c[1], c[2], c[3]])
+                    .collect(),
+            );
         }
         Ok(out)
     }

@@ -103,15 +103,14 @@ mod tests {
         let q = Quantisation::default();
         for p in [[5.0f32, 3.0, 0.5], [-7.0, -2.0, -1.0], [0.3, -20.0, 2.0]] {
             let c = q.cell(&p);
-            let centre = q.to_cartesian([
-                c[0] as f64 + 0.5,
-                c[1] as f64 + 0.5,
-                c[2] as f64 + 0.5,
-            ]);
+            let centre = q.to_cartesian([c[0] as f64 + 0.5, c[1] as f64 + 0.5, c[2] as f64 + 0.5]);
             let r = (p[0] as f64).hypot(p[1] as f64);
             // Within one cell: half a degree of arc, half a radial and vertical step.
             let d = ((centre[0] - p[0] as f64).powi(2) + (centre[1] - p[1] as f64).powi(2)).sqrt();
-            assert!(d < 0.15 + r * 0.5f64.to_radians() + 1e-6, "{p:?} → {centre:?}");
+            assert!(
+                d < 0.15 + r * 0.5f64.to_radians() + 1e-6,
+                "{p:?} → {centre:?}"
+            );
             assert!((centre[2] - p[2] as f64).abs() <= 0.1 + 1e-6);
         }
         let (cells, kept) = q.quantise(&[[5.0, 0.0, 0.0], [5.01, 0.0, 0.01], [9.0, 0.0, 0.0]]);

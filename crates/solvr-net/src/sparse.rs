@@ -191,7 +191,11 @@ impl CoordSet {
         }
         let mut start = 0;
         for (b, range) in batch_ranges.iter_mut().enumerate() {
-            let end = start + coords[start..].iter().take_while(|c| c[0] as usize == b).count();
+            let end = start
+                + coords[start..]
+                    .iter()
+                    .take_while(|c| c[0] as usize == b)
+                    .count();
             *range = start..end;
             start = end;
         }
@@ -229,7 +233,7 @@ impl CoordSet {
     /// The kernel map of the submanifold convolution of odd size `k` (output set = input set).
     /// Offsets are enumerated with the last axis fastest, from −(k−1)/2 to +(k−1)/2.
     pub fn submanifold_map(&self, k: u32) -> Result<Arc<KernelMap>> {
-        if k % 2 == 0 || k == 0 {
+        if k.is_multiple_of(2) {
             invalid!("submanifold kernel size {k} must be odd");
         }
         let key = MapKey::Sub(k);
@@ -299,9 +303,7 @@ impl CoordSet {
                     });
                 }
                 let bs = self.batch_size();
-                Arc::new(
-                    CoordSet::new(parents, s2, bs).expect("parents of a valid set are valid"),
-                )
+                Arc::new(CoordSet::new(parents, s2, bs).expect("parents of a valid set are valid"))
             })
             .clone();
         let key = MapKey::Down;
@@ -418,21 +420,35 @@ mod tests {
         let mut t = map.triples();
         t.sort();
         // (input, output, offset): [0,1,1,1] is offset 7 of parent 0, [0,2,0,-3] → d=(0,0,1).
-        assert_eq!(t, vec![(0, 0, 0), (1, 0, 7), (2, 1, 4), (3, 2, 1), (4, 3, 0)]);
+        assert_eq!(
+            t,
+            vec![(0, 0, 0), (1, 0, 7), (2, 1, 4), (3, 2, 1), (4, 3, 0)]
+        );
         let (c2, _) = s.downsample();
         assert!(Arc::ptr_eq(&c, &c2), "the coarser set is cached");
     }
 
     #[test]
     fn submanifold_map_finds_neighbours() {
-        let s = set(&[[0, 0, 0, 0], [0, 0, 0, 1], [0, 0, 0, 3], [1, 0, 0, 1]], 1, 2);
+        let s = set(
+            &[[0, 0, 0, 0], [0, 0, 0, 1], [0, 0, 0, 3], [1, 0, 0, 1]],
+            1,
+            2,
+        );
         let m = s.submanifold_map(3).unwrap();
         // Centre offset is 13; (0,0,+1) is 14; batches never mix.
         let mut t = m.triples();
         t.sort();
         assert_eq!(
             t,
-            vec![(0, 0, 13), (0, 1, 12), (1, 0, 14), (1, 1, 13), (2, 2, 13), (3, 3, 13)]
+            vec![
+                (0, 0, 13),
+                (0, 1, 12),
+                (1, 0, 14),
+                (1, 1, 13),
+                (2, 2, 13),
+                (3, 3, 13)
+            ]
         );
         let tr = m.transposed();
         assert_eq!(tr.by_out.row(0), m.by_in.row(0));

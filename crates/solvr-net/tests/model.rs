@@ -24,7 +24,11 @@ fn scene(seed: u64, n_points: usize) -> PointCloud {
     }
     // Ground points, which pre-processing must drop.
     for _ in 0..n_points / 4 {
-        pts.push([rng.random_range(-20.0..20.0), rng.random_range(-20.0..20.0), -1.7]);
+        pts.push([
+            rng.random_range(-20.0..20.0),
+            rng.random_range(-20.0..20.0),
+            -1.7,
+        ]);
     }
     PointCloud::new(pts)
 }
@@ -32,7 +36,10 @@ fn scene(seed: u64, n_points: usize) -> PointCloud {
 fn stride8_cells(model: &Model, cloud: &PointCloud) -> FxHashSet<[i32; 3]> {
     let q = &model.config().quant;
     let (cells, _) = q.quantise(&q.preprocess(cloud));
-    cells.iter().map(|c| c.map(|v| v.div_euclid(8) * 8)).collect()
+    cells
+        .iter()
+        .map(|c| c.map(|v| v.div_euclid(8) * 8))
+        .collect()
 }
 
 #[test]
@@ -44,14 +51,21 @@ fn output_shapes_and_one_keypoint_per_stride8_cell() {
     for (b, cloud) in clouds.iter().enumerate() {
         let expected = stride8_cells(&model, cloud);
         let k = out.keypoints[b].dims()[0];
-        assert_eq!(k, expected.len(), "cloud {b}: keypoints vs active stride-8 cells");
+        assert_eq!(
+            k,
+            expected.len(),
+            "cloud {b}: keypoints vs active stride-8 cells"
+        );
         assert_eq!(out.descriptors[b].dims(), &[k, 128]);
         assert_eq!(out.sigma[b].dims(), &[k]);
         let got: FxHashSet<[i32; 3]> = out.cells[b].iter().copied().collect();
         assert_eq!(got, expected);
         assert!(out.inputs[b].iter().all(|p| p[2] > -1.5), "ground removed");
         let desc: Vec<Vec<f32>> = out.descriptors[b].to_vec2().unwrap();
-        assert!(desc.iter().all(|d| (d.iter().map(|v| v * v).sum::<f32>() - 1.0).abs() < 1e-4));
+        assert!(
+            desc.iter()
+                .all(|d| (d.iter().map(|v| v * v).sum::<f32>() - 1.0).abs() < 1e-4)
+        );
         let sigma: Vec<f32> = out.sigma[b].to_vec1().unwrap();
         assert!(sigma.iter().all(|s| *s >= 0.0 && s.is_finite()));
         // Each keypoint lies inside its own supervoxel (8°, 2.4 m, 1.6 m from the cell corner).
@@ -64,7 +78,11 @@ fn output_shapes_and_one_keypoint_per_stride8_cell() {
             for a in 0..3 {
                 let lo = c[a] as f64 * steps[a] as f64;
                 let hi = (c[a] + 8) as f64 * steps[a] as f64;
-                assert!(cyl[a] >= lo - 1e-3 && cyl[a] <= hi + 1e-3, "axis {a}: {} not in [{lo}, {hi}]", cyl[a]);
+                assert!(
+                    cyl[a] >= lo - 1e-3 && cyl[a] <= hi + 1e-3,
+                    "axis {a}: {} not in [{lo}, {hi}]",
+                    cyl[a]
+                );
             }
         }
     }
@@ -92,7 +110,11 @@ fn branches_have_separate_weights_and_inference_is_deterministic() {
     let a2 = model.describe(&c, Branch::Submap).unwrap();
     assert_eq!(a.global, a2.global);
     let again = Model::new(ModelConfig::small(), 6).unwrap();
-    assert_eq!(again.describe(&c, Branch::Submap).unwrap().global, a.global, "seeded init");
+    assert_eq!(
+        again.describe(&c, Branch::Submap).unwrap().global,
+        a.global,
+        "seeded init"
+    );
 }
 
 #[test]
@@ -101,7 +123,9 @@ fn save_load_gives_identical_outputs_and_checks_the_version() {
     let path = dir.path().join("m.safetensors");
     let model = Model::new(ModelConfig::small(), 8).unwrap();
     // Train-mode passes move the BN running statistics away from their initial values.
-    model.forward(&[scene(9, 2000)], Branch::Lidar, true).unwrap();
+    model
+        .forward(&[scene(9, 2000)], Branch::Lidar, true)
+        .unwrap();
     model.save(&path).unwrap();
     let loaded = Model::load(&path).unwrap();
     assert_eq!(loaded.config(), model.config());
@@ -117,7 +141,10 @@ fn save_load_gives_identical_outputs_and_checks_the_version() {
     let cfg_path = solvr_net::model_config_path(&path);
     let text = std::fs::read_to_string(&cfg_path).unwrap();
     std::fs::write(&cfg_path, text.replace("\"version\": 1", "\"version\": 99")).unwrap();
-    let err = Model::load(&path).err().expect("version mismatch refused").to_string();
+    let err = Model::load(&path)
+        .err()
+        .expect("version mismatch refused")
+        .to_string();
     assert!(err.contains("version 99"), "{err}");
     std::fs::write(&cfg_path, text).unwrap();
     std::fs::write(&path, b"not safetensors").unwrap();
@@ -128,7 +155,11 @@ fn save_load_gives_identical_outputs_and_checks_the_version() {
 fn empty_input_is_an_error_not_a_panic() {
     let model = Model::new(ModelConfig::small(), 1).unwrap();
     let ground_only = PointCloud::new(vec![[5.0, 0.0, -1.7]; 10]);
-    let err = model.describe(&ground_only, Branch::Lidar).err().unwrap().to_string();
+    let err = model
+        .describe(&ground_only, Branch::Lidar)
+        .err()
+        .unwrap()
+        .to_string();
     assert!(err.contains("no points"), "{err}");
     assert!(model.forward(&[], Branch::Lidar, true).is_err());
 }
@@ -140,16 +171,25 @@ fn paper_model_on_a_real_scan() {
         println!("skipped: SOLVR_DATA unset");
         return;
     };
-    let path = std::path::Path::new(&root)
-        .join("kitti-raw/2011_09_26/2011_09_26_drive_0005_sync/velodyne_points/data/0000000000.bin");
+    let path = std::path::Path::new(&root).join(
+        "kitti-raw/2011_09_26/2011_09_26_drive_0005_sync/velodyne_points/data/0000000000.bin",
+    );
     let bytes = std::fs::read(&path).unwrap();
-    let floats: Vec<f32> = bytes.chunks_exact(4).map(|b| f32::from_le_bytes(b.try_into().unwrap())).collect();
+    let floats: Vec<f32> = bytes
+        .chunks_exact(4)
+        .map(|b| f32::from_le_bytes(b.try_into().unwrap()))
+        .collect();
     let cloud = PointCloud::new(floats.chunks_exact(4).map(|r| [r[0], r[1], r[2]]).collect());
     let model = Model::new(ModelConfig::paper(), 0).unwrap();
-    let out = model.forward(std::slice::from_ref(&cloud), Branch::Lidar, false).unwrap();
+    let out = model
+        .forward(std::slice::from_ref(&cloud), Branch::Lidar, false)
+        .unwrap();
     let n_in = out.inputs[0].len();
     assert!((10_000..60_000).contains(&n_in), "{n_in} voxels");
-    assert_eq!(out.keypoints[0].dims()[0], stride8_cells(&model, &cloud).len());
+    assert_eq!(
+        out.keypoints[0].dims()[0],
+        stride8_cells(&model, &cloud).len()
+    );
     let d = model.describe(&cloud, Branch::Lidar).unwrap();
     assert_eq!(d.keypoints.len(), 128);
     assert!(d.global.iter().all(|v| v.is_finite()));

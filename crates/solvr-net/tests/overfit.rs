@@ -12,8 +12,14 @@ fn scene(seed: u64) -> Vec<[f32; 3]> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut pts = Vec::new();
     for _ in 0..10 {
-        let c = [rng.random_range(-20.0f32..20.0), rng.random_range(-20.0f32..20.0)];
-        let d = [rng.random_range(-4.0f32..4.0), rng.random_range(-4.0f32..4.0)];
+        let c = [
+            rng.random_range(-20.0f32..20.0),
+            rng.random_range(-20.0f32..20.0),
+        ];
+        let d = [
+            rng.random_range(-4.0f32..4.0),
+            rng.random_range(-4.0f32..4.0),
+        ];
         let h = rng.random_range(0.5f32..3.0);
         for _ in 0..200 {
             let t: f32 = rng.random_range(0.0..1.0);
@@ -39,7 +45,10 @@ fn view(base: &[[f32; 3]], rng: &mut ChaCha8Rng) -> PointCloud {
 fn triplet(anchor: &Tensor, lidar: &Tensor, margin: f64) -> candle_core::Result<Tensor> {
     // Anchor i's positive is lidar i, its negative lidar 1 − i.
     let pos = (anchor - lidar)?.sqr()?.sum(1)?.sqrt()?;
-    let swapped = Tensor::cat(&[lidar.get(1)?.unsqueeze(0)?, lidar.get(0)?.unsqueeze(0)?], 0)?;
+    let swapped = Tensor::cat(
+        &[lidar.get(1)?.unsqueeze(0)?, lidar.get(0)?.unsqueeze(0)?],
+        0,
+    )?;
     let neg = (anchor - swapped)?.sqr()?.sum(1)?.sqrt()?;
     ((pos - neg)? + margin)?.relu()?.mean(0)
 }
@@ -49,7 +58,11 @@ fn small_model_separates_two_scenes() {
     let model = Model::new(ModelConfig::small(), 11).unwrap();
     let scenes = [scene(100), scene(200)];
     let mut rng = ChaCha8Rng::seed_from_u64(12);
-    let params = ParamsAdamW { lr: 1e-3, weight_decay: 0.0, ..Default::default() };
+    let params = ParamsAdamW {
+        lr: 1e-3,
+        weight_decay: 0.0,
+        ..Default::default()
+    };
     let mut opt = AdamW::new(model.trainable_vars(), params).unwrap();
     let mut zero_run = 0;
     let mut history = Vec::new();

@@ -55,7 +55,9 @@ fn main() -> anyhow::Result<()> {
     let out = PathBuf::from(arg("--out", "target/reg-bench/kitti"));
     let keypoint_voxel: f32 = arg("--keypoint-voxel", "1.0").parse()?;
     let mut base = PipelineConfig::default();
-    base.fpfh.keypoints = solvr_reg::fpfh::KeypointMode::Uniform { voxel: keypoint_voxel };
+    base.fpfh.keypoints = solvr_reg::fpfh::KeypointMode::Uniform {
+        voxel: keypoint_voxel,
+    };
     std::fs::create_dir_all(&out)?;
     let seq = solvr_io::open(&data, None, None)?;
     let frames: Vec<usize> = (0..seq.len())
@@ -108,7 +110,7 @@ fn main() -> anyhow::Result<()> {
                     let cfg = PipelineConfig {
                         method,
                         seed: d as u64,
-                        ..Default::default()
+                        ..base.clone()
                     };
                     let t = &mut tallies[k];
                     t.runs += 1;

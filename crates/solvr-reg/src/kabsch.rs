@@ -52,7 +52,7 @@ fn solve(
     let (mut wsum, mut n) = (0.0, 0usize);
     let (mut cp, mut cq) = (Vector3::zeros(), Vector3::zeros());
     for (p, q, w) in pairs.clone() {
-        if !(w.is_finite() && w >= 0.0) || !p.iter().chain(&q).all(|x| x.is_finite()) {
+        if !(w.is_finite() && w >= 0.0 && p.iter().chain(&q).all(|x| x.is_finite())) {
             return Err(Error::invalid(
                 "kabsch: non-finite point or negative weight",
             ));

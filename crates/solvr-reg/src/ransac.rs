@@ -107,7 +107,8 @@ fn collinear(p: &[[f32; 3]], idx: &[usize; 3]) -> bool {
     ];
     let area2 = cr[0] * cr[0] + cr[1] * cr[1] + cr[2] * cr[2];
     let l2 = (u[0] * u[0] + u[1] * u[1] + u[2] * u[2]).max(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]);
-    !(area2 > THIN_SAMPLE * l2 * l2)
+    // Written so that NaN also counts as thin.
+    area2.partial_cmp(&(THIN_SAMPLE * l2 * l2)) != Some(std::cmp::Ordering::Greater)
 }
 
 /// RANSAC over paired correspondences `src[i] ↔ dst[i]`, reproducible for a given `seed`.

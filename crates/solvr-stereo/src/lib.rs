@@ -20,8 +20,9 @@ pub trait DepthEstimator: Send + Sync {
     fn estimate(&self, left: &Gray8, right: &Gray8, calib: &Calibration) -> Result<DepthImage>;
 }
 
-/// Aggregation paths. `Five` and `Three` run in one pass over the rows with no cost volume
-/// (like OpenCV's SGBM / 3WAY); `Four` and `Eight` add a bottom-up pass over a stored volume.
+/// Aggregation paths. `Three` (left→right, right→left, top→down; the default, fastest) and
+/// `Five` (+ both top diagonals) run in one top-down pass with no cost volume, like OpenCV's
+/// 3WAY / SGBM modes; `Four` and `Eight` add a bottom-up pass over a stored cost volume.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Paths {

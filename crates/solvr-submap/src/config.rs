@@ -140,7 +140,7 @@ impl SubmapConfig {
         if !(self.voxel.is_finite() && self.voxel > 0.0) {
             invalid!("voxel size must be positive, got {}", self.voxel);
         }
-        if self.window == 0 || self.window % 2 == 0 {
+        if self.window == 0 || self.window.is_multiple_of(2) {
             invalid!(
                 "window must be an odd number of partial submaps (1, 3, 5, 7, ...), got {}",
                 self.window
@@ -160,9 +160,8 @@ impl SubmapConfig {
                 s.max_depth
             );
         }
-        if !(s.sigma_min_vox > 0.0 && s.sigma_max_vox >= s.sigma_min_vox)
-            || !(s.tau_min_vox > 0.0 && s.tau_max_vox >= s.tau_min_vox)
-        {
+        let ordered = |lo: f32, hi: f32| lo > 0.0 && hi >= lo;
+        if !(ordered(s.sigma_min_vox, s.sigma_max_vox) && ordered(s.tau_min_vox, s.tau_max_vox)) {
             invalid!("sensor model bounds must be positive and ordered (min ≤ max)");
         }
         Ok(())

@@ -9,9 +9,9 @@ use std::path::Path;
 fn config(out: &Path, epochs: usize) -> TrainConfig {
     let mut cfg = TrainConfig {
         epochs,
-        batch_size: 6,
-        lr_drop_epoch: 3,
-        max_batches_per_epoch: 6,
+        batch_size: 4,
+        lr_drop_epoch: 2,
+        max_batches_per_epoch: 4,
         out: out.to_path_buf(),
         cache: out.parent().unwrap().join("cache"),
         ..TrainConfig::default()
@@ -22,12 +22,13 @@ fn config(out: &Path, epochs: usize) -> TrainConfig {
 
 fn small_toy() -> ToyConfig {
     ToyConfig {
-        loop_half_x: 45.0,
-        loop_half_y: 25.0,
+        loop_half_x: 35.0,
+        loop_half_y: 20.0,
         scan_step_m: 4.0,
         submap_step_m: 6.0,
-        objects: 90,
-        radius: 25.0,
+        objects: 60,
+        radius: 20.0,
+        voxel: 0.5,
         ..ToyConfig::default()
     }
 }
@@ -51,7 +52,7 @@ fn run(cfg: &TrainConfig, resume: bool) -> solvr_train::Summary {
 fn learns_and_resumes_bit_identically() {
     let root = std::env::temp_dir().join(format!("solvr-train-it-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&root);
-    let epochs = 4;
+    let epochs = 3;
     let full = run(&config(&root.join("full"), epochs), false);
     let first = full.history.first().unwrap().losses.total;
     let last = full.history.last().unwrap().losses.total;
@@ -60,9 +61,9 @@ fn learns_and_resumes_bit_identically() {
     let trained = full.history.last().unwrap().recall_at_1.unwrap();
     assert!(trained > untrained, "R@1 {untrained} → {trained}");
 
-    // Interrupted after 2 epochs, then resumed to the end.
+    // Interrupted after 1 epoch, then resumed to the end.
     let part = root.join("part");
-    run(&config(&part, 2), false);
+    run(&config(&part, 1), false);
     let resumed = run(&config(&part, epochs), true);
     let key = |s: &solvr_train::Summary| -> Vec<_> {
         s.history

@@ -11,6 +11,7 @@ use std::time::Instant;
 
 /// CPU time of the whole process (all threads), ms. Wall time on a shared machine measures the
 /// neighbours as much as the matcher; CPU time does not (or much less).
+#[cfg(unix)]
 pub fn process_cpu_ms() -> f64 {
     let mut ts = libc::timespec {
         tv_sec: 0,
@@ -22,6 +23,11 @@ pub fn process_cpu_ms() -> f64 {
         return f64::NAN;
     }
     ts.tv_sec as f64 * 1e3 + ts.tv_nsec as f64 * 1e-6
+}
+
+#[cfg(not(unix))]
+pub fn process_cpu_ms() -> f64 {
+    f64::NAN
 }
 
 #[derive(Clone, Debug, Serialize)]
