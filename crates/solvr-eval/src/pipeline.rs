@@ -14,7 +14,9 @@ use crate::report::Timings;
 use serde::{Deserialize, Serialize};
 use solvr_core::{Calibration, Iso3, PointCloud, Result};
 use solvr_io::Sequence;
-use solvr_place::{DescriptorKind, Keypoints, MapDb, MapEntry, Query, ScanContext, ScanContextConfig};
+use solvr_place::{
+    DescriptorKind, Keypoints, MapDb, MapEntry, Query, ScanContext, ScanContextConfig,
+};
 use solvr_reg::fpfh::FpfhConfig;
 use solvr_reg::{RansacConfig, RegResult, SpectralConfig};
 use solvr_stereo::DepthEstimator;
@@ -289,11 +291,15 @@ pub struct Localizer<'a> {
 impl Localizer<'_> {
     pub fn localize(&self, submap: &Submap) -> Result<Localization> {
         let mut timings = Timings::default();
-        let place = timings.time("describe", || self.describer.describe(&submap.cloud, Source::Submap))?;
+        let place = timings.time("describe", || {
+            self.describer.describe(&submap.cloud, Source::Submap)
+        })?;
         let ranked = timings.time("retrieve", || self.db.retrieve(&place.query, self.top_k));
         let retrieved = ranked.first().map(|r| r.0);
         let registration = retrieved.map(|j| {
-            let r = self.registration.register(&place.keypoints, &self.db.keypoints(j));
+            let r = self
+                .registration
+                .register(&place.keypoints, &self.db.keypoints(j));
             timings.add("register", r.as_ref().map_or(0.0, |r| r.ms));
             r.map_err(|e| e.to_string())
         });

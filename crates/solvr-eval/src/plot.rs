@@ -68,7 +68,10 @@ pub fn success_vs_distance(path: &Path, series: &[(&str, &[DistanceBin])]) -> Re
         .fold(20.0f64, f64::max);
     render(path, |root| {
         let mut chart = ChartBuilder::on(&root)
-            .caption("Registration success vs distance (Comprehensive)", ("sans-serif", 24))
+            .caption(
+                "Registration success vs distance (Comprehensive)",
+                ("sans-serif", 24),
+            )
             .margin(15)
             .x_label_area_size(45)
             .y_label_area_size(55)
@@ -90,7 +93,9 @@ pub fn success_vs_distance(path: &Path, series: &[(&str, &[DistanceBin])]) -> Re
                 .draw_series(LineSeries::new(pts.clone(), c.stroke_width(2)))
                 .map_err(|e| err(path, e))?
                 .label(*label)
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
+                });
             chart
                 .draw_series(pts.iter().map(|&p| Circle::new(p, 4, c.filled())))
                 .map_err(|e| err(path, e))?;
@@ -108,7 +113,12 @@ pub fn success_vs_distance(path: &Path, series: &[(&str, &[DistanceBin])]) -> Re
 
 /// Recall@1…N curves, one line per labelled series (e.g. 5 m and 20 m).
 pub fn recall_curve(path: &Path, series: &[(&str, &Recall)]) -> Result<()> {
-    let n = series.iter().map(|(_, r)| r.at.len()).max().unwrap_or(1).max(2);
+    let n = series
+        .iter()
+        .map(|(_, r)| r.at.len())
+        .max()
+        .unwrap_or(1)
+        .max(2);
     render(path, |root| {
         let mut chart = ChartBuilder::on(&root)
             .caption("Recall@N", ("sans-serif", 24))
@@ -125,17 +135,18 @@ pub fn recall_curve(path: &Path, series: &[(&str, &Recall)]) -> Result<()> {
             .map_err(|e| err(path, e))?;
         for (k, (label, r)) in series.iter().enumerate() {
             let c = PALETTE[k % PALETTE.len()];
-            let pts: Vec<(f64, f64)> = r
-                .at
-                .iter()
-                .enumerate()
-                .filter_map(|(i, v)| v.map(|v| ((i + 1) as f64, 100.0 * v)))
-                .collect();
+            let pts: Vec<(f64, f64)> =
+                r.at.iter()
+                    .enumerate()
+                    .filter_map(|(i, v)| v.map(|v| ((i + 1) as f64, 100.0 * v)))
+                    .collect();
             chart
                 .draw_series(LineSeries::new(pts, c.stroke_width(2)))
                 .map_err(|e| err(path, e))?
                 .label(*label)
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
+                });
         }
         chart
             .configure_series_labels()
@@ -166,7 +177,9 @@ impl Outcome {
     fn style(self) -> (RGBColor, &'static str) {
         match self {
             Outcome::Localised => (RGBColor(44, 160, 44), "localised"),
-            Outcome::RegistrationFailed => (RGBColor(255, 127, 14), "retrieved, registration failed"),
+            Outcome::RegistrationFailed => {
+                (RGBColor(255, 127, 14), "retrieved, registration failed")
+            }
             Outcome::WrongPlace => (RGBColor(214, 39, 40), "wrong place retrieved"),
             Outcome::NoMapNearby => (RGBColor(150, 150, 150), "no map scan within radius"),
         }
@@ -189,7 +202,10 @@ pub fn top_view(path: &Path, map_xy: &[[f64; 2]], queries: &[([f64; 2], Outcome)
         hi = [1.0, 1.0];
     }
     // Equal scale on both axes, so the map is not distorted.
-    let span = ((hi[0] - lo[0]) / W as f64).max((hi[1] - lo[1]) / H as f64).max(1e-3) * 1.1;
+    let span = ((hi[0] - lo[0]) / W as f64)
+        .max((hi[1] - lo[1]) / H as f64)
+        .max(1e-3)
+        * 1.1;
     let cx = 0.5 * (lo[0] + hi[0]);
     let cy = 0.5 * (lo[1] + hi[1]);
     let (hx, hy) = (0.5 * span * W as f64, 0.5 * span * H as f64);
@@ -210,7 +226,11 @@ pub fn top_view(path: &Path, map_xy: &[[f64; 2]], queries: &[([f64; 2], Outcome)
             .map_err(|e| err(path, e))?;
         let grey = RGBColor(190, 190, 190);
         chart
-            .draw_series(map_xy.iter().map(|p| Circle::new((p[0], p[1]), 2, grey.filled())))
+            .draw_series(
+                map_xy
+                    .iter()
+                    .map(|p| Circle::new((p[0], p[1]), 2, grey.filled())),
+            )
             .map_err(|e| err(path, e))?
             .label("map scan")
             .legend(move |(x, y)| Circle::new((x + 10, y), 4, grey.filled()));
@@ -272,7 +292,10 @@ mod tests {
         top_view(
             &dir.join("c.png"),
             &[[0.0, 0.0], [10.0, 5.0]],
-            &[([1.0, 1.0], Outcome::Localised), ([9.0, 4.0], Outcome::WrongPlace)],
+            &[
+                ([1.0, 1.0], Outcome::Localised),
+                ([9.0, 4.0], Outcome::WrongPlace),
+            ],
         )
         .unwrap();
         for f in ["a.png", "b.png", "c.png"] {

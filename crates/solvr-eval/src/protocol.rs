@@ -50,7 +50,11 @@ impl Geometry {
 
     /// Ground-plane coordinates of a world point (for top views): two axes orthogonal to `up`.
     pub fn ground_xy(&self, p: &Vector3<f64>) -> [f64; 2] {
-        let seed = if self.up.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
+        let seed = if self.up.x.abs() < 0.9 {
+            Vector3::x()
+        } else {
+            Vector3::y()
+        };
         let e1 = (seed - self.up * seed.dot(&self.up)).normalize();
         let e2 = self.up.cross(&e1);
         [p.dot(&e1), p.dot(&e2)]

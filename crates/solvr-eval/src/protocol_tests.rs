@@ -8,8 +8,18 @@ fn at(x: f64, y: f64, z: f64) -> Iso3 {
 /// Map scans at x = 0, 10, 30, 100; queries at x = 1, 12, 60, 29 (query 3 also 4 m higher,
 /// which must not count: distances are in the ground plane).
 fn tiny() -> (Geometry, Vec<Vec<usize>>) {
-    let db = [at(0.0, 0.0, 0.0), at(10.0, 0.0, 0.0), at(30.0, 0.0, 0.0), at(100.0, 0.0, 0.0)];
-    let q = [at(1.0, 0.0, 0.0), at(12.0, 0.0, 0.0), at(60.0, 0.0, 0.0), at(29.0, 0.0, 4.0)];
+    let db = [
+        at(0.0, 0.0, 0.0),
+        at(10.0, 0.0, 0.0),
+        at(30.0, 0.0, 0.0),
+        at(100.0, 0.0, 0.0),
+    ];
+    let q = [
+        at(1.0, 0.0, 0.0),
+        at(12.0, 0.0, 0.0),
+        at(60.0, 0.0, 0.0),
+        at(29.0, 0.0, 4.0),
+    ];
     let ranked = vec![vec![1, 0, 2], vec![1, 2, 0], vec![3, 2, 1], vec![3, 0, 2]];
     (Geometry::new(&q, &db), ranked)
 }
@@ -80,7 +90,10 @@ fn pr(rre: f64, rte: f64, success: bool, d: f64) -> PairResult {
 fn score_thresholds() {
     let gt = Iso3::new(Vector3::new(5.0, 1.0, 0.0), Vector3::new(0.0, 0.0, 0.2));
     let off = |deg: f64, dx: f64| {
-        let d = Iso3::new(Vector3::new(dx, 0.0, 0.0), Vector3::new(0.0, 0.0, deg.to_radians()));
+        let d = Iso3::new(
+            Vector3::new(dx, 0.0, 0.0),
+            Vector3::new(0.0, 0.0, deg.to_radians()),
+        );
         Iso3::from_parts(
             (gt.translation.vector + d.translation.vector).into(),
             d.rotation * gt.rotation,
@@ -92,12 +105,19 @@ fn score_thresholds() {
     assert!(!score(0, 0, 3.0, Some((&off(0.0, 2.1), 5, 1.0)), &gt).success);
     let failed = score(0, 0, 3.0, None, &gt);
     assert!(failed.failed && !failed.success);
-    assert!((failed.rte_m - 26f64.sqrt()).abs() < 1e-9, "scored as identity");
+    assert!(
+        (failed.rte_m - 26f64.sqrt()).abs() < 1e-9,
+        "scored as identity"
+    );
 }
 
 #[test]
 fn summaries_hand_case() {
-    let pairs = [pr(1.0, 0.5, true, 1.0), pr(10.0, 0.2, false, 3.0), pr(3.0, 1.5, true, 19.5)];
+    let pairs = [
+        pr(1.0, 0.5, true, 1.0),
+        pr(10.0, 0.2, false, 3.0),
+        pr(3.0, 1.5, true, 19.5),
+    ];
     let t = top1_summary(&pairs);
     assert_eq!((t.pairs, t.successes), (3, 2));
     assert!((t.acc.unwrap() - 2.0 / 3.0).abs() < 1e-12);

@@ -50,7 +50,11 @@ impl Timings {
                     k.clone(),
                     StageTime {
                         count: s.len(),
-                        mean_ms: if s.is_empty() { 0.0 } else { total / s.len() as f64 },
+                        mean_ms: if s.is_empty() {
+                            0.0
+                        } else {
+                            total / s.len() as f64
+                        },
                         median_ms: median,
                         total_s: total / 1e3,
                     },
@@ -147,7 +151,10 @@ pub struct EvalReport {
 
 impl EvalReport {
     fn label(&self) -> String {
-        format!("{} / {} / {}", self.mode, self.descriptors, self.registration)
+        format!(
+            "{} / {} / {}",
+            self.mode, self.descriptors, self.registration
+        )
     }
 }
 
@@ -174,7 +181,11 @@ pub fn place_table(reports: &[&EvalReport]) -> Table {
             pct(r.recall.r5_5m),
             pct(r.recall.r1_20m),
             pct(r.recall.r5_20m),
-            format!("{}/{}", pct(r.recall.chance_r1_5m), pct(r.recall.chance_r1_20m)),
+            format!(
+                "{}/{}",
+                pct(r.recall.chance_r1_5m),
+                pct(r.recall.chance_r1_20m)
+            ),
         ]);
     }
     t
@@ -183,7 +194,14 @@ pub fn place_table(reports: &[&EvalReport]) -> Table {
 fn reg_table(title: &str, reports: &[&EvalReport], pick: fn(&EvalReport) -> &RegSummary) -> Table {
     let mut t = Table::new(
         title,
-        &["mode / descriptors / registration", "pairs", "success %", "RRE °", "RTE m", "reg ms"],
+        &[
+            "mode / descriptors / registration",
+            "pairs",
+            "success %",
+            "RRE °",
+            "RTE m",
+            "reg ms",
+        ],
     );
     for r in reports {
         let s = pick(r);
@@ -218,7 +236,17 @@ pub fn comprehensive_table(reports: &[&EvalReport]) -> Table {
 pub fn ablation_table(reports: &[&EvalReport]) -> Table {
     let mut t = Table::new(
         "Ablation (submap mode × registration)",
-        &["mode", "descriptors", "registration", "R@1 5m", "R@1 20m", "Top-1 %", "Compr. %", "RRE °", "RTE m"],
+        &[
+            "mode",
+            "descriptors",
+            "registration",
+            "R@1 5m",
+            "R@1 20m",
+            "Top-1 %",
+            "Compr. %",
+            "RRE °",
+            "RTE m",
+        ],
     );
     for r in reports {
         t.row(vec![
@@ -313,8 +341,13 @@ pub fn write_outputs(dir: &Path, reports: &[EvalReport]) -> Result<Vec<PathBuf>>
     let p = dir.join("report.json");
     solvr_core::atomic::write_atomic(&p, json.as_bytes())?;
     written.push(p);
-    let pairs_json = serde_json::to_string(&reports.iter().map(|r| &r.comprehensive_pairs).collect::<Vec<_>>())
-        .map_err(|e| Error::invalid(format!("pairs to JSON: {e}")))?;
+    let pairs_json = serde_json::to_string(
+        &reports
+            .iter()
+            .map(|r| &r.comprehensive_pairs)
+            .collect::<Vec<_>>(),
+    )
+    .map_err(|e| Error::invalid(format!("pairs to JSON: {e}")))?;
     let p = dir.join("pairs.json");
     solvr_core::atomic::write_atomic(&p, pairs_json.as_bytes())?;
     written.push(p);
@@ -333,7 +366,11 @@ pub fn write_outputs(dir: &Path, reports: &[EvalReport]) -> Result<Vec<PathBuf>>
         let p = dir.join("recall_at_n.png");
         plot::recall_curve(&p, &[("within 5 m", &c5), ("within 20 m", &c20)])?;
         written.push(p);
-        let q: Vec<([f64; 2], Outcome)> = main.query_rows.iter().map(|r| (r.ground_xy, r.outcome)).collect();
+        let q: Vec<([f64; 2], Outcome)> = main
+            .query_rows
+            .iter()
+            .map(|r| (r.ground_xy, r.outcome))
+            .collect();
         let p = dir.join("top_view.png");
         plot::top_view(&p, &main.map_xy, &q)?;
         written.push(p);

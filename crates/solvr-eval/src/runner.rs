@@ -27,7 +27,12 @@ pub struct Split {
 /// Map = LiDAR frames, queries = stereo frames. With the same sequence for both and a split of
 /// T seconds, the map is the first T seconds and the queries the rest (EgoNN's KITTI-00 rule);
 /// without a split, the map is the whole run's LiDAR and the queries its own stereo submaps.
-pub fn split(map: &dyn Sequence, query: &dyn Sequence, same: bool, split_s: Option<f64>) -> Result<Split> {
+pub fn split(
+    map: &dyn Sequence,
+    query: &dyn Sequence,
+    same: bool,
+    split_s: Option<f64>,
+) -> Result<Split> {
     let lidar = |s: &dyn Sequence, r: std::ops::Range<usize>| -> Vec<usize> {
         r.filter(|&i| s.has_lidar(i)).collect()
     };
@@ -37,7 +42,9 @@ pub fn split(map: &dyn Sequence, query: &dyn Sequence, same: bool, split_s: Opti
                 solvr_core::invalid!("{}: no frames", map.name());
             }
             let t0 = map.timestamp(0);
-            let cut = (0..map.len()).find(|&i| map.timestamp(i) - t0 >= t).unwrap_or(map.len());
+            let cut = (0..map.len())
+                .find(|&i| map.timestamp(i) - t0 >= t)
+                .unwrap_or(map.len());
             if cut == 0 || cut == map.len() {
                 solvr_core::invalid!(
                     "{}: a split at {t} s leaves no map or no queries ({} frames, {:.1} s)",
@@ -49,18 +56,26 @@ pub fn split(map: &dyn Sequence, query: &dyn Sequence, same: bool, split_s: Opti
             Ok(Split {
                 map_frames: lidar(map, 0..cut),
                 query_frames: cut..map.len(),
-                note: format!("time split at {t} s: map = LiDAR of frames 0..{cut}, queries = stereo submaps of frames {cut}..{}", map.len()),
+                note: format!(
+                    "time split at {t} s: map = LiDAR of frames 0..{cut}, queries = stereo submaps of frames {cut}..{}",
+                    map.len()
+                ),
             })
         }
         (true, None) => Ok(Split {
             map_frames: lidar(map, 0..map.len()),
             query_frames: 0..query.len(),
-            note: "same run: map = its LiDAR scans, queries = its stereo submaps (cross-modal)".into(),
+            note: "same run: map = its LiDAR scans, queries = its stereo submaps (cross-modal)"
+                .into(),
         }),
         (false, _) => Ok(Split {
             map_frames: lidar(map, 0..map.len()),
             query_frames: 0..query.len(),
-            note: format!("map = LiDAR of {}, queries = stereo submaps of {}", map.name(), query.name()),
+            note: format!(
+                "map = LiDAR of {}, queries = stereo submaps of {}",
+                map.name(),
+                query.name()
+            ),
         }),
     }
 }
@@ -83,7 +98,9 @@ pub fn describe_queries(
     let mut places = Vec::with_capacity(submaps.len());
     let mut ranked = Vec::with_capacity(submaps.len());
     for (k, s) in submaps.iter().enumerate() {
-        let place = timings.time("describe submap", || describer.describe(&s.cloud, Source::Submap))?;
+        let place = timings.time("describe submap", || {
+            describer.describe(&s.cloud, Source::Submap)
+        })?;
         let r = timings.time("retrieve", || db.retrieve(&place.query, MAX_N));
         ranked.push(r.into_iter().map(|x| x.0).collect());
         places.push(place);
@@ -133,7 +150,8 @@ pub fn score(
             q,
             j,
             geo.distance(q, j),
-            est.as_ref().map(|r| (&r.target_from_source, r.inliers, r.ms)),
+            est.as_ref()
+                .map(|r| (&r.target_from_source, r.inliers, r.ms)),
             &gt,
         )
     };
@@ -142,14 +160,20 @@ pub fn score(
         comp_res.iter().map(|p| ((p.query, p.db), p)).collect();
     let top1_res: Vec<PairResult> = top1
         .iter()
-        .map(|k| lookup.get(k).map(|p| (*p).clone()).unwrap_or_else(|| run(k)))
+        .map(|k| {
+            lookup
+                .get(k)
+                .map(|p| (*p).clone())
+                .unwrap_or_else(|| run(k))
+        })
         .collect();
 
     let mut timings = d.timings.clone();
     for p in comp_res.iter().filter(|p| !p.failed) {
         timings.add(&format!("register ({})", reg.method), p.ms);
     }
-    let top1_by_q: std::collections::HashMap<usize, &PairResult> = top1_res.iter().map(|p| (p.query, p)).collect();
+    let top1_by_q: std::collections::HashMap<usize, &PairResult> =
+        top1_res.iter().map(|p| (p.query, p)).collect();
     let query_rows = (0..submaps.len())
         .map(|q| {
             let top = d.ranked[q].first().copied();

@@ -58,7 +58,12 @@ impl Table {
         };
         let mut out = format!("{}\n", self.title);
         out += &line(&self.headers);
-        out += &(w.iter().map(|n| "-".repeat(*n)).collect::<Vec<_>>().join("  ") + "\n");
+        out += &(w
+            .iter()
+            .map(|n| "-".repeat(*n))
+            .collect::<Vec<_>>()
+            .join("  ")
+            + "\n");
         for r in &self.rows {
             out += &line(r);
         }
@@ -70,7 +75,11 @@ impl Table {
         let mut out = format!("**{}**\n\n", self.title);
         out += &format!(
             "| {} |\n",
-            self.headers.iter().map(|h| esc(h)).collect::<Vec<_>>().join(" | ")
+            self.headers
+                .iter()
+                .map(|h| esc(h))
+                .collect::<Vec<_>>()
+                .join(" | ")
         );
         out += &format!(
             "|{}|\n",

@@ -104,31 +104,50 @@ fn nearest_first(nb: &mut Vec<(usize, f32)>, k: usize) {
     }
 }
 
-fn normal_of(points: &[[f32; 3]], p: &[f32; 3], nb: &[usize], orientation: &NormalOrientation) -> ([f32; 3], [f32; 3]) {
+fn normal_of(
+    points: &[[f32; 3]],
+    p: &[f32; 3],
+    nb: &[usize],
+    orientation: &NormalOrientation,
+) -> ([f32; 3], [f32; 3]) {
     if nb.len() < 3 {
         return ([0.0; 3], [0.0; 3]);
     }
     let mut c = Vector3::<f64>::zeros();
     for &i in nb {
-        c += Vector3::new(points[i][0] as f64, points[i][1] as f64, points[i][2] as f64);
+        c += Vector3::new(
+            points[i][0] as f64,
+            points[i][1] as f64,
+            points[i][2] as f64,
+        );
     }
     c /= nb.len() as f64;
     let mut cov = Matrix3::<f64>::zeros();
     for &i in nb {
-        let d = Vector3::new(points[i][0] as f64, points[i][1] as f64, points[i][2] as f64) - c;
+        let d = Vector3::new(
+            points[i][0] as f64,
+            points[i][1] as f64,
+            points[i][2] as f64,
+        ) - c;
         cov += d * d.transpose();
     }
     cov /= nb.len() as f64;
     let eig = cov.symmetric_eigen();
     let mut order = [0usize, 1, 2];
     order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
-    let ev = [eig.eigenvalues[order[0]] as f32, eig.eigenvalues[order[1]] as f32, eig.eigenvalues[order[2]] as f32];
+    let ev = [
+        eig.eigenvalues[order[0]] as f32,
+        eig.eigenvalues[order[1]] as f32,
+        eig.eigenvalues[order[2]] as f32,
+    ];
     let n = eig.eigenvectors.column(order[2]);
     let mut n = [n[0] as f32, n[1] as f32, n[2] as f32];
     let flip = match orientation {
         NormalOrientation::Arbitrary => false,
         NormalOrientation::Up => n[2] < 0.0,
-        NormalOrientation::Towards(v) => n[0] * (v[0] - p[0]) + n[1] * (v[1] - p[1]) + n[2] * (v[2] - p[2]) < 0.0,
+        NormalOrientation::Towards(v) => {
+            n[0] * (v[0] - p[0]) + n[1] * (v[1] - p[1]) + n[2] * (v[2] - p[2]) < 0.0
+        }
     };
     if flip {
         n = [-n[0], -n[1], -n[2]];
@@ -150,14 +169,23 @@ fn normals_and_neighbourhoods(
         .enumerate()
         .map(|(i, p)| {
             let all = tree.within(p, outer);
-            let mut nn: Vec<(usize, f32)> = all.iter().copied().filter(|(_, d)| *d <= cfg.normal_radius).collect();
+            let mut nn: Vec<(usize, f32)> = all
+                .iter()
+                .copied()
+                .filter(|(_, d)| *d <= cfg.normal_radius)
+                .collect();
             nearest_first(&mut nn, cfg.normal_max_nn);
             let idx: Vec<usize> = nn.iter().map(|(j, _)| *j).collect();
             let normal = normal_of(points, p, &idx, &cfg.orientation);
-            let mut fb: Vec<(usize, f32)> =
-                all.into_iter().filter(|&(j, d)| j != i && d <= cfg.feature_radius).collect();
+            let mut fb: Vec<(usize, f32)> = all
+                .into_iter()
+                .filter(|&(j, d)| j != i && d <= cfg.feature_radius)
+                .collect();
             nearest_first(&mut fb, cfg.feature_max_nn);
-            (normal, fb.into_iter().map(|(j, d)| (j as u32, d * d)).collect())
+            (
+                normal,
+                fb.into_iter().map(|(j, d)| (j as u32, d * d)).collect(),
+            )
         })
         .collect();
     let (nev, nbrs): (Vec<_>, Vec<_>) = per_point.into_iter().unzip();

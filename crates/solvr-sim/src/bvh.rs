@@ -115,9 +115,7 @@ impl Bvh {
         let mut stack = [0u32; 64];
         let mut sp = 0usize;
         let mut ni = 0usize;
-        if slab(&self.nodes[0].bounds, o, inv, t_min, best_t).is_none() {
-            return None;
-        }
+        slab(&self.nodes[0].bounds, o, inv, t_min, best_t)?;
         loop {
             let node = &self.nodes[ni];
             if node.count > 0 {

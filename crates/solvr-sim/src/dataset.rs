@@ -354,7 +354,7 @@ fn write_stereo(seq: &Path, name: &str, st: &StereoFrame, depth: bool) -> Result
                     .iter()
                     .map(|&z| {
                         let v = (z as f64 * 1000.0).round();
-                        if z.is_finite() && v >= 1.0 && v <= 65535.0 {
+                        if z.is_finite() && (1.0..=65535.0).contains(&v) {
                             v as u16
                         } else {
                             0

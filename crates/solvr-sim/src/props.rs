@@ -203,4 +203,3 @@ pub(crate) fn street_furniture(
         stats.poles += 1;
     }
 }
-

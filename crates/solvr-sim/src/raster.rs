@@ -95,14 +95,16 @@ pub fn visible_triangles(tris: &[Tri], town_from_cam: &Iso3, calib: &Calibration
         }
     }
     let mut ids = vec![u32::MAX; w * h];
-    ids.par_chunks_mut(w * BAND).enumerate().for_each(|(band, out)| {
-        let v0 = band * BAND;
-        let v1 = (v0 + BAND).min(h);
-        let mut zbuf = vec![0.0f64; out.len()];
-        for &i in &bins[band] {
-            raster(&screen[i as usize], v0, v1, w, &mut zbuf, out);
-        }
-    });
+    ids.par_chunks_mut(w * BAND)
+        .enumerate()
+        .for_each(|(band, out)| {
+            let v0 = band * BAND;
+            let v1 = (v0 + BAND).min(h);
+            let mut zbuf = vec![0.0f64; out.len()];
+            for &i in &bins[band] {
+                raster(&screen[i as usize], v0, v1, w, &mut zbuf, out);
+            }
+        });
     ids
 }
 

@@ -99,12 +99,7 @@ pub fn plan_runs(town: &Town, cfg: &RunConfig, cam_from_velo: &Iso3) -> Result<R
         &mut rng,
     );
     let query_run = if cfg.frames_query > 0 {
-        let q = plan_query(
-            l,
-            &mapping,
-            need(cfg.frames_query),
-            &mut rng,
-        );
+        let q = plan_query(l, &mapping, need(cfg.frames_query), &mut rng);
         sample(town, &q, cfg, cfg.frames_query, cam_from_velo, &mut rng)
     } else {
         Run {
@@ -196,10 +191,12 @@ fn choose_next(
 fn plan_query(l: &Layout, m: &[Leg], need: f64, rng: &mut ChaCha8Rng) -> Vec<Leg> {
     let m_edges: Vec<usize> = m.iter().map(|g| g.edge).collect();
     let mut q: Vec<Leg> = Vec::new();
+    // The distance the frames actually cover (`need` carries a safety margin).
+    let budget = ((need - 60.0) / 1.25).max(10.0);
     // Part A: a stretch of the mapping route in the same direction, drifting across the lane.
     let start = rng.random_range(0..m.len().div_ceil(3).max(1));
     let mut i = start;
-    while i < m.len() && leg_len(l, &q) < 0.35 * need {
+    while i < m.len() && leg_len(l, &q) < 0.3 * budget {
         let e = &l.edges[m[i].edge];
         let hi = (e.lanes as f64 - 0.5) * e.lane_width + 0.4;
         let lo = (0.5 * e.lane_width - 0.8).max(0.3);
@@ -217,6 +214,7 @@ fn plan_query(l: &Layout, m: &[Leg], need: f64, rng: &mut ChaCha8Rng) -> Vec<Leg
         .iter()
         .copied()
         .find(|e| !m_edges.contains(e) && *e != q.last().unwrap().edge);
+    let part_a = q.len();
     let mut here = node;
     if let Some(e) = detour {
         used[e] += 1;
@@ -234,9 +232,26 @@ fn plan_query(l: &Layout, m: &[Leg], need: f64, rng: &mut ChaCha8Rng) -> Vec<Leg
     let target = (1..nodes.len())
         .filter(|&j| dist[nodes[j]].is_finite() && j > i.min(nodes.len() - 1) / 2)
         .min_by(|&a, &b| {
-            let score = |j: usize| dist[nodes[j]] + 3.0 * (0.35 * need - reverse_len(j)).max(0.0);
+            let score = |j: usize| dist[nodes[j]] + 3.0 * (0.35 * budget - reverse_len(j)).max(0.0);
             score(a).total_cmp(&score(b))
         });
+    // A mapping node far away would spend the query's frames getting there: turn round instead
+    // and drive part A backwards.
+    let target =
+        target.filter(|&j| dist[nodes[j]] <= 0.2 * budget && reverse_len(j) >= 0.1 * budget);
+    if target.is_none() {
+        q.truncate(part_a);
+        for k in (0..part_a).rev() {
+            let g = q[k];
+            let e = &l.edges[g.edge];
+            let o = (e.lanes as f64 - 0.5) * e.lane_width;
+            q.push(Leg {
+                edge: g.edge,
+                from: l.other(g.edge, g.from),
+                offset: (o, o),
+            });
+        }
+    }
     if let Some(j) = target {
         for e in path(l, here, nodes[j], &dist) {
             q.push(Leg {
@@ -249,7 +264,7 @@ fn plan_query(l: &Layout, m: &[Leg], need: f64, rng: &mut ChaCha8Rng) -> Vec<Leg
         // Part B: the mapping route backwards, on the other side of the street (the outer lane of
         // wide streets, so some reverse revisits are 5–10 m away).
         let mut k = j;
-        let stop = leg_len(l, &q) + 0.35 * need;
+        let stop = leg_len(l, &q) + 0.35 * budget;
         while k > 0 && leg_len(l, &q) < stop {
             k -= 1;
             let e = &l.edges[m[k].edge];
@@ -284,13 +299,10 @@ fn dijkstra(l: &Layout, src: usize) -> Vec<f64> {
     let mut d = vec![f64::INFINITY; l.nodes.len()];
     let mut done = vec![false; l.nodes.len()];
     d[src] = 0.0;
-    loop {
-        let Some(n) = (0..l.nodes.len())
-            .filter(|&n| !done[n] && d[n].is_finite())
-            .min_by(|&a, &b| d[a].total_cmp(&d[b]))
-        else {
-            break;
-        };
+    while let Some(n) = (0..l.nodes.len())
+        .filter(|&n| !done[n] && d[n].is_finite())
+        .min_by(|&a, &b| d[a].total_cmp(&d[b]))
+    {
         done[n] = true;
         for &e in &l.adjacency[n] {
             let m = l.other(e, n);

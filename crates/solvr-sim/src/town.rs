@@ -4,8 +4,8 @@
 use crate::bvh::Bvh;
 use crate::geom::{V3, v3};
 use crate::layout::{BlockStyle, Layout, TownConfig, dist, rng_for};
-use crate::scene::{Frame, SceneBuilder, TriInfo, lerp2, p3};
 use crate::props::{car, street_furniture, tree};
+use crate::scene::{Frame, SceneBuilder, TriInfo, lerp2, p3};
 use crate::texture::{Material, Surface, facade};
 use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
@@ -303,8 +303,16 @@ fn build_block(
             let len = dist(a, e);
             let u = [(e[0] - a[0]) / len, (e[1] - a[1]) / len];
             let n = [-u[1], u[0]];
-            let material = if rng.random_bool(0.5) { Material::Hedge } else { Material::Concrete };
-            let surf = b.surface(Surface::new(material, rng.random(), rng.random_range(0.25..0.5)));
+            let material = if rng.random_bool(0.5) {
+                Material::Hedge
+            } else {
+                Material::Concrete
+            };
+            let surf = b.surface(Surface::new(
+                material,
+                rng.random(),
+                rng.random_range(0.25..0.5),
+            ));
             let height = rng.random_range(0.8..1.8);
             let mut s = rng.random_range(1.0..4.0);
             while s < len - 3.0 {

@@ -215,21 +215,7 @@ pub fn validate(
 }
 
 fn named_trainable(model: &Model) -> Vec<(String, Var)> {
-    let data = model.varmap().data().lock().expect("varmap lock");
-    let names: std::collections::HashMap<_, _> = data
-        .iter()
-        .map(|(k, v)| (v.as_tensor().id(), k.clone()))
-        .collect();
-    model
-        .trainable_vars()
-        .into_iter()
-        .map(|v| {
-            (
-                names.get(&v.as_tensor().id()).cloned().unwrap_or_default(),
-                v,
-            )
-        })
-        .collect()
+    model.trainable_named_vars()
 }
 
 /// One optimisation step on a batch of (set, anchor) pairs; returns its losses.

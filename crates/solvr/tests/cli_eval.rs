@@ -10,7 +10,11 @@ fn solvr() -> Command {
 
 fn last_json(stdout: &[u8]) -> serde_json::Value {
     let text = String::from_utf8_lossy(stdout);
-    let line = text.lines().rev().find(|l| l.starts_with('{')).expect("a JSON line");
+    let line = text
+        .lines()
+        .rev()
+        .find(|l| l.starts_with('{'))
+        .expect("a JSON line");
     serde_json::from_str(line).expect("valid JSON")
 }
 
@@ -19,7 +23,8 @@ fn f(v: &serde_json::Value, path: &[&str]) -> f64 {
     for p in path {
         x = &x[*p];
     }
-    x.as_f64().unwrap_or_else(|| panic!("{path:?} is not a number: {x}"))
+    x.as_f64()
+        .unwrap_or_else(|| panic!("{path:?} is not a number: {x}"))
 }
 
 #[test]
@@ -30,14 +35,24 @@ fn demo_tiny_town_is_non_trivial() {
         .arg(dir.path())
         .output()
         .unwrap();
-    assert!(out.status.success(), "demo failed: {}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "demo failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let v = last_json(&out.stdout);
     let queries = f(&v, &["queries"]);
     assert!(queries >= 3.0, "too few queries: {v}");
     assert!(f(&v, &["candidates"]) >= 20.0);
     // Retrieval clearly beats a random pick from the map.
-    let (r1, chance) = (f(&v, &["recall", "r1_20m"]), f(&v, &["recall", "chance_r1_20m"]));
-    assert!(r1 >= chance + 0.15 && r1 > 0.3, "R@1 20 m {r1} vs chance {chance}");
+    let (r1, chance) = (
+        f(&v, &["recall", "r1_20m"]),
+        f(&v, &["recall", "chance_r1_20m"]),
+    );
+    assert!(
+        r1 >= chance + 0.15 && r1 > 0.3,
+        "R@1 20 m {r1} vs chance {chance}"
+    );
     // Every metric is defined and in range.
     for k in ["r1_5m", "r5_5m", "r5_20m"] {
         let x = f(&v, &["recall", k]);
@@ -45,10 +60,19 @@ fn demo_tiny_town_is_non_trivial() {
     }
     assert!(f(&v, &["recall", "r5_20m"]) >= r1);
     let pairs = f(&v, &["comprehensive", "pairs"]);
-    assert!(pairs >= queries, "comprehensive registers every scan within 20 m: {v}");
+    assert!(
+        pairs >= queries,
+        "comprehensive registers every scan within 20 m: {v}"
+    );
     let acc = f(&v, &["comprehensive", "acc"]);
     assert!((0.0..=1.0).contains(&acc));
-    for file in ["tables.md", "report.json", "success_vs_distance.png", "recall_at_n.png", "top_view.png"] {
+    for file in [
+        "tables.md",
+        "report.json",
+        "success_vs_distance.png",
+        "recall_at_n.png",
+        "top_view.png",
+    ] {
         assert!(dir.path().join(file).is_file(), "{file} written");
     }
 }
@@ -62,10 +86,16 @@ fn kitti_raw_cross_modal() {
     let ds = std::path::Path::new(&data).join("kitti-raw/2011_09_26");
     let spec = format!("{}:0005", ds.display());
     let out = solvr()
-        .args(["eval", "--map", &spec, "--query", &spec, "--window", "3", "--json"])
+        .args([
+            "eval", "--map", &spec, "--query", &spec, "--window", "3", "--json",
+        ])
         .output()
         .unwrap();
-    assert!(out.status.success(), "eval failed: {}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "eval failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let v = last_json(&out.stdout);
     assert_eq!(f(&v, &["candidates"]), 5.0, "the drive has 5 LiDAR scans");
     assert!(f(&v, &["queries"]) >= 2.0, "{v}");

@@ -4,7 +4,11 @@ use std::path::PathBuf;
 use std::process::Command;
 
 fn solvr(args: &[&str]) -> (bool, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_solvr")).args(args).env("CI", "1").output().unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_solvr"))
+        .args(args)
+        .env("CI", "1")
+        .output()
+        .unwrap();
     (
         out.status.success(),
         String::from_utf8_lossy(&out.stdout).into_owned(),
@@ -43,7 +47,10 @@ fn inspect_json_on_real_data() {
     let (ok, out, _) = solvr(&["inspect", odo.to_str().unwrap(), "--seq", "06"]);
     assert!(ok && out.contains("note: no LiDAR"), "{out}");
     let (ok, _, err) = solvr(&["inspect", "/nonexistent/solvr-data"]);
-    assert!(!ok && err.lines().count() == 1 && err.contains("/nonexistent/solvr-data"), "{err}");
+    assert!(
+        !ok && err.lines().count() == 1 && err.contains("/nonexistent/solvr-data"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -57,15 +64,31 @@ fn export_ply_and_config_dump() {
     std::fs::create_dir_all(&dir).unwrap();
     let out_ply = dir.join("map.ply");
     let (ok, out, err) = solvr(&[
-        "export-ply", raw.to_str().unwrap(), "--seq", "0005", "--frames", "0..10", "--voxel", "0.2",
-        "--out", out_ply.to_str().unwrap(),
+        "export-ply",
+        raw.to_str().unwrap(),
+        "--seq",
+        "0005",
+        "--frames",
+        "0..10",
+        "--voxel",
+        "0.2",
+        "--out",
+        out_ply.to_str().unwrap(),
     ]);
     assert!(ok, "{err}");
-    assert!(out.contains("from 5 scan(s)") && out.contains("5 frame(s) without LiDAR"), "{out}");
+    assert!(
+        out.contains("from 5 scan(s)") && out.contains("5 frame(s) without LiDAR"),
+        "{out}"
+    );
     let map = solvr_io::ply::read_ply(&out_ply).unwrap();
     assert!(map.len() > 10_000 && map.intensity.is_some());
     let (ok, _, err) = solvr(&[
-        "export-ply", raw.to_str().unwrap(), "--frame", "7", "--out", out_ply.to_str().unwrap(),
+        "export-ply",
+        raw.to_str().unwrap(),
+        "--frame",
+        "7",
+        "--out",
+        out_ply.to_str().unwrap(),
     ]);
     assert!(!ok && err.contains("no LiDAR"), "{err}");
     std::fs::remove_dir_all(&dir).unwrap();

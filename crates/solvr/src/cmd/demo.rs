@@ -73,11 +73,20 @@ impl Sequence for SimSequence {
         true
     }
     fn stereo(&self, i: usize) -> solvr_core::Result<(Gray8, Gray8)> {
-        let f = self.town.render_stereo(&self.town_from_cam[i], &self.calib, &self.camera, self.key ^ ((i as u64) << 8));
+        let f = self.town.render_stereo(
+            &self.town_from_cam[i],
+            &self.calib,
+            &self.camera,
+            self.key ^ ((i as u64) << 8),
+        );
         Ok((f.left, f.right))
     }
     fn lidar(&self, i: usize) -> solvr_core::Result<Option<PointCloud>> {
-        Ok(Some(self.town.render_lidar(&self.town_from_velo[i], &self.lidar, self.key ^ ((i as u64) << 8))))
+        Ok(Some(self.town.render_lidar(
+            &self.town_from_velo[i],
+            &self.lidar,
+            self.key ^ ((i as u64) << 8),
+        )))
     }
     fn notes(&self) -> &[String] {
         &self.notes
@@ -89,7 +98,8 @@ impl Sequence for SimSequence {
 
 /// The weights the training issue publishes; used as soon as they exist.
 fn trained_weights() -> Option<PathBuf> {
-    let repo = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../weights/solvr-small.safetensors");
+    let repo =
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../weights/solvr-small.safetensors");
     let cwd = PathBuf::from("weights/solvr-small.safetensors");
     [cwd, repo].into_iter().find(|p| p.is_file())
 }
@@ -164,7 +174,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         vec![Mode::Bayes]
     };
     let regs = if args.ablation {
-        vec![solvr_eval::pipeline::Method::Spectral, solvr_eval::pipeline::Method::Ransac]
+        vec![
+            solvr_eval::pipeline::Method::Spectral,
+            solvr_eval::pipeline::Method::Ransac,
+        ]
     } else {
         vec![solvr_eval::pipeline::Method::Spectral]
     };
@@ -182,16 +195,24 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         quiet: false,
     })?;
     // The main table row is the paper's configuration (bayes, spectral) whatever the order.
-    if let Some(k) = reports.iter().position(|r| r.mode == "bayes" && r.registration == "spectral") {
+    if let Some(k) = reports
+        .iter()
+        .position(|r| r.mode == "bayes" && r.registration == "spectral")
+    {
         let main = reports.remove(k);
         reports.insert(0, main);
     }
-    let out = args.out.unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../target/solvr-demo"));
+    let out = args.out.unwrap_or_else(|| {
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../target/solvr-demo")
+    });
     let files = solvr_eval::write_outputs(&out, &reports)?;
     println!();
     print_tables(&reports);
     println!("plots and tables:");
-    for f in files.iter().filter(|f| f.extension().is_some_and(|e| e == "png" || e == "md")) {
+    for f in files
+        .iter()
+        .filter(|f| f.extension().is_some_and(|e| e == "png" || e == "md"))
+    {
         println!("  {}", f.display());
     }
     println!("demo finished in {:.0} s", t0.elapsed().as_secs_f64());

@@ -77,7 +77,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     );
     if let Some(out) = &args.out {
         // Scaled to the largest disparity found, so that near objects are red in every scene.
-        let max_d = disp.disp.iter().copied().filter(|d| d.is_finite()).fold(1.0, f32::max);
+        let max_d = disp
+            .disp
+            .iter()
+            .copied()
+            .filter(|d| d.is_finite())
+            .fold(1.0, f32::max);
         let rgb = solvr_stereo::colormap::disparity_rgb(&disp.disp, max_d);
         solvr_io::png::write_rgb8(out, disp.width, disp.height, &rgb)?;
     }

@@ -53,7 +53,9 @@ pub fn parse_dataset(s: &str) -> (PathBuf, Option<String>) {
         return (PathBuf::from(s), None);
     }
     match s.rsplit_once(':') {
-        Some((p, q)) if !q.contains('/') && !q.is_empty() => (PathBuf::from(p), Some(q.to_string())),
+        Some((p, q)) if !q.contains('/') && !q.is_empty() => {
+            (PathBuf::from(p), Some(q.to_string()))
+        }
         _ => (PathBuf::from(s), None),
     }
 }
@@ -96,12 +98,19 @@ pub fn execute(p: &Plan) -> anyhow::Result<Vec<EvalReport>> {
     }
     let t = std::time::Instant::now();
     let pb = bar(split.map_frames.len() as u64, "index");
-    let db = solvr_eval::pipeline::build_map(p.map, split.map_frames.iter().copied(), describer.as_ref(), 0.1, &|k| {
-        pb.set_position(k as u64 + 1)
-    })?;
+    let db = solvr_eval::pipeline::build_map(
+        p.map,
+        split.map_frames.iter().copied(),
+        describer.as_ref(),
+        0.1,
+        &|k| pb.set_position(k as u64 + 1),
+    )?;
     pb.finish_and_clear();
     let index_s = t.elapsed().as_secs_f64();
-    say(&format!("map: {} LiDAR scans indexed in {index_s:.1} s", db.len()));
+    say(&format!(
+        "map: {} LiDAR scans indexed in {index_s:.1} s",
+        db.len()
+    ));
     if db.is_empty() {
         anyhow::bail!("{}: no LiDAR scans in the map frames", p.map.name());
     }
@@ -121,7 +130,9 @@ pub fn execute(p: &Plan) -> anyhow::Result<Vec<EvalReport>> {
         }
         let t = std::time::Instant::now();
         let pb = bar(q.len() as u64, &format!("{mode} submaps"));
-        let subs = query_submaps(p.query, q.clone(), &sgm, &cfg, &|k| pb.set_position(k as u64 + 1))?;
+        let subs = query_submaps(p.query, q.clone(), &sgm, &cfg, &|k| {
+            pb.set_position(k as u64 + 1)
+        })?;
         pb.finish_and_clear();
         let submap_s = t.elapsed().as_secs_f64();
         say(&format!(
@@ -131,13 +142,22 @@ pub fn execute(p: &Plan) -> anyhow::Result<Vec<EvalReport>> {
             q.len()
         ));
         if subs.is_empty() {
-            anyhow::bail!("{}: no complete submap in frames {:?} (window {})", p.query.name(), q, cfg.window);
+            anyhow::bail!(
+                "{}: no complete submap in frames {:?} (window {})",
+                p.query.name(),
+                q,
+                cfg.window
+            );
         }
         let pb = bar(subs.len() as u64, "describe");
-        let mut described = runner::describe_queries(&db, &subs, describer.as_ref(), &|k| pb.set_position(k as u64))?;
+        let mut described = runner::describe_queries(&db, &subs, describer.as_ref(), &|k| {
+            pb.set_position(k as u64)
+        })?;
         pb.finish_and_clear();
         described.timings.add("index map (total)", index_s * 1e3);
-        described.timings.add("depth + fuse submaps (total)", submap_s * 1e3);
+        described
+            .timings
+            .add("depth + fuse submaps (total)", submap_s * 1e3);
         let labels = Labels {
             map: p.map.name().to_string(),
             query: p.query.name().to_string(),
@@ -152,7 +172,9 @@ pub fn execute(p: &Plan) -> anyhow::Result<Vec<EvalReport>> {
                 ..RegistrationConfig::default()
             };
             let pb = bar(0, &format!("{method}"));
-            let r = runner::score(&db, &subs, &described, &reg, &labels, &|k| pb.set_position(k as u64))?;
+            let r = runner::score(&db, &subs, &described, &reg, &labels, &|k| {
+                pb.set_position(k as u64)
+            })?;
             pb.finish_and_clear();
             reports.push(r);
         }
@@ -187,7 +209,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if let Some(dir) = &args.out {
         let files = solvr_eval::write_outputs(dir, &reports)?;
         if !args.json {
-            println!("written: {}", files.iter().map(|f| f.display().to_string()).collect::<Vec<_>>().join(", "));
+            println!(
+                "written: {}",
+                files
+                    .iter()
+                    .map(|f| f.display().to_string())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            );
         }
     }
     if args.json {

@@ -7,10 +7,12 @@ use std::ops::Range;
 use std::path::PathBuf;
 
 #[derive(clap::Args)]
-#[command(long_about = "Write the LiDAR scan of one frame (--frame I) or the scans of a range of \
+#[command(
+    long_about = "Write the LiDAR scan of one frame (--frame I) or the scans of a range of \
     frames (--frames A..B, end exclusive; A..=B inclusive) moved into the world frame by the dataset's \
     poses and calibration, as a binary PLY with an intensity property. Frame indices count the frames \
-    that have a pose. --voxel V downsamples to one point per V-metre voxel.")]
+    that have a pose. --voxel V downsamples to one point per V-metre voxel."
+)]
 #[command(group(clap::ArgGroup::new("which").required(true).args(["frame", "frames"])))]
 pub struct Args {
     /// Dataset folder.
@@ -43,8 +45,14 @@ fn parse_range(s: &str) -> anyhow::Result<Range<usize>> {
     } else {
         bail!("--frames `{s}`: expected A..B or A..=B");
     };
-    let a: usize = a.trim().parse().with_context(|| format!("--frames `{s}`: bad start"))?;
-    let b: usize = b.trim().parse().with_context(|| format!("--frames `{s}`: bad end"))?;
+    let a: usize = a
+        .trim()
+        .parse()
+        .with_context(|| format!("--frames `{s}`: bad start"))?;
+    let b: usize = b
+        .trim()
+        .parse()
+        .with_context(|| format!("--frames `{s}`: bad end"))?;
     let end = if inclusive { b + 1 } else { b };
     if end <= a {
         bail!("--frames `{s}` is empty");
@@ -64,7 +72,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     let with = range.clone().filter(|&i| seq.has_lidar(i)).count();
     if with == 0 {
-        let why = seq.notes().iter().find(|n| n.contains("LiDAR")).cloned().unwrap_or_default();
+        let why = seq
+            .notes()
+            .iter()
+            .find(|n| n.contains("LiDAR"))
+            .cloned()
+            .unwrap_or_default();
         bail!("{}: no LiDAR scan in frames {range:?} {why}", seq.name());
     }
     let pb = progress::bar(range.len() as u64, "scans");
@@ -80,7 +93,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         map.len(),
         seq.name(),
         args.out.display(),
-        if skipped > 0 { format!(" ({skipped} frame(s) without LiDAR skipped)") } else { String::new() }
+        if skipped > 0 {
+            format!(" ({skipped} frame(s) without LiDAR skipped)")
+        } else {
+            String::new()
+        }
     );
     Ok(())
 }

@@ -33,15 +33,23 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     for n in seq.notes() {
         eprintln!("note: {n}");
     }
-    let t0 = if seq.is_empty() { 0.0 } else { seq.timestamp(0) };
+    let t0 = if seq.is_empty() {
+        0.0
+    } else {
+        seq.timestamp(0)
+    };
     let frames: Vec<usize> = (0..seq.len())
         .filter(|&i| args.until_seconds.is_none_or(|t| seq.timestamp(i) - t0 < t))
         .collect();
     let t = std::time::Instant::now();
     let pb = bar(frames.len() as u64, "index");
-    let mut db = solvr_eval::pipeline::build_map(seq.as_ref(), frames, describer.as_ref(), args.min_spacing, &|k| {
-        pb.set_position(k as u64 + 1)
-    })?;
+    let mut db = solvr_eval::pipeline::build_map(
+        seq.as_ref(),
+        frames,
+        describer.as_ref(),
+        args.min_spacing,
+        &|k| pb.set_position(k as u64 + 1),
+    )?;
     pb.finish_and_clear();
     if db.is_empty() {
         anyhow::bail!("{}: no LiDAR scans to index", seq.name());

@@ -5,10 +5,12 @@ use solvr_io::Format;
 use std::path::PathBuf;
 
 #[derive(clap::Args)]
-#[command(long_about = "Summarise a dataset: frames, duration, path length (of the poses' sensor: \
+#[command(
+    long_about = "Summarise a dataset: frames, duration, path length (of the poses' sensor: \
     the OXTS unit on KITTI raw, the camera otherwise), stereo baseline, LiDAR coverage and pose coverage. \
     The format is detected from the folder (KITTI odometry root or sequence folder, KITTI raw date or \
-    drive folder, KITTI-360 root); --format overrides.")]
+    drive folder, KITTI-360 root); --format overrides."
+)]
 pub struct Args {
     /// Dataset folder.
     pub dataset: PathBuf,
@@ -25,7 +27,8 @@ pub struct Args {
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     let seq = solvr_io::open(&args.dataset, args.seq.as_deref(), args.format)?;
-    let s = solvr_io::summarize(seq.as_ref()).with_context(|| format!("inspecting {}", seq.name()))?;
+    let s =
+        solvr_io::summarize(seq.as_ref()).with_context(|| format!("inspecting {}", seq.name()))?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&s)?);
         return Ok(());
@@ -36,10 +39,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let rows: Vec<(&str, String)> = vec![
         ("sequence", s.name.clone()),
         ("format", s.format.clone()),
-        ("frames", format!("{} (of {} found)", s.frames, s.frames_found)),
+        (
+            "frames",
+            format!("{} (of {} found)", s.frames, s.frames_found),
+        ),
         ("duration_s", format!("{:.3}", s.duration_s)),
         ("path_length_m", format!("{:.3}", s.path_length_m)),
-        ("camera_path_length_m", format!("{:.3}", s.camera_path_length_m)),
+        (
+            "camera_path_length_m",
+            format!("{:.3}", s.camera_path_length_m),
+        ),
         ("stereo_baseline_m", format!("{:.4}", s.stereo_baseline_m)),
         ("fx", format!("{:.4}", s.fx)),
         ("image", format!("{}x{}", s.image_width, s.image_height)),

@@ -35,10 +35,19 @@ pub struct Args {
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     let db = MapDb::load(&args.map)?;
-    let model = args.model.clone().or_else(|| db.meta.get("model").map(PathBuf::from));
+    let model = args
+        .model
+        .clone()
+        .or_else(|| db.meta.get("model").map(PathBuf::from));
     let describer = make_describer(db.kind, model.as_deref())?;
     let seq = solvr_io::open(&args.dataset, args.seq.as_deref(), None)?;
-    eprintln!("map {} ({} scans, {}); descriptors: {}", db.name, db.len(), db.kind, describer.describe_self());
+    eprintln!(
+        "map {} ({} scans, {}); descriptors: {}",
+        db.name,
+        db.len(),
+        db.kind,
+        describer.describe_self()
+    );
     let mut cfg = SubmapConfig {
         mode: args.mode,
         ..SubmapConfig::default()
@@ -47,11 +56,20 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         cfg.window = w;
     }
     let pb = bar(seq.len() as u64, "submaps");
-    let subs = query_submaps(seq.as_ref(), 0..seq.len(), &Sgm::new(SgmConfig::default()), &cfg, &|k| {
-        pb.set_position(k as u64 + 1)
-    })?;
+    let subs = query_submaps(
+        seq.as_ref(),
+        0..seq.len(),
+        &Sgm::new(SgmConfig::default()),
+        &cfg,
+        &|k| pb.set_position(k as u64 + 1),
+    )?;
     pb.finish_and_clear();
-    eprintln!("{} {} submaps (window {})", subs.len(), args.mode, cfg.window);
+    eprintln!(
+        "{} {} submaps (window {})",
+        subs.len(),
+        args.mode,
+        cfg.window
+    );
     let reg = RegistrationConfig {
         method: args.registration,
         ..RegistrationConfig::default()
@@ -89,19 +107,23 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             gt.push((time, gt_cam));
         }
         if args.json {
-            let pose = l.world_from_cam.map(|p| solvr_core::se3::iso_to_3x4(&p).to_vec());
+            let pose = l
+                .world_from_cam
+                .map(|p| solvr_core::se3::iso_to_3x4(&p).to_vec());
             println!(
                 "{}",
                 serde_json::json!({"ref_frame": s.ref_frame, "time": time, "retrieved_frame": retrieved,
                     "descriptor_distance": score, "world_from_cam": pose, "inliers": inliers, "ms": ms, "error": note})
             );
         } else {
-            let (x, y, z, yaw) = l.world_from_cam.map_or((f64::NAN, f64::NAN, f64::NAN, f64::NAN), |p| {
-                let t = p.translation.vector;
-                // Yaw of the virtual LiDAR (x forward, z up) is meaningful whatever the world.
-                let v = p * seq.calib().cam_from_velo;
-                (t.x, t.y, t.z, solvr_core::se3::yaw(&v).to_degrees())
-            });
+            let (x, y, z, yaw) =
+                l.world_from_cam
+                    .map_or((f64::NAN, f64::NAN, f64::NAN, f64::NAN), |p| {
+                        let t = p.translation.vector;
+                        // Yaw of the virtual LiDAR (x forward, z up) is meaningful whatever the world.
+                        let v = p * seq.calib().cam_from_velo;
+                        (t.x, t.y, t.z, solvr_core::se3::yaw(&v).to_degrees())
+                    });
             println!(
                 "{:>6} {:>9} {:>10.4} {:>9.2} {:>9.2} {:>9.2} {:>8.1} {:>8} {:>8.1}  {note}",
                 s.ref_frame,
@@ -128,7 +150,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         solvr_io::trajectory::write_tum(&with(".tum.txt"), &est)?;
         solvr_io::trajectory::write_kitti(&with(".gt.kitti.txt"), &gt_poses)?;
         solvr_io::trajectory::write_tum(&with(".gt.tum.txt"), &gt)?;
-        eprintln!("trajectories: {}.{{kitti,tum,gt.kitti,gt.tum}}.txt ({} poses)", prefix.display(), est.len());
+        eprintln!(
+            "trajectories: {}.{{kitti,tum,gt.kitti,gt.tum}}.txt ({} poses)",
+            prefix.display(),
+            est.len()
+        );
     }
     Ok(())
 }

@@ -86,7 +86,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 r.seconds
             );
             match &bar {
-                Some(b) if !json => b.println(line),
+                // A hidden bar (not a terminal, or CI) swallows println: say it on stderr instead.
+                Some(b) if !json && !b.is_hidden() => b.println(line),
                 _ if !json => eprintln!("{line}"),
                 _ => {}
             }
