@@ -18,6 +18,13 @@ pub enum Action {
 pub fn defaults() -> anyhow::Result<toml::Table> {
     let mut t = toml::Table::new();
     section(&mut t, "dataset", &solvr_io::DatasetConfig::default())?;
+    section(&mut t, "stereo", &solvr_stereo::SgmConfig::default())?;
+    section(&mut t, "submap", &solvr_submap::SubmapConfig::default())?;
+    section(&mut t, "network", &solvr_net::ModelConfig::small())?;
+    section(&mut t, "scancontext", &solvr_place::ScanContextConfig::default())?;
+    section(&mut t, "fpfh", &solvr_reg::fpfh::FpfhConfig::default())?;
+    section(&mut t, "spectral", &solvr_reg::SpectralConfig::default())?;
+    section(&mut t, "ransac", &solvr_reg::RansacConfig::default())?;
     Ok(t)
 }
 
