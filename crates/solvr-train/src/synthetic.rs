@@ -216,7 +216,7 @@ fn sample(
 
 /// A toy training set from `seed`: scans of run A and submaps of run B around the same loop.
 pub fn toy_town(seed: u64, cfg: &ToyConfig) -> TrainSet {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x70_7974_6f77_6e);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x7079_746f_776e);
     let total = loop_length(cfg);
     let world = world_points(cfg, &mut rng, total);
     let tree = KdTree3::new(&world);

@@ -21,7 +21,11 @@ pub fn defaults() -> anyhow::Result<toml::Table> {
     section(&mut t, "stereo", &solvr_stereo::SgmConfig::default())?;
     section(&mut t, "submap", &solvr_submap::SubmapConfig::default())?;
     section(&mut t, "network", &solvr_net::ModelConfig::small())?;
-    section(&mut t, "scancontext", &solvr_place::ScanContextConfig::default())?;
+    section(
+        &mut t,
+        "scancontext",
+        &solvr_place::ScanContextConfig::default(),
+    )?;
     section(&mut t, "fpfh", &solvr_reg::fpfh::FpfhConfig::default())?;
     section(&mut t, "spectral", &solvr_reg::SpectralConfig::default())?;
     section(&mut t, "ransac", &solvr_reg::RansacConfig::default())?;

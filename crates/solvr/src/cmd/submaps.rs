@@ -90,7 +90,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     pb.finish_and_clear();
     let total_ms = started.elapsed().as_secs_f64() * 1e3;
 
-    std::fs::create_dir_all(&args.out).with_context(|| format!("{}: cannot create", args.out.display()))?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("{}: cannot create", args.out.display()))?;
     let mut index = String::from("# id ref_frame first_frame end_frame points mode\n");
     for (k, s) in report.submaps.iter().enumerate() {
         solvr_io::bin::write_bin(&args.out.join(format!("{k:06}.bin")), &s.cloud)?;
@@ -148,10 +149,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let points_mean = if report.submaps.is_empty() {
         0.0
     } else {
-        report.submaps.iter().map(|s| s.cloud.len()).sum::<usize>() as f64 / report.submaps.len() as f64
+        report.submaps.iter().map(|s| s.cloud.len()).sum::<usize>() as f64
+            / report.submaps.len() as f64
     };
     let fusion_ms = report.frame_ms.iter().sum::<f64>() / n as f64;
-    let mb_mean = report.submap_bytes.iter().sum::<usize>() as f64 / report.submap_bytes.len().max(1) as f64 / 1e6;
+    let mb_mean = report.submap_bytes.iter().sum::<usize>() as f64
+        / report.submap_bytes.len().max(1) as f64
+        / 1e6;
 
     if args.json {
         let mut v = serde_json::json!({
@@ -183,10 +187,20 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             println!("note: {note}");
         }
         println!("{:<22}{}", "dataset", seq.name());
-        println!("{:<22}{} (window {}, voxel {} m, radius {} m)", "mode", config.mode, config.window, config.voxel, config.radius);
-        println!("{:<22}{} from {n} frames", "partial submaps", report.partials.len());
+        println!(
+            "{:<22}{} (window {}, voxel {} m, radius {} m)",
+            "mode", config.mode, config.window, config.voxel, config.radius
+        );
+        println!(
+            "{:<22}{} from {n} frames",
+            "partial submaps",
+            report.partials.len()
+        );
         for p in &report.partials {
-            println!("{:<22}frames {}..{} (ref {})", "", p.frames.start, p.frames.end, p.ref_frame);
+            println!(
+                "{:<22}frames {}..{} (ref {})",
+                "", p.frames.start, p.frames.end, p.ref_frame
+            );
         }
         println!("{:<22}{}", "complete submaps", report.submaps.len());
         println!("{:<22}{points_mean:.0}", "points (mean)");
@@ -197,9 +211,19 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             depth_ms / n as f64,
             fusion_ms
         );
-        println!("{:<22}{mb_mean:.1} MB per submap, peak {:.1} MB live", "memory", report.peak_bytes as f64 / 1e6);
+        println!(
+            "{:<22}{mb_mean:.1} MB per submap, peak {:.1} MB live",
+            "memory",
+            report.peak_bytes as f64 / 1e6
+        );
         if let (Some(p), Some(c)) = (precision, completeness) {
-            println!("{:<22}{:.1} % / {:.1} % (vs LiDAR, {} submaps)", "precision / compl.", 100.0 * p, 100.0 * c, evals.len());
+            println!(
+                "{:<22}{:.1} % / {:.1} % (vs LiDAR, {} submaps)",
+                "precision / compl.",
+                100.0 * p,
+                100.0 * c,
+                evals.len()
+            );
         }
         println!("{:<22}{}", "written to", args.out.display());
     }
