@@ -192,14 +192,7 @@ pub(crate) fn open_odometry(path: &Path, seq: Option<&str>) -> Result<FrameSeq> 
     }
     let img0 = dir.join("image_0");
     let img1 = dir.join("image_1");
-    for d in [&img0, &img1] {
-        if !d.is_dir() {
-            return Err(Error::file(
-                d,
-                "no such folder (the rectified stereo images)",
-            ));
-        }
-    }
+    crate::text::require_stereo_dirs([&img0, &img1])?;
     let names0 = list_names(&img0)?;
     let names1 = list_names(&img1)?;
     let times_path = dir.join("times.txt");

@@ -138,14 +138,7 @@ pub(crate) fn open_kitti360(root: &Path, seq: Option<&str>) -> Result<FrameSeq> 
         .join("data_2d_raw")
         .join(&drive)
         .join("image_01/data_rect");
-    for d in [&img0, &img1] {
-        if !d.is_dir() {
-            return Err(Error::file(
-                d,
-                "no such folder (the rectified stereo images)",
-            ));
-        }
-    }
+    crate::text::require_stereo_dirs([&img0, &img1])?;
     let names1 = list_names(&img1)?;
     let mut found: Vec<usize> = list_names(&img0)?
         .iter()
@@ -216,23 +209,7 @@ pub(crate) fn open_kitti360(root: &Path, seq: Option<&str>) -> Result<FrameSeq> 
         .join("data_2d_raw")
         .join(&drive)
         .join("image_00/timestamps.txt");
-    let stamps: Vec<f64> = if ts.is_file() {
-        let s = crate::text::read_datetimes(&ts)?;
-        let last = *ids.last().expect("non-empty");
-        if s.len() <= last {
-            return Err(Error::parse(
-                &ts,
-                s.len() + 1,
-                format!("file ends, frame {last} needs a timestamp"),
-            ));
-        }
-        s
-    } else {
-        notes.push("no image_00/timestamps.txt: timestamps assumed 0.1 s apart".into());
-        (0..=*ids.last().expect("non-empty"))
-            .map(|i| i as f64 * 0.1)
-            .collect()
-    };
+    let stamps = crate::text::read_frame_stamps(&ts, *ids.last().expect("non-empty"), &mut notes)?;
     let t0 = stamps[ids[0]];
     let velo = root
         .join("data_3d_raw")

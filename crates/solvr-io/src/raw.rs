@@ -192,14 +192,7 @@ pub(crate) fn open_raw(path: &Path, seq: Option<&str>) -> Result<FrameSeq> {
     let (calib, velo_from_imu) = read_raw_calib(&date, &mut notes)?;
     let img0 = drive.join("image_00/data");
     let img1 = drive.join("image_01/data");
-    for d in [&img0, &img1] {
-        if !d.is_dir() {
-            return Err(Error::file(
-                d,
-                "no such folder (the rectified stereo images)",
-            ));
-        }
-    }
+    crate::text::require_stereo_dirs([&img0, &img1])?;
     let names1 = list_names(&img1)?;
     let mut found: Vec<usize> = list_names(&img0)?
         .iter()
@@ -219,23 +212,8 @@ pub(crate) fn open_raw(path: &Path, seq: Option<&str>) -> Result<FrameSeq> {
         }
     }
     let ts_path = drive.join("image_00/timestamps.txt");
-    let stamps = if ts_path.is_file() {
-        let s = crate::text::read_datetimes(&ts_path)?;
-        let last = *found.last().expect("non-empty");
-        if s.len() <= last {
-            return Err(Error::parse(
-                &ts_path,
-                s.len() + 1,
-                format!("file ends, frame {last} needs a timestamp"),
-            ));
-        }
-        s
-    } else {
-        notes.push("no image_00/timestamps.txt: timestamps assumed 0.1 s apart".into());
-        (0..=*found.last().expect("non-empty"))
-            .map(|i| i as f64 * 0.1)
-            .collect()
-    };
+    let stamps =
+        crate::text::read_frame_stamps(&ts_path, *found.last().expect("non-empty"), &mut notes)?;
     let t0 = stamps[found[0]];
 
     let oxts_dir = drive.join("oxts/data");

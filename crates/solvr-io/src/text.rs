@@ -118,6 +118,40 @@ pub(crate) fn list_names(dir: &Path) -> Result<std::collections::HashSet<String>
     Ok(out)
 }
 
+/// Refuses a dataset whose rectified stereo folders are missing, naming the first one absent.
+pub(crate) fn require_stereo_dirs(dirs: [&Path; 2]) -> Result<()> {
+    match dirs.into_iter().find(|d| !d.is_dir()) {
+        Some(d) => Err(Error::file(
+            d,
+            "no such folder (the rectified stereo images)",
+        )),
+        None => Ok(()),
+    }
+}
+
+/// Timestamps (s) indexed by frame number from `image_00/timestamps.txt` (KITTI raw and
+/// KITTI-360 share the format), which must cover frame `last`; a missing file is said in `notes`
+/// and stands in as 10 Hz, the rate of both datasets.
+pub(crate) fn read_frame_stamps(
+    path: &Path,
+    last: usize,
+    notes: &mut Vec<String>,
+) -> Result<Vec<f64>> {
+    if !path.is_file() {
+        notes.push("no image_00/timestamps.txt: timestamps assumed 0.1 s apart".into());
+        return Ok((0..=last).map(|i| i as f64 * 0.1).collect());
+    }
+    let s = read_datetimes(path)?;
+    if s.len() <= last {
+        return Err(Error::parse(
+            path,
+            s.len() + 1,
+            format!("file ends, frame {last} needs a timestamp"),
+        ));
+    }
+    Ok(s)
+}
+
 /// Seconds since 1970 of a KITTI raw / KITTI-360 timestamp `YYYY-MM-DD hh:mm:ss.fffffffff`.
 pub(crate) fn parse_datetime(s: &str) -> Option<f64> {
     let (date, time) = s.trim().split_once(' ')?;

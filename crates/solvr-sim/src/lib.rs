@@ -23,6 +23,7 @@ pub mod raster;
 pub mod render;
 pub mod runs;
 pub mod scene;
+pub mod sequence;
 pub mod stats;
 pub mod surface;
 pub mod texture;
@@ -34,5 +35,6 @@ pub use dataset::{
 pub use layout::TownConfig;
 pub use render::{CameraConfig, LidarConfig, StereoFrame, kitti_calibration};
 pub use runs::{Run, RunConfig, Runs, plan_runs, revisit_distances};
+pub use sequence::SimSequence;
 pub use stats::{ScanStats, scan_stats};
 pub use town::{Town, TownStats};

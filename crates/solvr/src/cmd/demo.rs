@@ -5,10 +5,9 @@
 //! `solvr eval` runs on KITTI.
 
 use super::eval::{Plan, execute, print_tables};
-use solvr_core::{Calibration, Gray8, Iso3, PointCloud};
-use solvr_io::{Format, Sequence};
+use solvr_io::Sequence;
 use solvr_place::DescriptorKind;
-use solvr_sim::{CameraConfig, LidarConfig, RunConfig, Town, TownConfig};
+use solvr_sim::{RunConfig, SimSequence, Town, TownConfig};
 use solvr_submap::Mode;
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -36,64 +35,6 @@ pub struct Args {
     /// Print the report as JSON (for scripts and tests) after the tables.
     #[arg(long)]
     pub json: bool,
-}
-
-/// One simulated drive, rendered lazily frame by frame.
-struct SimSequence {
-    name: String,
-    town: Arc<Town>,
-    town_from_cam: Vec<Iso3>,
-    town_from_velo: Vec<Iso3>,
-    world_from_cam: Vec<Iso3>,
-    times: Vec<f64>,
-    calib: Calibration,
-    lidar: LidarConfig,
-    camera: CameraConfig,
-    key: u64,
-    notes: Vec<String>,
-}
-
-impl Sequence for SimSequence {
-    fn name(&self) -> &str {
-        &self.name
-    }
-    fn len(&self) -> usize {
-        self.times.len()
-    }
-    fn calib(&self) -> &Calibration {
-        &self.calib
-    }
-    fn timestamp(&self, i: usize) -> f64 {
-        self.times[i]
-    }
-    fn world_from_cam(&self, i: usize) -> Iso3 {
-        self.world_from_cam[i]
-    }
-    fn has_lidar(&self, _i: usize) -> bool {
-        true
-    }
-    fn stereo(&self, i: usize) -> solvr_core::Result<(Gray8, Gray8)> {
-        let f = self.town.render_stereo(
-            &self.town_from_cam[i],
-            &self.calib,
-            &self.camera,
-            self.key ^ ((i as u64) << 8),
-        );
-        Ok((f.left, f.right))
-    }
-    fn lidar(&self, i: usize) -> solvr_core::Result<Option<PointCloud>> {
-        Ok(Some(self.town.render_lidar(
-            &self.town_from_velo[i],
-            &self.lidar,
-            self.key ^ ((i as u64) << 8),
-        )))
-    }
-    fn notes(&self) -> &[String] {
-        &self.notes
-    }
-    fn format(&self) -> Format {
-        Format::KittiOdometry
-    }
 }
 
 /// The weights the training issue publishes; used as soon as they exist.
@@ -135,18 +76,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         ..RunConfig::default()
     };
     let runs = solvr_sim::plan_runs(&town, &run_cfg, &calib.cam_from_velo)?;
-    let seq = |name: &str, run: &solvr_sim::Run, key: u64| SimSequence {
-        name: format!("sim/seed{}-{name}", args.seed),
-        town: town.clone(),
-        town_from_cam: run.town_from_cam.clone(),
-        town_from_velo: run.town_from_velo.clone(),
-        world_from_cam: runs.world_from_cam(run),
-        times: run.times.clone(),
-        calib: calib.clone(),
-        lidar: LidarConfig::default(),
-        camera: CameraConfig::default(),
-        key,
-        notes: Vec::new(),
+    let seq = |name: &str, run: &solvr_sim::Run, key: u64| {
+        SimSequence::new(
+            format!("sim/seed{}-{name}", args.seed),
+            town.clone(),
+            &runs,
+            run,
+            calib.clone(),
+            key,
+        )
     };
     let mapping = seq("mapping", &runs.mapping, args.seed.wrapping_mul(31) + 1);
     let query = seq("query", &runs.query, args.seed.wrapping_mul(31) + 2);

@@ -1,0 +1,92 @@
+//! A simulated run behind the dataset readers' `Sequence` interface, rendered lazily frame by
+//! frame in memory, so that the demo and training run the exact code paths `solvr eval` runs on
+//! KITTI without writing a dataset to disk.
+
+use crate::{CameraConfig, LidarConfig, Run, Runs, Town};
+use solvr_core::{Calibration, Gray8, Iso3, PointCloud, Result};
+use solvr_io::{Format, Sequence};
+use std::sync::Arc;
+
+/// One simulated drive, rendered lazily frame by frame.
+pub struct SimSequence {
+    name: String,
+    town: Arc<Town>,
+    town_from_cam: Vec<Iso3>,
+    town_from_velo: Vec<Iso3>,
+    world_from_cam: Vec<Iso3>,
+    times: Vec<f64>,
+    calib: Calibration,
+    lidar: LidarConfig,
+    camera: CameraConfig,
+    key: u64,
+    notes: Vec<String>,
+}
+
+impl Sequence for SimSequence {
+    fn name(&self) -> &str {
+        &self.name
+    }
+    fn len(&self) -> usize {
+        self.times.len()
+    }
+    fn calib(&self) -> &Calibration {
+        &self.calib
+    }
+    fn timestamp(&self, i: usize) -> f64 {
+        self.times[i]
+    }
+    fn world_from_cam(&self, i: usize) -> Iso3 {
+        self.world_from_cam[i]
+    }
+    fn has_lidar(&self, _i: usize) -> bool {
+        true
+    }
+    fn stereo(&self, i: usize) -> Result<(Gray8, Gray8)> {
+        let f = self.town.render_stereo(
+            &self.town_from_cam[i],
+            &self.calib,
+            &self.camera,
+            self.key ^ ((i as u64) << 8),
+        );
+        Ok((f.left, f.right))
+    }
+    fn lidar(&self, i: usize) -> Result<Option<PointCloud>> {
+        Ok(Some(self.town.render_lidar(
+            &self.town_from_velo[i],
+            &self.lidar,
+            self.key ^ ((i as u64) << 8),
+        )))
+    }
+    fn notes(&self) -> &[String] {
+        &self.notes
+    }
+    fn format(&self) -> Format {
+        Format::KittiOdometry
+    }
+}
+
+impl SimSequence {
+    /// `key` seeds the sensor noise; frame i uses `key ^ (i << 8)`.
+    pub fn new(
+        name: String,
+        town: Arc<Town>,
+        runs: &Runs,
+        run: &Run,
+        calib: Calibration,
+        key: u64,
+    ) -> Self {
+        Self {
+            name,
+            town,
+            town_from_cam: run.town_from_cam.clone(),
+            town_from_velo: run.town_from_velo.clone(),
+            world_from_cam: runs.world_from_cam(run),
+            times: run.times.clone(),
+            calib,
+            lidar: LidarConfig::default(),
+            camera: CameraConfig::default(),
+            key,
+            notes: Vec::new(),
+        }
+    }
+}
