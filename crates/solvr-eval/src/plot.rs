@@ -159,6 +159,93 @@ pub fn recall_curve(path: &Path, series: &[(&str, &Recall)]) -> Result<()> {
     })
 }
 
+/// Training curves: each series' values per epoch (losses on the left axis, a log scale when
+/// they span more than a decade), and validation Recall@1 (%) as a dashed line on the right.
+pub fn training_curves(
+    path: &Path,
+    losses: &[(&str, Vec<f64>)],
+    recall_at_1: &[Option<f64>],
+) -> Result<()> {
+    let epochs = losses
+        .iter()
+        .map(|(_, v)| v.len())
+        .chain([recall_at_1.len()])
+        .max()
+        .unwrap_or(1)
+        .max(2);
+    let vals = || {
+        losses
+            .iter()
+            .flat_map(|(_, v)| v.iter().copied())
+            .filter(|v| *v > 0.0)
+    };
+    let hi = vals().fold(1e-3, f64::max) * 1.1;
+    let lo = vals().fold(hi, f64::min).max(hi * 1e-4) * 0.9;
+    render(path, |root| {
+        let mut chart = ChartBuilder::on(&root)
+            .caption("Training", ("sans-serif", 24))
+            .margin(15)
+            .x_label_area_size(45)
+            .y_label_area_size(60)
+            .right_y_label_area_size(60)
+            .build_cartesian_2d(0.0..(epochs - 1) as f64, (lo..hi).log_scale())
+            .map_err(|e| err(path, e))?
+            .set_secondary_coord(0.0..(epochs - 1) as f64, 0.0..100.0);
+        chart
+            .configure_mesh()
+            .x_desc("epoch")
+            .y_desc("loss (epoch mean)")
+            .draw()
+            .map_err(|e| err(path, e))?;
+        chart
+            .configure_secondary_axes()
+            .y_desc("validation Recall@1 (%)")
+            .draw()
+            .map_err(|e| err(path, e))?;
+        for (k, (label, v)) in losses.iter().enumerate() {
+            let c = PALETTE[k % PALETTE.len()];
+            let pts: Vec<(f64, f64)> = v
+                .iter()
+                .enumerate()
+                .filter(|(_, y)| **y > 0.0)
+                .map(|(i, y)| (i as f64, *y))
+                .collect();
+            chart
+                .draw_series(LineSeries::new(pts, c.stroke_width(2)))
+                .map_err(|e| err(path, e))?
+                .label(*label)
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
+                });
+        }
+        let pts: Vec<(f64, f64)> = recall_at_1
+            .iter()
+            .enumerate()
+            .filter_map(|(i, r)| r.map(|r| (i as f64, 100.0 * r)))
+            .collect();
+        chart
+            .draw_secondary_series(
+                pts.iter()
+                    .map(|p| Circle::new(*p, 4, BLACK.filled()))
+                    .collect::<Vec<_>>(),
+            )
+            .map_err(|e| err(path, e))?
+            .label("validation Recall@1 (right axis)")
+            .legend(|(x, y)| Circle::new((x + 10, y), 4, BLACK.filled()));
+        chart
+            .draw_secondary_series(LineSeries::new(pts, BLACK.stroke_width(1)))
+            .map_err(|e| err(path, e))?;
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .position(SeriesLabelPosition::UpperRight)
+            .draw()
+            .map_err(|e| err(path, e))?;
+        Ok(())
+    })
+}
+
 /// What happened to one query, for the top view.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
@@ -298,7 +385,16 @@ mod tests {
             ],
         )
         .unwrap();
-        for f in ["a.png", "b.png", "c.png"] {
+        training_curves(
+            &dir.join("d.png"),
+            &[
+                ("total", vec![20.0, 15.0, 9.0]),
+                ("triplet", vec![1.0, 0.5, 0.2]),
+            ],
+            &[Some(0.02), Some(0.1), Some(0.3)],
+        )
+        .unwrap();
+        for f in ["a.png", "b.png", "c.png", "d.png"] {
             let img = image::open(dir.join(f)).unwrap().to_rgb8();
             assert_eq!(img.dimensions(), (W, H));
             // Text, axes and marks were drawn: a fair share of pixels is not white.

@@ -82,6 +82,7 @@ impl ModelConfig {
             desc_hidden: 64,
             keypoint_hidden: 16,
             sigma_hidden: 16,
+            conv0_kernel: 3,
             ..ModelConfig::paper()
         }
     }

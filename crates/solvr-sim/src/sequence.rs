@@ -2,7 +2,7 @@
 //! frame in memory, so that the demo and training run the exact code paths `solvr eval` runs on
 //! KITTI without writing a dataset to disk.
 
-use crate::{CameraConfig, LidarConfig, Run, Runs, Town};
+use crate::{CameraConfig, LidarConfig, Run, RunConfig, Runs, Town, TownConfig};
 use solvr_core::{Calibration, Gray8, Iso3, PointCloud, Result};
 use solvr_io::{Format, Sequence};
 use std::sync::Arc;
@@ -89,4 +89,34 @@ impl SimSequence {
             notes: Vec::new(),
         }
     }
+}
+
+/// The mapping and query runs of one town as two sequences, as `solvr demo` and training use
+/// them: names `sim/seed{seed}-mapping|query`, noise keys `31·seed + 1|2`.
+pub fn town_runs(
+    seed: u64,
+    town: &TownConfig,
+    frames_per_run: usize,
+) -> Result<(Arc<Town>, SimSequence, SimSequence)> {
+    let town = Arc::new(Town::generate(seed, town));
+    let calib = crate::kitti_calibration();
+    let run_cfg = RunConfig {
+        frames_mapping: frames_per_run,
+        frames_query: frames_per_run,
+        ..RunConfig::default()
+    };
+    let runs = crate::plan_runs(&town, &run_cfg, &calib.cam_from_velo)?;
+    let seq = |name: &str, run: &Run, key: u64| {
+        SimSequence::new(
+            format!("sim/seed{seed}-{name}"),
+            town.clone(),
+            &runs,
+            run,
+            calib.clone(),
+            key,
+        )
+    };
+    let mapping = seq("mapping", &runs.mapping, seed.wrapping_mul(31) + 1);
+    let query = seq("query", &runs.query, seed.wrapping_mul(31) + 2);
+    Ok((town, mapping, query))
 }

@@ -13,7 +13,7 @@
 //! submap points within 0.3 m of a true surface; completeness = fraction of the true surface
 //! points seen by the submap's cameras (their exact depth, ≤ max depth, voxel-downsampled at
 //! 0.1 m, within the crop radius) that have a submap point within 0.3 m.
-//! `--variants` adds the bayes variants (all occupied voxels; stereo σ).
+//! `--variants` adds the bayes variants (all occupied voxels; ≥ 2, 3, 5 hits; stereo σ).
 
 use solvr_core::{Calibration, DepthImage, Iso3, KdTree3, PointCloud};
 use solvr_stereo::{DepthEstimator, Sgm, SgmConfig};
@@ -53,6 +53,15 @@ fn variants(voxels: &[f32], window: usize, extra: bool) -> Vec<Variant> {
                 config: c.clone(),
             });
             c.surface_only = true;
+            for min_hits in [2, 3, 5] {
+                out.push(Variant {
+                    name: format!("bayes, ≥ {min_hits} hits"),
+                    config: SubmapConfig {
+                        min_hits,
+                        ..c.clone()
+                    },
+                });
+            }
             c.sensor.sigma_source = SigmaSource::Stereo;
             out.push(Variant {
                 name: "bayes, stereo σ".into(),

@@ -117,6 +117,11 @@ pub struct SubmapConfig {
     /// Bayes output: only the surface layer of the occupied voxels (those touching observed free
     /// space) instead of every occupied voxel.
     pub surface_only: bool,
+    /// Bayes output: keep only voxels fused from at least this many depth samples (1 keeps every
+    /// occupied voxel; more drops surfaces only one or two frames saw, which is where stereo
+    /// outliers live). 3 by measurement on KITTI raw 0005 (BENCHMARK.md, cleanliness): precision
+    /// 46 → 61 % (naive 55 %), completeness 82 → 69 % (single 62 %).
+    pub min_hits: u16,
     pub sensor: SensorModel,
 }
 
@@ -130,6 +135,7 @@ impl Default for SubmapConfig {
             min_partial_frames: 10,
             min_intersection: 0.2,
             surface_only: true,
+            min_hits: 3,
             sensor: SensorModel::default(),
         }
     }

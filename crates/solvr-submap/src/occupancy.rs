@@ -404,15 +404,26 @@ impl OccupancyMap {
 
     /// Centres of the occupied voxels (`occ·w > 0`), in the world frame.
     pub fn occupied_centres(&self) -> Vec<[f32; 3]> {
-        self.collect_centres(|_, _, v| v.occupied())
+        self.occupied_centres_min(1)
+    }
+
+    /// [`Self::occupied_centres`] of the voxels fused from at least `min_hits` samples.
+    pub fn occupied_centres_min(&self, min_hits: u16) -> Vec<[f32; 3]> {
+        self.collect_centres(|_, _, v| v.occupied() && v.w >= min_hits)
     }
 
     /// Centres of the occupied voxels that touch observed free space across a face: the surface
     /// layer where the log-odds field crosses zero. The occupied voxels behind it are there only
     /// because the sensor model marks the band up to τ behind a surface as occupied.
     pub fn surface_centres(&self) -> Vec<[f32; 3]> {
+        self.surface_centres_min(1)
+    }
+
+    /// [`Self::surface_centres`] of the voxels fused from at least `min_hits` samples.
+    pub fn surface_centres_min(&self, min_hits: u16) -> Vec<[f32; 3]> {
         self.collect_centres(|map, k, v| {
             v.occupied()
+                && v.w >= min_hits
                 && [
                     [1, 0, 0],
                     [-1, 0, 0],

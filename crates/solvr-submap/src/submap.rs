@@ -321,9 +321,9 @@ fn complete(
                 &merged
             };
             let pts = if config.surface_only {
-                map.surface_centres()
+                map.surface_centres_min(config.min_hits)
             } else {
-                map.occupied_centres()
+                map.occupied_centres_min(config.min_hits)
             };
             (pts, map.memory_bytes())
         }

@@ -62,14 +62,17 @@ impl Adam {
             let Some(g) = grads.get(var.as_tensor()) else {
                 continue;
             };
-            let theta = var.as_tensor();
-            let g = (g + (theta * p.weight_decay)?)?;
+            // Everything detached: the moments live across steps, and a tracked `g` or `θ`
+            // would chain each step's whole autograd graph (activations included) onto them,
+            // growing memory by the size of a training step every step.
+            let theta = var.as_tensor().detach();
+            let g = (g.detach() + (&theta * p.weight_decay)?)?;
             let (m, v) = &self.moments[name];
             let m = ((m * p.beta1)? + (&g * (1.0 - p.beta1))?)?;
             let v = ((v * p.beta2)? + (g.sqr()? * (1.0 - p.beta2))?)?;
             let denom = ((&v / bc2)?.sqrt()? + p.eps)?;
             let upd = ((&m / bc1)? / denom)?;
-            var.set(&(theta - (upd * p.lr)?)?)?;
+            var.set(&(&theta - (upd * p.lr)?)?)?;
             self.moments.insert(name.clone(), (m, v));
         }
         Ok(())

@@ -2,6 +2,7 @@
 
 use crate::augment::AugmentConfig;
 use crate::inlier::InlierConfig;
+use crate::sources::SourceConfig;
 use crate::synthetic::ToyConfig;
 use crate::tuples::Thresholds;
 use serde::{Deserialize, Serialize};
@@ -28,6 +29,8 @@ pub struct TrainConfig {
     pub match_dist: f32,
     /// Recall@1 radius for the per-epoch validation (m).
     pub val_radius: f64,
+    /// Draw each batch from one training set (town or sequence) instead of from all of them.
+    pub batch_per_set: bool,
     /// Stop an epoch after this many batches (0 = all): keeps CI runs short.
     pub max_batches_per_epoch: usize,
     /// Checkpoints, summary and final weights go here (relative to the config file).
@@ -40,23 +43,22 @@ pub struct TrainConfig {
     pub data: DataConfig,
 }
 
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct DataConfig {
     /// Toy worlds (solvr-train's own, `synthetic`) for training and validation.
     pub toy_seeds: Vec<u64>,
     pub toy_val_seeds: Vec<u64>,
     pub toy: ToyConfig,
-}
-
-impl Default for DataConfig {
-    fn default() -> Self {
-        Self {
-            toy_seeds: vec![1, 2],
-            toy_val_seeds: vec![1001],
-            toy: ToyConfig::default(),
-        }
-    }
+    /// Simulated towns (solvr-sim, both runs each) for training and validation.
+    pub sim_seeds: Vec<u64>,
+    pub sim_val_seeds: Vec<u64>,
+    /// KITTI-format sequences, `PATH[:SEQ]` (relative to the config file), each needing stereo,
+    /// poses and LiDAR.
+    pub sequences: Vec<String>,
+    pub val_sequences: Vec<String>,
+    /// How simulated towns and sequences become submaps and scans.
+    pub source: SourceConfig,
 }
 
 impl Default for TrainConfig {
@@ -74,6 +76,7 @@ impl Default for TrainConfig {
             beta: 4.0,
             match_dist: 0.5,
             val_radius: 5.0,
+            batch_per_set: false,
             max_batches_per_epoch: 0,
             out: "target/train".into(),
             cache: "target/train-cache".into(),
@@ -101,8 +104,25 @@ impl TrainConfig {
                 *p = base.join(&*p);
             }
         }
+        for s in cfg
+            .data
+            .sequences
+            .iter_mut()
+            .chain(&mut cfg.data.val_sequences)
+        {
+            if Path::new(s.as_str()).is_relative() {
+                *s = base.join(&*s).display().to_string();
+            }
+        }
         cfg.validate()?;
         Ok(cfg)
+    }
+
+    /// A config read from a file must name some training data (a config built in code may pass
+    /// its sets to `train` directly).
+    pub fn has_data(&self) -> bool {
+        let d = &self.data;
+        !(d.toy_seeds.is_empty() && d.sim_seeds.is_empty() && d.sequences.is_empty())
     }
 
     pub fn validate(&self) -> Result<()> {
@@ -118,8 +138,11 @@ impl TrainConfig {
         if self.epochs == 0 {
             solvr_core::invalid!("train config: epochs must be at least 1");
         }
-        if self.data.toy_seeds.is_empty() {
-            solvr_core::invalid!("train config: no training data (data.toy_seeds is empty)");
+        let d = &self.data;
+        if let Some(s) = d.sim_val_seeds.iter().find(|s| d.sim_seeds.contains(s)) {
+            solvr_core::invalid!(
+                "train config: town seed {s} is in both sim_seeds and sim_val_seeds"
+            );
         }
         Ok(())
     }

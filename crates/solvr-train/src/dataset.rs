@@ -1,6 +1,7 @@
 //! Training sets: submaps (anchors) and LiDAR scans (candidates) with their world poses.
 
-use solvr_core::{Iso3, PointCloud};
+use crate::sources::{Progress, sequence_set, sim_set};
+use solvr_core::{Iso3, PointCloud, Result};
 
 /// A cloud in its own (virtual) LiDAR frame and that frame's world pose.
 #[derive(Clone, Debug)]
@@ -32,14 +33,34 @@ impl TrainSet {
     }
 }
 
-/// The training and validation sets a config asks for.
-pub fn from_config(cfg: &crate::TrainConfig) -> (Vec<TrainSet>, Vec<TrainSet>) {
+/// The training and validation sets a config asks for: toy worlds, simulated towns and
+/// KITTI-format sequences, in that order. Towns and sequences are built once and cached.
+pub fn from_config(
+    cfg: &crate::TrainConfig,
+    progress: Progress,
+) -> Result<(Vec<TrainSet>, Vec<TrainSet>)> {
     use rayon::prelude::*;
-    let build = |seeds: &[u64]| -> Vec<TrainSet> {
-        seeds
+    if !cfg.has_data() {
+        solvr_core::invalid!(
+            "train config: no training data (data.toy_seeds, data.sim_seeds and data.sequences are all empty)"
+        );
+    }
+    let d = &cfg.data;
+    let build = |toy: &[u64], sim: &[u64], seqs: &[String]| -> Result<Vec<TrainSet>> {
+        let mut sets: Vec<TrainSet> = toy
             .par_iter()
-            .map(|s| crate::synthetic::toy_town(*s, &cfg.data.toy))
-            .collect()
+            .map(|s| crate::synthetic::toy_town(*s, &d.toy))
+            .collect();
+        for &s in sim {
+            sets.push(sim_set(s, &d.source, &cfg.cache, progress)?);
+        }
+        for s in seqs {
+            sets.push(sequence_set(s, &d.source, &cfg.cache, progress)?);
+        }
+        Ok(sets)
     };
-    (build(&cfg.data.toy_seeds), build(&cfg.data.toy_val_seeds))
+    Ok((
+        build(&d.toy_seeds, &d.sim_seeds, &d.sequences)?,
+        build(&d.toy_val_seeds, &d.sim_val_seeds, &d.val_sequences)?,
+    ))
 }

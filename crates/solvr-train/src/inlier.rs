@@ -5,8 +5,13 @@
 //! 1. crop both clouds to `radius` in the xy plane around their own origin (the model's radius);
 //! 2. voxel-downsample both at `voxel` (0.3 m; centroids, `solvr_core::voxel::voxel_downsample`);
 //! 3. move the submap into the scan's frame by `scan_from_submap`;
-//! 4. the ratio is the fraction of submap points that have a scan point within `inlier_dist`
-//!    (0.5 m, kd-tree). It is therefore directional: "how much of the submap the scan explains".
+//! 4. keep the moved submap points the LiDAR could have measured at all: elevation from the scan's
+//!    origin inside `lidar_fov_deg` (the HDL-64E's −24.8° … +2°; `None` keeps all);
+//! 5. the ratio is the fraction of those points that have a scan point within `inlier_dist`
+//!    (0.5 m). It is therefore directional: "how much of what the scan could see of the submap
+//!    it explains". Step 4 matters: a camera sees facades to their roofs, a LiDAR whose beams
+//!    top out at +2° does not; on simulated towns ~90 % of a stereo submap lies outside the
+//!    scan's field of view, and without step 4 even co-located pairs score under 0.1.
 //!
 //! An empty submap has ratio 0. Pairs whose origins are farther apart than `2·radius + inlier_dist`
 //! in xy cannot share a point after the crop and are not computed (ratio 0), which is exact.
@@ -28,6 +33,8 @@ pub struct InlierConfig {
     pub radius: f32,
     pub voxel: f32,
     pub inlier_dist: f32,
+    /// Vertical field of view of the scanning LiDAR (degrees, [lowest, highest] beam).
+    pub lidar_fov_deg: Option<[f32; 2]>,
 }
 
 impl Default for InlierConfig {
@@ -38,6 +45,7 @@ impl Default for InlierConfig {
             radius: 40.0,
             voxel: 0.3,
             inlier_dist: 0.5,
+            lidar_fov_deg: Some([-24.8, 2.0]),
         }
     }
 }
@@ -106,15 +114,26 @@ pub fn ratio_prepared(
         return 0.0;
     }
     let m = scan_from_submap.to_homogeneous().cast::<f32>();
-    let inliers = submap
-        .points
-        .iter()
-        .filter(|p| {
-            let q = m.transform_point(&nalgebra::Point3::new(p[0], p[1], p[2]));
-            scan.has_neighbour(&[q.x, q.y, q.z], cfg.inlier_dist)
-        })
-        .count();
-    inliers as f32 / submap.points.len() as f32
+    // tan of the beam limits: elevation test without atan2 per point.
+    let fov = cfg
+        .lidar_fov_deg
+        .map(|[lo, hi]| (lo.to_radians().tan(), hi.to_radians().tan()));
+    let (mut seen, mut inliers) = (0usize, 0usize);
+    for p in &submap.points {
+        let q = m.transform_point(&nalgebra::Point3::new(p[0], p[1], p[2]));
+        if let Some((lo, hi)) = fov {
+            let r = (q.x * q.x + q.y * q.y).sqrt();
+            if q.z < lo * r || q.z > hi * r {
+                continue;
+            }
+        }
+        seen += 1;
+        inliers += scan.has_neighbour(&[q.x, q.y, q.z], cfg.inlier_dist) as usize;
+    }
+    if seen == 0 {
+        return 0.0;
+    }
+    inliers as f32 / seen as f32
 }
 
 /// The inlier ratio of one pair from raw clouds.
@@ -214,7 +233,15 @@ pub fn table_key(
     cfg: &InlierConfig,
 ) -> u64 {
     let mut h = FNV_OFFSET;
-    for p in [cfg.ground_z, cfg.radius, cfg.voxel, cfg.inlier_dist] {
+    let fov = cfg.lidar_fov_deg.unwrap_or([f32::NAN; 2]);
+    for p in [
+        cfg.ground_z,
+        cfg.radius,
+        cfg.voxel,
+        cfg.inlier_dist,
+        fov[0],
+        fov[1],
+    ] {
         h = fnv1a(&p.to_le_bytes(), h);
     }
     for set in [submaps, scans] {
@@ -274,7 +301,12 @@ mod tests {
 
     #[test]
     fn hand_computed_ratio() {
-        let cfg = InlierConfig::default();
+        // The grid lies 0.1 m up, above +2° within 2.9 m of the origin: the field-of-view step
+        // has its own test, so it is off here.
+        let cfg = InlierConfig {
+            lidar_fov_deg: None,
+            ..Default::default()
+        };
         // Submap: 10×10 grid at 1 m; scan: the same grid's left half (x < 5) shifted by 0.2 m in y.
         let sub = PointCloud::new(grid(10, 1.0, 0.1));
         let scan = PointCloud::new(
@@ -297,6 +329,36 @@ mod tests {
         // The moved scan is cropped in its own frame (some points now beyond 30 m? no: < 15 m).
         assert!((r2 - 0.5).abs() < 1e-6, "{r2}");
         assert_eq!(inlier_ratio(&PointCloud::default(), &scan, &t, &cfg), 0.0);
+    }
+
+    #[test]
+    fn only_points_inside_the_lidar_fov_count() {
+        let cfg = InlierConfig::default();
+        // 9 points on a wall 10 m ahead from z = -1 to z = 7; the scan has them all, but +2° at
+        // 10 m is z = 0.35: only z = -1, 0 are visible (2 of 9), and both are explained.
+        let wall: Vec<[f32; 3]> = (0..9).map(|k| [10.0, 0.0, k as f32 - 1.0]).collect();
+        let sub = PointCloud::new(wall.clone());
+        let r = inlier_ratio(
+            &sub,
+            &PointCloud::new(wall[..2].to_vec()),
+            &Iso3::identity(),
+            &cfg,
+        );
+        assert!((r - 1.0).abs() < 1e-6, "{r}");
+        let all = InlierConfig {
+            lidar_fov_deg: None,
+            ..cfg.clone()
+        };
+        let r = inlier_ratio(
+            &sub,
+            &PointCloud::new(wall[..2].to_vec()),
+            &Iso3::identity(),
+            &all,
+        );
+        assert!((r - 2.0 / 9.0).abs() < 1e-6, "{r}");
+        // A point above the field of view only: nothing visible, ratio 0.
+        let high = PointCloud::new(vec![[10.0, 0.0, 5.0]]);
+        assert_eq!(inlier_ratio(&high, &high, &Iso3::identity(), &cfg), 0.0);
     }
 
     #[test]

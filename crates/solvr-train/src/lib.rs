@@ -7,7 +7,8 @@
 //! - [`losses`]: batch-hard triplet, descriptor, probabilistic chamfer, point-to-point;
 //! - [`augment`]: EgoNN's augmentation, seeded; [`adam`]: Adam with L2 decay and exposed moments;
 //! - [`trainer::train`]: the loop, [`checkpoint`]: atomic per-epoch state, [`recall`]: Recall@1;
-//! - [`synthetic`]: a toy world (not the simulator) for tests and smoke training.
+//! - [`sources`]: training sets from simulated towns and KITTI sequences (SGM submaps + scans,
+//!   cached); [`synthetic`]: a toy world (not the simulator) for tests and smoke training.
 
 pub mod adam;
 pub mod augment;
@@ -17,6 +18,7 @@ pub mod dataset;
 pub mod inlier;
 pub mod losses;
 pub mod recall;
+pub mod sources;
 pub mod synthetic;
 pub mod trainer;
 pub mod tuples;

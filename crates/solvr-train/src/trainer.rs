@@ -234,7 +234,14 @@ fn train_batch(
     for &(si, a) in batch {
         let m = &sets[si];
         let t = &m.tuples[a];
-        let s = t.reg_positives[rng.random_range(0..t.reg_positives.len())];
+        // Half the pairs from the place-recognition positives (when the anchor has any): drawn
+        // from the registration positives alone, the batch would rarely hold a triplet positive
+        // (α_reg admits ~50 scans per anchor on simulated towns, α_pr ~1–3).
+        let s = if !t.pr_positives.is_empty() && rng.random_bool(0.5) {
+            t.pr_positives[rng.random_range(0..t.pr_positives.len())]
+        } else {
+            t.reg_positives[rng.random_range(0..t.reg_positives.len())]
+        };
         let (sub, sub_aug) = augment(&m.set.submaps[a].cloud, &cfg.augment, rng);
         let (scan, scan_aug) = augment(&m.set.scans[s].cloud, &cfg.augment, rng);
         let motion = pair_motion(&cfg.augment, rng);
@@ -315,6 +322,38 @@ fn train_batch(
     Ok(losses)
 }
 
+fn shuffle<T>(v: &mut [T], rng: &mut ChaCha8Rng) {
+    for i in (1..v.len()).rev() {
+        v.swap(i, rng.random_range(0..=i));
+    }
+}
+
+/// One epoch's batches of (set, anchor). `per_set`: every batch from one set (town), so the
+/// batch-hard negatives are other places of the same town (what validation must tell apart)
+/// rather than mostly other towns; the batches of all sets are then shuffled together.
+fn epoch_batches(
+    anchors: &[(usize, usize)],
+    batch_size: usize,
+    per_set: bool,
+    rng: &mut ChaCha8Rng,
+) -> Vec<Vec<(usize, usize)>> {
+    if !per_set {
+        let mut order = anchors.to_vec();
+        shuffle(&mut order, rng);
+        return order.chunks_exact(batch_size).map(<[_]>::to_vec).collect();
+    }
+    let n_sets = anchors.iter().map(|a| a.0 + 1).max().unwrap_or(0);
+    let mut batches = Vec::new();
+    for set in 0..n_sets {
+        let mut mine: Vec<(usize, usize)> =
+            anchors.iter().copied().filter(|a| a.0 == set).collect();
+        shuffle(&mut mine, rng);
+        batches.extend(mine.chunks_exact(batch_size).map(<[_]>::to_vec));
+    }
+    shuffle(&mut batches, rng);
+    batches
+}
+
 /// Trains from `cfg` on `train` (validating on `val`), resuming from `cfg.out`'s latest
 /// checkpoint when `resume` is set. Writes `out/model.safetensors` (+ `.json`) and
 /// `out/summary.json`; returns the summary.
@@ -372,7 +411,13 @@ pub fn train(
             (model, opt, state)
         }
     };
-    let mut per_epoch = anchors.len() / cfg.batch_size;
+    let mut per_epoch = epoch_batches(
+        &anchors,
+        cfg.batch_size,
+        cfg.batch_per_set,
+        &mut ChaCha8Rng::seed_from_u64(0),
+    )
+    .len();
     if cfg.max_batches_per_epoch > 0 {
         per_epoch = per_epoch.min(cfg.max_batches_per_epoch);
     }
@@ -391,16 +436,9 @@ pub fn train(
         };
         opt.params.lr = lr;
         let mut rng = ChaCha8Rng::seed_from_u64(epoch_seed(cfg.seed, epoch));
-        let mut order = anchors.clone();
-        for i in (1..order.len()).rev() {
-            order.swap(i, rng.random_range(0..=i));
-        }
+        let batches = epoch_batches(&anchors, cfg.batch_size, cfg.batch_per_set, &mut rng);
         let mut sum = Losses::default();
-        for (b, batch) in order
-            .chunks_exact(cfg.batch_size)
-            .take(per_epoch)
-            .enumerate()
-        {
+        for (b, batch) in batches.iter().take(per_epoch).enumerate() {
             let l = train_batch(cfg, &model, &mut opt, &sets, batch, &mut rng)?;
             sum.add(&l);
             progress(Event::Batch {

@@ -7,12 +7,20 @@ use solvr_core::Iso3;
 /// `alpha_pr`: place-recognition positives (triplet loss); `alpha_reg`: registration positives
 /// (the three local losses); `negative_dist`: a scan farther than this from the submap's
 /// reference position is a negative. The single-threshold baseline sets `alpha_pr == alpha_reg`.
+///
+/// `positive_max_dist` also bounds the place-recognition positives by distance. In street
+/// canyons the inlier ratio hardly falls with distance: facades seen by a submap are seen by
+/// every scan along the street (simulated towns: median ratio 0.39 at 0–5 m, 0.15–0.24 at
+/// 30–35 m, the 90th percentile ≈ 0.5 out to 40 m). By ratio alone, a third of the scans
+/// 20–40 m away were positives, and beyond `negative_dist` also negatives.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Thresholds {
     pub alpha_pr: f32,
     pub alpha_reg: f32,
     pub negative_dist: f64,
+    /// Place-recognition positives lie within this distance (m); at most `negative_dist`.
+    pub positive_max_dist: f64,
 }
 
 impl Default for Thresholds {
@@ -21,6 +29,7 @@ impl Default for Thresholds {
             alpha_pr: 0.3,
             alpha_reg: 0.1,
             negative_dist: 20.0,
+            positive_max_dist: 10.0,
         }
     }
 }
@@ -61,14 +70,16 @@ pub fn mine(
                 anchor: a,
                 ..Default::default()
             };
+            let max_pos = th.positive_max_dist.min(th.negative_dist);
             for (s, r) in row.iter().enumerate() {
-                if *r >= th.alpha_pr {
+                let d = (world_from_scan[s].translation.vector - pa).norm();
+                if *r >= th.alpha_pr && d <= max_pos {
                     t.pr_positives.push(s);
                 }
                 if *r >= th.alpha_reg {
                     t.reg_positives.push(s);
                 }
-                if (world_from_scan[s].translation.vector - pa).norm() > th.negative_dist {
+                if d > th.negative_dist {
                     t.negatives.push(s);
                 }
             }
@@ -125,5 +136,33 @@ mod tests {
         assert_eq!(s.reg_positives, vec![0, 1]);
         let s = &mine(&table, &sub, &scans, &Thresholds::single(0.3))[0];
         assert_eq!(s.reg_positives, vec![0]);
+    }
+
+    #[test]
+    fn far_scans_are_never_positives() {
+        // Scan 1 at 15 m and scan 2 at 25 m both explain the submap well (a long street).
+        let table = InlierTable {
+            n_submaps: 1,
+            n_scans: 3,
+            pairs: vec![(0, 0, 0.4), (0, 1, 0.5), (0, 2, 0.5)],
+        };
+        let sub = [Iso3::identity()];
+        let scans: Vec<Iso3> = [2.0, 15.0, 25.0]
+            .iter()
+            .map(|x| Iso3::translation(*x, 0.0, 0.0))
+            .collect();
+        let t = &mine(&table, &sub, &scans, &Thresholds::default())[0];
+        assert_eq!(t.pr_positives, vec![0]);
+        assert_eq!(t.reg_positives, vec![0, 1, 2]);
+        assert_eq!(t.negatives, vec![2]);
+        let wide = Thresholds {
+            positive_max_dist: 100.0,
+            ..Thresholds::default()
+        };
+        // Even unbounded, a negative (beyond 20 m) is not also a positive.
+        assert_eq!(
+            mine(&table, &sub, &scans, &wide)[0].pr_positives,
+            vec![0, 1]
+        );
     }
 }

@@ -44,9 +44,8 @@ fn demo_tiny_town_is_non_trivial() {
     let queries = f(&v, &["queries"]);
     assert!(queries >= 3.0, "too few queries: {v}");
     assert!(f(&v, &["candidates"]) >= 20.0);
-    // The issue asks for ScanContext recall clearly above chance here; cross-modal ScanContext
-    // (a stereo submap against 360° scans) does not reach it yet (R@1 20 m 0.67 vs chance 0.56
-    // on 6 queries), so the check lives in `demo_tiny_recall_above_chance`, ignored until it does.
+    // Recall clearly above chance is `demo_tiny_recall_above_chance`; here only that every
+    // number is defined and in range.
     let r1 = f(&v, &["recall", "r1_20m"]);
     assert!((0.0..=1.0).contains(&r1), "r1_20m = {r1}");
     // Every metric is defined and in range.
@@ -74,7 +73,37 @@ fn demo_tiny_town_is_non_trivial() {
 }
 
 #[test]
-#[ignore = "known weak: cross-modal ScanContext retrieval is near chance on the tiny town"]
+fn demo_tiny_town_with_the_committed_weights() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = solvr()
+        .args([
+            "demo",
+            "--size",
+            "tiny",
+            "--descriptors",
+            "learned",
+            "--json",
+            "--out",
+        ])
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "demo failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v = last_json(&out.stdout);
+    assert_eq!(v["descriptors"], "learned", "{v}");
+    assert!(f(&v, &["queries"]) >= 3.0, "{v}");
+    for k in ["r1_5m", "r5_5m", "r1_20m", "r5_20m"] {
+        let x = f(&v, &["recall", k]);
+        assert!((0.0..=1.0).contains(&x), "{k} = {x}");
+    }
+    assert!(f(&v, &["comprehensive", "pairs"]) >= f(&v, &["queries"]));
+}
+
+#[test]
 fn demo_tiny_recall_above_chance() {
     let dir = tempfile::tempdir().unwrap();
     let out = solvr()

@@ -7,10 +7,9 @@
 use super::eval::{Plan, execute, print_tables};
 use solvr_io::Sequence;
 use solvr_place::DescriptorKind;
-use solvr_sim::{RunConfig, SimSequence, Town, TownConfig};
+use solvr_sim::TownConfig;
 use solvr_submap::Mode;
 use std::path::PathBuf;
-use std::sync::Arc;
 
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
 pub enum Size {
@@ -35,9 +34,16 @@ pub struct Args {
     /// Print the report as JSON (for scripts and tests) after the tables.
     #[arg(long)]
     pub json: bool,
+    /// Descriptors: `scancontext` (ScanContext retrieval + FPFH registration, the default) or
+    /// `learned` (the network, weights/solvr-small.safetensors unless --model says otherwise).
+    #[arg(long)]
+    pub descriptors: Option<DescriptorKind>,
+    /// Weights for the learned descriptors (default: weights/solvr-small.safetensors).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
 }
 
-/// The weights the training issue publishes; used as soon as they exist.
+/// The weights committed with the repository (configs/train-sim.toml).
 fn trained_weights() -> Option<PathBuf> {
     let repo =
         PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../weights/solvr-small.safetensors");
@@ -68,26 +74,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         ),
     };
     eprintln!("simulating a {:?} town (seed {}) ...", args.size, args.seed);
-    let town = Arc::new(Town::generate(args.seed, &town_cfg));
-    let calib = solvr_sim::kitti_calibration();
-    let run_cfg = RunConfig {
-        frames_mapping: frames,
-        frames_query: frames,
-        ..RunConfig::default()
-    };
-    let runs = solvr_sim::plan_runs(&town, &run_cfg, &calib.cam_from_velo)?;
-    let seq = |name: &str, run: &solvr_sim::Run, key: u64| {
-        SimSequence::new(
-            format!("sim/seed{}-{name}", args.seed),
-            town.clone(),
-            &runs,
-            run,
-            calib.clone(),
-            key,
-        )
-    };
-    let mapping = seq("mapping", &runs.mapping, args.seed.wrapping_mul(31) + 1);
-    let query = seq("query", &runs.query, args.seed.wrapping_mul(31) + 2);
+    let (town, mapping, query) = solvr_sim::town_runs(args.seed, &town_cfg, frames)?;
     eprintln!(
         "town {:.0} × {:.0} m, {} buildings; mapping run {} frames, query run {} frames",
         town.stats.extent_m[0],
@@ -96,15 +83,20 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         mapping.len(),
         query.len()
     );
-    let weights = trained_weights();
-    let descriptors = if weights.is_some() {
-        DescriptorKind::Learned
-    } else {
-        eprintln!(
-            "no trained weights (weights/solvr-small.safetensors): using the classical descriptors \
-             (ScanContext retrieval + FPFH registration)"
-        );
-        DescriptorKind::ScanContext
+    // The committed weights do not beat the classical descriptors yet (BENCHMARK.md, training),
+    // so the demo uses them only when asked.
+    let descriptors = args.descriptors.unwrap_or(DescriptorKind::ScanContext);
+    let weights = match descriptors {
+        DescriptorKind::Learned => Some(args.model.clone().or_else(trained_weights).ok_or_else(
+            || anyhow::anyhow!("--descriptors learned: weights/solvr-small.safetensors is missing; pass --model"),
+        )?),
+        DescriptorKind::ScanContext => {
+            eprintln!(
+                "classical descriptors (ScanContext retrieval + FPFH registration); \
+                 `--descriptors learned` uses the trained weights, which do not beat them yet"
+            );
+            None
+        }
     };
     let modes: Vec<Mode> = if args.ablation {
         vec![Mode::Single, Mode::Naive, Mode::Bayes]

@@ -35,12 +35,30 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     if let Some(a) = args.single_threshold {
         cfg.thresholds = solvr_train::tuples::Thresholds {
-            negative_dist: cfg.thresholds.negative_dist,
-            ..solvr_train::tuples::Thresholds::single(a)
+            alpha_pr: a,
+            alpha_reg: a,
+            ..cfg.thresholds.clone()
         };
     }
     cfg.validate()?;
-    let (train, val) = solvr_train::dataset::from_config(&cfg);
+    let current: std::sync::Mutex<Option<(String, indicatif::ProgressBar)>> = Default::default();
+    let on_build = |what: &str, done: usize, total: usize| {
+        let mut c = current.lock().unwrap_or_else(|e| e.into_inner());
+        if c.as_ref().is_none_or(|(w, _)| w != what) {
+            if let Some((_, b)) = c.take() {
+                b.finish_and_clear();
+            }
+            *c = Some((what.to_string(), crate::progress::bar(total as u64, what)));
+        }
+        if let Some((_, b)) = c.as_ref() {
+            b.set_position(done as u64);
+        }
+    };
+    let (train, val) = solvr_train::dataset::from_config(&cfg, &on_build)
+        .with_context(|| format!("building the training data of {}", args.config.display()))?;
+    if let Some((_, b)) = current.lock().unwrap_or_else(|e| e.into_inner()).take() {
+        b.finish_and_clear();
+    }
     let mut bar: Option<indicatif::ProgressBar> = None;
     let json = args.json;
     let mut on_event = |ev: solvr_train::Event| match ev {
@@ -98,11 +116,28 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if let Some(b) = bar {
         b.finish_and_clear();
     }
+    let curves = cfg.out.join("training.png");
+    let h = &summary.history;
+    let series = |f: fn(&solvr_train::trainer::Losses) -> f64| -> Vec<f64> {
+        h.iter().map(|r| f(&r.losses)).collect()
+    };
+    solvr_eval::plot::training_curves(
+        &curves,
+        &[
+            ("total", series(|l| l.total)),
+            ("triplet", series(|l| l.triplet)),
+            ("descriptor", series(|l| l.descriptor)),
+            ("chamfer", series(|l| l.chamfer)),
+            ("point-to-point", series(|l| l.point_to_point)),
+        ],
+        &h.iter().map(|r| r.recall_at_1).collect::<Vec<_>>(),
+    )?;
     if json {
         println!("{}", serde_json::to_string_pretty(&summary)?);
     } else {
         println!("weights   {}", summary.weights.display());
         println!("summary   {}", cfg.out.join("summary.json").display());
+        println!("curves    {}", curves.display());
         println!(
             "untrained R@1 {}",
             fmt_recall(summary.untrained_recall_at_1)

@@ -1,0 +1,342 @@
+//! Training sets from the pipeline's own data: simulated towns (solvr-sim) and KITTI-format
+//! sequences (solvr-io), cached on disk.
+//!
+//! A set holds the *same* clouds localisation sees: anchors are complete submaps fused from
+//! SGM depth exactly as `solvr eval` fuses them (solvr-stereo → solvr-submap, one shared
+//! [`SubmapConfig`]); candidates are the LiDAR scans, kept one per `scan_spacing_m` of travel.
+//! A simulated town contributes both of its runs (mapping and query) to both sides, in the
+//! town's one world frame, so revisits from the other run are in the tuples.
+//!
+//! The cache (`<cache>/sets/<name>-<hash>/`) is plain KITTI: `scans/NNNNNN.bin` + `scans.txt`
+//! (`world_from_velo`, KITTI pose lines) and `submaps/…` + `submaps.txt` (`world_from_vvelo`);
+//! the hash covers the source, this config and the matcher's and fusion's configs, so a changed
+//! default rebuilds. A folder is written under a temporary name and renamed when complete.
+
+use crate::dataset::{Place, TrainSet};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use solvr_core::voxel::voxel_downsample;
+use solvr_core::{Error, Iso3, Result};
+use solvr_io::Sequence;
+use solvr_stereo::{DepthEstimator, Sgm, SgmConfig};
+use solvr_submap::{Mode, SubmapConfig};
+use std::path::Path;
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SourceConfig {
+    /// Blocks per side of each simulated town (the demo's default town has 3).
+    pub sim_blocks: usize,
+    /// Frames of each simulated run (mapping and query).
+    pub sim_frames: usize,
+    /// Partial submaps per complete submap (odd); `solvr demo` uses 3.
+    pub window: usize,
+    pub mode: Mode,
+    /// A scan is kept when it lies this far (m) from the previously kept one.
+    pub scan_spacing_m: f64,
+    /// Scans are cropped to `scan_radius` (m, xy) and voxel-downsampled at `scan_voxel` (m)
+    /// before caching: the network crops at 40 m and quantises far coarser.
+    pub scan_radius: f32,
+    pub scan_voxel: f32,
+    /// Submaps (cached at the fusion's 0.1 m) are voxel-downsampled at this size (m) when loaded
+    /// for training; the network's cells are coarser (1°, 0.3 m, 0.2 m) and 5× fewer points make
+    /// augmentation and quantisation 5× cheaper. Not part of the cache key.
+    pub submap_voxel: f32,
+}
+
+impl Default for SourceConfig {
+    fn default() -> Self {
+        Self {
+            sim_blocks: 3,
+            sim_frames: 240,
+            window: 3,
+            mode: Mode::Bayes,
+            scan_spacing_m: 2.0,
+            scan_radius: 45.0,
+            scan_voxel: 0.1,
+            submap_voxel: 0.2,
+        }
+    }
+}
+
+impl SourceConfig {
+    pub fn submap_config(&self) -> SubmapConfig {
+        SubmapConfig {
+            mode: self.mode,
+            window: self.window,
+            ..SubmapConfig::default()
+        }
+    }
+}
+
+/// Progress of a long build: (what, done, total).
+pub type Progress<'a> = &'a (dyn Fn(&str, usize, usize) + Sync);
+
+/// The training set of simulated town `seed` (both runs), built or read from the cache.
+pub fn sim_set(
+    seed: u64,
+    cfg: &SourceConfig,
+    cache: &Path,
+    progress: Progress,
+) -> Result<TrainSet> {
+    let town = solvr_sim::TownConfig {
+        blocks_x: cfg.sim_blocks,
+        blocks_y: cfg.sim_blocks,
+        ..Default::default()
+    };
+    let key = format!(
+        "sim-{seed}-{}",
+        serde_json::to_string(&town).unwrap_or_default()
+    );
+    let name = format!("sim/seed{seed}");
+    cached(cache, &name, &key, cfg, || {
+        let (_, mapping, query) = solvr_sim::town_runs(seed, &town, cfg.sim_frames)?;
+        build(&name, &[&mapping, &query], cfg, progress)
+    })
+}
+
+/// The training set of one KITTI-format sequence (`PATH[:SEQ]`), built or read from the cache.
+pub fn sequence_set(
+    spec: &str,
+    cfg: &SourceConfig,
+    cache: &Path,
+    progress: Progress,
+) -> Result<TrainSet> {
+    let (path, seq) = match spec.rsplit_once(':') {
+        Some((p, s)) if !Path::new(spec).exists() && !s.contains('/') => (p, Some(s)),
+        _ => (spec, None),
+    };
+    let path = Path::new(path);
+    let canon = path.canonicalize().map_err(|e| Error::io(path, e))?;
+    let key = format!("seq-{}-{seq:?}", canon.display());
+    let name = format!(
+        "{}{}",
+        path.display(),
+        seq.map(|s| format!(":{s}")).unwrap_or_default()
+    );
+    cached(cache, &name, &key, cfg, || {
+        let s = solvr_io::open(path, seq, None)?;
+        build(s.name(), &[s.as_ref()], cfg, progress)
+    })
+}
+
+/// Scans (spaced) and SGM submaps of every run, all in the runs' shared world frame.
+fn build(
+    name: &str,
+    runs: &[&dyn Sequence],
+    cfg: &SourceConfig,
+    progress: Progress,
+) -> Result<TrainSet> {
+    let sgm = Sgm::new(SgmConfig::default());
+    let sub_cfg = cfg.submap_config();
+    let mut set = TrainSet {
+        name: name.to_string(),
+        submaps: Vec::new(),
+        scans: Vec::new(),
+    };
+    for run in runs {
+        let kept = spaced_lidar_frames(*run, cfg.scan_spacing_m);
+        let what = format!("{} scans", run.name());
+        let done = std::sync::atomic::AtomicUsize::new(0);
+        let scans: Vec<Option<Place>> = kept
+            .par_iter()
+            .map(|&i| {
+                let p = run.lidar(i)?.map(|c| Place {
+                    cloud: voxel_downsample(
+                        &c.finite().cropped_xy(cfg.scan_radius),
+                        cfg.scan_voxel,
+                    ),
+                    world_from_frame: run.world_from_velo(i),
+                });
+                let k = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+                progress(&what, k, kept.len());
+                Ok(p)
+            })
+            .collect::<Result<_>>()?;
+        set.scans.extend(scans.into_iter().flatten());
+
+        let calib = run.calib().clone();
+        let poses: Vec<Iso3> = (0..run.len()).map(|i| run.world_from_cam(i)).collect();
+        let what = format!("{} submaps", run.name());
+        let n = run.len();
+        let mut depth = |i: usize| {
+            let (l, r) = run.stereo(i)?;
+            sgm.estimate(&l, &r, &calib)
+        };
+        let subs = solvr_submap::build_submaps(&mut depth, n, &poses, &calib, &sub_cfg, &|k| {
+            progress(&what, k + 1, n)
+        })?;
+        set.submaps.extend(subs.into_iter().map(|s| Place {
+            cloud: s.cloud,
+            world_from_frame: s.world_from_vvelo,
+        }));
+    }
+    Ok(set)
+}
+
+/// Frames with a scan, each at least `spacing` (m) from the previously kept one.
+fn spaced_lidar_frames(seq: &dyn Sequence, spacing: f64) -> Vec<usize> {
+    let mut out = Vec::new();
+    let mut last: Option<nalgebra::Vector3<f64>> = None;
+    for i in 0..seq.len() {
+        if !seq.has_lidar(i) {
+            continue;
+        }
+        let p = seq.world_from_velo(i).translation.vector;
+        if last.is_some_and(|l| (l - p).norm() < spacing) {
+            continue;
+        }
+        out.push(i);
+        last = Some(p);
+    }
+    out
+}
+
+const CACHE_VERSION: u32 = 1;
+
+/// The fusion config as keyed: options added later are left out while they hold the value that
+/// reproduces the earlier output, so existing caches stay valid.
+fn submap_key(c: &SubmapConfig) -> serde_json::Value {
+    let mut v = serde_json::to_value(c).unwrap_or_default();
+    if let Some(m) = v.as_object_mut()
+        && c.min_hits == 1
+    {
+        m.remove("min_hits");
+    }
+    v
+}
+
+fn cached(
+    cache: &Path,
+    name: &str,
+    key: &str,
+    cfg: &SourceConfig,
+    make: impl FnOnce() -> Result<TrainSet>,
+) -> Result<TrainSet> {
+    let mut keyed = serde_json::to_value(cfg).unwrap_or_default();
+    if let Some(m) = keyed.as_object_mut() {
+        m.remove("submap_voxel");
+    }
+    let full_key = serde_json::json!({
+        "version": CACHE_VERSION,
+        "key": key,
+        "source": keyed,
+        "sgm": SgmConfig::default(),
+        "submap": submap_key(&cfg.submap_config()),
+    })
+    .to_string();
+    let safe: String = name
+        .chars()
+        .map(|c| if c.is_ascii_alphanumeric() { c } else { '_' })
+        .collect();
+    let safe = &safe[safe.len().saturating_sub(48)..];
+    let dir = cache.join("sets").join(format!(
+        "{safe}-{:016x}",
+        crate::inlier::fnv1a(full_key.as_bytes(), crate::inlier::FNV_OFFSET)
+    ));
+    let mut set = if dir.join("submaps.txt").is_file() {
+        read_set(&dir, name)?
+    } else {
+        let set = make()?;
+        write_set(&dir, &set)?;
+        set
+    };
+    if cfg.submap_voxel > 0.0 {
+        set.submaps
+            .par_iter_mut()
+            .for_each(|p| p.cloud = voxel_downsample(&p.cloud, cfg.submap_voxel));
+    }
+    Ok(set)
+}
+
+fn write_clouds(dir: &Path, places: &[Place]) -> Result<()> {
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    for (k, p) in places.iter().enumerate() {
+        solvr_io::bin::write_bin(&dir.join(format!("{k:06}.bin")), &p.cloud)?;
+    }
+    Ok(())
+}
+
+fn write_set(dir: &Path, set: &TrainSet) -> Result<()> {
+    let tmp = dir.with_extension("partial");
+    if tmp.exists() {
+        std::fs::remove_dir_all(&tmp).map_err(|e| Error::io(&tmp, e))?;
+    }
+    for (sub, places) in [("scans", &set.scans), ("submaps", &set.submaps)] {
+        write_clouds(&tmp.join(sub), places)?;
+        let poses: Vec<Iso3> = places.iter().map(|p| p.world_from_frame).collect();
+        solvr_io::trajectory::write_kitti(&tmp.join(format!("{sub}.txt")), &poses)?;
+    }
+    if dir.exists() {
+        std::fs::remove_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    }
+    std::fs::rename(&tmp, dir).map_err(|e| Error::io(dir, e))
+}
+
+fn read_places(dir: &Path, sub: &str) -> Result<Vec<Place>> {
+    let poses = solvr_io::trajectory::read_trajectory(&dir.join(format!("{sub}.txt")))?;
+    poses
+        .into_par_iter()
+        .enumerate()
+        .map(|(k, (_, pose))| {
+            Ok(Place {
+                cloud: solvr_io::bin::read_bin(&dir.join(sub).join(format!("{k:06}.bin")))?,
+                world_from_frame: pose,
+            })
+        })
+        .collect()
+}
+
+fn read_set(dir: &Path, name: &str) -> Result<TrainSet> {
+    Ok(TrainSet {
+        name: name.to_string(),
+        scans: read_places(dir, "scans")?,
+        submaps: read_places(dir, "submaps")?,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use solvr_core::PointCloud;
+
+    #[test]
+    fn spacing_keeps_frames_apart_and_cache_round_trips() {
+        let town = solvr_sim::TownConfig {
+            blocks_x: 1,
+            blocks_y: 1,
+            ..Default::default()
+        };
+        let (_, mapping, _) = solvr_sim::town_runs(5, &town, 12).unwrap();
+        let kept = spaced_lidar_frames(&mapping, 2.5);
+        assert!(kept.len() >= 3 && kept.len() < 12, "{kept:?}");
+        for w in kept.windows(2) {
+            let d = (mapping.world_from_velo(w[1]).translation.vector
+                - mapping.world_from_velo(w[0]).translation.vector)
+                .norm();
+            assert!(d >= 2.5, "{d}");
+        }
+        let cloud = PointCloud::new(vec![[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]]);
+        let pose = mapping.world_from_velo(kept[1]);
+        let set = TrainSet {
+            name: "t".into(),
+            submaps: vec![Place {
+                cloud: cloud.clone(),
+                world_from_frame: pose,
+            }],
+            scans: vec![],
+        };
+        let dir = std::env::temp_dir().join(format!("solvr-sources-{}", std::process::id()));
+        let cfg = SourceConfig::default();
+        let a = cached(&dir, "t", "k", &cfg, || Ok(set.clone())).unwrap();
+        // Second call must read the cache, not build.
+        let b = cached(&dir, "t", "k", &cfg, || Err(Error::invalid("rebuilt"))).unwrap();
+        assert_eq!(a.submaps[0].cloud.points, b.submaps[0].cloud.points);
+        let d = (a.submaps[0].world_from_frame.translation.vector
+            - b.submaps[0].world_from_frame.translation.vector)
+            .norm();
+        assert!(d < 1e-6, "{d}");
+        assert!(b.scans.is_empty());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
