@@ -34,6 +34,26 @@ fn err(path: &Path, e: impl std::fmt::Display) -> Error {
     Error::file(path, format!("cannot draw plot: {e}"))
 }
 
+/// The legend entry of a line series.
+fn line_key(c: RGBColor) -> impl Fn((i32, i32)) -> PathElement<(i32, i32)> {
+    move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
+}
+
+/// The legend box, in one style for every figure.
+fn draw_key<'a, DB: DrawingBackend + 'a, CT: plotters::coord::CoordTranslate>(
+    chart: &mut ChartContext<'a, DB, CT>,
+    at: SeriesLabelPosition,
+    path: &Path,
+) -> Result<()> {
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .position(at)
+        .draw()
+        .map_err(|e| err(path, e))
+}
+
 /// Renders into memory, then writes the PNG atomically.
 fn render(
     path: &Path,
@@ -93,20 +113,12 @@ pub fn success_vs_distance(path: &Path, series: &[(&str, &[DistanceBin])]) -> Re
                 .draw_series(LineSeries::new(pts.clone(), c.stroke_width(2)))
                 .map_err(|e| err(path, e))?
                 .label(*label)
-                .legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
-                });
+                .legend(line_key(c));
             chart
                 .draw_series(pts.iter().map(|&p| Circle::new(p, 4, c.filled())))
                 .map_err(|e| err(path, e))?;
         }
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .position(SeriesLabelPosition::LowerLeft)
-            .draw()
-            .map_err(|e| err(path, e))?;
+        draw_key(&mut chart, SeriesLabelPosition::LowerLeft, path)?;
         Ok(())
     })
 }
@@ -144,17 +156,9 @@ pub fn recall_curve(path: &Path, series: &[(&str, &Recall)]) -> Result<()> {
                 .draw_series(LineSeries::new(pts, c.stroke_width(2)))
                 .map_err(|e| err(path, e))?
                 .label(*label)
-                .legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
-                });
+                .legend(line_key(c));
         }
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .position(SeriesLabelPosition::LowerRight)
-            .draw()
-            .map_err(|e| err(path, e))?;
+        draw_key(&mut chart, SeriesLabelPosition::LowerRight, path)?;
         Ok(())
     })
 }
@@ -214,9 +218,7 @@ pub fn training_curves(
                 .draw_series(LineSeries::new(pts, c.stroke_width(2)))
                 .map_err(|e| err(path, e))?
                 .label(*label)
-                .legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
-                });
+                .legend(line_key(c));
         }
         let pts: Vec<(f64, f64)> = recall_at_1
             .iter()
@@ -235,13 +237,7 @@ pub fn training_curves(
         chart
             .draw_secondary_series(LineSeries::new(pts, BLACK.stroke_width(1)))
             .map_err(|e| err(path, e))?;
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .position(SeriesLabelPosition::UpperRight)
-            .draw()
-            .map_err(|e| err(path, e))?;
+        draw_key(&mut chart, SeriesLabelPosition::UpperRight, path)?;
         Ok(())
     })
 }

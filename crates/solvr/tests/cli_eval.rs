@@ -27,11 +27,13 @@ fn f(v: &serde_json::Value, path: &[&str]) -> f64 {
         .unwrap_or_else(|| panic!("{path:?} is not a number: {x}"))
 }
 
-#[test]
-fn demo_tiny_town_is_non_trivial() {
+/// `solvr demo --size tiny --json` with `extra` arguments: its output folder and its report.
+fn tiny_demo(extra: &[&str]) -> (tempfile::TempDir, serde_json::Value) {
     let dir = tempfile::tempdir().unwrap();
     let out = solvr()
-        .args(["demo", "--size", "tiny", "--json", "--out"])
+        .args(["demo", "--size", "tiny", "--json"])
+        .args(extra)
+        .arg("--out")
         .arg(dir.path())
         .output()
         .unwrap();
@@ -41,13 +43,24 @@ fn demo_tiny_town_is_non_trivial() {
         String::from_utf8_lossy(&out.stderr)
     );
     let v = last_json(&out.stdout);
+    (dir, v)
+}
+
+#[test]
+fn demo_tiny_town_is_non_trivial() {
+    let (dir, v) = tiny_demo(&[]);
     let queries = f(&v, &["queries"]);
     assert!(queries >= 3.0, "too few queries: {v}");
     assert!(f(&v, &["candidates"]) >= 20.0);
-    // Recall clearly above chance is `demo_tiny_recall_above_chance`; here only that every
-    // number is defined and in range.
-    let r1 = f(&v, &["recall", "r1_20m"]);
-    assert!((0.0..=1.0).contains(&r1), "r1_20m = {r1}");
+    // ScanContext recall clearly above chance (measured: R@1 20 m 0.83 against chance 0.56).
+    let (r1, chance) = (
+        f(&v, &["recall", "r1_20m"]),
+        f(&v, &["recall", "chance_r1_20m"]),
+    );
+    assert!(
+        r1 >= chance + 0.15 && r1 > 0.3,
+        "R@1 20 m {r1} vs chance {chance}"
+    );
     // Every metric is defined and in range.
     for k in ["r1_5m", "r5_5m", "r5_20m"] {
         let x = f(&v, &["recall", k]);
@@ -74,26 +87,7 @@ fn demo_tiny_town_is_non_trivial() {
 
 #[test]
 fn demo_tiny_town_with_the_committed_weights() {
-    let dir = tempfile::tempdir().unwrap();
-    let out = solvr()
-        .args([
-            "demo",
-            "--size",
-            "tiny",
-            "--descriptors",
-            "learned",
-            "--json",
-            "--out",
-        ])
-        .arg(dir.path())
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "demo failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v = last_json(&out.stdout);
+    let (_dir, v) = tiny_demo(&["--descriptors", "learned"]);
     assert_eq!(v["descriptors"], "learned", "{v}");
     assert!(f(&v, &["queries"]) >= 3.0, "{v}");
     for k in ["r1_5m", "r5_5m", "r1_20m", "r5_20m"] {
@@ -101,26 +95,6 @@ fn demo_tiny_town_with_the_committed_weights() {
         assert!((0.0..=1.0).contains(&x), "{k} = {x}");
     }
     assert!(f(&v, &["comprehensive", "pairs"]) >= f(&v, &["queries"]));
-}
-
-#[test]
-fn demo_tiny_recall_above_chance() {
-    let dir = tempfile::tempdir().unwrap();
-    let out = solvr()
-        .args(["demo", "--size", "tiny", "--json", "--out"])
-        .arg(dir.path())
-        .output()
-        .unwrap();
-    assert!(out.status.success());
-    let v = last_json(&out.stdout);
-    let (r1, chance) = (
-        f(&v, &["recall", "r1_20m"]),
-        f(&v, &["recall", "chance_r1_20m"]),
-    );
-    assert!(
-        r1 >= chance + 0.15 && r1 > 0.3,
-        "R@1 20 m {r1} vs chance {chance}"
-    );
 }
 
 #[test]
