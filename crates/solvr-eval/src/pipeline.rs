@@ -237,16 +237,17 @@ pub fn build_map(
     progress: &dyn Fn(usize),
 ) -> Result<MapDb> {
     let mut db = MapDb::new(describer.kind(), seq.name(), &ScanContextConfig::default());
-    let mut last: Option<nalgebra::Vector3<f64>> = None;
-    for (k, i) in frames.into_iter().enumerate() {
+    let frames: Vec<usize> = frames.into_iter().collect();
+    let kept: std::collections::HashSet<usize> =
+        solvr_io::spaced_lidar_frames(seq, frames.iter().copied(), min_spacing_m)
+            .into_iter()
+            .collect();
+    for (k, &i) in frames.iter().enumerate() {
         progress(k);
-        if !seq.has_lidar(i) {
+        if !kept.contains(&i) {
             continue;
         }
         let pose = seq.world_from_velo(i);
-        if last.is_some_and(|p| (p - pose.translation.vector).norm() < min_spacing_m) {
-            continue;
-        }
         let Some(cloud) = seq.lidar(i)? else { continue };
         let place = describer.describe(&cloud, Source::Lidar)?;
         db.push(MapEntry {
@@ -257,7 +258,6 @@ pub fn build_map(
             scancontext: place.query.scancontext,
             keypoints: place.keypoints,
         })?;
-        last = Some(pose.translation.vector);
     }
     Ok(db)
 }

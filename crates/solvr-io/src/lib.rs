@@ -111,6 +111,43 @@ pub trait Sequence: Send + Sync {
     }
 }
 
+/// Splits a `PATH[:SEQ]` dataset argument; a colon that is part of an existing path is not a
+/// separator.
+pub fn split_dataset_spec(s: &str) -> (PathBuf, Option<String>) {
+    if Path::new(s).exists() {
+        return (PathBuf::from(s), None);
+    }
+    match s.rsplit_once(':') {
+        Some((p, q)) if !q.contains('/') && !q.is_empty() => {
+            (PathBuf::from(p), Some(q.to_string()))
+        }
+        _ => (PathBuf::from(s), None),
+    }
+}
+
+/// Frames of `frames` that have a scan, each at least `spacing_m` from the previously kept one
+/// (EgoNN's rule for map scans).
+pub fn spaced_lidar_frames(
+    seq: &dyn Sequence,
+    frames: impl IntoIterator<Item = usize>,
+    spacing_m: f64,
+) -> Vec<usize> {
+    let mut out = Vec::new();
+    let mut last: Option<nalgebra::Vector3<f64>> = None;
+    for i in frames {
+        if !seq.has_lidar(i) {
+            continue;
+        }
+        let p = seq.world_from_velo(i).translation.vector;
+        if last.is_some_and(|l| (l - p).norm() < spacing_m) {
+            continue;
+        }
+        out.push(i);
+        last = Some(p);
+    }
+    out
+}
+
 /// Opens a dataset folder. `format` overrides detection; `seq` picks the sequence (KITTI
 /// odometry `06`) or drive (KITTI raw `0005` or its full folder name; KITTI-360 likewise).
 pub fn open(path: &Path, seq: Option<&str>, format: Option<Format>) -> Result<Box<dyn Sequence>> {

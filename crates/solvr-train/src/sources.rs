@@ -102,11 +102,9 @@ pub fn sequence_set(
     cache: &Path,
     progress: Progress,
 ) -> Result<TrainSet> {
-    let (path, seq) = match spec.rsplit_once(':') {
-        Some((p, s)) if !Path::new(spec).exists() && !s.contains('/') => (p, Some(s)),
-        _ => (spec, None),
-    };
-    let path = Path::new(path);
+    let (path, seq) = solvr_io::split_dataset_spec(spec);
+    let seq = seq.as_deref();
+    let path = path.as_path();
     let canon = path.canonicalize().map_err(|e| Error::io(path, e))?;
     let key = format!("seq-{}-{seq:?}", canon.display());
     let name = format!(
@@ -135,7 +133,7 @@ fn build(
         scans: Vec::new(),
     };
     for run in runs {
-        let kept = spaced_lidar_frames(*run, cfg.scan_spacing_m);
+        let kept = solvr_io::spaced_lidar_frames(*run, 0..run.len(), cfg.scan_spacing_m);
         let what = format!("{} scans", run.name());
         let done = std::sync::atomic::AtomicUsize::new(0);
         let scans: Vec<Option<Place>> = kept
@@ -172,24 +170,6 @@ fn build(
         }));
     }
     Ok(set)
-}
-
-/// Frames with a scan, each at least `spacing` (m) from the previously kept one.
-fn spaced_lidar_frames(seq: &dyn Sequence, spacing: f64) -> Vec<usize> {
-    let mut out = Vec::new();
-    let mut last: Option<nalgebra::Vector3<f64>> = None;
-    for i in 0..seq.len() {
-        if !seq.has_lidar(i) {
-            continue;
-        }
-        let p = seq.world_from_velo(i).translation.vector;
-        if last.is_some_and(|l| (l - p).norm() < spacing) {
-            continue;
-        }
-        out.push(i);
-        last = Some(p);
-    }
-    out
 }
 
 const CACHE_VERSION: u32 = 1;
@@ -308,7 +288,7 @@ mod tests {
             ..Default::default()
         };
         let (_, mapping, _) = solvr_sim::town_runs(5, &town, 12).unwrap();
-        let kept = spaced_lidar_frames(&mapping, 2.5);
+        let kept = solvr_io::spaced_lidar_frames(&mapping, 0..mapping.len(), 2.5);
         assert!(kept.len() >= 3 && kept.len() < 12, "{kept:?}");
         for w in kept.windows(2) {
             let d = (mapping.world_from_velo(w[1]).translation.vector

@@ -47,21 +47,8 @@ pub struct Args {
     pub json: bool,
 }
 
-/// `PATH[:SEQ]`; a colon that is part of an existing path is not a separator.
-pub fn parse_dataset(s: &str) -> (PathBuf, Option<String>) {
-    if Path::new(s).exists() {
-        return (PathBuf::from(s), None);
-    }
-    match s.rsplit_once(':') {
-        Some((p, q)) if !q.contains('/') && !q.is_empty() => {
-            (PathBuf::from(p), Some(q.to_string()))
-        }
-        _ => (PathBuf::from(s), None),
-    }
-}
-
 pub fn open(s: &str) -> anyhow::Result<Box<dyn Sequence>> {
-    let (p, seq) = parse_dataset(s);
+    let (p, seq) = solvr_io::split_dataset_spec(s);
     solvr_io::open(&p, seq.as_deref(), None).with_context(|| format!("opening dataset {s}"))
 }
 
