@@ -174,18 +174,6 @@ fn build(
 
 const CACHE_VERSION: u32 = 1;
 
-/// The fusion config as keyed: options added later are left out while they hold the value that
-/// reproduces the earlier output, so existing caches stay valid.
-fn submap_key(c: &SubmapConfig) -> serde_json::Value {
-    let mut v = serde_json::to_value(c).unwrap_or_default();
-    if let Some(m) = v.as_object_mut()
-        && c.min_hits == 1
-    {
-        m.remove("min_hits");
-    }
-    v
-}
-
 fn cached(
     cache: &Path,
     name: &str,
@@ -202,7 +190,7 @@ fn cached(
         "key": key,
         "source": keyed,
         "sgm": SgmConfig::default(),
-        "submap": submap_key(&cfg.submap_config()),
+        "submap": cfg.submap_config(),
     })
     .to_string();
     let safe: String = name

@@ -411,13 +411,14 @@ pub fn train(
             (model, opt, state)
         }
     };
-    let mut per_epoch = epoch_batches(
-        &anchors,
-        cfg.batch_size,
-        cfg.batch_per_set,
-        &mut ChaCha8Rng::seed_from_u64(0),
-    )
-    .len();
+    let mut per_epoch = if cfg.batch_per_set {
+        let n_sets = anchors.iter().map(|a| a.0 + 1).max().unwrap_or(0);
+        (0..n_sets)
+            .map(|set| anchors.iter().filter(|a| a.0 == set).count() / cfg.batch_size)
+            .sum()
+    } else {
+        anchors.len() / cfg.batch_size
+    };
     if cfg.max_batches_per_epoch > 0 {
         per_epoch = per_epoch.min(cfg.max_batches_per_epoch);
     }
