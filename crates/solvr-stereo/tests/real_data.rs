@@ -50,13 +50,13 @@ fn kitti_raw_depth_against_lidar() {
     );
 }
 
-// Bounds from the measurement with the default configuration (2026-12-13, 2 threads): bad-2.0
-// 13.35 %, MAE 0.88 px; KITTI raw 0005 frames 0-4 median relative error 1.82 %, coverage 70.2 %.
-// The margins absorb band-seam differences between thread counts, and every bound stays on the
-// right side of OpenCV StereoSGBM's figures (bad-2.0 18.1 %, MAE 1.03 px), so a regression that
-// loses the lead over the peer fails here. Coverage and error are bounded together because each
-// can be bought with the other.
+// Bounds from the measurement with the default configuration (session 3, 2026-12-13, 2 threads):
+// bad-2.0 13.37 %, MAE 0.83 px; KITTI raw 0005 frames 0-4 median relative error 1.65 %, coverage
+// 72.1 %. Every bound stays on the right side of OpenCV StereoSGBM 3WAY's figures in the same run
+// (bad-2.0 18.1 %, MAE 1.03 px, 1.75 % at 70.3 % coverage), so a regression that loses the lead over
+// the peer fails here. Coverage and error are bounded together because each can be bought with the
+// other; the small margins absorb band-seam differences between thread counts.
 const BAD2_BOUND: f64 = 15.0;
 const MAE_BOUND: f64 = 1.0;
-const REL_BOUND: f64 = 0.020;
-const COV_BOUND: f64 = 0.65;
+const REL_BOUND: f64 = 0.0172;
+const COV_BOUND: f64 = 0.705;

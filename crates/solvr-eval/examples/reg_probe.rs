@@ -1,0 +1,105 @@
+//! Why does cross-modal registration fail? For each submap of a simulated town's training set and
+//! its nearest LiDAR scan: how many descriptor correspondences there are, how many of them are
+//! inliers under the ground truth (< 1 m), and what spectral and RANSAC make of them.
+//!
+//! cargo run --release -p solvr-eval --example reg_probe -- [seed] [weights.safetensors] [max_submaps]
+
+use solvr_eval::pipeline::{Classical, Describer, Learned, Method, RegistrationConfig, Source};
+use solvr_reg::metrics::{rre_deg, rte, success};
+use solvr_train::sources::{SourceConfig, sim_set};
+
+fn main() -> anyhow::Result<()> {
+    let mut args = std::env::args().skip(1);
+    let seed: u64 = args.next().and_then(|s| s.parse().ok()).unwrap_or(201);
+    let weights = args.next();
+    let max: usize = args.next().and_then(|s| s.parse().ok()).unwrap_or(20);
+    let set = sim_set(
+        seed,
+        &SourceConfig::default(),
+        "target/train-cache".as_ref(),
+        &|_, _, _| {},
+    )?;
+    let describer: Box<dyn Describer> = match &weights {
+        Some(w) if w != "classical" => Box::new(Learned::load(w.as_ref())?),
+        _ => Box::new(Classical::default()),
+    };
+    println!("{}", describer.describe_self());
+    let spectral = RegistrationConfig::default();
+    let ransac = RegistrationConfig {
+        method: Method::Ransac,
+        ..RegistrationConfig::default()
+    };
+    let (mut ok_s, mut ok_r, mut n) = (0, 0, 0);
+    println!("sub  scan  dist  kp_s kp_t  corr  gt_in  spectral(rre,rte)  ransac(rre,rte)");
+    for (k, s) in set.submaps.iter().enumerate().step_by((set.submaps.len() / max).max(1)) {
+        let (j, d) = set
+            .scans
+            .iter()
+            .enumerate()
+            .map(|(j, c)| {
+                let d = (c.world_from_frame.translation.vector
+                    - s.world_from_frame.translation.vector)
+                    .norm();
+                (j, d)
+            })
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+            .unwrap();
+        let scan = &set.scans[j];
+        let gt = scan.world_from_frame.inverse() * s.world_from_frame;
+        let ps = describer.describe(&s.cloud, Source::Submap)?;
+        let pt = describer.describe(&scan.cloud, Source::Lidar)?;
+        let rs = solvr_reg::Keypoints {
+            xyz: ps.keypoints.xyz.clone(),
+            desc: ps.keypoints.desc.clone(),
+            dim: ps.keypoints.dim,
+            sigma: ps.keypoints.sigma.clone(),
+        };
+        let rt = solvr_reg::Keypoints {
+            xyz: pt.keypoints.xyz.clone(),
+            desc: pt.keypoints.desc.clone(),
+            dim: pt.keypoints.dim,
+            sigma: pt.keypoints.sigma.clone(),
+        };
+        let pairs = solvr_reg::correspondences(&rs, &rt, true);
+        let m = gt.to_homogeneous().cast::<f32>();
+        let gt_in = pairs
+            .iter()
+            .filter(|&&(a, b)| {
+                let p = m.transform_point(&nalgebra::Point3::from(rs.xyz[a]));
+                (p - nalgebra::Point3::from(rt.xyz[b])).norm() < 1.0
+            })
+            .count();
+        // How many source keypoints have a target keypoint within 1 m at all (repeatability).
+        let tree = solvr_core::KdTree3::new(&rt.xyz);
+        let repeat = rs
+            .xyz
+            .iter()
+            .filter(|p| {
+                let q = m.transform_point(&nalgebra::Point3::from(**p));
+                !tree.within(&[q.x, q.y, q.z], 1.0).is_empty()
+            })
+            .count();
+        let fmt = |r: &solvr_core::Result<solvr_reg::RegResult>, ok: &mut usize| match r {
+            Ok(r) => {
+                *ok += success(&r.target_from_source, &gt) as usize;
+                format!(
+                    "{:6.1}° {:5.1} m",
+                    rre_deg(&r.target_from_source, &gt),
+                    rte(&r.target_from_source, &gt)
+                )
+            }
+            Err(_) => "   fail        ".into(),
+        };
+        let a = fmt(&spectral.register(&ps.keypoints, &pt.keypoints), &mut ok_s);
+        let b = fmt(&ransac.register(&ps.keypoints, &pt.keypoints), &mut ok_r);
+        n += 1;
+        println!(
+            "{k:3} {j:4} {d:5.1} {:5} {:4} {:5} {gt_in:5}  rep {repeat:4}  {a}  {b}",
+            rs.len(),
+            rt.len(),
+            pairs.len()
+        );
+    }
+    println!("success: spectral {ok_s}/{n}, ransac {ok_r}/{n}");
+    Ok(())
+}
