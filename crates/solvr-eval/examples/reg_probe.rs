@@ -31,7 +31,12 @@ fn main() -> anyhow::Result<()> {
     };
     let (mut ok_s, mut ok_r, mut n) = (0, 0, 0);
     println!("sub  scan  dist  kp_s kp_t  corr  gt_in  spectral(rre,rte)  ransac(rre,rte)");
-    for (k, s) in set.submaps.iter().enumerate().step_by((set.submaps.len() / max).max(1)) {
+    for (k, s) in set
+        .submaps
+        .iter()
+        .enumerate()
+        .step_by((set.submaps.len() / max).max(1))
+    {
         let (j, d) = set
             .scans
             .iter()

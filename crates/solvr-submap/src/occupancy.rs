@@ -15,8 +15,9 @@ pub const L_MAX: f32 = 5.015;
 pub const W_MAX: u16 = 20;
 /// Voxels per block edge.
 pub const BLOCK: i32 = 8;
-/// Pixel stride of the block allocation pass.
-const ALLOC_STRIDE: usize = 2;
+/// The block allocation pass samples pixels at most this fraction of a block apart at the far
+/// limit (2 px at 0.1 m voxels on KITTI, 4 px at 0.2 m), so every block of the band is still hit.
+const ALLOC_SPACING_BLOCKS: f32 = 1.0 / 6.0;
 const BLOCK_VOXELS: usize = (BLOCK * BLOCK * BLOCK) as usize;
 
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -214,23 +215,38 @@ pub fn check_depth(
             depth.height
         );
     }
-    let mut valid = 0;
-    for (i, (&z, &s)) in depth.depth.iter().zip(&depth.sigma).enumerate() {
-        if z.is_nan() {
-            continue;
-        }
+    // One branch-free pass (it vectorises), in parallel: this runs on every frame, twice
+    // (segmentation and integration). The offending pixel is searched only on failure.
+    let bad = |z: f32, s: f32| {
+        !z.is_nan() & (!(z.is_finite() & (z > 0.0)) | (need_sigma & !(s.is_finite() & (s >= 0.0))))
+    };
+    let (valid, any_bad) = depth
+        .depth
+        .par_chunks(16_384)
+        .zip(depth.sigma.par_chunks(16_384))
+        .map(|(zs, ss)| {
+            let (mut valid, mut any_bad) = (0usize, false);
+            for (&z, &s) in zs.iter().zip(ss) {
+                valid += !z.is_nan() as usize;
+                any_bad |= bad(z, s);
+            }
+            (valid, any_bad)
+        })
+        .reduce(|| (0, false), |a, b| (a.0 + b.0, a.1 | b.1));
+    if any_bad {
+        let i = (0..n)
+            .find(|&i| bad(depth.depth[i], depth.sigma[i]))
+            .unwrap_or(0);
+        let (z, s) = (depth.depth[i], depth.sigma[i]);
         let (u, v) = (i % depth.width, i / depth.width);
         if !(z.is_finite() && z > 0.0) {
             invalid!(
                 "{what}: pixel ({u}, {v}): depth {z} is not positive and finite (NaN marks no depth)"
             );
         }
-        if need_sigma && !(s.is_finite() && s >= 0.0) {
-            invalid!(
-                "{what}: pixel ({u}, {v}): depth {z} has sigma {s}, not a finite non-negative number"
-            );
-        }
-        valid += 1;
+        invalid!(
+            "{what}: pixel ({u}, {v}): depth {z} has sigma {s}, not a finite non-negative number"
+        );
     }
     if valid == 0 {
         invalid!(
@@ -306,15 +322,18 @@ impl OccupancyMap {
         let t_alloc = std::time::Instant::now();
         let m = world_from_cam_f;
         let inv_block = 1.0 / block_size;
-        // Every second pixel and row: a block (0.8 m at 0.1 m voxels) spans many pixels even at
-        // the far limit (a pixel is ~5 cm at 40 m), so the band's blocks are all still found.
+        // A block (0.8 m at 0.1 m voxels) spans many pixels even at the far limit (a KITTI pixel
+        // is ~5.5 cm at 40 m), so a sparse pixel grid still finds every block of the band.
+        let pixel_at_far = model.max_depth / view.fx.max(view.fy);
+        let stride =
+            ((ALLOC_SPACING_BLOCKS * block_size / pixel_at_far).floor() as usize).clamp(1, 8);
         let row_keys: Vec<Vec<[i32; 3]>> = (0..depth.height)
             .into_par_iter()
-            .step_by(ALLOC_STRIDE)
+            .step_by(stride)
             .map(|v| {
                 let mut keys = Vec::new();
                 let mut last = [i32::MIN; 3];
-                for u in (0..depth.width).step_by(ALLOC_STRIDE) {
+                for u in (0..depth.width).step_by(stride) {
                     let z = depth.depth[v * depth.width + u];
                     if !(z >= model.near && z <= model.max_depth) {
                         continue;

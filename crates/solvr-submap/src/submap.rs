@@ -7,7 +7,8 @@
 
 use crate::config::{Mode, SubmapConfig};
 use crate::occupancy::{OccupancyMap, check_depth, check_pose};
-use rustc_hash::{FxHashMap, FxHashSet};
+use rayon::prelude::*;
+use rustc_hash::FxHashMap;
 use solvr_core::{Calibration, DepthImage, Iso3, PointCloud, Result, invalid};
 use std::collections::VecDeque;
 use std::ops::Range;
@@ -110,16 +111,100 @@ fn largest_odd(partials: usize) -> usize {
     }
 }
 
-/// Fraction of the world voxels of `keys` that are occupied in `map`.
-pub fn volumetric_intersection(keys: &FxHashSet<[i32; 3]>, map: &OccupancyMap) -> f32 {
+/// Fraction of the world voxels `keys` (each once) that are occupied in `map`.
+pub fn volumetric_intersection(keys: &[[i32; 3]], map: &OccupancyMap) -> f32 {
     if keys.is_empty() {
         return 0.0;
     }
     let hit = keys
-        .iter()
+        .par_iter()
         .filter(|k| map.get(**k).is_some_and(|v| v.occupied()))
         .count();
     hit as f32 / keys.len() as f32
+}
+
+/// The depth projection's points with depth in [near, far], in the world, rows in parallel: at
+/// ~300k points per KITTI frame the serial version cost a third of the frame's fusion time.
+fn frame_in_world(
+    depth: &DepthImage,
+    calib: &Calibration,
+    world_from_cam: &Iso3,
+    near: f32,
+    far: f32,
+) -> Vec<[f32; 3]> {
+    let m = world_from_cam.to_homogeneous();
+    let w = depth.width;
+    depth
+        .depth
+        .par_chunks(w.max(1))
+        .enumerate()
+        .flat_map_iter(|(v, row)| {
+            row.iter().enumerate().filter_map(move |(u, &z)| {
+                if !(z.is_finite() && z >= near && z <= far) {
+                    return None;
+                }
+                let z = z as f64;
+                let p = [
+                    (u as f64 - calib.cx) * z / calib.fx,
+                    (v as f64 - calib.cy) * z / calib.fy,
+                    z,
+                ];
+                let q = |r: usize| {
+                    (m[(r, 0)] * p[0] + m[(r, 1)] * p[1] + m[(r, 2)] * p[2] + m[(r, 3)]) as f32
+                };
+                Some([q(0), q(1), q(2)])
+            })
+        })
+        .collect()
+}
+
+/// The voxels the points fall in, each once. Neighbouring pixels mostly share a voxel, so runs
+/// are collapsed per chunk first; the rest are sorted as packed 64-bit keys, several times
+/// faster than sorting `[i32; 3]` (keys beyond ±2²⁰ voxels take the slow path).
+fn unique_voxel_keys(points: &[[f32; 3]], voxel: f32) -> Vec<[i32; 3]> {
+    const OFF: i64 = 1 << 20;
+    let pack = |k: [i32; 3]| -> Option<u64> {
+        let mut out = 0u64;
+        for c in k {
+            let c = c as i64 + OFF;
+            if !(0..2 * OFF).contains(&c) {
+                return None;
+            }
+            out = (out << 21) | c as u64;
+        }
+        Some(out)
+    };
+    let unpack = |p: u64| -> [i32; 3] {
+        let c = |shift: u32| (((p >> shift) & ((1 << 21) - 1)) as i64 - OFF) as i32;
+        [c(42), c(21), c(0)]
+    };
+    let runs: Vec<[i32; 3]> = points
+        .par_chunks(4096)
+        .flat_map_iter(|chunk| {
+            let mut out: Vec<[i32; 3]> = Vec::with_capacity(chunk.len() / 4);
+            for p in chunk {
+                let k = solvr_core::voxel::voxel_key(p, voxel);
+                if out.last() != Some(&k) {
+                    out.push(k);
+                }
+            }
+            out
+        })
+        .collect();
+    let packed: Option<Vec<u64>> = runs.par_iter().map(|k| pack(*k)).collect();
+    match packed {
+        Some(mut p) => {
+            p.par_sort_unstable();
+            p.dedup();
+            p.into_par_iter().map(unpack).collect()
+        }
+        None => {
+            let mut keys = runs;
+            keys.par_sort_unstable();
+            keys.dedup();
+            keys
+        }
+    }
 }
 
 /// Frames in order: the depth of each frame and its camera pose. `progress` is called with the
@@ -192,16 +277,8 @@ pub fn build_submaps_report(
         check_depth(&depth, calib, &what, need_sigma)?;
         let pose = &world_from_cam[i];
         let (near, far) = (config.sensor.near, config.sensor.max_depth);
-        let world = depth
-            .project(calib, None)
-            .cloud
-            .filtered(|p| p[2] >= near && p[2] <= far)
-            .transformed(pose);
-        let keys: FxHashSet<[i32; 3]> = world
-            .points
-            .iter()
-            .map(|p| solvr_core::voxel::voxel_key(p, voxel))
-            .collect();
+        let world = frame_in_world(&depth, calib, pose, near, far);
+        let keys = unique_voxel_keys(&world, voxel);
 
         let intersection = window
             .back()
@@ -230,7 +307,6 @@ pub fn build_submaps_report(
         match config.mode {
             Mode::Naive => {
                 for (p, k) in world
-                    .points
                     .iter()
                     .map(|p| (p, solvr_core::voxel::voxel_key(p, voxel)))
                 {
@@ -243,7 +319,7 @@ pub fn build_submaps_report(
             }
             Mode::Single => current
                 .frame_clouds
-                .push(solvr_core::voxel::voxel_downsample(&world, voxel).points),
+                .push(solvr_core::voxel::voxel_downsample(&PointCloud::new(world), voxel).points),
             Mode::Bayes => {}
         }
         current.frames.end = i + 1;

@@ -27,16 +27,23 @@ fn main() -> anyhow::Result<()> {
         let qp: Vec<[f64; 3]> = set.submaps.iter().map(pos).collect();
         let dp: Vec<[f64; 3]> = set.scans.iter().map(pos).collect();
         for train in [false, true] {
-            let g = |clouds: Vec<solvr_core::PointCloud>, b: Branch| -> anyhow::Result<Vec<Vec<f32>>> {
-                let mut out = Vec::new();
-                for c in clouds.chunks(8) {
-                    let o = model.forward(c, b, train)?;
-                    out.extend(o.global.detach().to_vec2::<f32>()?);
-                }
-                Ok(out)
-            };
-            let qd = g(set.submaps.iter().map(|p| p.cloud.clone()).collect(), Branch::Submap)?;
-            let dd = g(set.scans.iter().map(|p| p.cloud.clone()).collect(), Branch::Lidar)?;
+            let g =
+                |clouds: Vec<solvr_core::PointCloud>, b: Branch| -> anyhow::Result<Vec<Vec<f32>>> {
+                    let mut out = Vec::new();
+                    for c in clouds.chunks(8) {
+                        let o = model.forward(c, b, train)?;
+                        out.extend(o.global.detach().to_vec2::<f32>()?);
+                    }
+                    Ok(out)
+                };
+            let qd = g(
+                set.submaps.iter().map(|p| p.cloud.clone()).collect(),
+                Branch::Submap,
+            )?;
+            let dd = g(
+                set.scans.iter().map(|p| p.cloud.clone()).collect(),
+                Branch::Lidar,
+            )?;
             let r5 = recall_at_1(&qd, &qp, &dd, &dp, 5.0);
             let r20 = recall_at_1(&qd, &qp, &dd, &dp, 20.0);
             println!(

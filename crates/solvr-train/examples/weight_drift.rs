@@ -13,8 +13,17 @@ fn main() -> anyhow::Result<()> {
         let t: Vec<f32> = v.as_tensor().flatten_all()?.to_vec1()?;
         let s: Vec<f32> = i[&name].as_tensor().flatten_all()?.to_vec1()?;
         let n0 = s.iter().map(|x| x * x).sum::<f32>().sqrt();
-        let d = t.iter().zip(&s).map(|(x, y)| (x - y) * (x - y)).sum::<f32>().sqrt();
-        println!("{name:50} {:8} |w0| {n0:8.3} |w-w0| {d:8.3} rel {:6.3}", t.len(), d / n0.max(1e-9));
+        let d = t
+            .iter()
+            .zip(&s)
+            .map(|(x, y)| (x - y) * (x - y))
+            .sum::<f32>()
+            .sqrt();
+        println!(
+            "{name:50} {:8} |w0| {n0:8.3} |w-w0| {d:8.3} rel {:6.3}",
+            t.len(),
+            d / n0.max(1e-9)
+        );
     }
     Ok(())
 }
