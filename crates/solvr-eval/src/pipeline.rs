@@ -18,7 +18,7 @@ use solvr_place::{
     DescriptorKind, Keypoints, MapDb, MapEntry, Query, ScanContext, ScanContextConfig,
 };
 use solvr_reg::fpfh::FpfhConfig;
-use solvr_reg::{RansacConfig, RegResult, SpectralConfig};
+use solvr_reg::{CsmConfig, RansacConfig, RegResult, SpectralConfig};
 use solvr_stereo::DepthEstimator;
 use solvr_submap::{Submap, SubmapConfig};
 use std::time::Instant;
@@ -130,6 +130,9 @@ impl Describer for Learned {
 pub enum Method {
     Spectral,
     Ransac,
+    /// Correlative scan matching on the keypoints' positions (no descriptors): see
+    /// `solvr_reg::csm`.
+    Csm,
 }
 
 impl std::fmt::Display for Method {
@@ -137,6 +140,7 @@ impl std::fmt::Display for Method {
         f.write_str(match self {
             Method::Spectral => "spectral",
             Method::Ransac => "ransac",
+            Method::Csm => "csm",
         })
     }
 }
@@ -147,7 +151,8 @@ impl std::str::FromStr for Method {
         match s.to_ascii_lowercase().as_str() {
             "spectral" => Ok(Method::Spectral),
             "ransac" => Ok(Method::Ransac),
-            o => Err(format!("unknown registration {o:?} (spectral|ransac)")),
+            "csm" => Ok(Method::Csm),
+            o => Err(format!("unknown registration {o:?} (spectral|ransac|csm)")),
         }
     }
 }
@@ -161,6 +166,7 @@ pub struct RegistrationConfig {
     pub mutual: bool,
     pub spectral: SpectralConfig,
     pub ransac: RansacConfig,
+    pub csm: CsmConfig,
     pub seed: u64,
 }
 
@@ -171,6 +177,7 @@ impl Default for RegistrationConfig {
             mutual: true,
             spectral: SpectralConfig::default(),
             ransac: RansacConfig::default(),
+            csm: CsmConfig::default(),
             seed: 0,
         }
     }
@@ -189,12 +196,16 @@ impl RegistrationConfig {
     /// `target_from_source` from descriptor correspondences (SPEC §5).
     pub fn register(&self, source: &Keypoints, target: &Keypoints) -> Result<RegResult> {
         let t = Instant::now();
+        if self.method == Method::Csm {
+            return solvr_reg::csm(&source.xyz, &target.xyz, &self.csm);
+        }
         let (s, d) = (to_reg(source), to_reg(target));
         let pairs = solvr_reg::correspondences(&s, &d, self.mutual);
         let (a, b) = solvr_reg::paired_points(&s, &d, &pairs);
         let mut r = match self.method {
             Method::Spectral => solvr_reg::spectral(&a, &b, &self.spectral)?,
             Method::Ransac => solvr_reg::ransac(&a, &b, &self.ransac, self.seed)?,
+            Method::Csm => unreachable!("handled above"),
         };
         // Correspondence search is part of registration time, as in the paper's figure.
         r.ms = t.elapsed().as_secs_f64() * 1e3;

@@ -1,12 +1,14 @@
 //! Registration of two point sets (SPEC §5): descriptor correspondences, spectral matching with a
 //! weighted least-squares fit (the paper's method), a RANSAC baseline that behaves like Open3D's,
-//! handcrafted FPFH features so the pipeline runs before a network is trained, ICP refinement and
-//! the registration metrics.
+//! handcrafted FPFH features so the pipeline runs before a network is trained, correlative scan
+//! matching (a correspondence-free search over yaw and xy, for cross-modal pairs where descriptor
+//! matches fail), ICP refinement and the registration metrics.
 //!
 //! Every solver returns an error value, never a NaN transform, for degenerate input (fewer than 3
 //! usable correspondences, collinear or identical points, non-finite coordinates, unequal lengths).
 
 pub mod corr;
+pub mod csm;
 pub mod fpfh;
 pub mod icp;
 pub mod kabsch;
@@ -17,6 +19,7 @@ pub mod spectral;
 pub mod synth;
 
 pub use corr::{Keypoints, correspondences, paired_points, top_n_by_saliency};
+pub use csm::{CsmConfig, csm};
 pub use kabsch::weighted_kabsch;
 
 pub use ransac::{RansacConfig, ransac};

@@ -1,8 +1,10 @@
-//! Cloud-to-cloud registration with handcrafted features: FPFH on both clouds, descriptor
-//! correspondences, spectral matching or RANSAC, optional ICP.
+//! Cloud-to-cloud registration: FPFH on both clouds, descriptor correspondences, spectral
+//! matching or RANSAC, optional ICP; or correlative scan matching, which needs no features.
 
 use crate::fpfh::{FpfhConfig, fpfh_keypoints};
+use crate::csm::{CsmConfig, csm};
 use crate::icp::{IcpConfig, icp};
+use solvr_core::voxel::voxel_downsample;
 use crate::{
     RansacConfig, RegResult, SpectralConfig, correspondences, paired_points, ransac, spectral,
 };
@@ -16,6 +18,7 @@ use std::time::Instant;
 pub enum Method {
     Spectral,
     Ransac,
+    Csm,
 }
 
 impl FromStr for Method {
@@ -24,7 +27,8 @@ impl FromStr for Method {
         match s {
             "spectral" => Ok(Method::Spectral),
             "ransac" => Ok(Method::Ransac),
-            _ => Err(format!("unknown method {s:?} (spectral or ransac)")),
+            "csm" => Ok(Method::Csm),
+            _ => Err(format!("unknown method {s:?} (spectral, ransac or csm)")),
         }
     }
 }
@@ -34,6 +38,7 @@ impl std::fmt::Display for Method {
         f.write_str(match self {
             Method::Spectral => "spectral",
             Method::Ransac => "ransac",
+            Method::Csm => "csm",
         })
     }
 }
@@ -47,6 +52,7 @@ pub struct PipelineConfig {
     pub mutual: bool,
     pub spectral: SpectralConfig,
     pub ransac: RansacConfig,
+    pub csm: CsmConfig,
     pub seed: u64,
     /// Refine against the full clouds.
     pub icp: Option<IcpConfig>,
@@ -60,6 +66,7 @@ impl Default for PipelineConfig {
             mutual: true,
             spectral: SpectralConfig::default(),
             ransac: RansacConfig::default(),
+            csm: CsmConfig::default(),
             seed: 0,
             icp: None,
         }
@@ -85,6 +92,9 @@ pub fn register_clouds(
     cfg: &PipelineConfig,
 ) -> Result<(RegResult, PipelineStats)> {
     let t0 = Instant::now();
+    if cfg.method == Method::Csm {
+        return register_csm(source, target, cfg, t0);
+    }
     let (ks, kt) = rayon::join(
         || fpfh_keypoints(source, &cfg.fpfh),
         || fpfh_keypoints(target, &cfg.fpfh),
@@ -96,6 +106,7 @@ pub fn register_clouds(
     let mut res = match cfg.method {
         Method::Spectral => spectral(&a, &b, &cfg.spectral)?,
         Method::Ransac => ransac(&a, &b, &cfg.ransac, cfg.seed)?,
+        Method::Csm => unreachable!("registered above"),
     };
     let t3 = Instant::now();
     if let Some(icfg) = &cfg.icp {
@@ -113,6 +124,38 @@ pub fn register_clouds(
         matching_ms: ms(t1, t2),
         solve_ms: ms(t2, t3),
         icp_ms: ms(t3, t4),
+    };
+    Ok((res, stats))
+}
+
+/// Correlative matching of the clouds downsampled to half a grid cell (finer adds nothing to
+/// the grid score and slows the ICP step).
+fn register_csm(
+    source: &PointCloud,
+    target: &PointCloud,
+    cfg: &PipelineConfig,
+    t0: Instant,
+) -> Result<(RegResult, PipelineStats)> {
+    let down = |c: &PointCloud| voxel_downsample(&c.finite(), 0.5 * cfg.csm.cell).points;
+    let (s, t) = rayon::join(|| down(source), || down(target));
+    let t1 = Instant::now();
+    let mut res = csm(&s, &t, &cfg.csm)?;
+    let t2 = Instant::now();
+    if let Some(icfg) = &cfg.icp {
+        res.target_from_source =
+            icp(source, target, &res.target_from_source, icfg)?.target_from_source;
+    }
+    let t3 = Instant::now();
+    let ms = |a: Instant, b: Instant| (b - a).as_secs_f64() * 1e3;
+    res.ms = ms(t0, t3);
+    let stats = PipelineStats {
+        source_keypoints: s.len(),
+        target_keypoints: t.len(),
+        correspondences: 0,
+        features_ms: ms(t0, t1),
+        matching_ms: 0.0,
+        solve_ms: ms(t1, t2),
+        icp_ms: ms(t2, t3),
     };
     Ok((res, stats))
 }

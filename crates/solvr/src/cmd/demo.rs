@@ -28,7 +28,7 @@ pub struct Args {
     /// Output folder for tables and plots (default: target/solvr-demo).
     #[arg(long)]
     pub out: Option<PathBuf>,
-    /// Also run the ablation: single / naive / bayes submaps × spectral / RANSAC.
+    /// Also run the ablation: single / naive / bayes submaps × spectral / RANSAC / csm.
     #[arg(long)]
     pub ablation: bool,
     /// Print the report as JSON (for scripts and tests) after the tables.
@@ -41,6 +41,11 @@ pub struct Args {
     /// Weights for the learned descriptors (default: weights/solvr-small.safetensors).
     #[arg(long)]
     pub model: Option<PathBuf>,
+    /// Registration methods, comma-separated: spectral, ransac (both on descriptor
+    /// correspondences) and csm (correlative scan matching, no descriptors). Default:
+    /// spectral,csm, and with --ablation spectral,ransac,csm.
+    #[arg(long, value_delimiter = ',')]
+    pub registration: Vec<solvr_eval::pipeline::Method>,
 }
 
 /// The weights committed with the repository (configs/train-sim.toml).
@@ -103,13 +108,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     } else {
         vec![Mode::Bayes]
     };
-    let regs = if args.ablation {
-        vec![
-            solvr_eval::pipeline::Method::Spectral,
-            solvr_eval::pipeline::Method::Ransac,
-        ]
+    use solvr_eval::pipeline::Method;
+    // Spectral is the paper's registration; csm is the one that works across modalities with
+    // classical features (BENCHMARK.md), so the demo shows both.
+    let regs = if !args.registration.is_empty() {
+        args.registration.clone()
+    } else if args.ablation {
+        vec![Method::Spectral, Method::Ransac, Method::Csm]
     } else {
-        vec![solvr_eval::pipeline::Method::Spectral]
+        vec![Method::Spectral, Method::Csm]
     };
     let mut reports = execute(&Plan {
         map: &mapping,

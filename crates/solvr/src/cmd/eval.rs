@@ -21,7 +21,7 @@ pub struct Args {
     pub query: String,
     #[arg(long, default_value = "scancontext")]
     pub descriptors: DescriptorKind,
-    /// Registration method(s), comma-separated for an ablation: spectral, ransac.
+    /// Registration method(s), comma-separated for an ablation: spectral, ransac, csm.
     #[arg(long, default_value = "spectral", value_delimiter = ',')]
     pub registration: Vec<Method>,
     /// Trained weights (safetensors) for `--descriptors learned`.

@@ -12,7 +12,11 @@ use std::path::PathBuf;
     into TARGET's frame. Both clouds (.bin, .ply, .pcd) are voxel-downsampled, described with FPFH \
     (normals 1.0 m, features 1.5 m) on uniformly sampled keypoints, matched by mutual nearest \
     neighbour in descriptor space and registered by spectral matching + weighted least squares \
-    (default) or RANSAC (3-point samples, 10,000 iterations, 0.5 m). --icp refines the result \
+    (default) or RANSAC (3-point samples, 10,000 iterations, 0.5 m). --method csm skips features: \
+    correlative scan matching searches yaw and a ±20 m xy grid for the pose that puts the most \
+    non-ground source points on occupied target cells (both clouds gravity-aligned sensor frames), \
+    then refines by ICP; it is the method that works between a stereo submap and a LiDAR scan. \
+    --icp refines the result \
     point-to-plane against the full clouds. --json prints one object: target_from_source (4×4 \
     row-major), inliers, ms."
 )]
@@ -24,7 +28,7 @@ pub struct Args {
     /// Local features (only fpfh is available before a network is trained).
     #[arg(long, default_value = "fpfh")]
     pub features: String,
-    /// spectral or ransac.
+    /// spectral, ransac or csm.
     #[arg(long, default_value = "spectral")]
     pub method: Method,
     /// Voxel size (m) before features.
