@@ -15,23 +15,41 @@ fn main() -> anyhow::Result<()> {
     let seed: u64 = args.next().and_then(|s| s.parse().ok()).unwrap_or(201);
     let max: usize = args.next().and_then(|s| s.parse().ok()).unwrap_or(20);
     let offset: f64 = args.next().and_then(|s| s.parse().ok()).unwrap_or(0.0);
-    let set = sim_set(seed, &SourceConfig::default(), "target/train-cache".as_ref(), &|_, _, _| {})?;
+    let set = sim_set(
+        seed,
+        &SourceConfig::default(),
+        "target/train-cache".as_ref(),
+        &|_, _, _| {},
+    )?;
     let cell: f32 = args.next().and_then(|s| s.parse().ok()).unwrap_or(0.5);
     let zmin: f32 = args.next().and_then(|s| s.parse().ok()).unwrap_or(-1.3);
     let (mut ok, mut n) = (0, 0);
-    for (k, s) in set.submaps.iter().enumerate().step_by((set.submaps.len() / max).max(1)) {
+    for (k, s) in set
+        .submaps
+        .iter()
+        .enumerate()
+        .step_by((set.submaps.len() / max).max(1))
+    {
         // The scan nearest to a point `offset` m ahead of the submap (a retrieval error).
         let target = s.world_from_frame * nalgebra::Point3::new(offset, 0.0, 0.0);
         let (j, d) = set
             .scans
             .iter()
             .enumerate()
-            .map(|(j, c)| (j, (c.world_from_frame.translation.vector - target.coords).norm()))
+            .map(|(j, c)| {
+                (
+                    j,
+                    (c.world_from_frame.translation.vector - target.coords).norm(),
+                )
+            })
             .min_by(|a, b| a.1.total_cmp(&b.1))
             .unwrap();
         let scan = &set.scans[j];
         let gt = scan.world_from_frame.inverse() * s.world_from_frame;
-        let ds: f32 = std::env::var("DS").ok().and_then(|v| v.parse().ok()).unwrap_or(0.5);
+        let ds: f32 = std::env::var("DS")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(0.5);
         let tgt = solvr_core::voxel::voxel_downsample(&scan.cloud, ds);
         let occ: FxHashSet<[i32; 3]> = tgt
             .points
@@ -39,7 +57,10 @@ fn main() -> anyhow::Result<()> {
             .filter(|p| p[2] > zmin)
             .map(|p| solvr_core::voxel::voxel_key(p, cell))
             .collect();
-        let ds: f32 = std::env::var("DS").ok().and_then(|v| v.parse().ok()).unwrap_or(0.5);
+        let ds: f32 = std::env::var("DS")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(0.5);
         let src: Vec<[f32; 3]> = solvr_core::voxel::voxel_downsample(&s.cloud, ds)
             .points
             .into_iter()
@@ -62,11 +83,17 @@ fn main() -> anyhow::Result<()> {
                     let score = rot
                         .iter()
                         .filter(|p| {
-                            occ.contains(&solvr_core::voxel::voxel_key(&[p[0] + tx, p[1] + ty, p[2]], cell))
+                            occ.contains(&solvr_core::voxel::voxel_key(
+                                &[p[0] + tx, p[1] + ty, p[2]],
+                                cell,
+                            ))
                         })
                         .count();
                     if score > best.0 {
-                        best = (score, Iso3::from_parts(Translation3::new(tx as f64, ty as f64, 0.0), r));
+                        best = (
+                            score,
+                            Iso3::from_parts(Translation3::new(tx as f64, ty as f64, 0.0), r),
+                        );
                     }
                 }
             }
@@ -76,7 +103,10 @@ fn main() -> anyhow::Result<()> {
             .iter()
             .filter(|p| {
                 let q = gt * nalgebra::Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
-                occ.contains(&solvr_core::voxel::voxel_key(&[q.x as f32, q.y as f32, q.z as f32], cell))
+                occ.contains(&solvr_core::voxel::voxel_key(
+                    &[q.x as f32, q.y as f32, q.z as f32],
+                    cell,
+                ))
             })
             .count();
         let (e_r, e_t) = (rre_deg(&best.1, &gt), rte(&best.1, &gt));

@@ -1,6 +1,7 @@
 //! Why does cross-modal registration fail? For each submap of a simulated town's training set and
 //! its nearest LiDAR scan: how many descriptor correspondences there are, how many of them are
-//! inliers under the ground truth (< 1 m), and what spectral and RANSAC make of them.
+//! inliers under the ground truth (< 1 m), and what spectral and RANSAC make of them (and csm,
+//! which needs no correspondences).
 //!
 //! cargo run --release -p solvr-eval --example reg_probe -- [seed] [weights.safetensors] [max_submaps]
 
@@ -29,8 +30,14 @@ fn main() -> anyhow::Result<()> {
         method: Method::Ransac,
         ..RegistrationConfig::default()
     };
-    let (mut ok_s, mut ok_r, mut n) = (0, 0, 0);
-    println!("sub  scan  dist  kp_s kp_t  corr  gt_in  spectral(rre,rte)  ransac(rre,rte)");
+    let csm = RegistrationConfig {
+        method: Method::Csm,
+        ..RegistrationConfig::default()
+    };
+    let (mut ok_s, mut ok_r, mut ok_c, mut n) = (0, 0, 0, 0);
+    println!(
+        "sub  scan  dist  kp_s kp_t  corr  gt_in  spectral(rre,rte)  ransac(rre,rte)  csm(rre,rte)"
+    );
     for (k, s) in set
         .submaps
         .iter()
@@ -95,16 +102,23 @@ fn main() -> anyhow::Result<()> {
             }
             Err(_) => "   fail        ".into(),
         };
-        let a = fmt(&spectral.register(&ps.keypoints, &pt.keypoints), &mut ok_s);
-        let b = fmt(&ransac.register(&ps.keypoints, &pt.keypoints), &mut ok_r);
+        let a = fmt(
+            &spectral.register(&ps, &pt.keypoints, &pt.structure),
+            &mut ok_s,
+        );
+        let b = fmt(
+            &ransac.register(&ps, &pt.keypoints, &pt.structure),
+            &mut ok_r,
+        );
+        let c = fmt(&csm.register(&ps, &pt.keypoints, &pt.structure), &mut ok_c);
         n += 1;
         println!(
-            "{k:3} {j:4} {d:5.1} {:5} {:4} {:5} {gt_in:5}  rep {repeat:4}  {a}  {b}",
+            "{k:3} {j:4} {d:5.1} {:5} {:4} {:5} {gt_in:5}  rep {repeat:4}  {a}  {b}  {c}",
             rs.len(),
             rt.len(),
             pairs.len()
         );
     }
-    println!("success: spectral {ok_s}/{n}, ransac {ok_r}/{n}");
+    println!("success: spectral {ok_s}/{n}, ransac {ok_r}/{n}, csm {ok_c}/{n}");
     Ok(())
 }

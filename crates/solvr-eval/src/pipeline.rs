@@ -35,6 +35,13 @@ pub enum Source {
 pub struct Place {
     pub query: Query,
     pub keypoints: Keypoints,
+    /// Non-ground points on a coarse grid, for correspondence-free registration (csm); the same
+    /// whatever the descriptors.
+    pub structure: Vec<[f32; 3]>,
+}
+
+fn structure_of(cloud: &PointCloud) -> Vec<[f32; 3]> {
+    solvr_reg::structure_points(cloud, &CsmConfig::default())
 }
 
 pub trait Describer: Send + Sync {
@@ -73,6 +80,7 @@ impl Describer for Classical {
                 dim: kp.dim,
                 sigma: kp.sigma,
             },
+            structure: structure_of(cloud),
         })
     }
 }
@@ -121,6 +129,7 @@ impl Describer for Learned {
                 dim,
                 sigma: Some(d.sigma),
             },
+            structure: structure_of(cloud),
         })
     }
 }
@@ -193,13 +202,19 @@ fn to_reg(k: &Keypoints) -> solvr_reg::Keypoints {
 }
 
 impl RegistrationConfig {
-    /// `target_from_source` from descriptor correspondences (SPEC §5).
-    pub fn register(&self, source: &Keypoints, target: &Keypoints) -> Result<RegResult> {
+    /// `target_from_source` of a query place and a map entry (its keypoints and structure
+    /// points): from descriptor correspondences (SPEC §5), or by correlative matching.
+    pub fn register(
+        &self,
+        source: &Place,
+        target: &Keypoints,
+        target_structure: &[[f32; 3]],
+    ) -> Result<RegResult> {
         let t = Instant::now();
         if self.method == Method::Csm {
-            return solvr_reg::csm(&source.xyz, &target.xyz, &self.csm);
+            return solvr_reg::csm(&source.structure, target_structure, &self.csm);
         }
-        let (s, d) = (to_reg(source), to_reg(target));
+        let (s, d) = (to_reg(&source.keypoints), to_reg(target));
         let pairs = solvr_reg::correspondences(&s, &d, self.mutual);
         let (a, b) = solvr_reg::paired_points(&s, &d, &pairs);
         let mut r = match self.method {
@@ -268,6 +283,7 @@ pub fn build_map(
             global: place.query.global,
             scancontext: place.query.scancontext,
             keypoints: place.keypoints,
+            structure: place.structure,
         })?;
     }
     Ok(db)
@@ -310,7 +326,7 @@ impl Localizer<'_> {
         let registration = retrieved.map(|j| {
             let r = self
                 .registration
-                .register(&place.keypoints, &self.db.keypoints(j));
+                .register(&place, &self.db.keypoints(j), self.db.structure(j));
             timings.add("register", r.as_ref().map_or(0.0, |r| r.ms));
             r.map_err(|e| e.to_string())
         });

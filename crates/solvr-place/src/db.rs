@@ -1,7 +1,7 @@
 //! The map database: one safetensors file (a documented, self-describing layout), written atomically
 //! and read through a memory map.
 //!
-//! Layout, format version 1 (N entries, K keypoints in total):
+//! Layout, format version 2 (N entries, K keypoints and P structure points in total):
 //!
 //! | tensor            | dtype | shape              | content                                        |
 //! |-------------------|-------|--------------------|------------------------------------------------|
@@ -14,8 +14,13 @@
 //! | `kp_xyz`          | F32   | K × 3              | keypoints in the scan's LiDAR frame            |
 //! | `kp_desc`         | F32   | K × dim            | local descriptors                              |
 //! | `kp_sigma`        | F32   | K                  | saliency, absent when the backend has none     |
+//! | `st_offset`       | U64   | N + 1              | entry i owns structure points `st_offset[i]..` |
+//! | `st_xyz`          | F32   | P × 3              | the scan's non-ground points on a coarse grid  |
 //!
-//! Metadata: `format = "solvr-map"`, `version = "1"`, `kind`, `name`, `global_dim`, `kp_dim`,
+//! Structure points serve correspondence-free registration (`solvr_reg::csm`), whatever the
+//! descriptors. Version 1 files (no structure) are refused with a request to re-index.
+//!
+//! Metadata: `format = "solvr-map"`, `version = "2"`, `kind`, `name`, `global_dim`, `kp_dim`,
 //! `sc_rings`, `sc_sectors`, plus any caller-supplied `meta.*` strings (e.g. the model file).
 //! The tensor data is copied out of the map once on load (safetensors does not align tensors, and
 //! retrieval wants aligned `f32` rows); the memory map avoids reading the file through a buffer.
@@ -28,7 +33,7 @@ use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 
 pub const FORMAT: &str = "solvr-map";
-pub const VERSION: u32 = 1;
+pub const VERSION: u32 = 2;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -80,6 +85,8 @@ pub struct MapEntry {
     pub global: Vec<f32>,
     pub scancontext: Option<ScanContext>,
     pub keypoints: Keypoints,
+    /// Points for correspondence-free registration, in the scan's LiDAR frame.
+    pub structure: Vec<[f32; 3]>,
 }
 
 /// What a query brings to retrieval.
@@ -111,6 +118,8 @@ pub struct MapDb {
     kp_xyz: Vec<[f32; 3]>,
     kp_desc: Vec<f32>,
     kp_sigma: Option<Vec<f32>>,
+    st_offset: Vec<usize>,
+    st_xyz: Vec<[f32; 3]>,
 }
 
 impl MapDb {
@@ -133,6 +142,8 @@ impl MapDb {
             kp_xyz: Vec::new(),
             kp_desc: Vec::new(),
             kp_sigma: None,
+            st_offset: vec![0],
+            st_xyz: Vec::new(),
         }
     }
 
@@ -170,6 +181,12 @@ impl MapDb {
                 self.kp_dim
             );
         }
+        if !e.structure.iter().flatten().all(|v| v.is_finite()) {
+            solvr_core::invalid!(
+                "map entry frame {}: a structure point is not finite",
+                e.frame
+            );
+        }
         if kp.sigma.is_some() != self.kp_sigma.is_some()
             || kp.sigma.as_ref().is_some_and(|s| s.len() != kp.xyz.len())
         {
@@ -201,7 +218,14 @@ impl MapDb {
             all.extend_from_slice(s);
         }
         self.kp_offset.push(self.kp_xyz.len());
+        self.st_xyz.extend_from_slice(&e.structure);
+        self.st_offset.push(self.st_xyz.len());
         Ok(())
+    }
+
+    /// The structure points of entry `i` (for `solvr_reg::csm`).
+    pub fn structure(&self, i: usize) -> &[[f32; 3]] {
+        &self.st_xyz[self.st_offset[i]..self.st_offset[i + 1]]
     }
 
     pub fn frame(&self, i: usize) -> usize {
@@ -270,6 +294,8 @@ impl MapDb {
         let poses: Vec<f64> = self.poses.iter().flat_map(se3::iso_to_3x4).collect();
         let xyz: &[f32] = bytemuck::cast_slice(&self.kp_xyz);
         let k = self.kp_xyz.len();
+        let st_offs: Vec<u64> = self.st_offset.iter().map(|&o| o as u64).collect();
+        let st_xyz: &[f32] = bytemuck::cast_slice(&self.st_xyz);
         fn view<'a>(dt: Dtype, shape: Vec<usize>, bytes: &'a [u8]) -> Result<TensorView<'a>> {
             TensorView::new(dt, shape, bytes)
                 .map_err(|e| Error::invalid(format!("internal: tensor layout: {e}")))
@@ -309,6 +335,18 @@ impl MapDb {
                     Dtype::F32,
                     vec![k, self.kp_dim],
                     bytemuck::cast_slice(&self.kp_desc),
+                )?,
+            ),
+            (
+                "st_offset",
+                view(Dtype::U64, vec![n + 1], bytemuck::cast_slice(&st_offs))?,
+            ),
+            (
+                "st_xyz",
+                view(
+                    Dtype::F32,
+                    vec![self.st_xyz.len(), 3],
+                    bytemuck::cast_slice(st_xyz),
                 )?,
             ),
         ];
@@ -477,6 +515,19 @@ impl MapDb {
             }
             Err(_) => None,
         };
+        let (r, offs) = tensor("st_offset", Dtype::U64, None)?;
+        check_rows("st_offset", r, n + 1)?;
+        let st_offset: Vec<usize> = u64s(&offs).into_iter().map(|v| v as usize).collect();
+        let (p, xyz) = tensor("st_xyz", Dtype::F32, Some(3))?;
+        if st_offset[0] != 0 || st_offset[n] != p || st_offset.windows(2).any(|w| w[0] > w[1]) {
+            return Err(bad(
+                "tensor \"st_offset\" is not a monotone index into the structure points".into(),
+            ));
+        }
+        let st_xyz: Vec<[f32; 3]> = f32s(&xyz)
+            .chunks_exact(3)
+            .map(|c| [c[0], c[1], c[2]])
+            .collect();
         let sc = if kind == DescriptorKind::ScanContext {
             let (r, s) = tensor("scancontext", Dtype::F32, Some(sc_rings * sc_sectors))?;
             check_rows("scancontext", r, n)?;
@@ -506,6 +557,8 @@ impl MapDb {
             kp_xyz,
             kp_desc: f32s(&desc),
             kp_sigma,
+            st_offset,
+            st_xyz,
         })
     }
 }

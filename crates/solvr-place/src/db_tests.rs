@@ -35,6 +35,7 @@ fn entry(i: usize, kind: DescriptorKind) -> MapEntry {
             dim: 3,
             sigma: Some((0..n_kp).map(|k| k as f32 * 0.5).collect()),
         },
+        structure: (0..2 * i).map(|k| [k as f32, -(i as f32), 0.5]).collect(),
     }
 }
 
@@ -74,6 +75,7 @@ fn round_trip_both_kinds() {
             assert!(d.abs().max() < 1e-12);
             assert_eq!(back.global(i), &e.global[..]);
             assert_eq!(back.keypoints(i), e.keypoints);
+            assert_eq!(back.structure(i), &e.structure[..]);
             assert_eq!(back.scancontext(i), e.scancontext);
         }
     }
@@ -112,7 +114,7 @@ fn truncated_and_corrupt_refused() {
     let e = MapDb::load(&p).unwrap_err().to_string();
     assert!(e.contains("lacks \"format\""), "{e}");
     // A future version.
-    let needle = b"\"version\":\"1\"";
+    let needle = b"\"version\":\"2\"";
     let at = bytes
         .windows(needle.len())
         .position(|w| w == needle)
@@ -132,6 +134,9 @@ fn push_refuses_mismatch() {
     assert!(db.push(e).is_err());
     let mut e = entry(1, DescriptorKind::Learned);
     e.keypoints.desc.pop();
+    assert!(db.push(e).is_err());
+    let mut e = entry(1, DescriptorKind::Learned);
+    e.structure[0][1] = f32::NAN;
     assert!(db.push(e).is_err());
     let mut sc = build(DescriptorKind::ScanContext, 1);
     assert!(

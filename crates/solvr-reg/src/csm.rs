@@ -15,6 +15,7 @@ use nalgebra::{Translation3, UnitQuaternion, Vector3};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use solvr_core::{Iso3, PointCloud, Result, invalid};
+use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::Instant;
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -52,6 +53,20 @@ impl Default for CsmConfig {
             }),
         }
     }
+}
+
+/// What a map stores of a cloud for [`csm`]: its non-ground points, one per `cfg.cell` voxel
+/// (the search quantises at that cell anyway).
+pub fn structure_points(cloud: &PointCloud, cfg: &CsmConfig) -> Vec<[f32; 3]> {
+    let above = PointCloud::new(
+        cloud
+            .points
+            .iter()
+            .copied()
+            .filter(|p| p.iter().all(|v| v.is_finite()) && p[2] > cfg.ground_z)
+            .collect(),
+    );
+    solvr_core::voxel::voxel_downsample(&above, cfg.cell).points
 }
 
 /// Height bins per column (one bit each).
@@ -147,6 +162,136 @@ fn score(cols: &[(i32, i32, u32)], grid: &Grid, sx: i32, sy: i32) -> u32 {
         .sum()
 }
 
+/// Source points (above the ground) that land in occupied target cells under (yaw, tx, ty):
+/// the fine search's score, one lookup per point and no sorting.
+fn point_hits(src: &[[f32; 3]], yaw: f32, tx: f32, ty: f32, grid: &Grid, cfg: &CsmConfig) -> u32 {
+    let (s, c) = yaw.sin_cos();
+    let inv = 1.0 / cfg.cell;
+    src.iter()
+        .map(|p| {
+            let x = ((c * p[0] - s * p[1] + tx) * inv).floor() as i32;
+            let y = ((s * p[0] + c * p[1] + ty) * inv).floor() as i32;
+            let z = ((p[2] - cfg.ground_z) * inv).floor() as i32;
+            if (0..Z_BINS).contains(&z) {
+                (grid.at(x, y) >> z) & 1
+            } else {
+                0
+            }
+        })
+        .sum()
+}
+
+/// Order of coarse hypotheses: score, then the smaller shift, then the smaller yaw index.
+fn key(s: u32, sx: i32, sy: i32, k: usize) -> (u32, i32, i64) {
+    (s, -(sx * sx + sy * sy), -(k as i64))
+}
+
+/// Level h holds, at (x, y), the OR of the target columns in [x, x + 2^h) × [y, y + 2^h): a
+/// source column's hits under any shift of a 2^h × 2^h block are bounded by one lookup.
+struct Pyramid {
+    levels: Vec<Grid>,
+}
+
+impl Pyramid {
+    fn new(grid: Grid, reach: i32) -> Self {
+        let top = ((2 * reach + 1).max(1) as u32)
+            .next_power_of_two()
+            .trailing_zeros() as usize;
+        let pad = 1 << top;
+        // Every level covers the same, padded, extent: windows reaching in from the low side.
+        let (nx, ny) = (grid.nx + pad, grid.ny + pad);
+        let mut cols = vec![0u32; (nx * ny) as usize];
+        for j in 0..grid.ny {
+            for i in 0..grid.nx {
+                cols[((j + pad) * nx + i + pad) as usize] = grid.cols[(j * grid.nx + i) as usize];
+            }
+        }
+        let mut levels = vec![Grid {
+            x0: grid.x0 - pad,
+            y0: grid.y0 - pad,
+            nx,
+            ny,
+            cols,
+        }];
+        for h in 1..=top {
+            let prev = &levels[h - 1];
+            let half = 1 << (h - 1);
+            let at = |i: i32, j: i32| {
+                if i < nx && j < ny {
+                    prev.cols[(j * nx + i) as usize]
+                } else {
+                    0
+                }
+            };
+            let mut c = vec![0u32; (nx * ny) as usize];
+            for j in 0..ny {
+                for i in 0..nx {
+                    c[(j * nx + i) as usize] =
+                        at(i, j) | at(i + half, j) | at(i, j + half) | at(i + half, j + half);
+                }
+            }
+            levels.push(Grid {
+                x0: prev.x0,
+                y0: prev.y0,
+                nx,
+                ny,
+                cols: c,
+            });
+        }
+        Pyramid { levels }
+    }
+
+    /// The best whole-cell shift in [−reach, reach]² of one yaw's columns, depth first with the
+    /// most promising block first; blocks whose bound is below the best score are cut (equal
+    /// bounds are explored, so ties resolve as in the exhaustive search).
+    fn best_shift(
+        &self,
+        cols: &[(i32, i32, u32)],
+        reach: i32,
+        k: usize,
+        global: &AtomicU32,
+    ) -> (u32, i32, i32, usize) {
+        let top = self.levels.len() - 1;
+        let size = 1 << top;
+        let mut stack: Vec<(u32, usize, i32, i32)> = Vec::new();
+        let mut sy = -reach;
+        while sy <= reach {
+            let mut sx = -reach;
+            while sx <= reach {
+                stack.push((score(cols, &self.levels[top], sx, sy), top, sx, sy));
+                sx += size;
+            }
+            sy += size;
+        }
+        stack.sort_by_key(|e| e.0);
+        let mut best = (0u32, 0i32, 0i32, k);
+        let mut children = Vec::with_capacity(4);
+        while let Some((bound, h, sx, sy)) = stack.pop() {
+            if bound < best.0 || bound < global.load(Ordering::Relaxed) {
+                continue;
+            }
+            if h == 0 {
+                if key(bound, sx, sy, k) > key(best.0, best.1, best.2, k) {
+                    best = (bound, sx, sy, k);
+                    global.fetch_max(bound, Ordering::Relaxed);
+                }
+                continue;
+            }
+            let half = 1 << (h - 1);
+            children.clear();
+            for (dx, dy) in [(0, 0), (half, 0), (0, half), (half, half)] {
+                let (cx, cy) = (sx + dx, sy + dy);
+                if cx <= reach && cy <= reach {
+                    children.push((score(cols, &self.levels[h - 1], cx, cy), h - 1, cx, cy));
+                }
+            }
+            children.sort_by_key(|e| e.0);
+            stack.extend_from_slice(&children);
+        }
+        best
+    }
+}
+
 fn pose(yaw: f32, tx: f32, ty: f32) -> Iso3 {
     Iso3::from_parts(
         Translation3::new(tx as f64, ty as f64, 0.0),
@@ -158,9 +303,11 @@ fn pose(yaw: f32, tx: f32, ty: f32) -> Iso3 {
 /// number of occupied source cells that land on occupied target cells at the estimate.
 pub fn csm(source: &[[f32; 3]], target: &[[f32; 3]], cfg: &CsmConfig) -> Result<RegResult> {
     let t0 = Instant::now();
-    if !(cfg.cell > 0.0 && cfg.cell.is_finite())
-        || !(cfg.yaw_step_deg > 0.0 && cfg.yaw_step_deg.is_finite())
-        || !(cfg.search_xy >= 0.0 && cfg.search_xy.is_finite())
+    let positive = |v: f32| v > 0.0 && v.is_finite();
+    if !(positive(cfg.cell)
+        && positive(cfg.yaw_step_deg)
+        && cfg.search_xy >= 0.0
+        && cfg.search_xy.is_finite())
     {
         invalid!(
             "csm: cell {}, yaw step {}° and search {} m must be positive and finite",
@@ -188,23 +335,20 @@ pub fn csm(source: &[[f32; 3]], target: &[[f32; 3]], cfg: &CsmConfig) -> Result<
     let n_yaw = (360.0 / cfg.yaw_step_deg).round().max(1.0) as usize;
     let step = std::f32::consts::TAU / n_yaw as f32;
 
-    // Coarse: every yaw, every whole-cell shift. Shifting cells by whole cells is exact, so each
-    // yaw quantises the source once. Ties go to the smaller shift, then the smaller yaw.
-    let key = |s: u32, sx: i32, sy: i32, k: usize| (s, -(sx * sx + sy * sy), -(k as i64));
+    // Coarse: every yaw, every whole-cell shift, by branch and bound over a max-pooled pyramid
+    // of the grid (Olson 2009): the same optimum as the exhaustive search (`exhaustive` in the
+    // tests), tie-breaking included, at a fraction of the lookups. Shifting cells by whole cells
+    // is exact, so each yaw quantises the source once. Ties go to the smaller shift, then the
+    // smaller yaw.
+    let pyramid = Pyramid::new(grid, reach);
+    // The best score any yaw has reached so far: a block bounded below it cannot hold the
+    // optimum, whichever yaw it belongs to.
+    let global = AtomicU32::new(0);
     let (best_s, best_sx, best_sy, best_k) = (0..n_yaw)
         .into_par_iter()
         .map(|k| {
             let cols = columns(moved_cells(&src, k as f32 * step, 0.0, 0.0, cfg));
-            let mut best = (0u32, 0i32, 0i32, k);
-            for sy in -reach..=reach {
-                for sx in -reach..=reach {
-                    let s = score(&cols, &grid, sx, sy);
-                    if key(s, sx, sy, k) > key(best.0, best.1, best.2, k) {
-                        best = (s, sx, sy, k);
-                    }
-                }
-            }
-            best
+            pyramid.best_shift(&cols, reach, k, &global)
         })
         .reduce(
             || (0, 0, 0, usize::MAX),
@@ -243,19 +387,25 @@ pub fn csm(source: &[[f32; 3]], target: &[[f32; 3]], cfg: &CsmConfig) -> Result<
     let (fine_s, yaw, tx, ty) = hyps
         .par_iter()
         .map(|&(yaw, tx, ty)| {
-            let cols = columns(moved_cells(&src, yaw, tx, ty, cfg));
-            (score(&cols, &grid, 0, 0), yaw, tx, ty)
+            (
+                point_hits(&src, yaw, tx, ty, &pyramid.levels[0], cfg),
+                yaw,
+                tx,
+                ty,
+            )
         })
-        .reduce(
-            || (0, yaw0, tx0, ty0),
-            |a, b| if b.0 > a.0 { b } else { a },
-        );
+        .reduce(|| (0, yaw0, tx0, ty0), |a, b| if b.0 > a.0 { b } else { a });
     let mut target_from_source = pose(yaw, tx, ty);
-    let mut inliers = fine_s.max(best_s) as usize;
+    let mut inliers = fine_s as usize;
 
     if let Some(icfg) = &cfg.icp {
         let above = |pts: &[[f32; 3]]| {
-            PointCloud::new(pts.iter().copied().filter(|p| p[2] > cfg.ground_z).collect())
+            PointCloud::new(
+                pts.iter()
+                    .copied()
+                    .filter(|p| p[2] > cfg.ground_z)
+                    .collect(),
+            )
         };
         // ICP may wander off in a degenerate scene; keep the grid estimate when it moves farther
         // than the grid could be wrong by.
@@ -292,20 +442,31 @@ mod tests {
                 let gap = rng.random_range(0.0f32..1.0) < 0.2;
                 for z in 0..12 {
                     if !gap || z > 8 {
-                        pts.push([x, side + rng.random_range(-0.05..0.05), -1.6 + 0.4 * z as f32]);
+                        pts.push([
+                            x,
+                            side + rng.random_range(-0.05..0.05),
+                            -1.6 + 0.4 * z as f32,
+                        ]);
                     }
                 }
                 x += 0.3;
             }
         }
         for _ in 0..12 {
-            let (px, py) = (rng.random_range(-35.0f32..35.0), rng.random_range(-6.0f32..6.0));
+            let (px, py) = (
+                rng.random_range(-35.0f32..35.0),
+                rng.random_range(-6.0f32..6.0),
+            );
             for z in 0..15 {
                 pts.push([px, py, -1.6 + 0.3 * z as f32]);
             }
         }
         for _ in 0..3000 {
-            pts.push([rng.random_range(-40.0..40.0), rng.random_range(-8.0..8.0), -1.73]);
+            pts.push([
+                rng.random_range(-40.0..40.0),
+                rng.random_range(-8.0..8.0),
+                -1.73,
+            ]);
         }
         pts
     }
@@ -333,8 +494,67 @@ mod tests {
             ]);
         }
         let r = csm(&source, &target, &CsmConfig::default()).unwrap();
-        assert!(rre_deg(&r.target_from_source, &gt) < 1.0, "{:?}", r.target_from_source);
-        assert!(rte(&r.target_from_source, &gt) < 0.3, "{:?}", r.target_from_source);
+        assert!(
+            rre_deg(&r.target_from_source, &gt) < 1.0,
+            "{:?}",
+            r.target_from_source
+        );
+        assert!(
+            rte(&r.target_from_source, &gt) < 0.3,
+            "{:?}",
+            r.target_from_source
+        );
+    }
+
+    /// The plain search the branch and bound must agree with.
+    fn exhaustive(
+        cols: &[(i32, i32, u32)],
+        grid: &Grid,
+        reach: i32,
+        k: usize,
+    ) -> (u32, i32, i32, usize) {
+        let mut best = (0u32, 0i32, 0i32, k);
+        for sy in -reach..=reach {
+            for sx in -reach..=reach {
+                let s = score(cols, grid, sx, sy);
+                if key(s, sx, sy, k) > key(best.0, best.1, best.2, k) {
+                    best = (s, sx, sy, k);
+                }
+            }
+        }
+        best
+    }
+
+    #[test]
+    fn branch_and_bound_finds_the_exhaustive_optimum() {
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let cfg = CsmConfig::default();
+        for trial in 0..20i32 {
+            let target = street(&mut rng);
+            let cells = cells_of(&target, &cfg);
+            let yaw = rng.random_range(0.0f32..std::f32::consts::TAU);
+            let src: Vec<[f32; 3]> = target
+                .iter()
+                .step_by(3)
+                .map(|p| {
+                    [
+                        p[0] + rng.random_range(-9.0..9.0) * (trial % 2) as f32,
+                        p[1],
+                        p[2],
+                    ]
+                })
+                .collect();
+            let cols = columns(moved_cells(&src, yaw, 1.3, -0.7, &cfg));
+            let reach = 3 + trial;
+            let plain = exhaustive(&cols, &Grid::new(&cells), reach, 0);
+            let fast = Pyramid::new(Grid::new(&cells), reach).best_shift(
+                &cols,
+                reach,
+                0,
+                &AtomicU32::new(0),
+            );
+            assert_eq!(fast, plain, "trial {trial}, reach {reach}");
+        }
     }
 
     #[test]

@@ -19,7 +19,7 @@ pub mod spectral;
 pub mod synth;
 
 pub use corr::{Keypoints, correspondences, paired_points, top_n_by_saliency};
-pub use csm::{CsmConfig, csm};
+pub use csm::{CsmConfig, csm, structure_points};
 pub use kabsch::weighted_kabsch;
 
 pub use ransac::{RansacConfig, ransac};

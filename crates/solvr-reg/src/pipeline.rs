@@ -1,14 +1,14 @@
 //! Cloud-to-cloud registration: FPFH on both clouds, descriptor correspondences, spectral
 //! matching or RANSAC, optional ICP; or correlative scan matching, which needs no features.
 
-use crate::fpfh::{FpfhConfig, fpfh_keypoints};
 use crate::csm::{CsmConfig, csm};
+use crate::fpfh::{FpfhConfig, fpfh_keypoints};
 use crate::icp::{IcpConfig, icp};
-use solvr_core::voxel::voxel_downsample;
 use crate::{
     RansacConfig, RegResult, SpectralConfig, correspondences, paired_points, ransac, spectral,
 };
 use serde::{Deserialize, Serialize};
+use solvr_core::voxel::voxel_downsample;
 use solvr_core::{PointCloud, Result};
 use std::str::FromStr;
 use std::time::Instant;

@@ -97,8 +97,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         )?),
         DescriptorKind::ScanContext => {
             eprintln!(
-                "classical descriptors (ScanContext retrieval + FPFH registration); \
-                 `--descriptors learned` uses the trained weights, which do not beat them yet"
+                "classical descriptors (ScanContext retrieval, FPFH keypoints for spectral/RANSAC \
+                 registration; csm needs no descriptors); `--descriptors learned` uses the \
+                 trained weights, which do not beat them yet"
             );
             None
         }
