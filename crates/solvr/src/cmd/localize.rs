@@ -18,7 +18,10 @@ pub struct Args {
     /// Weights for a learned map (default: the `model` recorded in the database).
     #[arg(long)]
     pub model: Option<PathBuf>,
-    #[arg(long, default_value = "spectral")]
+    /// spectral (the paper's, on descriptor correspondences), ransac, or csm (correlative scan
+    /// matching, no descriptors: the default, because it is the one that registers a stereo
+    /// submap to a LiDAR scan here; see BENCHMARK.md).
+    #[arg(long, default_value = "csm")]
     pub registration: Method,
     #[arg(long, default_value = "bayes")]
     pub mode: Mode,
