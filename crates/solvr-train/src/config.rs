@@ -40,7 +40,29 @@ pub struct TrainConfig {
     pub thresholds: Thresholds,
     pub inlier: InlierConfig,
     pub augment: AugmentConfig,
+    /// Weights of the four losses; SPEC §4 sums them unweighted (all 1), the default.
+    pub loss_weights: LossWeights,
     pub data: DataConfig,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LossWeights {
+    pub triplet: f64,
+    pub descriptor: f64,
+    pub chamfer: f64,
+    pub point_to_point: f64,
+}
+
+impl Default for LossWeights {
+    fn default() -> Self {
+        Self {
+            triplet: 1.0,
+            descriptor: 1.0,
+            chamfer: 1.0,
+            point_to_point: 1.0,
+        }
+    }
 }
 
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -83,6 +105,7 @@ impl Default for TrainConfig {
             thresholds: Thresholds::default(),
             inlier: InlierConfig::default(),
             augment: AugmentConfig::default(),
+            loss_weights: LossWeights::default(),
             data: DataConfig::default(),
         }
     }
@@ -138,6 +161,13 @@ impl TrainConfig {
         if self.epochs == 0 {
             solvr_core::invalid!("train config: epochs must be at least 1");
         }
+        let w = &self.loss_weights;
+        if [w.triplet, w.descriptor, w.chamfer, w.point_to_point]
+            .iter()
+            .any(|v| !(v.is_finite() && *v >= 0.0))
+        {
+            solvr_core::invalid!("train config: loss weights must be finite and non-negative");
+        }
         let d = &self.data;
         if let Some(s) = d.sim_val_seeds.iter().find(|s| d.sim_seeds.contains(s)) {
             solvr_core::invalid!(
@@ -145,5 +175,22 @@ impl TrainConfig {
             );
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn loss_weights_default_to_the_spec_sum_and_are_checked() {
+        let cfg: TrainConfig = toml::from_str("[loss_weights]\ndescriptor = 0.0").unwrap();
+        assert_eq!(cfg.loss_weights.triplet, 1.0);
+        assert_eq!(cfg.loss_weights.descriptor, 0.0);
+        assert_eq!(TrainConfig::default().loss_weights, LossWeights::default());
+        assert!(cfg.validate().is_ok());
+        let bad: TrainConfig = toml::from_str("[loss_weights]\nchamfer = -1.0").unwrap();
+        assert!(bad.validate().is_err());
+        assert!(toml::from_str::<TrainConfig>("[loss_weights]\ntriplets = 1.0").is_err());
     }
 }

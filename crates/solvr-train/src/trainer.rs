@@ -300,7 +300,10 @@ fn train_batch(
             Tensor::stack(&v, 0)?.sum_all()? / n
         };
         let (desc, pc, p2p) = (mean(desc)?, mean(pc)?, mean(p2p)?);
-        let total = (((&trip + &desc)? + &pc)? + &p2p)?;
+        let w = &cfg.loss_weights;
+        let total = (((trip.affine(w.triplet, 0.0)? + desc.affine(w.descriptor, 0.0)?)?
+            + pc.affine(w.chamfer, 0.0)?)?
+            + p2p.affine(w.point_to_point, 0.0)?)?;
         let v = |t: &Tensor| -> candle_core::Result<f64> { Ok(t.to_scalar::<f32>()? as f64) };
         let l = Losses {
             total: v(&total)?,
