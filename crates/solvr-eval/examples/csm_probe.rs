@@ -32,18 +32,7 @@ fn main() -> anyhow::Result<()> {
     {
         // The scan nearest to a point `offset` m ahead of the submap (a retrieval error).
         let target = s.world_from_frame * nalgebra::Point3::new(offset, 0.0, 0.0);
-        let (j, d) = set
-            .scans
-            .iter()
-            .enumerate()
-            .map(|(j, c)| {
-                (
-                    j,
-                    (c.world_from_frame.translation.vector - target.coords).norm(),
-                )
-            })
-            .min_by(|a, b| a.1.total_cmp(&b.1))
-            .unwrap();
+        let (j, d) = solvr_train::dataset::nearest(&set.scans, &target.coords).unwrap();
         let scan = &set.scans[j];
         let gt = scan.world_from_frame.inverse() * s.world_from_frame;
         let ds: f32 = std::env::var("DS")

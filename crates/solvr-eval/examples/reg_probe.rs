@@ -44,18 +44,9 @@ fn main() -> anyhow::Result<()> {
         .enumerate()
         .step_by((set.submaps.len() / max).max(1))
     {
-        let (j, d) = set
-            .scans
-            .iter()
-            .enumerate()
-            .map(|(j, c)| {
-                let d = (c.world_from_frame.translation.vector
-                    - s.world_from_frame.translation.vector)
-                    .norm();
-                (j, d)
-            })
-            .min_by(|a, b| a.1.total_cmp(&b.1))
-            .unwrap();
+        let (j, d) =
+            solvr_train::dataset::nearest(&set.scans, &s.world_from_frame.translation.vector)
+                .unwrap();
         let scan = &set.scans[j];
         let gt = scan.world_from_frame.inverse() * s.world_from_frame;
         let ps = describer.describe(&s.cloud, Source::Submap)?;

@@ -19,18 +19,9 @@ fn main() {
     .unwrap();
     let cfg = InlierConfig::default();
     for (k, s) in set.submaps.iter().enumerate() {
-        let (j, d) = set
-            .scans
-            .iter()
-            .enumerate()
-            .map(|(j, c)| {
-                let d = (c.world_from_frame.translation.vector
-                    - s.world_from_frame.translation.vector)
-                    .norm();
-                (j, d)
-            })
-            .min_by(|a, b| a.1.total_cmp(&b.1))
-            .unwrap();
+        let (j, d) =
+            solvr_train::dataset::nearest(&set.scans, &s.world_from_frame.translation.vector)
+                .unwrap();
         let scan = &set.scans[j];
         let t = scan.world_from_frame.inverse() * s.world_from_frame;
         let r = inlier_ratio(&s.cloud, &scan.cloud, &t, &cfg);

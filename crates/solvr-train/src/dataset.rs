@@ -18,6 +18,15 @@ pub struct TrainSet {
     pub scans: Vec<Place>,
 }
 
+/// The place of `places` nearest to the position `t` (world frame), and its distance (m).
+pub fn nearest(places: &[Place], t: &nalgebra::Vector3<f64>) -> Option<(usize, f64)> {
+    places
+        .iter()
+        .enumerate()
+        .map(|(j, p)| (j, (p.world_from_frame.translation.vector - t).norm()))
+        .min_by(|a, b| a.1.total_cmp(&b.1))
+}
+
 impl TrainSet {
     pub fn submap_pairs(&self) -> Vec<(&PointCloud, Iso3)> {
         self.submaps

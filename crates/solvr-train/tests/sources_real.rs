@@ -27,18 +27,9 @@ fn raw_drive_gives_matching_submaps_and_scans() {
     assert!(!set.submaps.is_empty());
     // The submap nearest the scans (frames 0–4 lie within its window) against scan 0.
     let scan = &set.scans[0];
-    let (k, d) = set
-        .submaps
-        .iter()
-        .enumerate()
-        .map(|(k, s)| {
-            let d = (s.world_from_frame.translation.vector
-                - scan.world_from_frame.translation.vector)
-                .norm();
-            (k, d)
-        })
-        .min_by(|a, b| a.1.total_cmp(&b.1))
-        .unwrap();
+    let (k, d) =
+        solvr_train::dataset::nearest(&set.submaps, &scan.world_from_frame.translation.vector)
+            .unwrap();
     let sub = &set.submaps[k];
     let t = scan.world_from_frame.inverse() * sub.world_from_frame;
     let ic = InlierConfig::default();
