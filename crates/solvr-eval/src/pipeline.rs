@@ -211,16 +211,18 @@ impl RegistrationConfig {
         target_structure: &[[f32; 3]],
     ) -> Result<RegResult> {
         let t = Instant::now();
-        if self.method == Method::Csm {
-            return solvr_reg::csm(&source.structure, target_structure, &self.csm);
-        }
-        let (s, d) = (to_reg(&source.keypoints), to_reg(target));
-        let pairs = solvr_reg::correspondences(&s, &d, self.mutual);
-        let (a, b) = solvr_reg::paired_points(&s, &d, &pairs);
-        let mut r = match self.method {
-            Method::Spectral => solvr_reg::spectral(&a, &b, &self.spectral)?,
-            Method::Ransac => solvr_reg::ransac(&a, &b, &self.ransac, self.seed)?,
-            Method::Csm => unreachable!("handled above"),
+        let (a, b) = match self.method {
+            Method::Csm => return solvr_reg::csm(&source.structure, target_structure, &self.csm),
+            Method::Spectral | Method::Ransac => {
+                let (s, d) = (to_reg(&source.keypoints), to_reg(target));
+                let pairs = solvr_reg::correspondences(&s, &d, self.mutual);
+                solvr_reg::paired_points(&s, &d, &pairs)
+            }
+        };
+        let mut r = if self.method == Method::Ransac {
+            solvr_reg::ransac(&a, &b, &self.ransac, self.seed)?
+        } else {
+            solvr_reg::spectral(&a, &b, &self.spectral)?
         };
         // Correspondence search is part of registration time, as in the paper's figure.
         r.ms = t.elapsed().as_secs_f64() * 1e3;

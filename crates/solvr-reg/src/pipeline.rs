@@ -103,10 +103,10 @@ pub fn register_clouds(
     let pairs = correspondences(&ks, &kt, cfg.mutual);
     let (a, b) = paired_points(&ks, &kt, &pairs);
     let t2 = Instant::now();
-    let mut res = match cfg.method {
-        Method::Spectral => spectral(&a, &b, &cfg.spectral)?,
-        Method::Ransac => ransac(&a, &b, &cfg.ransac, cfg.seed)?,
-        Method::Csm => unreachable!("registered above"),
+    let mut res = if cfg.method == Method::Ransac {
+        ransac(&a, &b, &cfg.ransac, cfg.seed)?
+    } else {
+        spectral(&a, &b, &cfg.spectral)?
     };
     let t3 = Instant::now();
     if let Some(icfg) = &cfg.icp {
