@@ -1,0 +1,44 @@
+//! Can the trainer learn the easiest possible retrieval? Toy towns whose "submaps" are their own
+//! LiDAR scans (so a positive is the same cloud, augmented independently, through the other
+//! branch). If validation Recall@1 does not rise here, the fault is in the training pipeline,
+//! not in the cross-modal gap.
+//!
+//! cargo run --release -p solvr-train --example same_modality -- [epochs] [augment: 0|1]
+
+use solvr_train::synthetic::{ToyConfig, toy_town};
+use solvr_train::{Event, TrainConfig, train};
+
+fn main() -> anyhow::Result<()> {
+    let mut args = std::env::args().skip(1);
+    let epochs: usize = args.next().and_then(|s| s.parse().ok()).unwrap_or(8);
+    let aug = args.next().is_some_and(|s| s == "1");
+    let mut cfg = TrainConfig {
+        epochs,
+        lr_drop_epoch: epochs,
+        out: std::env::temp_dir().join("solvr-same-modality"),
+        cache: std::env::temp_dir().join("solvr-same-modality-cache"),
+        ..TrainConfig::default()
+    };
+    cfg.augment.enabled = aug;
+    cfg.loss_weights.descriptor = 0.0;
+    cfg.loss_weights.chamfer = 0.0;
+    cfg.loss_weights.point_to_point = 0.0;
+    let _ = std::fs::remove_dir_all(&cfg.out);
+    let same = |seed| {
+        let mut t = toy_town(seed, &ToyConfig::default());
+        t.submaps = t.scans.clone();
+        t
+    };
+    let tr = vec![same(1), same(2), same(3)];
+    let val = vec![same(1001)];
+    let s = train(&cfg, tr, val, false, &mut |e| {
+        if let Event::Epoch(r) = e {
+            println!(
+                "epoch {} triplet {:.4} R@1 {:?} {:.1} s",
+                r.epoch, r.losses.triplet, r.recall_at_1, r.seconds
+            );
+        }
+    })?;
+    println!("untrained R@1 {:?}", s.untrained_recall_at_1);
+    Ok(())
+}
