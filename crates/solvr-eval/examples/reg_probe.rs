@@ -49,8 +49,8 @@ fn main() -> anyhow::Result<()> {
                 .unwrap();
         let scan = &set.scans[j];
         let gt = scan.world_from_frame.inverse() * s.world_from_frame;
-        let ps = describer.describe(&s.cloud, Source::Submap)?;
-        let pt = describer.describe(&scan.cloud, Source::Lidar)?;
+        let ps = describer.place(&s.cloud, Source::Submap)?;
+        let pt = describer.place(&scan.cloud, Source::Lidar)?;
         let rs = solvr_reg::Keypoints {
             xyz: ps.keypoints.xyz.clone(),
             desc: ps.keypoints.desc.clone(),

@@ -40,15 +40,22 @@ pub struct Place {
     pub structure: Vec<[f32; 3]>,
 }
 
-fn structure_of(cloud: &PointCloud) -> Vec<[f32; 3]> {
-    solvr_reg::structure_points(cloud, &CsmConfig::default())
-}
-
 pub trait Describer: Send + Sync {
     fn kind(&self) -> DescriptorKind;
     /// One line for the user: which descriptors these are.
     fn describe_self(&self) -> String;
-    fn describe(&self, cloud: &PointCloud, source: Source) -> Result<Place>;
+    /// The global descriptor and keypoints of one cloud.
+    fn describe(&self, cloud: &PointCloud, source: Source) -> Result<(Query, Keypoints)>;
+    /// Everything retrieval and registration need of one cloud: the description, plus the
+    /// structure points csm registers, which are the same whatever the descriptors.
+    fn place(&self, cloud: &PointCloud, source: Source) -> Result<Place> {
+        let (query, keypoints) = self.describe(cloud, source)?;
+        Ok(Place {
+            query,
+            keypoints,
+            structure: solvr_reg::structure_points(cloud, &CsmConfig::default()),
+        })
+    }
 }
 
 /// ScanContext for retrieval, FPFH keypoints for registration: no training needed.
@@ -66,22 +73,21 @@ impl Describer for Classical {
     fn describe_self(&self) -> String {
         "classical: ScanContext (20 rings × 60 sectors, 80 m) + FPFH keypoints".into()
     }
-    fn describe(&self, cloud: &PointCloud, _source: Source) -> Result<Place> {
+    fn describe(&self, cloud: &PointCloud, _source: Source) -> Result<(Query, Keypoints)> {
         let sc = ScanContext::new(cloud, &self.scancontext);
         let kp = solvr_reg::fpfh::fpfh_keypoints(cloud, &self.fpfh);
-        Ok(Place {
-            query: Query {
+        Ok((
+            Query {
                 global: sc.ring_key(),
                 scancontext: Some(sc),
             },
-            keypoints: Keypoints {
+            Keypoints {
                 xyz: kp.xyz,
                 desc: kp.desc,
                 dim: kp.dim,
                 sigma: kp.sigma,
             },
-            structure: structure_of(cloud),
-        })
+        ))
     }
 }
 
@@ -107,7 +113,7 @@ impl Describer for Learned {
     fn describe_self(&self) -> String {
         format!("learned: {}", self.weights.display())
     }
-    fn describe(&self, cloud: &PointCloud, source: Source) -> Result<Place> {
+    fn describe(&self, cloud: &PointCloud, source: Source) -> Result<(Query, Keypoints)> {
         let branch = match source {
             Source::Submap => solvr_net::Branch::Submap,
             Source::Lidar => solvr_net::Branch::Lidar,
@@ -118,19 +124,18 @@ impl Describer for Learned {
         } else {
             d.descriptors.len() / d.keypoints.len()
         };
-        Ok(Place {
-            query: Query {
+        Ok((
+            Query {
                 global: d.global,
                 scancontext: None,
             },
-            keypoints: Keypoints {
+            Keypoints {
                 xyz: d.keypoints,
                 desc: d.descriptors,
                 dim,
                 sigma: Some(d.sigma),
             },
-            structure: structure_of(cloud),
-        })
+        ))
     }
 }
 
@@ -277,7 +282,7 @@ pub fn build_map(
         }
         let pose = seq.world_from_velo(i);
         let Some(cloud) = seq.lidar(i)? else { continue };
-        let place = describer.describe(&cloud, Source::Lidar)?;
+        let place = describer.place(&cloud, Source::Lidar)?;
         db.push(MapEntry {
             frame: i,
             timestamp: seq.timestamp(i),
@@ -321,7 +326,7 @@ impl Localizer<'_> {
     pub fn localize(&self, submap: &Submap) -> Result<Localization> {
         let mut timings = Timings::default();
         let place = timings.time("describe", || {
-            self.describer.describe(&submap.cloud, Source::Submap)
+            self.describer.place(&submap.cloud, Source::Submap)
         })?;
         let ranked = timings.time("retrieve", || self.db.retrieve(&place.query, self.top_k));
         let retrieved = ranked.first().map(|r| r.0);

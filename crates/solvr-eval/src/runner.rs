@@ -99,7 +99,7 @@ pub fn describe_queries(
     let mut ranked = Vec::with_capacity(submaps.len());
     for (k, s) in submaps.iter().enumerate() {
         let place = timings.time("describe submap", || {
-            describer.describe(&s.cloud, Source::Submap)
+            describer.place(&s.cloud, Source::Submap)
         })?;
         let r = timings.time("retrieve", || db.retrieve(&place.query, MAX_N));
         ranked.push(r.into_iter().map(|x| x.0).collect());

@@ -492,19 +492,25 @@ impl MapDb {
         }
         let (r, globals) = tensor("global", Dtype::F32, Some(global_dim))?;
         check_rows("global", r, n)?;
-        let (r, offs) = tensor("kp_offset", Dtype::U64, None)?;
-        check_rows("kp_offset", r, n + 1)?;
-        let kp_offset: Vec<usize> = u64s(&offs).into_iter().map(|v| v as usize).collect();
-        let (k, xyz) = tensor("kp_xyz", Dtype::F32, Some(3))?;
-        if kp_offset[0] != 0 || kp_offset[n] != k || kp_offset.windows(2).any(|w| w[0] > w[1]) {
-            return Err(bad(
-                "tensor \"kp_offset\" is not a monotone index into the keypoints".into(),
-            ));
-        }
-        let kp_xyz: Vec<[f32; 3]> = f32s(&xyz)
-            .chunks_exact(3)
-            .map(|c| [c[0], c[1], c[2]])
-            .collect();
+        // Per-entry point lists: an offset index (n + 1 rows) into one P × 3 tensor.
+        let ragged = |offset: &str, xyz: &str, what: &str| -> Result<(Vec<usize>, Vec<[f32; 3]>)> {
+            let (r, offs) = tensor(offset, Dtype::U64, None)?;
+            check_rows(offset, r, n + 1)?;
+            let offs: Vec<usize> = u64s(&offs).into_iter().map(|v| v as usize).collect();
+            let (p, data) = tensor(xyz, Dtype::F32, Some(3))?;
+            if offs[0] != 0 || offs[n] != p || offs.windows(2).any(|w| w[0] > w[1]) {
+                return Err(bad(format!(
+                    "tensor {offset:?} is not a monotone index into the {what}"
+                )));
+            }
+            let pts = f32s(&data)
+                .chunks_exact(3)
+                .map(|c| [c[0], c[1], c[2]])
+                .collect();
+            Ok((offs, pts))
+        };
+        let (kp_offset, kp_xyz) = ragged("kp_offset", "kp_xyz", "keypoints")?;
+        let k = kp_xyz.len();
         let (r, desc) = tensor("kp_desc", Dtype::F32, Some(kp_dim))?;
         check_rows("kp_desc", r, k)?;
         let kp_sigma = match st.tensor("kp_sigma") {
@@ -515,19 +521,7 @@ impl MapDb {
             }
             Err(_) => None,
         };
-        let (r, offs) = tensor("st_offset", Dtype::U64, None)?;
-        check_rows("st_offset", r, n + 1)?;
-        let st_offset: Vec<usize> = u64s(&offs).into_iter().map(|v| v as usize).collect();
-        let (p, xyz) = tensor("st_xyz", Dtype::F32, Some(3))?;
-        if st_offset[0] != 0 || st_offset[n] != p || st_offset.windows(2).any(|w| w[0] > w[1]) {
-            return Err(bad(
-                "tensor \"st_offset\" is not a monotone index into the structure points".into(),
-            ));
-        }
-        let st_xyz: Vec<[f32; 3]> = f32s(&xyz)
-            .chunks_exact(3)
-            .map(|c| [c[0], c[1], c[2]])
-            .collect();
+        let (st_offset, st_xyz) = ragged("st_offset", "st_xyz", "structure points")?;
         let sc = if kind == DescriptorKind::ScanContext {
             let (r, s) = tensor("scancontext", Dtype::F32, Some(sc_rings * sc_sectors))?;
             check_rows("scancontext", r, n)?;

@@ -58,15 +58,17 @@ impl Default for CsmConfig {
 /// What a map stores of a cloud for [`csm`]: its non-ground points, one per `cfg.cell` voxel
 /// (the search quantises at that cell anyway).
 pub fn structure_points(cloud: &PointCloud, cfg: &CsmConfig) -> Vec<[f32; 3]> {
-    let above = PointCloud::new(
-        cloud
-            .points
-            .iter()
-            .copied()
-            .filter(|p| p.iter().all(|v| v.is_finite()) && p[2] > cfg.ground_z)
-            .collect(),
-    );
+    let above = PointCloud::new(above_ground(&cloud.points, cfg));
     solvr_core::voxel::voxel_downsample(&above, cfg.cell).points
+}
+
+/// The finite points above `cfg.ground_z`: what every step of the matching looks at.
+fn above_ground(points: &[[f32; 3]], cfg: &CsmConfig) -> Vec<[f32; 3]> {
+    points
+        .iter()
+        .copied()
+        .filter(|p| p.iter().all(|v| v.is_finite()) && p[2] > cfg.ground_z)
+        .collect()
 }
 
 /// Height bins per column (one bit each).
@@ -317,11 +319,7 @@ pub fn csm(source: &[[f32; 3]], target: &[[f32; 3]], cfg: &CsmConfig) -> Result<
         );
     }
     let tgt_cells = cells_of(target, cfg);
-    let src: Vec<[f32; 3]> = source
-        .iter()
-        .copied()
-        .filter(|p| p.iter().all(|v| v.is_finite()) && p[2] > cfg.ground_z)
-        .collect();
+    let src = above_ground(source, cfg);
     if src.len() < cfg.min_points || tgt_cells.len() < cfg.min_points {
         invalid!(
             "csm: {} source and {} target points above the ground, at least {} each are needed",
@@ -399,17 +397,14 @@ pub fn csm(source: &[[f32; 3]], target: &[[f32; 3]], cfg: &CsmConfig) -> Result<
     let mut inliers = fine_s as usize;
 
     if let Some(icfg) = &cfg.icp {
-        let above = |pts: &[[f32; 3]]| {
-            PointCloud::new(
-                pts.iter()
-                    .copied()
-                    .filter(|p| p[2] > cfg.ground_z)
-                    .collect(),
-            )
-        };
         // ICP may wander off in a degenerate scene; keep the grid estimate when it moves farther
         // than the grid could be wrong by.
-        if let Ok(r) = icp(&above(&src), &above(target), &target_from_source, icfg) {
+        if let Ok(r) = icp(
+            &PointCloud::new(src.clone()),
+            &PointCloud::new(above_ground(target, cfg)),
+            &target_from_source,
+            icfg,
+        ) {
             let d = r.target_from_source * target_from_source.inverse();
             if d.translation.vector.norm() <= 2.0 * cfg.cell as f64
                 && d.rotation.angle() <= (2.0 * cfg.yaw_step_deg as f64).to_radians()

@@ -92,70 +92,79 @@ pub fn register_clouds(
     cfg: &PipelineConfig,
 ) -> Result<(RegResult, PipelineStats)> {
     let t0 = Instant::now();
-    if cfg.method == Method::Csm {
-        return register_csm(source, target, cfg, t0);
-    }
-    let (ks, kt) = rayon::join(
-        || fpfh_keypoints(source, &cfg.fpfh),
-        || fpfh_keypoints(target, &cfg.fpfh),
-    );
-    let t1 = Instant::now();
-    let pairs = correspondences(&ks, &kt, cfg.mutual);
-    let (a, b) = paired_points(&ks, &kt, &pairs);
-    let t2 = Instant::now();
-    let mut res = if cfg.method == Method::Ransac {
-        ransac(&a, &b, &cfg.ransac, cfg.seed)?
-    } else {
-        spectral(&a, &b, &cfg.spectral)?
+    let (mut res, mut stats) = match cfg.method {
+        Method::Csm => solve_csm(source, target, cfg)?,
+        Method::Spectral | Method::Ransac => solve_fpfh(source, target, cfg)?,
     };
-    let t3 = Instant::now();
+    let t = Instant::now();
     if let Some(icfg) = &cfg.icp {
         res.target_from_source =
             icp(source, target, &res.target_from_source, icfg)?.target_from_source;
     }
-    let t4 = Instant::now();
-    let ms = |a: Instant, b: Instant| (b - a).as_secs_f64() * 1e3;
-    res.ms = ms(t0, t4);
+    stats.icp_ms = ms_since(t);
+    res.ms = ms_since(t0);
+    Ok((res, stats))
+}
+
+fn ms_since(t: Instant) -> f64 {
+    t.elapsed().as_secs_f64() * 1e3
+}
+
+/// FPFH on both clouds, descriptor correspondences, spectral matching or RANSAC.
+fn solve_fpfh(
+    source: &PointCloud,
+    target: &PointCloud,
+    cfg: &PipelineConfig,
+) -> Result<(RegResult, PipelineStats)> {
+    let t0 = Instant::now();
+    let (ks, kt) = rayon::join(
+        || fpfh_keypoints(source, &cfg.fpfh),
+        || fpfh_keypoints(target, &cfg.fpfh),
+    );
+    let features_ms = ms_since(t0);
+    let t1 = Instant::now();
+    let pairs = correspondences(&ks, &kt, cfg.mutual);
+    let (a, b) = paired_points(&ks, &kt, &pairs);
+    let matching_ms = ms_since(t1);
+    let t2 = Instant::now();
+    let res = if cfg.method == Method::Ransac {
+        ransac(&a, &b, &cfg.ransac, cfg.seed)?
+    } else {
+        spectral(&a, &b, &cfg.spectral)?
+    };
     let stats = PipelineStats {
         source_keypoints: ks.len(),
         target_keypoints: kt.len(),
         correspondences: pairs.len(),
-        features_ms: ms(t0, t1),
-        matching_ms: ms(t1, t2),
-        solve_ms: ms(t2, t3),
-        icp_ms: ms(t3, t4),
+        features_ms,
+        matching_ms,
+        solve_ms: ms_since(t2),
+        icp_ms: 0.0,
     };
     Ok((res, stats))
 }
 
 /// Correlative matching of the clouds downsampled to half a grid cell (finer adds nothing to
 /// the grid score and slows the ICP step).
-fn register_csm(
+fn solve_csm(
     source: &PointCloud,
     target: &PointCloud,
     cfg: &PipelineConfig,
-    t0: Instant,
 ) -> Result<(RegResult, PipelineStats)> {
+    let t0 = Instant::now();
     let down = |c: &PointCloud| voxel_downsample(&c.finite(), 0.5 * cfg.csm.cell).points;
     let (s, t) = rayon::join(|| down(source), || down(target));
+    let features_ms = ms_since(t0);
     let t1 = Instant::now();
-    let mut res = csm(&s, &t, &cfg.csm)?;
-    let t2 = Instant::now();
-    if let Some(icfg) = &cfg.icp {
-        res.target_from_source =
-            icp(source, target, &res.target_from_source, icfg)?.target_from_source;
-    }
-    let t3 = Instant::now();
-    let ms = |a: Instant, b: Instant| (b - a).as_secs_f64() * 1e3;
-    res.ms = ms(t0, t3);
+    let res = csm(&s, &t, &cfg.csm)?;
     let stats = PipelineStats {
         source_keypoints: s.len(),
         target_keypoints: t.len(),
         correspondences: 0,
-        features_ms: ms(t0, t1),
+        features_ms,
         matching_ms: 0.0,
-        solve_ms: ms(t1, t2),
-        icp_ms: ms(t2, t3),
+        solve_ms: ms_since(t1),
+        icp_ms: 0.0,
     };
     Ok((res, stats))
 }

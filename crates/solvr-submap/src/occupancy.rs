@@ -312,6 +312,18 @@ impl OccupancyMap {
             "integrate",
             model.sigma_source == SigmaSource::Stereo,
         )?;
+        Ok(self.integrate_checked(depth, world_from_cam, calib, model))
+    }
+
+    /// [`OccupancyMap::integrate`] for a caller that has already checked the pose and the depth
+    /// image (the submap builder checks each frame once, naming it in the error).
+    pub(crate) fn integrate_checked(
+        &mut self,
+        depth: &DepthImage,
+        world_from_cam: &Iso3,
+        calib: &Calibration,
+        model: &SensorModel,
+    ) -> IntegrateStats {
         let view = View::new(world_from_cam, calib);
         let voxel = self.voxel;
         let block_size = voxel * BLOCK as f32;
@@ -412,13 +424,13 @@ impl OccupancyMap {
             })
             .sum();
         let update_ms = t_update.elapsed().as_secs_f64() * 1e3;
-        Ok(IntegrateStats {
+        IntegrateStats {
             blocks_allocated: allocated,
             blocks_visited: visited,
             voxels_updated: updated,
             alloc_ms,
             update_ms,
-        })
+        }
     }
 
     /// Centres of the occupied voxels (`occ·w > 0`), in the world frame.

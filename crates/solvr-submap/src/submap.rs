@@ -302,7 +302,10 @@ pub fn build_submaps_report(
         }
 
         let t1 = Instant::now();
-        current.map.integrate(&depth, pose, calib, &config.sensor)?;
+        // Pose and depth were checked above (poses all at the start, this depth at the top).
+        current
+            .map
+            .integrate_checked(&depth, pose, calib, &config.sensor);
         report.integrate_ms.push(t1.elapsed().as_secs_f64() * 1e3);
         match config.mode {
             Mode::Naive => {
