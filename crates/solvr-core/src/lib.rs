@@ -3,6 +3,7 @@
 //! Conventions (SPEC §0): metres and radians; a transform is named `a_from_b` and maps points
 //! of frame `b` into frame `a`, so `world_from_velo = world_from_cam * cam_from_velo`.
 
+pub mod alloc;
 pub mod atomic;
 pub mod calib;
 pub mod cloud;

@@ -5,6 +5,7 @@ weights, exported by the Rust example) as 27 × (index_select → mm → index_a
     /work/main/target/venv-torch/bin/python crates/solvr-net/bench/torch_conv.py target/bench-conv [THREADS] [RUNS]
 """
 import json
+import os
 import sys
 import time
 
@@ -61,6 +62,7 @@ fb = median_ms(fwd_bwd)
 print(f"torch {torch.__version__}, {threads} threads, {n} voxels, {len(triples)} pairs; max |y_torch - y_solvr| = {diff:.2e}")
 print("| variant | forward ms | forward + backward ms |")
 print("|---|---|---|")
-print(f"| PyTorch index_select/mm/index_add_ | {fwd:.1f} | {fb:.1f} |")
+alloc = " (glibc keeps freed memory, as solvr)" if "trim_threshold" in os.environ.get("GLIBC_TUNABLES", "") else ""
+print(f"| PyTorch index_select/mm/index_add_{alloc} | {fwd:.1f} | {fb:.1f} |")
 print(f"| solvr fused (same run of bench_conv) | {meta['solvr_fwd_ms']:.1f} | {meta['solvr_fwd_bwd_ms']:.1f} |")
 print(f"| ratio solvr / PyTorch | {meta['solvr_fwd_ms'] / fwd:.2f} | {meta['solvr_fwd_bwd_ms'] / fb:.2f} |")

@@ -42,6 +42,8 @@ fn write_f32(path: &std::path::Path, t: &Tensor) {
 }
 
 fn main() {
+    // As the `solvr` binary does: keep freed tensors' pages (see solvr_core::alloc).
+    solvr_core::alloc::retain_freed_memory();
     let args: Vec<String> = std::env::args().collect();
     let default_scan = std::env::var("SOLVR_DATA").map(|d| {
         format!("{d}/kitti-raw/2011_09_26/2011_09_26_drive_0005_sync/velodyne_points/data/0000000000.bin")

@@ -54,6 +54,8 @@ fn median(mut v: Vec<f64>) -> f64 {
 }
 
 fn main() {
+    // As the `solvr` binary does: keep freed tensors' pages (see solvr_core::alloc).
+    solvr_core::alloc::retain_freed_memory();
     let args: Vec<String> = std::env::args().collect();
     let config = match args.get(1).map(String::as_str) {
         Some("small") => ModelConfig::small(),

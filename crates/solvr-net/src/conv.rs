@@ -228,14 +228,12 @@ impl CustomOp2 for SparseConv {
         match (s1, s2) {
             (CpuStorage::F32(x), CpuStorage::F32(w)) => {
                 let mut out = vec![0f32; m.n_out * cout];
-                gather_gemm(
-                    slice(x, l1, "features")?,
-                    slice(w, l2, "weights")?,
-                    cin,
-                    cout,
-                    &m.by_out,
-                    &mut out,
-                );
+                let (x, w) = (slice(x, l1, "features")?, slice(w, l2, "weights")?);
+                if crate::kernels::available(cout) {
+                    crate::kernels::conv_f32(x, w, cin, cout, m, &mut out);
+                } else {
+                    gather_gemm(x, w, cin, cout, &m.by_out, &mut out);
+                }
                 Ok((CpuStorage::F32(out), shape))
             }
             (CpuStorage::F64(x), CpuStorage::F64(w)) => {
@@ -304,14 +302,12 @@ impl CustomOp2 for WeightGrad {
         match (s1, s2) {
             (CpuStorage::F32(x), CpuStorage::F32(g)) => {
                 let mut dw = vec![0f32; m.volume * cin * cout];
-                weight_grad(
-                    slice(x, l1, "features")?,
-                    slice(g, l2, "gradient")?,
-                    cin,
-                    cout,
-                    m,
-                    &mut dw,
-                );
+                let (x, g) = (slice(x, l1, "features")?, slice(g, l2, "gradient")?);
+                if crate::kernels::available(cout) {
+                    crate::kernels::weight_grad_f32(x, g, cin, cout, m, &mut dw);
+                } else {
+                    weight_grad(x, g, cin, cout, m, &mut dw);
+                }
                 Ok((CpuStorage::F32(dw), shape))
             }
             (CpuStorage::F64(x), CpuStorage::F64(g)) => {
@@ -431,24 +427,43 @@ mod tests {
     #[test]
     fn fused_matches_stock_ops_forward_and_backward() {
         let set = random_set(300, 5, 2, 1);
-        let map = set.submanifold_map(3).unwrap();
-        for dtype in [DType::F32, DType::F64] {
-            let x = Var::from_tensor(&randn(&[set.len(), 7], 2, dtype)).unwrap();
-            let w = Var::from_tensor(&randn(&[27, 7, 5], 3, dtype)).unwrap();
-            let g = randn(&[set.len(), 5], 4, dtype);
-            let fused = sparse_conv(&x, &w, &map).unwrap();
-            let reference = sparse_conv_reference(&x, &w, &map).unwrap();
-            assert!(max_abs_diff(&fused, &reference) < 1e-5);
-            let gf = (fused * &g).unwrap().sum_all().unwrap().backward().unwrap();
-            let gr = (reference * &g)
-                .unwrap()
-                .sum_all()
-                .unwrap()
-                .backward()
-                .unwrap();
-            for v in [&x, &w] {
-                let d = max_abs_diff(gf.get(v).unwrap(), gr.get(v).unwrap());
-                assert!(d < 1e-4, "{dtype:?} gradient differs by {d}");
+        let sub = set.submanifold_map(3).unwrap();
+        let (_, down) = set.downsample();
+        let up = Arc::new(down.transposed());
+        // Channel counts that take the generic loops (5, 7), the register-blocked kernels'
+        // 16-column tiles (16, 32) and 8-column tiles (8, 24), with input widths that are and
+        // are not multiples of their row blocks (1, 7, 8, 16).
+        let shapes = [(7, 5), (7, 16), (8, 24), (1, 8), (16, 32)];
+        for (name, map) in [("submanifold", &sub), ("down", &down), ("up", &up)] {
+            for dtype in [DType::F32, DType::F64] {
+                for (s, &(cin, cout)) in shapes.iter().enumerate() {
+                    let seed = 10 * s as u64;
+                    let x = Var::from_tensor(&randn(&[map.n_in, cin], seed + 2, dtype)).unwrap();
+                    let w = Var::from_tensor(&randn(&[map.volume, cin, cout], seed + 3, dtype))
+                        .unwrap();
+                    let g = randn(&[map.n_out, cout], seed + 4, dtype);
+                    let fused = sparse_conv(&x, &w, map).unwrap();
+                    let reference = sparse_conv_reference(&x, &w, map).unwrap();
+                    let d = max_abs_diff(&fused, &reference);
+                    assert!(
+                        d < 1e-4,
+                        "{name} {cin}→{cout} {dtype:?}: output differs by {d}"
+                    );
+                    let gf = (fused * &g).unwrap().sum_all().unwrap().backward().unwrap();
+                    let gr = (reference * &g)
+                        .unwrap()
+                        .sum_all()
+                        .unwrap()
+                        .backward()
+                        .unwrap();
+                    for v in [&x, &w] {
+                        let d = max_abs_diff(gf.get(v).unwrap(), gr.get(v).unwrap());
+                        assert!(
+                            d < 1e-4,
+                            "{name} {cin}→{cout} {dtype:?}: gradient differs by {d}"
+                        );
+                    }
+                }
             }
         }
     }

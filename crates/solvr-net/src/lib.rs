@@ -10,6 +10,7 @@
 //! Everything runs on the CPU in f32 (the kernels also run in f64, for gradient checks).
 
 pub mod conv;
+mod kernels;
 pub mod layers;
 pub mod model;
 pub mod quant;

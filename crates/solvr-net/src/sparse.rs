@@ -68,6 +68,66 @@ pub struct KernelMap {
     pub by_k: Arc<Csr>,
     /// Whether `by_k` pairs are stored as (output, input) (a transposed map).
     k_swapped: bool,
+    /// The pairs regrouped for the register-blocked kernels, built on first use.
+    blocked: OnceLock<Arc<BlockedPairs>>,
+}
+
+/// The pairs of a map cut into blocks of consecutive output rows and, inside each block,
+/// grouped by kernel offset: a tile of pairs that share W[k] then writes rows of one block,
+/// so blocks run in parallel on disjoint slices of the output.
+#[derive(Debug)]
+pub struct BlockedPairs {
+    pub block_rows: usize,
+    pub volume: usize,
+    /// `ptr[b·volume + k]..ptr[b·volume + k + 1]` indexes `pairs` for block b, offset k.
+    ptr: Vec<u32>,
+    /// (input row, output row).
+    pairs: Vec<(u32, u32)>,
+}
+
+impl BlockedPairs {
+    fn build(by_out: &Csr, n_out: usize, volume: usize) -> BlockedPairs {
+        // Large enough that most (block, offset) groups fill whole tiles, small enough for
+        // load balance; the result does not depend on it (each output row is summed in offset
+        // order whatever the block).
+        let block_rows = n_out.div_ceil(32).max(128);
+        let n_blocks = n_out.div_ceil(block_rows);
+        let mut ptr = vec![0u32; n_blocks * volume + 1];
+        let mut pairs = vec![(0u32, 0u32); by_out.pairs.len()];
+        for b in 0..n_blocks {
+            let (o0, o1) = (b * block_rows, ((b + 1) * block_rows).min(n_out));
+            let base = by_out.ptr[o0];
+            let mut count = vec![0u32; volume + 1];
+            for &(_, k) in &by_out.pairs[by_out.ptr[o0] as usize..by_out.ptr[o1] as usize] {
+                count[k as usize + 1] += 1;
+            }
+            for k in 0..volume {
+                count[k + 1] += count[k];
+                ptr[b * volume + k + 1] = base + count[k + 1];
+            }
+            for o in o0..o1 {
+                for &(i, k) in by_out.row(o) {
+                    pairs[(base + count[k as usize]) as usize] = (i, o as u32);
+                    count[k as usize] += 1;
+                }
+            }
+        }
+        BlockedPairs {
+            block_rows,
+            volume,
+            ptr,
+            pairs,
+        }
+    }
+
+    pub fn n_blocks(&self) -> usize {
+        (self.ptr.len() - 1) / self.volume
+    }
+
+    pub fn pairs(&self, block: usize, k: usize) -> &[(u32, u32)] {
+        let g = block * self.volume + k;
+        &self.pairs[self.ptr[g] as usize..self.ptr[g + 1] as usize]
+    }
 }
 
 impl KernelMap {
@@ -99,6 +159,7 @@ impl KernelMap {
             by_in: Arc::new(by_in),
             by_k: Arc::new(by_k),
             k_swapped: false,
+            blocked: OnceLock::new(),
         }
     }
 
@@ -112,7 +173,14 @@ impl KernelMap {
             by_in: self.by_out.clone(),
             by_k: self.by_k.clone(),
             k_swapped: !self.k_swapped,
+            blocked: OnceLock::new(),
         }
+    }
+
+    /// The pairs by (output block, offset), for the register-blocked kernels.
+    pub fn blocked(&self) -> &BlockedPairs {
+        self.blocked
+            .get_or_init(|| Arc::new(BlockedPairs::build(&self.by_out, self.n_out, self.volume)))
     }
 
     /// The (input row, output row) of the `j`-th pair stored under offset `k`.

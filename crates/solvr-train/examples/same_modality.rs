@@ -9,6 +9,7 @@ use solvr_train::synthetic::{ToyConfig, toy_town};
 use solvr_train::{Event, TrainConfig, train};
 
 fn main() -> anyhow::Result<()> {
+    solvr_core::alloc::retain_freed_memory();
     let mut args = std::env::args().skip(1);
     let epochs: usize = args.next().and_then(|s| s.parse().ok()).unwrap_or(8);
     let aug = args.next().is_some_and(|s| s == "1");

@@ -9,6 +9,7 @@ use solvr_train::recall::recall_at_1;
 use solvr_train::sources::{SourceConfig, sim_set};
 
 fn main() -> anyhow::Result<()> {
+    solvr_core::alloc::retain_freed_memory();
     let mut args = std::env::args().skip(1);
     let weights = args.next().expect("WEIGHTS");
     let model = Model::load(weights.as_ref())?;

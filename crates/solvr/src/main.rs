@@ -52,6 +52,7 @@ enum Command {
 }
 
 fn main() {
+    solvr_core::alloc::retain_freed_memory();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Demo(a) => cmd::demo::run(a),
