@@ -3,14 +3,24 @@
 use crate::PointCloud;
 use rustc_hash::FxHashMap;
 
+/// ⌊x⌋ as an integer, exact for |x| < 2³¹ (saturating beyond, NaN → 0, as `as i32` does).
+///
+/// `f32::floor` is a call into libm on the baseline x86-64 target (no SSE4.1 `roundss`); in the
+/// fusion's per-voxel loops that call alone took ~9 % of the submap stage.
+#[inline(always)]
+pub fn floor_i32(x: f32) -> i32 {
+    let t = x as i32;
+    t - ((x < t as f32) as i32)
+}
+
 /// Integer voxel coordinates of a point at voxel size `voxel`.
 #[inline]
 pub fn voxel_key(p: &[f32; 3], voxel: f32) -> [i32; 3] {
     let inv = 1.0 / voxel;
     [
-        (p[0] * inv).floor() as i32,
-        (p[1] * inv).floor() as i32,
-        (p[2] * inv).floor() as i32,
+        floor_i32(p[0] * inv),
+        floor_i32(p[1] * inv),
+        floor_i32(p[2] * inv),
     ]
 }
 
@@ -65,6 +75,18 @@ pub fn voxel_downsample(cloud: &PointCloud, voxel: f32) -> PointCloud {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn floor_i32_matches_floor() {
+        let mut xs = vec![
+            0.0f32, -0.0, 1.0, -1.0, 0.5, -0.5, 1e-7, -1e-7, 7.999_999, -7.999_999,
+        ];
+        xs.extend((-2000..2000).map(|i| i as f32 * 0.173_1));
+        xs.extend((-50..50).map(|i| i as f32));
+        for x in xs {
+            assert_eq!(floor_i32(x), x.floor() as i32, "x = {x}");
+        }
+    }
 
     #[test]
     fn downsample_merges_voxel() {

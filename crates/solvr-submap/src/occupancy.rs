@@ -7,6 +7,7 @@
 use crate::config::{SensorModel, SigmaSource};
 use rayon::prelude::*;
 use rustc_hash::{FxHashMap, FxHashSet};
+use solvr_core::voxel::floor_i32;
 use solvr_core::{Calibration, DepthImage, Iso3, Result, invalid};
 
 /// Log-odds bounds and weight cap of supereight2.
@@ -370,9 +371,9 @@ impl OccupancyMap {
                         let delta = lo + (hi - lo) * k as f32 / steps as f32;
                         let f = 1.0 + delta / range;
                         let key = [
-                            ((m[(0, 3)] + f * rp[0]) * inv_block).floor() as i32,
-                            ((m[(1, 3)] + f * rp[1]) * inv_block).floor() as i32,
-                            ((m[(2, 3)] + f * rp[2]) * inv_block).floor() as i32,
+                            floor_i32((m[(0, 3)] + f * rp[0]) * inv_block),
+                            floor_i32((m[(1, 3)] + f * rp[1]) * inv_block),
+                            floor_i32((m[(2, 3)] + f * rp[2]) * inv_block),
                         ];
                         if key != last {
                             keys.push(key);
@@ -560,12 +561,14 @@ impl OccupancyMap {
 /// surfaces (the road far ahead) up to half a pixel's depth step off, which at 30 m is metres.
 #[inline]
 fn interpolated_depth(depth: &DepthImage, inv_depth: &[f32], uf: f32, vf: f32) -> Option<f32> {
-    let (u0, v0) = (uf.floor(), vf.floor());
-    if u0 < 0.0 || v0 < 0.0 || u0 + 1.0 >= depth.width as f32 || v0 + 1.0 >= depth.height as f32 {
+    // For uf ≥ 0, truncation is ⌊uf⌋ and ⌊uf⌋ + 1 < W ⟺ uf < W − 1 (W is an integer).
+    if !(uf >= 0.0 && vf >= 0.0 && uf < depth.width as f32 - 1.0 && vf < depth.height as f32 - 1.0)
+    {
         return None;
     }
-    let (a, b) = (uf - u0, vf - v0);
-    let i = v0 as usize * depth.width + u0 as usize;
+    let (u0, v0) = (uf as usize, vf as usize);
+    let (a, b) = (uf - u0 as f32, vf - v0 as f32);
+    let i = v0 * depth.width + u0;
     let w = depth.width;
     let q = [
         inv_depth[i],
@@ -629,7 +632,8 @@ fn update_block(
                 let inv_z = 1.0 / p[2];
                 let uf = view.fx * p[0] * inv_z + view.cx;
                 let vf = view.fy * p[1] * inv_z + view.cy;
-                let (u, v) = ((uf + 0.5).floor(), (vf + 0.5).floor());
+                // Rounded to the nearest pixel; for u ≥ 0 truncation is ⌊u⌋, and ⌊u⌋ < W ⟺ u < W.
+                let (u, v) = (uf + 0.5, vf + 0.5);
                 if !(u >= 0.0 && u < w && v >= 0.0 && v < h) {
                     continue;
                 }

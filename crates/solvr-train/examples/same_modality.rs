@@ -21,6 +21,12 @@ fn main() -> anyhow::Result<()> {
         ..TrainConfig::default()
     };
     cfg.augment.enabled = aug;
+    if let Some(p) = args.next().and_then(|s| s.parse().ok()) {
+        cfg.thresholds.positive_max_dist = p;
+    }
+    if let Some(n) = args.next().and_then(|s| s.parse().ok()) {
+        cfg.thresholds.negative_dist = n;
+    }
     cfg.loss_weights.descriptor = 0.0;
     cfg.loss_weights.chamfer = 0.0;
     cfg.loss_weights.point_to_point = 0.0;
@@ -32,6 +38,7 @@ fn main() -> anyhow::Result<()> {
     };
     let tr = vec![same(1), same(2), same(3)];
     let val = vec![same(1001)];
+    let tr_copy = tr.clone();
     let s = train(&cfg, tr, val, false, &mut |e| {
         if let Event::Epoch(r) = e {
             println!(
@@ -41,5 +48,8 @@ fn main() -> anyhow::Result<()> {
         }
     })?;
     println!("untrained R@1 {:?}", s.untrained_recall_at_1);
+    let model = solvr_net::Model::load(&s.weights)?;
+    let r = solvr_train::trainer::validate(&model, &tr_copy, cfg.val_radius, 8)?;
+    println!("training towns R@1 {r:?}");
     Ok(())
 }

@@ -1,0 +1,80 @@
+//! Where does training start? Recall@1 of untrained models on simulated towns (submaps against
+//! scans): independent branch initialisations vs the submap branch started as a copy of the
+//! LiDAR branch, each with batch-norm in batch-statistics mode (running statistics are not yet
+//! meaningful at initialisation).
+//!
+//! cargo run --release -p solvr-train --example init_probe -- SEED...
+
+use solvr_net::{Branch, Model, ModelConfig};
+use solvr_train::recall::recall_at_1;
+use solvr_train::sources::{SourceConfig, sim_set};
+
+fn copy_lidar_into_submap(model: &Model) -> anyhow::Result<()> {
+    let vars = model.varmap().data().lock().expect("varmap").clone();
+    for (name, v) in &vars {
+        if let Some(rest) = name.strip_prefix("submap.") {
+            v.set(vars[&format!("lidar.{rest}")].as_tensor())?;
+        }
+    }
+    Ok(())
+}
+
+fn main() -> anyhow::Result<()> {
+    solvr_core::alloc::retain_freed_memory();
+    for seed in std::env::args().skip(1) {
+        let seed: u64 = seed.parse()?;
+        let set = sim_set(
+            seed,
+            &SourceConfig::default(),
+            "target/train-cache".as_ref(),
+            &|_, _, _| {},
+        )?;
+        let pos = |p: &solvr_train::dataset::Place| {
+            let t = p.world_from_frame.translation.vector;
+            [t.x, t.y, t.z]
+        };
+        let qp: Vec<[f64; 3]> = set.submaps.iter().map(pos).collect();
+        let dp: Vec<[f64; 3]> = set.scans.iter().map(pos).collect();
+        for shared in [false, true] {
+            let model = Model::new(ModelConfig::small(), 1)?;
+            if shared {
+                copy_lidar_into_submap(&model)?;
+            }
+            let g =
+                |clouds: Vec<solvr_core::PointCloud>, b: Branch| -> anyhow::Result<Vec<Vec<f32>>> {
+                    let mut out = Vec::new();
+                    for c in clouds.chunks(8) {
+                        out.extend(
+                            model
+                                .forward(c, b, true)?
+                                .global
+                                .detach()
+                                .to_vec2::<f32>()?,
+                        );
+                    }
+                    Ok(out)
+                };
+            let qd = g(
+                set.submaps.iter().map(|p| p.cloud.clone()).collect(),
+                Branch::Submap,
+            )?;
+            let dd = g(
+                set.scans.iter().map(|p| p.cloud.clone()).collect(),
+                Branch::Lidar,
+            )?;
+            println!(
+                "seed {seed} {}: R@1 5 m {:?}, 20 m {:?} ({} queries, {} scans)",
+                if shared {
+                    "shared init"
+                } else {
+                    "independent init"
+                },
+                recall_at_1(&qd, &qp, &dd, &dp, 5.0),
+                recall_at_1(&qd, &qp, &dd, &dp, 20.0),
+                qd.len(),
+                dd.len()
+            );
+        }
+    }
+    Ok(())
+}
