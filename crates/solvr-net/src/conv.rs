@@ -265,7 +265,7 @@ impl CustomOp2 for SparseConv {
         let gx = grad.apply_op2_no_bwd(
             &wt,
             &SparseConv {
-                map: Arc::new(self.map.transposed()),
+                map: self.map.transposed_shared(),
             },
         )?;
         let gw = x.contiguous()?.apply_op2_no_bwd(

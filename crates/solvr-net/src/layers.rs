@@ -88,59 +88,7 @@ impl<'a> ParamBuilder<'a> {
     }
 }
 
-/// Batch normalisation over the active sites of the whole batch.
-pub struct BatchNorm {
-    gamma: Tensor,
-    beta: Tensor,
-    running_mean: Var,
-    running_var: Var,
-    momentum: f64,
-    eps: f64,
-}
-
-impl BatchNorm {
-    pub fn new(pb: &mut ParamBuilder, name: &str, c: usize) -> Result<Self> {
-        pb.push(name);
-        let bn = BatchNorm {
-            gamma: pb.var("weight", &[c], Init::Const(1.0))?,
-            beta: pb.var("bias", &[c], Init::Const(0.0))?,
-            running_mean: pb.stat("running_mean", &[c], 0.0)?,
-            running_var: pb.stat("running_var", &[c], 1.0)?,
-            momentum: 0.1,
-            eps: 1e-5,
-        };
-        pb.pop();
-        Ok(bn)
-    }
-
-    pub fn forward(&self, x: &Tensor, train: bool) -> Result<Tensor> {
-        let f = || -> candle_core::Result<Tensor> {
-            let (mean, var) = if train {
-                let mean = x.mean_keepdim(0)?;
-                let centred = x.broadcast_sub(&mean)?;
-                let var = centred.sqr()?.mean_keepdim(0)?;
-                let m = self.momentum;
-                let rm = ((self.running_mean.as_tensor() * (1.0 - m))?
-                    + (mean.squeeze(0)?.detach() * m)?)?;
-                let rv = ((self.running_var.as_tensor() * (1.0 - m))?
-                    + (var.squeeze(0)?.detach() * m)?)?;
-                self.running_mean.set(&rm)?;
-                self.running_var.set(&rv)?;
-                (mean, var)
-            } else {
-                (
-                    self.running_mean.as_tensor().detach().unsqueeze(0)?,
-                    self.running_var.as_tensor().detach().unsqueeze(0)?,
-                )
-            };
-            let xn = x
-                .broadcast_sub(&mean)?
-                .broadcast_div(&(var + self.eps)?.sqrt()?)?;
-            xn.broadcast_mul(&self.gamma)?.broadcast_add(&self.beta)
-        };
-        f().map_err(ce)
-    }
-}
+pub use crate::batchnorm::BatchNorm;
 
 /// Per-cloud mean over active sites: N×C → B×C.
 pub fn segment_mean(x: &Tensor, coords: &CoordSet) -> candle_core::Result<Tensor> {
@@ -332,7 +280,7 @@ impl SparseConv {
                         "transposed convolution: the input is not the coarser set of the target",
                     ));
                 }
-                let map = Arc::new(map.transposed());
+                let map = map.transposed_shared();
                 SparseTensor::new(
                     fine.clone(),
                     sparse_conv(&x.feats, &self.w, &map).map_err(ce)?,
@@ -377,7 +325,7 @@ impl ResBlock {
 
     pub fn forward(&self, x: &SparseTensor, train: bool) -> Result<SparseTensor> {
         let h = self.conv1.forward(x, None)?;
-        let h = h.with_feats(self.bn1.forward(&h.feats, train)?.relu().map_err(ce)?);
+        let h = h.with_feats(self.bn1.forward_act(&h.feats, train, true)?);
         let h = self.conv2.forward(&h, None)?;
         let h = h.with_feats(self.bn2.forward(&h.feats, train)?);
         let h = self.eca.forward(&h)?;

@@ -9,6 +9,7 @@
 //!
 //! Everything runs on the CPU in f32 (the kernels also run in f64, for gradient checks).
 
+pub mod batchnorm;
 pub mod conv;
 mod kernels;
 pub mod layers;

@@ -221,11 +221,11 @@ impl Net {
 
     fn backbone(&self, x: &SparseTensor, train: bool) -> Result<Vec<SparseTensor>> {
         let h = self.conv0.forward(x, None)?;
-        let mut h = h.with_feats(self.bn0.forward(&h.feats, train)?.relu().map_err(ce)?);
+        let mut h = h.with_feats(self.bn0.forward_act(&h.feats, train, true)?);
         let mut out = vec![h.clone()];
         for (down, bn, block) in &self.levels {
             let d = down.forward(&h, None)?;
-            let d = d.with_feats(bn.forward(&d.feats, train)?.relu().map_err(ce)?);
+            let d = d.with_feats(bn.forward_act(&d.feats, train, true)?);
             h = block.forward(&d, train)?;
             out.push(h.clone());
         }

@@ -70,6 +70,8 @@ pub struct KernelMap {
     k_swapped: bool,
     /// The pairs regrouped for the register-blocked kernels, built on first use.
     blocked: OnceLock<Arc<BlockedPairs>>,
+    /// The transposed map (the backward pass's), built on first use.
+    transposed: OnceLock<Arc<KernelMap>>,
 }
 
 /// The pairs of a map cut into blocks of consecutive output rows and, inside each block,
@@ -160,6 +162,7 @@ impl KernelMap {
             by_k: Arc::new(by_k),
             k_swapped: false,
             blocked: OnceLock::new(),
+            transposed: OnceLock::new(),
         }
     }
 
@@ -174,7 +177,16 @@ impl KernelMap {
             by_k: self.by_k.clone(),
             k_swapped: !self.k_swapped,
             blocked: OnceLock::new(),
+            transposed: OnceLock::new(),
         }
+    }
+
+    /// [`KernelMap::transposed`], kept with this map so that every backward pass over it (and
+    /// every layer sharing it) reuses one copy and its blocked pairs.
+    pub fn transposed_shared(&self) -> Arc<KernelMap> {
+        self.transposed
+            .get_or_init(|| Arc::new(self.transposed()))
+            .clone()
     }
 
     /// The pairs by (output block, offset), for the register-blocked kernels.
