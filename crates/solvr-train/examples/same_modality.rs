@@ -3,14 +3,39 @@
 //! branch). If validation Recall@1 does not rise here, the fault is in the training pipeline,
 //! not in the cross-modal gap.
 //!
-//! cargo run --release -p solvr-train --example same_modality -- [epochs] [augment: 0|1]
+//! cargo run --release -p solvr-train --example same_modality -- [epochs] [augment: 0|1] [positive_max_dist] [negative_dist]
+//! SAME_MODALITY_EVAL=WEIGHTS cargo run --release -p solvr-train --example same_modality
 
 use solvr_train::synthetic::{ToyConfig, toy_town};
 use solvr_train::{Event, TrainConfig, train};
 
+/// A toy town whose "submaps" are its own scans.
+fn same(seed: u64) -> solvr_train::TrainSet {
+    let mut t = toy_town(seed, &ToyConfig::default());
+    t.submaps = t.scans.clone();
+    t
+}
+
 fn main() -> anyhow::Result<()> {
     solvr_core::alloc::retain_freed_memory();
     let mut args = std::env::args().skip(1);
+    // SAME_MODALITY_EVAL=WEIGHTS: Recall@1 at 5 and 20 m of saved weights on the training and
+    // validation towns, beside an untrained model; no training.
+    if let Some(w) = std::env::var_os("SAME_MODALITY_EVAL") {
+        let model = solvr_net::Model::load(w.as_ref())?;
+        let untrained = solvr_net::Model::new(solvr_net::ModelConfig::small(), 1)?;
+        for (name, sets) in [
+            ("train", vec![same(1), same(2), same(3)]),
+            ("val", vec![same(1001)]),
+        ] {
+            for r in [5.0, 20.0] {
+                let t = solvr_train::trainer::validate(&model, &sets, r, 8)?;
+                let u = solvr_train::trainer::validate(&untrained, &sets, r, 8)?;
+                println!("{name} R@1 {r} m: trained {t:?}, untrained {u:?}");
+            }
+        }
+        return Ok(());
+    }
     let epochs: usize = args.next().and_then(|s| s.parse().ok()).unwrap_or(8);
     let aug = args.next().is_some_and(|s| s == "1");
     let mut cfg = TrainConfig {
@@ -31,11 +56,6 @@ fn main() -> anyhow::Result<()> {
     cfg.loss_weights.chamfer = 0.0;
     cfg.loss_weights.point_to_point = 0.0;
     let _ = std::fs::remove_dir_all(&cfg.out);
-    let same = |seed| {
-        let mut t = toy_town(seed, &ToyConfig::default());
-        t.submaps = t.scans.clone();
-        t
-    };
     let tr = vec![same(1), same(2), same(3)];
     let val = vec![same(1001)];
     let tr_copy = tr.clone();
