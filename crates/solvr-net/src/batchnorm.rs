@@ -8,6 +8,7 @@
 //! Reductions run over fixed chunks of rows summed in order, so the result does not depend on
 //! the thread count.
 
+use crate::conv::{dims2, slice};
 use crate::layers::{ParamBuilder, ce};
 use candle_core::{CpuStorage, CustomOp3, DType, Layout, Shape, Tensor, Var};
 use rayon::prelude::*;
@@ -171,20 +172,6 @@ impl Elem for f64 {
     }
 }
 
-fn contiguous<'a, T>(v: &'a [T], l: &Layout, what: &str) -> candle_core::Result<&'a [T]> {
-    match l.contiguous_offsets() {
-        Some((a, b)) => Ok(&v[a..b]),
-        None => candle_core::bail!("batch norm: {what} must be contiguous"),
-    }
-}
-
-fn dims_nc(l: &Layout, what: &str) -> candle_core::Result<(usize, usize)> {
-    match l.dims() {
-        [n, c] => Ok((*n, *c)),
-        d => candle_core::bail!("batch norm: {what} must be N×C, got {d:?}"),
-    }
-}
-
 /// Rows per parallel task of the elementwise passes.
 const ROWS_PER_TASK: usize = 64;
 
@@ -230,7 +217,7 @@ impl CustomOp3 for BnTrain {
         s3: &CpuStorage,
         l3: &Layout,
     ) -> candle_core::Result<(CpuStorage, Shape)> {
-        let (n, c) = dims_nc(l1, "input")?;
+        let (n, c) = dims2(l1, "batch norm: input")?;
         if l2.dims() != [c] || l3.dims() != [c] {
             candle_core::bail!("batch norm: γ and β must have {c} entries");
         }
@@ -244,17 +231,17 @@ impl CustomOp3 for BnTrain {
         let out = match (s1, s2, s3) {
             (CpuStorage::F32(x), CpuStorage::F32(g), CpuStorage::F32(b)) => run(
                 self,
-                contiguous(x, l1, "x")?,
-                contiguous(g, l2, "γ")?,
-                contiguous(b, l3, "β")?,
+                slice(x, l1, "batch norm: x")?,
+                slice(g, l2, "batch norm: γ")?,
+                slice(b, l3, "batch norm: β")?,
                 n,
                 c,
             ),
             (CpuStorage::F64(x), CpuStorage::F64(g), CpuStorage::F64(b)) => run(
                 self,
-                contiguous(x, l1, "x")?,
-                contiguous(g, l2, "γ")?,
-                contiguous(b, l3, "β")?,
+                slice(x, l1, "batch norm: x")?,
+                slice(g, l2, "batch norm: γ")?,
+                slice(b, l3, "batch norm: β")?,
                 n,
                 c,
             ),
@@ -362,22 +349,24 @@ impl CustomOp3 for BnBackward {
         s3: &CpuStorage,
         l3: &Layout,
     ) -> candle_core::Result<(CpuStorage, Shape)> {
-        let (n, c) = dims_nc(l1, "input")?;
-        if dims_nc(l2, "gradient")? != (n, c) || dims_nc(l3, "output")? != (n, c) {
+        let (n, c) = dims2(l1, "batch norm: input")?;
+        if dims2(l2, "batch norm: gradient")? != (n, c)
+            || dims2(l3, "batch norm: output")? != (n, c)
+        {
             candle_core::bail!("batch norm backward: shapes differ");
         }
         let out = match (s1, s2, s3) {
             (CpuStorage::F32(x), CpuStorage::F32(g), CpuStorage::F32(y)) => f32::wrap(self.run(
-                contiguous(x, l1, "x")?,
-                contiguous(g, l2, "gradient")?,
-                contiguous(y, l3, "output")?,
+                slice(x, l1, "batch norm: x")?,
+                slice(g, l2, "batch norm: gradient")?,
+                slice(y, l3, "batch norm: output")?,
                 n,
                 c,
             )),
             (CpuStorage::F64(x), CpuStorage::F64(g), CpuStorage::F64(y)) => f64::wrap(self.run(
-                contiguous(x, l1, "x")?,
-                contiguous(g, l2, "gradient")?,
-                contiguous(y, l3, "output")?,
+                slice(x, l1, "batch norm: x")?,
+                slice(g, l2, "batch norm: gradient")?,
+                slice(y, l3, "batch norm: output")?,
                 n,
                 c,
             )),

@@ -175,17 +175,18 @@ fn weight_grad<T: Real>(x: &[T], g: &[T], cin: usize, cout: usize, map: &KernelM
     weight_grad_body(x, g, cin, cout, map, dw)
 }
 
-fn slice<'a, T>(v: &'a [T], l: &Layout, what: &str) -> candle_core::Result<&'a [T]> {
+/// The contiguous data of a custom op's input; `what` names the op and the input in the error.
+pub(crate) fn slice<'a, T>(v: &'a [T], l: &Layout, what: &str) -> candle_core::Result<&'a [T]> {
     match l.contiguous_offsets() {
         Some((a, b)) => Ok(&v[a..b]),
-        None => candle_core::bail!("sparse conv: {what} must be contiguous"),
+        None => candle_core::bail!("{what} must be contiguous"),
     }
 }
 
-fn dims2(l: &Layout, what: &str) -> candle_core::Result<(usize, usize)> {
+pub(crate) fn dims2(l: &Layout, what: &str) -> candle_core::Result<(usize, usize)> {
     match l.dims() {
         [a, b] => Ok((*a, *b)),
-        d => candle_core::bail!("sparse conv: {what} must be 2-D, got {d:?}"),
+        d => candle_core::bail!("{what} must be 2-D, got {d:?}"),
     }
 }
 
@@ -213,7 +214,7 @@ impl CustomOp2 for SparseConv {
         s2: &CpuStorage,
         l2: &Layout,
     ) -> candle_core::Result<(CpuStorage, Shape)> {
-        let (n_in, cin) = dims2(l1, "features")?;
+        let (n_in, cin) = dims2(l1, "sparse conv: features")?;
         let (k, wcin, cout) = dims3(l2, "weights")?;
         let m = &self.map;
         if n_in != m.n_in || k != m.volume || wcin != cin {
@@ -228,7 +229,10 @@ impl CustomOp2 for SparseConv {
         match (s1, s2) {
             (CpuStorage::F32(x), CpuStorage::F32(w)) => {
                 let mut out = vec![0f32; m.n_out * cout];
-                let (x, w) = (slice(x, l1, "features")?, slice(w, l2, "weights")?);
+                let (x, w) = (
+                    slice(x, l1, "sparse conv: features")?,
+                    slice(w, l2, "sparse conv: weights")?,
+                );
                 if crate::kernels::available(cout) {
                     crate::kernels::conv_f32(x, w, cin, cout, m, &mut out);
                 } else {
@@ -239,8 +243,8 @@ impl CustomOp2 for SparseConv {
             (CpuStorage::F64(x), CpuStorage::F64(w)) => {
                 let mut out = vec![0f64; m.n_out * cout];
                 gather_gemm(
-                    slice(x, l1, "features")?,
-                    slice(w, l2, "weights")?,
+                    slice(x, l1, "sparse conv: features")?,
+                    slice(w, l2, "sparse conv: weights")?,
                     cin,
                     cout,
                     &m.by_out,
@@ -295,14 +299,17 @@ impl CustomOp2 for WeightGrad {
         s2: &CpuStorage,
         l2: &Layout,
     ) -> candle_core::Result<(CpuStorage, Shape)> {
-        let (_, cin) = dims2(l1, "features")?;
-        let (_, cout) = dims2(l2, "gradient")?;
+        let (_, cin) = dims2(l1, "sparse conv: features")?;
+        let (_, cout) = dims2(l2, "sparse conv: gradient")?;
         let m = &self.map;
         let shape = Shape::from((m.volume, cin, cout));
         match (s1, s2) {
             (CpuStorage::F32(x), CpuStorage::F32(g)) => {
                 let mut dw = vec![0f32; m.volume * cin * cout];
-                let (x, g) = (slice(x, l1, "features")?, slice(g, l2, "gradient")?);
+                let (x, g) = (
+                    slice(x, l1, "sparse conv: features")?,
+                    slice(g, l2, "sparse conv: gradient")?,
+                );
                 if crate::kernels::available(cout) {
                     crate::kernels::weight_grad_f32(x, g, cin, cout, m, &mut dw);
                 } else {
@@ -313,8 +320,8 @@ impl CustomOp2 for WeightGrad {
             (CpuStorage::F64(x), CpuStorage::F64(g)) => {
                 let mut dw = vec![0f64; m.volume * cin * cout];
                 weight_grad(
-                    slice(x, l1, "features")?,
-                    slice(g, l2, "gradient")?,
+                    slice(x, l1, "sparse conv: features")?,
+                    slice(g, l2, "sparse conv: gradient")?,
                     cin,
                     cout,
                     m,
