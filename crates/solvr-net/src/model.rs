@@ -30,6 +30,9 @@ pub struct ModelConfig {
     pub global_dim: usize,
     pub gem_p: f64,
     pub gem_eps: f64,
+    /// Batch-normalise the pooled global descriptor (batch statistics in training, running ones
+    /// at inference). Off in the SPEC §3 design; weights without the field load with it off.
+    pub global_bn: bool,
     /// Backbone levels feeding the local head; keypoints live at the lowest.
     pub local_levels: [usize; 2],
     pub local_channels: usize,
@@ -60,6 +63,7 @@ impl ModelConfig {
             global_dim: 256,
             gem_p: 3.0,
             gem_eps: 1e-6,
+            global_bn: false,
             local_levels: [3, 4],
             local_channels: 64,
             desc_hidden: 96,
@@ -72,6 +76,9 @@ impl ModelConfig {
     }
 
     /// The same structure with a quarter of the backbone channels: trains in minutes on 2 cores.
+    /// It batch-normalises its global descriptor: on the toy world's same-modality check that
+    /// doubled validation Recall@1 (BENCHMARK.md, session 4). Weights saved before the field existed
+    /// load without it.
     pub fn small() -> Self {
         ModelConfig {
             name: "small".into(),
@@ -83,6 +90,7 @@ impl ModelConfig {
             keypoint_hidden: 16,
             sigma_hidden: 16,
             conv0_kernel: 3,
+            global_bn: true,
             ..ModelConfig::paper()
         }
     }
@@ -169,6 +177,7 @@ struct Net {
     global: Fpn,
     global_mlp: Mlp,
     gem_p: Tensor,
+    global_bn: Option<BatchNorm>,
     local: Fpn,
     desc: Mlp,
     keypoint: Mlp,
@@ -203,6 +212,11 @@ impl Net {
             [cfg.global_channels, cfg.global_hidden, cfg.global_dim],
         )?;
         let gem_p = pb.var("gem_p", &[1], crate::layers::Init::Const(cfg.gem_p))?;
+        let global_bn = if cfg.global_bn {
+            Some(BatchNorm::new(pb, "global_bn", cfg.global_dim)?)
+        } else {
+            None
+        };
         let local = Fpn::new(pb, "local_fpn", cfg, cfg.local_levels, cfg.local_channels)?;
         let lc = cfg.local_channels;
         Ok(Net {
@@ -212,6 +226,7 @@ impl Net {
             global,
             global_mlp,
             gem_p,
+            global_bn,
             local,
             desc: Mlp::new(pb, "desc_mlp", [lc, cfg.desc_hidden, cfg.desc_dim])?,
             keypoint: Mlp::new(pb, "keypoint_mlp", [lc, cfg.keypoint_hidden, 3])?,
@@ -318,6 +333,10 @@ impl Branches {
         let g = net.global.forward(&feats)?;
         let gf = net.global_mlp.forward(&g.feats)?;
         let global = gem(&gf, &net.gem_p, cfg.gem_eps, &g.coords).map_err(ce)?;
+        let global = match &net.global_bn {
+            Some(bn) => bn.forward(&global, train)?,
+            None => global,
+        };
 
         let l = net.local.forward(&feats)?;
         let desc = l2_normalise(&net.desc.forward(&l.feats)?).map_err(ce)?;

@@ -46,6 +46,10 @@ fn main() -> anyhow::Result<()> {
         ..TrainConfig::default()
     };
     cfg.augment.enabled = aug;
+    if let Some(b) = std::env::var("SM_BATCH").ok().and_then(|s| s.parse().ok()) {
+        cfg.batch_size = b;
+    }
+    cfg.batch_per_set = std::env::var("SM_PER_SET").is_ok();
     if let Some(p) = args.next().and_then(|s| s.parse().ok()) {
         cfg.thresholds.positive_max_dist = p;
     }

@@ -1,6 +1,6 @@
 //! A short training run on the toy world: the loss goes down, and a run interrupted after an
-//! epoch and resumed gives the same weights as an uninterrupted one (bit for bit). That validation
-//! Recall@1 ends above the untrained model's is the ignored test below: it does not, yet.
+//! epoch and resumed gives the same weights as an uninterrupted one (bit for bit); and validation
+//! Recall@1 ends above the untrained model's.
 
 use solvr_train::synthetic::{ToyConfig, toy_town};
 use solvr_train::{Event, TrainConfig, train};
@@ -76,16 +76,38 @@ fn learns_and_resumes_bit_identically() {
     let _ = std::fs::remove_dir_all(&root);
 }
 
+/// The toy world is cross-modal here (90° "camera" submaps against 360° scans), and 80 steps are
+/// few: the check is that training moves Recall@1 up, at 5 m (the validation figure, 32 queries)
+/// and at 20 m, not by how much. Training is deterministic, so this does not flake.
 #[test]
-#[ignore = "known weak: on the toy world validation R@1 stays at the untrained model's (2/32 queries) \
-            since the session-2 changes (small conv0 k3, FOV-limited inlier ratio, distance-bounded \
-            positives); see docs/bench/solvr-train.md"]
 fn recall_rises_above_untrained() {
     let root = std::env::temp_dir().join(format!("solvr-train-recall-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&root);
-    let s = run(&config(&root.join("full"), 6), false);
+    let mut cfg = config(&root.join("full"), 8);
+    cfg.batch_size = 8;
+    cfg.max_batches_per_epoch = 10;
+    cfg.lr_drop_epoch = 6;
+    let s = run(&cfg, false);
     let untrained = s.untrained_recall_at_1.unwrap();
     let trained = s.history.last().unwrap().recall_at_1.unwrap();
+    let val = vec![toy_town(1001, &small_toy())];
+    let model = solvr_net::Model::load(&s.weights).unwrap();
+    let fresh = solvr_net::Model::new(
+        solvr_train::trainer::model_config("small").unwrap(),
+        cfg.seed,
+    )
+    .unwrap();
+    let at20 = |m: &solvr_net::Model| {
+        solvr_train::trainer::validate(m, &val, 20.0, 8)
+            .unwrap()
+            .unwrap()
+    };
+    let (trained20, untrained20) = (at20(&model), at20(&fresh));
+    eprintln!("R@1 5 m {untrained} → {trained}, 20 m {untrained20} → {trained20}");
     let _ = std::fs::remove_dir_all(&root);
-    assert!(trained > untrained, "R@1 {untrained} → {trained}");
+    assert!(trained > untrained, "R@1 at 5 m {untrained} → {trained}");
+    assert!(
+        trained20 > untrained20,
+        "R@1 at 20 m {untrained20} → {trained20}"
+    );
 }
