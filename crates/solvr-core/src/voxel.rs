@@ -10,7 +10,7 @@ use rustc_hash::FxHashMap;
 #[inline(always)]
 pub fn floor_i32(x: f32) -> i32 {
     let t = x as i32;
-    t - ((x < t as f32) as i32)
+    t.saturating_sub((x < t as f32) as i32)
 }
 
 /// Integer voxel coordinates of a point at voxel size `voxel`.
@@ -83,6 +83,14 @@ mod tests {
         ];
         xs.extend((-2000..2000).map(|i| i as f32 * 0.173_1));
         xs.extend((-50..50).map(|i| i as f32));
+        xs.extend([
+            3e9,
+            -3e9,
+            f32::MAX,
+            f32::MIN,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+        ]);
         for x in xs {
             assert_eq!(floor_i32(x), x.floor() as i32, "x = {x}");
         }

@@ -156,6 +156,9 @@ fn gather_gemm<T: Real>(
     rows: &crate::sparse::Csr,
     out: &mut [T],
 ) {
+    if cout == 0 {
+        return; // nothing to compute, and rows of width 0 cannot be chunked
+    }
     #[cfg(target_arch = "x86_64")]
     if has_avx2() {
         // SAFETY: the CPU supports AVX2 (checked just above).
@@ -233,7 +236,7 @@ impl CustomOp2 for SparseConv {
                     slice(x, l1, "sparse conv: features")?,
                     slice(w, l2, "sparse conv: weights")?,
                 );
-                if crate::kernels::available(cout) {
+                if crate::kernels::available(cin, cout) {
                     crate::kernels::conv_f32(x, w, cin, cout, m, &mut out);
                 } else {
                     gather_gemm(x, w, cin, cout, &m.by_out, &mut out);
@@ -310,7 +313,7 @@ impl CustomOp2 for WeightGrad {
                     slice(x, l1, "sparse conv: features")?,
                     slice(g, l2, "sparse conv: gradient")?,
                 );
-                if crate::kernels::available(cout) {
+                if crate::kernels::available(cin, cout) {
                     crate::kernels::weight_grad_f32(x, g, cin, cout, m, &mut dw);
                 } else {
                     weight_grad(x, g, cin, cout, m, &mut dw);

@@ -13,17 +13,20 @@ use crate::sparse::{BlockedPairs, KernelMap};
 #[cfg(target_arch = "x86_64")]
 use std::arch::x86_64::*;
 
-/// Whether the fast path can run: AVX2 + FMA and a multiple of 8 output channels.
-pub fn available(cout: usize) -> bool {
+/// Whether the fast path can run: AVX2 + FMA, some input channels and a (non-zero) multiple of 8
+/// output channels.
+pub fn available(cin: usize, cout: usize) -> bool {
     #[cfg(target_arch = "x86_64")]
     {
-        cout.is_multiple_of(8)
+        cin > 0
+            && cout > 0
+            && cout.is_multiple_of(8)
             && std::is_x86_feature_detected!("avx2")
             && std::is_x86_feature_detected!("fma")
     }
     #[cfg(not(target_arch = "x86_64"))]
     {
-        let _ = cout;
+        let _ = (cin, cout);
         false
     }
 }
