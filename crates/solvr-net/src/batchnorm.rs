@@ -46,17 +46,11 @@ impl BatchNorm {
     /// updates the running ones; evaluation mode uses the running statistics.
     pub fn forward_act(&self, x: &Tensor, train: bool, relu: bool) -> Result<Tensor> {
         if !train {
-            let f = || -> candle_core::Result<Tensor> {
-                let mean = self.running_mean.as_tensor().detach().unsqueeze(0)?;
-                let var = self.running_var.as_tensor().detach().unsqueeze(0)?;
-                let y = x
-                    .broadcast_sub(&mean)?
-                    .broadcast_div(&(var + self.eps)?.sqrt()?)?
-                    .broadcast_mul(&self.gamma)?
-                    .broadcast_add(&self.beta)?;
-                if relu { y.relu() } else { Ok(y) }
-            };
-            return f().map_err(ce);
+            let mean = self.running_mean.as_tensor().detach().unsqueeze(0);
+            let var = self.running_var.as_tensor().detach().unsqueeze(0);
+            return mean
+                .and_then(|m| self.normalise(x, &m, &var?, relu))
+                .map_err(ce);
         }
         let stats = Arc::new(Mutex::new(None));
         let op = BnTrain {
@@ -88,9 +82,20 @@ impl BatchNorm {
     /// The same training-mode BN (+ ReLU) with stock candle ops: the tests' reference.
     pub fn forward_reference(&self, x: &Tensor, relu: bool) -> candle_core::Result<Tensor> {
         let mean = x.mean_keepdim(0)?;
-        let centred = x.broadcast_sub(&mean)?;
-        let var = centred.sqr()?.mean_keepdim(0)?;
-        let y = centred
+        let var = x.broadcast_sub(&mean)?.sqr()?.mean_keepdim(0)?;
+        self.normalise(x, &mean, &var, relu)
+    }
+
+    /// (x − mean) / √(var + ε) · γ + β, then ReLU when `relu` is set, with stock ops (1×C stats).
+    fn normalise(
+        &self,
+        x: &Tensor,
+        mean: &Tensor,
+        var: &Tensor,
+        relu: bool,
+    ) -> candle_core::Result<Tensor> {
+        let y = x
+            .broadcast_sub(mean)?
             .broadcast_div(&(var + self.eps)?.sqrt()?)?
             .broadcast_mul(&self.gamma)?
             .broadcast_add(&self.beta)?;
@@ -379,23 +384,9 @@ impl CustomOp3 for BnBackward {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::test_util::max_abs_diff;
     use candle_core::Device;
     use candle_nn::VarMap;
-
-    fn max_abs_diff(a: &Tensor, b: &Tensor) -> f64 {
-        (a - b)
-            .unwrap()
-            .abs()
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .max(0)
-            .unwrap()
-            .to_dtype(DType::F64)
-            .unwrap()
-            .to_scalar()
-            .unwrap()
-    }
 
     #[test]
     fn fused_matches_stock_ops_forward_and_backward() {

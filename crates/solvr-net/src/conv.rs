@@ -377,6 +377,7 @@ pub fn supported_dtype(d: DType) -> bool {
 mod tests {
     use super::*;
     use crate::sparse::CoordSet;
+    use crate::test_util::max_abs_diff;
     use candle_core::{Device, Var};
     use rand::{RngExt, SeedableRng};
     use rand_chacha::ChaCha8Rng;
@@ -416,21 +417,6 @@ mod tests {
         Tensor::from_vec(v, shape, &Device::Cpu)
             .unwrap()
             .to_dtype(dtype)
-            .unwrap()
-    }
-
-    fn max_abs_diff(a: &Tensor, b: &Tensor) -> f64 {
-        (a - b)
-            .unwrap()
-            .abs()
-            .unwrap()
-            .flatten_all()
-            .unwrap()
-            .max(0)
-            .unwrap()
-            .to_dtype(DType::F64)
-            .unwrap()
-            .to_scalar::<f64>()
             .unwrap()
     }
 

@@ -16,6 +16,8 @@ pub mod layers;
 pub mod model;
 pub mod quant;
 pub mod sparse;
+#[cfg(test)]
+mod test_util;
 
 pub use model::ModelConfig;
 pub use quant::Quantisation;

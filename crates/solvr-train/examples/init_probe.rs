@@ -29,12 +29,12 @@ fn main() -> anyhow::Result<()> {
             "target/train-cache".as_ref(),
             &|_, _, _| {},
         )?;
-        let pos = |p: &solvr_train::dataset::Place| {
-            let t = p.world_from_frame.translation.vector;
-            [t.x, t.y, t.z]
-        };
-        let qp: Vec<[f64; 3]> = set.submaps.iter().map(pos).collect();
-        let dp: Vec<[f64; 3]> = set.scans.iter().map(pos).collect();
+        let qp: Vec<[f64; 3]> = set
+            .submaps
+            .iter()
+            .map(solvr_train::Place::position)
+            .collect();
+        let dp: Vec<[f64; 3]> = set.scans.iter().map(solvr_train::Place::position).collect();
         for shared in [false, true] {
             let model = Model::new(ModelConfig::small(), 1)?;
             if shared {

@@ -10,6 +10,14 @@ pub struct Place {
     pub world_from_frame: Iso3,
 }
 
+impl Place {
+    /// The frame's origin in the world.
+    pub fn position(&self) -> [f64; 3] {
+        let t = self.world_from_frame.translation.vector;
+        [t.x, t.y, t.z]
+    }
+}
+
 /// One sequence's anchors (submaps) and candidates (scans); poses share one world frame.
 #[derive(Clone, Debug)]
 pub struct TrainSet {

@@ -12,7 +12,7 @@ use crate::adam::{Adam, AdamParams};
 use crate::augment::{augment, pair_motion};
 use crate::checkpoint::{self, State};
 use crate::config::TrainConfig;
-use crate::dataset::TrainSet;
+use crate::dataset::{Place, TrainSet};
 use crate::inlier::cached_table;
 use crate::losses::{chamfer_loss, descriptor_loss, point_to_point_loss, triplet_loss};
 use crate::recall::recall_at_1;
@@ -191,12 +191,8 @@ pub fn validate(
         let scan: Vec<PointCloud> = s.scans.iter().map(|p| p.cloud.clone()).collect();
         let qd = globals(model, &sub, Branch::Submap, chunk)?;
         let dd = globals(model, &scan, Branch::Lidar, chunk)?;
-        let pos = |p: &crate::dataset::Place| {
-            let t = p.world_from_frame.translation.vector;
-            [t.x, t.y, t.z]
-        };
-        let qp: Vec<[f64; 3]> = s.submaps.iter().map(pos).collect();
-        let dp: Vec<[f64; 3]> = s.scans.iter().map(pos).collect();
+        let qp: Vec<[f64; 3]> = s.submaps.iter().map(Place::position).collect();
+        let dp: Vec<[f64; 3]> = s.scans.iter().map(Place::position).collect();
         let evaluated = qp
             .iter()
             .filter(|q| {
