@@ -11,6 +11,7 @@ pub mod depth;
 pub mod error;
 pub mod image;
 pub mod kdtree;
+pub mod pipeline;
 pub mod se3;
 pub mod voxel;
 

@@ -248,11 +248,14 @@ pub fn query_submaps(
     let first = frames.start;
     let n = frames.len();
     let poses: Vec<Iso3> = frames.clone().map(|i| seq.world_from_cam(i)).collect();
-    let mut depth_of = |i: usize| {
+    let depth_of = |i: usize| {
         let (l, r) = seq.stereo(first + i)?;
         depth.estimate(&l, &r, &calib)
     };
-    let mut subs = solvr_submap::build_submaps(&mut depth_of, n, &poses, &calib, config, progress)?;
+    // The next frame's depth is computed while this one is fused.
+    let mut subs = solvr_core::pipeline::prefetch(n, depth_of, |next| {
+        solvr_submap::build_submaps(next, n, &poses, &calib, config, progress)
+    })?;
     for s in &mut subs {
         s.ref_frame += first;
         s.frames = s.frames.start + first..s.frames.end + first;

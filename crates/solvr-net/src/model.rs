@@ -33,6 +33,9 @@ pub struct ModelConfig {
     /// Batch-normalise the pooled global descriptor (batch statistics in training, running ones
     /// at inference). Off in the SPEC §3 design; weights without the field load with it off.
     pub global_bn: bool,
+    /// One network for both branches (submap and LiDAR) instead of two with separate weights.
+    /// Off in the SPEC §3 design; weights without the field load with it off.
+    pub shared_branches: bool,
     /// Backbone levels feeding the local head; keypoints live at the lowest.
     pub local_levels: [usize; 2],
     pub local_channels: usize,
@@ -64,6 +67,7 @@ impl ModelConfig {
             gem_p: 3.0,
             gem_eps: 1e-6,
             global_bn: false,
+            shared_branches: false,
             local_levels: [3, 4],
             local_channels: 64,
             desc_hidden: 96,
@@ -299,7 +303,8 @@ fn keypoint_positions(
 
 pub(crate) struct Branches {
     submap: Net,
-    lidar: Net,
+    /// `None` when the config shares one network between the branches.
+    lidar: Option<Net>,
 }
 
 impl Branches {
@@ -307,9 +312,14 @@ impl Branches {
         pb.push("submap");
         let submap = Net::new(pb, cfg)?;
         pb.pop();
-        pb.push("lidar");
-        let lidar = Net::new(pb, cfg)?;
-        pb.pop();
+        let lidar = if cfg.shared_branches {
+            None
+        } else {
+            pb.push("lidar");
+            let net = Net::new(pb, cfg)?;
+            pb.pop();
+            Some(net)
+        };
         Ok(Branches { submap, lidar })
     }
 
@@ -325,7 +335,7 @@ impl Branches {
         }
         let net = match branch {
             Branch::Submap => &self.submap,
-            Branch::Lidar => &self.lidar,
+            Branch::Lidar => self.lidar.as_ref().unwrap_or(&self.submap),
         };
         let (x, inputs) = voxelise(clouds, &cfg.quant, DType::F32)?;
         let feats = net.backbone(&x, train)?;

@@ -32,6 +32,8 @@ struct Tally {
     rte: Vec<f64>,
     ms: Vec<f64>,
     feat_ms: Vec<f64>,
+    match_ms: Vec<f64>,
+    solve_ms: Vec<f64>,
     corr: Vec<f64>,
 }
 
@@ -50,6 +52,8 @@ fn mean(v: &[f64]) -> f64 {
 }
 
 fn main() -> anyhow::Result<()> {
+    // As the solvr binary does: freed multi-MB matrices stay mapped between registrations.
+    solvr_core::alloc::retain_freed_memory();
     let data = PathBuf::from(arg("--data", "/work/shared/data/kitti-raw/2011_09_26"));
     let draws: usize = arg("--draws", "10").parse()?;
     let out = PathBuf::from(arg("--out", "target/reg-bench/kitti"));
@@ -127,6 +131,8 @@ fn main() -> anyhow::Result<()> {
                             }
                             t.ms.push(r.ms);
                             t.feat_ms.push(st.features_ms);
+                            t.match_ms.push(st.matching_ms);
+                            t.solve_ms.push(st.solve_ms);
                             t.corr.push(st.correspondences as f64);
                             eprintln!(
                                 "{fa}->{fb} #{d} {method}: {er:.2}° {et:.2} m {:.0} ms",
@@ -141,18 +147,20 @@ fn main() -> anyhow::Result<()> {
     }
     manifest.flush()?;
     println!(
-        "| method | success | RRE ° (mean, successes) | RTE m (mean, successes) | ms end to end (median) | features ms (median) | correspondences (median) |"
+        "| method | success | RRE ° (mean, successes) | RTE m (mean, successes) | ms end to end (median) | features ms (median, both clouds) | matching ms (median) | solve ms (median) | correspondences (median) |"
     );
-    println!("|---|---:|---:|---:|---:|---:|---:|");
+    println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|");
     for (t, name) in tallies.iter().zip(["FPFH + spectral", "FPFH + RANSAC"]) {
         println!(
-            "| {name} | {}/{} | {:.2} | {:.2} | {:.0} | {:.0} | {:.0} |",
+            "| {name} | {}/{} | {:.2} | {:.2} | {:.0} | {:.0} | {:.1} | {:.2} | {:.0} |",
             t.ok,
             t.runs,
             mean(&t.rre),
             mean(&t.rte),
             median(&t.ms),
             median(&t.feat_ms),
+            median(&t.match_ms),
+            median(&t.solve_ms),
             median(&t.corr)
         );
     }

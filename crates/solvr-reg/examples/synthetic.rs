@@ -1,9 +1,13 @@
 //! Robustness and speed of spectral matching vs RANSAC on synthetic correspondences.
 //!
-//! cargo run --release -p solvr-reg --example synthetic -- [--trials 100] [--instances 5] [--out DIR]
+//! cargo run --release -p solvr-reg --example synthetic -- [--trials 100] [--large-trials 100]
+//!     [--instances 5] [--out DIR]
 //!
 //! Robustness: 1,000 correspondences, σ = 0.05 m Gaussian noise on inliers, outlier ratios
 //! 10–97 %, `--trials` draws each: success (5°, 2 m) of spectral and RANSAC (confidence 0.999).
+//! Large inputs: 5,000 correspondences at 50 / 90 / 95 / 97 % outliers, `--large-trials` draws
+//! each: the default spectral (above `max_matrix_size` the subset approximation) against the
+//! exact matrix and RANSAC.
 //! Speed: 128 / 256 / 1,000 / 5,000 correspondences at 50 / 90 / 95 % outliers, `--instances`
 //! draws each; every instance is written to DIR/pairs_N_R_K.bin (u32 n, n × 6 f32 src|dst,
 //! 16 f64 gt row-major) so that bench/open3d_ransac.py times Open3D on identical input, and the
@@ -36,6 +40,8 @@ fn median(mut v: Vec<f64>) -> f64 {
 }
 
 fn main() -> std::io::Result<()> {
+    // As the solvr binary does: freed multi-MB matrices stay mapped between registrations.
+    solvr_core::alloc::retain_freed_memory();
     let trials: usize = arg("--trials", "100").parse().expect("--trials N");
     let instances: usize = arg("--instances", "5").parse().expect("--instances N");
     let out = PathBuf::from(arg("--out", "target/reg-bench"));
@@ -71,6 +77,49 @@ fn main() -> std::io::Result<()> {
             ratio * 100.0,
             median(ms_s),
             median(ms_r)
+        );
+    }
+
+    let large: usize = arg("--large-trials", "100")
+        .parse()
+        .expect("--large-trials N");
+    let exact = SpectralConfig {
+        max_matrix_size: None,
+        ..sc.clone()
+    };
+    println!(
+        "\n## Robustness at 5,000 correspondences: the subset approximation (max_matrix_size {:?}) vs the exact matrix, {large} trials per ratio\n",
+        sc.max_matrix_size
+    );
+    println!(
+        "| outliers | capped success | exact success | RANSAC success | capped ms (median) | exact ms (median) | RANSAC ms (median) |"
+    );
+    println!("|---:|---:|---:|---:|---:|---:|---:|");
+    for ratio in [0.5, 0.9, 0.95, 0.97] {
+        let mut rng = ChaCha8Rng::seed_from_u64(5000 + (ratio * 1000.0) as u64);
+        let mut ok = [0usize; 3];
+        let mut ms: [Vec<f64>; 3] = Default::default();
+        for t in 0..large {
+            let s = synth_pairs(&mut rng, 5000, ratio, 0.05);
+            let runs = [
+                spectral(&s.src, &s.dst, &sc),
+                spectral(&s.src, &s.dst, &exact),
+                ransac(&s.src, &s.dst, &rc, t as u64),
+            ];
+            for (k, r) in runs.into_iter().enumerate() {
+                if let Ok(r) = r {
+                    ok[k] += success(&r.target_from_source, &s.target_from_source) as usize;
+                    ms[k].push(r.ms);
+                }
+            }
+        }
+        let [m0, m1, m2] = ms.map(median);
+        println!(
+            "| {:.0} % | {}/{large} | {}/{large} | {}/{large} | {m0:.3} | {m1:.2} | {m2:.2} |",
+            ratio * 100.0,
+            ok[0],
+            ok[1],
+            ok[2]
         );
     }
 

@@ -1,6 +1,9 @@
 //! Correspondences by nearest neighbour in descriptor space (SPEC §5), brute force: for 33-d FPFH
-//! and 128-d learned descriptors a kd-tree loses to a well-vectorised scan.
+//! and 128-d learned descriptors a kd-tree loses to a well-vectorised scan. The scan is compiled
+//! for AVX-512 or AVX2 + FMA when the CPU has them (picked at run time, plain loops otherwise);
+//! the mutual check reads the distance matrix once for both directions.
 
+use crate::consistency::Isa;
 use rayon::prelude::*;
 
 /// Keypoints of one cloud with their descriptors.
@@ -102,19 +105,36 @@ impl Blocked {
             dim,
         }
     }
+}
+
+/// a·b + c, fused where the caller's instruction set has FMA (one rounding instead of two).
+#[inline(always)]
+fn madd<const FUSED: bool>(a: f32, b: f32, c: f32) -> f32 {
+    if FUSED { a.mul_add(b, c) } else { a * b + c }
+}
+
+type Best = Vec<(f32, u32)>;
+
+impl Blocked {
+    /// q · r for the LANES rows of block `b`.
+    #[inline(always)]
+    fn dots<const FUSED: bool>(&self, b: usize, q: &[f32]) -> [f32; LANES] {
+        let block = &self.data[b * self.dim * LANES..(b + 1) * self.dim * LANES];
+        let mut acc = [0.0f32; LANES];
+        for (col, &qk) in block.chunks_exact(LANES).zip(q) {
+            for l in 0..LANES {
+                acc[l] = madd::<FUSED>(qk, col[l], acc[l]);
+            }
+        }
+        acc
+    }
 
     /// Index of the row nearest to `q` in L2 (ties to the lower index).
-    fn nearest(&self, q: &[f32]) -> usize {
-        let dim = self.dim;
+    #[inline(always)]
+    fn nearest_generic<const FUSED: bool>(&self, q: &[f32]) -> usize {
         let (mut best, mut best_i) = (f32::INFINITY, 0usize);
-        for (b, block) in self.data.chunks_exact(dim * LANES).enumerate() {
-            let mut acc = [0.0f32; LANES];
-            for (k, col) in block.chunks_exact(LANES).enumerate() {
-                let qk = q[k];
-                for l in 0..LANES {
-                    acc[l] += qk * col[l];
-                }
-            }
+        for b in 0..self.norm2.len() / LANES {
+            let acc = self.dots::<FUSED>(b, q);
             // ‖q − r‖² − ‖q‖² = ‖r‖² − 2 q·r: ‖q‖² is common to every row.
             let norms = &self.norm2[b * LANES..(b + 1) * LANES];
             for l in 0..LANES {
@@ -127,6 +147,150 @@ impl Blocked {
         }
         best_i.min(self.n.saturating_sub(1))
     }
+
+    /// One pass over the distance matrix of `queries` (rows `first..`) against every row, for
+    /// both directions at once: for each query its nearest row, and for each row its nearest
+    /// query of this chunk, as (‖q − r‖², index) pairs. Both directions read the same matrix
+    /// entries, so the mutual check compares like with like; ties go to the lower index.
+    #[inline(always)]
+    fn both_ways_generic<const FUSED: bool>(&self, queries: &[f32], first: usize) -> (Best, Best) {
+        let nb = self.norm2.len() / LANES;
+        let mut col_d = vec![f32::INFINITY; nb * LANES];
+        let mut col_i = vec![u32::MAX; nb * LANES];
+        let mut rows = Vec::with_capacity(queries.len() / self.dim);
+        for (k, q) in queries.chunks_exact(self.dim).enumerate() {
+            let qi = (first + k) as u32;
+            let qn: f32 = q.iter().map(|v| v * v).sum();
+            let mut rd = [f32::INFINITY; LANES];
+            let mut ri = [0u32; LANES];
+            for b in 0..nb {
+                let acc = self.dots::<FUSED>(b, q);
+                let norms = &self.norm2[b * LANES..(b + 1) * LANES];
+                let cd = &mut col_d[b * LANES..(b + 1) * LANES];
+                let ci = &mut col_i[b * LANES..(b + 1) * LANES];
+                // Selects rather than branches, so the lanes stay vectorised.
+                for l in 0..LANES {
+                    let d = qn + norms[l] - 2.0 * acc[l];
+                    let row_better = d < rd[l];
+                    rd[l] = if row_better { d } else { rd[l] };
+                    ri[l] = if row_better {
+                        (b * LANES + l) as u32
+                    } else {
+                        ri[l]
+                    };
+                    let col_better = d < cd[l];
+                    cd[l] = if col_better { d } else { cd[l] };
+                    ci[l] = if col_better { qi } else { ci[l] };
+                }
+            }
+            let mut best = (f32::INFINITY, u32::MAX);
+            for l in 0..LANES {
+                if rd[l] < best.0 || (rd[l] == best.0 && ri[l] < best.1) {
+                    best = (rd[l], ri[l]);
+                }
+            }
+            rows.push(best);
+        }
+        let cols = col_d.into_iter().zip(col_i).take(self.n).collect();
+        (rows, cols)
+    }
+
+    fn nearest(&self, isa: Isa, q: &[f32]) -> usize {
+        match isa {
+            // SAFETY: the variants are only constructed after detecting the features.
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx512 => unsafe { self.nearest_avx512(q) },
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx2 => unsafe { self.nearest_avx2(q) },
+            Isa::Scalar => self.nearest_generic::<false>(q),
+        }
+    }
+
+    fn both_ways(&self, isa: Isa, queries: &[f32], first: usize) -> (Best, Best) {
+        match isa {
+            // SAFETY: as above.
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx512 => unsafe { self.both_ways_avx512(queries, first) },
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx2 => unsafe { self.both_ways_avx2(queries, first) },
+            Isa::Scalar => self.both_ways_generic::<false>(queries, first),
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    fn nearest_avx2(&self, q: &[f32]) -> usize {
+        self.nearest_generic::<true>(q)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    fn nearest_avx512(&self, q: &[f32]) -> usize {
+        self.nearest_generic::<true>(q)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    fn both_ways_avx2(&self, queries: &[f32], first: usize) -> (Best, Best) {
+        self.both_ways_generic::<true>(queries, first)
+    }
+
+    /// As `both_ways_generic`, with the per-lane minimum updates as masked moves: LLVM keeps
+    /// the generic selects scalar (a compare and branch per lane, as costly as the dots).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    fn both_ways_avx512(&self, queries: &[f32], first: usize) -> (Best, Best) {
+        use std::arch::x86_64::*;
+        const _: () = assert!(LANES == 16);
+        let nb = self.norm2.len() / LANES;
+        let mut col_d = vec![f32::INFINITY; nb * LANES];
+        let mut col_i = vec![u32::MAX; nb * LANES];
+        let mut rows = Vec::with_capacity(queries.len() / self.dim);
+        let lane = _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15);
+        for (k, q) in queries.chunks_exact(self.dim).enumerate() {
+            let qi = _mm512_set1_epi32((first + k) as i32);
+            let qn = _mm512_set1_ps(q.iter().map(|v| v * v).sum());
+            let mut rd = _mm512_set1_ps(f32::INFINITY);
+            let mut ri = _mm512_setzero_si512();
+            for b in 0..nb {
+                let acc = self.dots::<true>(b, q);
+                // SAFETY: norm2, col_d and col_i hold nb·16 elements; acc holds 16.
+                unsafe {
+                    let at = b * LANES;
+                    let norms = _mm512_loadu_ps(self.norm2.as_ptr().add(at));
+                    let d = _mm512_fnmadd_ps(
+                        _mm512_set1_ps(2.0),
+                        _mm512_loadu_ps(acc.as_ptr()),
+                        _mm512_add_ps(qn, norms),
+                    );
+                    let m = _mm512_cmp_ps_mask::<_CMP_LT_OQ>(d, rd);
+                    rd = _mm512_mask_mov_ps(rd, m, d);
+                    let idx = _mm512_add_epi32(_mm512_set1_epi32(at as i32), lane);
+                    ri = _mm512_mask_mov_epi32(ri, m, idx);
+                    let cp = col_d.as_mut_ptr().add(at);
+                    let cd = _mm512_loadu_ps(cp);
+                    let mc = _mm512_cmp_ps_mask::<_CMP_LT_OQ>(d, cd);
+                    _mm512_mask_storeu_ps(cp, mc, d);
+                    _mm512_mask_storeu_epi32(col_i.as_mut_ptr().add(at).cast(), mc, qi);
+                }
+            }
+            let (mut dl, mut il) = ([0.0f32; LANES], [0u32; LANES]);
+            // SAFETY: both arrays hold 16 elements.
+            unsafe {
+                _mm512_storeu_ps(dl.as_mut_ptr(), rd);
+                _mm512_storeu_si512(il.as_mut_ptr().cast(), ri);
+            }
+            let mut best = (f32::INFINITY, u32::MAX);
+            for l in 0..LANES {
+                if dl[l] < best.0 || (dl[l] == best.0 && il[l] < best.1) {
+                    best = (dl[l], il[l]);
+                }
+            }
+            rows.push(best);
+        }
+        let cols = col_d.into_iter().zip(col_i).take(self.n).collect();
+        (rows, cols)
+    }
 }
 
 /// For every row of `queries`, the index of its nearest row in `base` (parallel).
@@ -135,9 +299,40 @@ pub fn nearest_rows(queries: &[f32], base: &[f32], dim: usize) -> Vec<usize> {
         return Vec::new();
     }
     let blocked = Blocked::new(base, dim);
+    let isa = Isa::detect();
     queries
         .par_chunks_exact(dim)
-        .map(|q| blocked.nearest(q))
+        .map(|q| blocked.nearest(isa, q))
+        .collect()
+}
+
+/// Mutual nearest neighbours of `src` rows among `dst` rows and back, from one pass over the
+/// distance matrix (rayon over chunks of source rows, each with its own column minima, merged
+/// by (distance, index) so the result does not depend on the split).
+fn mutual_pairs(src: &[f32], dst: &[f32], dim: usize) -> Vec<(usize, usize)> {
+    let blocked = Blocked::new(dst, dim);
+    let isa = Isa::detect();
+    let chunk_rows = 256;
+    let parts: Vec<(Best, Best)> = src
+        .par_chunks(chunk_rows * dim)
+        .enumerate()
+        .map(|(c, q)| blocked.both_ways(isa, q, c * chunk_rows))
+        .collect();
+    let mut col_best = vec![(f32::INFINITY, u32::MAX); blocked.n];
+    let mut row_best = Vec::with_capacity(src.len() / dim);
+    for (rows, cols) in parts {
+        row_best.extend(rows);
+        for (b, c) in col_best.iter_mut().zip(cols) {
+            if c.0 < b.0 || (c.0 == b.0 && c.1 < b.1) {
+                *b = c;
+            }
+        }
+    }
+    row_best
+        .into_iter()
+        .enumerate()
+        .filter(|&(i, (_, j))| (j as usize) < blocked.n && col_best[j as usize].1 as usize == i)
+        .map(|(i, (_, j))| (i, j as usize))
         .collect()
 }
 
@@ -153,15 +348,11 @@ pub fn correspondences(src: &Keypoints, dst: &Keypoints, mutual: bool) -> Vec<(u
     {
         return Vec::new();
     }
-    let fwd = nearest_rows(&src.desc, &dst.desc, src.dim);
     if !mutual {
+        let fwd = nearest_rows(&src.desc, &dst.desc, src.dim);
         return fwd.into_iter().enumerate().collect();
     }
-    let back = nearest_rows(&dst.desc, &src.desc, src.dim);
-    fwd.into_iter()
-        .enumerate()
-        .filter(|&(i, j)| back[j] == i)
-        .collect()
+    mutual_pairs(&src.desc, &dst.desc, src.dim)
 }
 
 /// The paired coordinate arrays the solvers take.
@@ -213,6 +404,51 @@ mod tests {
         let (a, b) = (random_kp(&mut rng, 5, 33), random_kp(&mut rng, 5, 32));
         assert!(correspondences(&a, &b, false).is_empty());
         assert!(correspondences(&a, &Keypoints::default(), false).is_empty());
+    }
+
+    #[test]
+    fn mutual_pass_equals_two_nearest_searches_on_every_isa() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        // 600 source rows: several rayon chunks of 256, so the column-minimum merge runs.
+        let (a, b) = (random_kp(&mut rng, 600, 33), random_kp(&mut rng, 70, 33));
+        let d = |i: usize, j: usize| {
+            (0..33)
+                .map(|x| (a.row(i)[x] as f64 - b.row(j)[x] as f64).powi(2))
+                .sum::<f64>()
+        };
+        let fwd: Vec<usize> = (0..600)
+            .map(|i| {
+                (0..70)
+                    .min_by(|&x, &y| d(i, x).total_cmp(&d(i, y)))
+                    .unwrap()
+            })
+            .collect();
+        let back: Vec<usize> = (0..70)
+            .map(|j| {
+                (0..600)
+                    .min_by(|&x, &y| d(x, j).total_cmp(&d(y, j)))
+                    .unwrap()
+            })
+            .collect();
+        let want: Vec<(usize, usize)> = (0..600)
+            .filter(|&i| back[fwd[i]] == i)
+            .map(|i| (i, fwd[i]))
+            .collect();
+        assert!(want.len() > 10);
+        let blocked = Blocked::new(&b.desc, 33);
+        let mut isas = vec![Isa::Scalar, Isa::detect()];
+        isas.dedup();
+        for isa in isas {
+            let (rows, cols) = blocked.both_ways(isa, &a.desc, 0);
+            let got: Vec<(usize, usize)> = rows
+                .iter()
+                .enumerate()
+                .filter(|&(i, r)| cols[r.1 as usize].1 as usize == i)
+                .map(|(i, r)| (i, r.1 as usize))
+                .collect();
+            assert_eq!(got, want, "{isa:?}");
+        }
+        assert_eq!(mutual_pairs(&a.desc, &b.desc, 33), want);
     }
 
     #[test]

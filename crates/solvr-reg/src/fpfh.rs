@@ -3,8 +3,12 @@
 //! point's SPFH plus the 1/d²-weighted mean of its neighbours' SPFHs. Neighbourhoods are Open3D's
 //! "hybrid" search: at most `max_nn` nearest points within the radius.
 //!
-//! SPFHs are computed for every downsampled point (the neighbours of keypoints need them), the
-//! FPFH only for the keypoints.
+//! SPFHs are computed for every downsampled point (the neighbours of keypoints need them: with
+//! uniform 1 m keypoints and a 1.5 m radius that is nearly every point), the FPFH only for the
+//! keypoints. Where the time went and what replaced it (a KITTI scan, ~22.6k points after the
+//! 0.3 m voxel grid): one kd-tree query per point → one uniform-grid pass (`grid`); an iterative
+//! 3×3 eigen-solver per normal → the closed form (`sym3_smallest`); libm atan2 and a scalar
+//! loop per neighbour pair → one vectorised pass per point (`spfh`).
 
 use crate::Keypoints;
 use nalgebra::{Matrix3, Vector3};
@@ -104,6 +108,48 @@ fn nearest_first(nb: &mut Vec<(usize, f32)>, k: usize) {
     }
 }
 
+/// Descending eigenvalues of a symmetric 3×3 matrix and the unit eigenvector of the smallest,
+/// in closed form: the trigonometric solution of the characteristic cubic (Smith 1961), then
+/// the largest cross product of two rows of A − λ₃I. An iterative solver per point was a tenth
+/// of FPFH's time. `None` when the smallest eigenvalue is (nearly) repeated and that vector is
+/// ill-conditioned; the caller then runs the iterative solver.
+fn sym3_smallest(a: &Matrix3<f64>) -> Option<([f64; 3], [f64; 3])> {
+    let p1 = a[(0, 1)].powi(2) + a[(0, 2)].powi(2) + a[(1, 2)].powi(2);
+    let q = a.trace() / 3.0;
+    let p2 = (a[(0, 0)] - q).powi(2) + (a[(1, 1)] - q).powi(2) + (a[(2, 2)] - q).powi(2) + 2.0 * p1;
+    let p = (p2 / 6.0).sqrt();
+    if !(p > 0.0 && p.is_finite()) {
+        return None;
+    }
+    let b = (a - Matrix3::identity() * q) / p;
+    let r = (b.determinant() / 2.0).clamp(-1.0, 1.0);
+    let phi = r.acos() / 3.0;
+    let e1 = q + 2.0 * p * phi.cos();
+    let e3 = q + 2.0 * p * (phi + 2.0 * std::f64::consts::FRAC_PI_3).cos();
+    let e2 = 3.0 * q - e1 - e3;
+    let m = a - Matrix3::identity() * e3;
+    let rows = [
+        m.row(0).transpose(),
+        m.row(1).transpose(),
+        m.row(2).transpose(),
+    ];
+    let best = [
+        rows[0].cross(&rows[1]),
+        rows[0].cross(&rows[2]),
+        rows[1].cross(&rows[2]),
+    ]
+    .into_iter()
+    .max_by(|x, y| x.norm_squared().total_cmp(&y.norm_squared()))?;
+    // |r_i × r_j| ~ (λ₁ − λ₃)(λ₂ − λ₃): small relative to (λ₁ − λ₃)² means λ₂ ≈ λ₃.
+    let scale = (e1 - e3).powi(2);
+    let norm = best.norm();
+    if norm.is_nan() || norm <= 1e-6 * scale {
+        return None;
+    }
+    let v = best.normalize();
+    Some(([e1, e2, e3], [v.x, v.y, v.z]))
+}
+
 fn normal_of(
     points: &[[f32; 3]],
     p: &[f32; 3],
@@ -132,16 +178,15 @@ fn normal_of(
         cov += d * d.transpose();
     }
     cov /= nb.len() as f64;
-    let eig = cov.symmetric_eigen();
-    let mut order = [0usize, 1, 2];
-    order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
-    let ev = [
-        eig.eigenvalues[order[0]] as f32,
-        eig.eigenvalues[order[1]] as f32,
-        eig.eigenvalues[order[2]] as f32,
-    ];
-    let n = eig.eigenvectors.column(order[2]);
-    let mut n = [n[0] as f32, n[1] as f32, n[2] as f32];
+    let (ev, n) = sym3_smallest(&cov).unwrap_or_else(|| {
+        let eig = cov.symmetric_eigen();
+        let mut order = [0usize, 1, 2];
+        order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
+        let n = eig.eigenvectors.column(order[2]);
+        (order.map(|k| eig.eigenvalues[k]), [n[0], n[1], n[2]])
+    });
+    let ev = ev.map(|v| v as f32);
+    let mut n = n.map(|v| v as f32);
     let flip = match orientation {
         NormalOrientation::Arbitrary => false,
         NormalOrientation::Up => n[2] < 0.0,
@@ -155,118 +200,44 @@ fn normal_of(
     (n, ev)
 }
 
-/// One radius query per point serves both neighbourhoods: the normal's (the `normal_max_nn`
+/// One fixed-radius search per point (`grid`) serves both neighbourhoods: the normal's (the `normal_max_nn`
 /// nearest within `normal_radius`) and the feature's (the `feature_max_nn` nearest within
 /// `feature_radius`, self excluded, with squared distances).
 fn normals_and_neighbourhoods(
     points: &[[f32; 3]],
-    tree: &KdTree3,
     cfg: &FpfhConfig,
 ) -> (Vec<[f32; 3]>, Vec<[f32; 3]>, Vec<Vec<(u32, f32)>>) {
     let outer = cfg.feature_radius.max(cfg.normal_radius);
-    let per_point: Vec<(([f32; 3], [f32; 3]), Vec<(u32, f32)>)> = points
-        .par_iter()
-        .enumerate()
-        .map(|(i, p)| {
-            let all = tree.within(p, outer);
-            let mut nn: Vec<(usize, f32)> = all
-                .iter()
-                .copied()
-                .filter(|(_, d)| *d <= cfg.normal_radius)
-                .collect();
-            nearest_first(&mut nn, cfg.normal_max_nn);
-            let idx: Vec<usize> = nn.iter().map(|(j, _)| *j).collect();
-            let normal = normal_of(points, p, &idx, &cfg.orientation);
-            let mut fb: Vec<(usize, f32)> = all
-                .into_iter()
-                .filter(|&(j, d)| j != i && d <= cfg.feature_radius)
-                .collect();
-            nearest_first(&mut fb, cfg.feature_max_nn);
-            (
-                normal,
-                fb.into_iter().map(|(j, d)| (j as u32, d * d)).collect(),
-            )
-        })
-        .collect();
+    let (nr2, fr2) = (cfg.normal_radius.powi(2), cfg.feature_radius.powi(2));
+    let per_point = crate::grid::for_each_neighbourhood(points, outer, |i, all| {
+        // Squared distances order the neighbours as distances do.
+        // Sized up front: collecting from a filter grows the vector several times per point.
+        let mut nn: Vec<(usize, f32)> = Vec::with_capacity(all.len());
+        nn.extend(
+            all.iter()
+                .filter(|(_, d2)| *d2 <= nr2)
+                .map(|&(j, d2)| (j as usize, d2)),
+        );
+        nearest_first(&mut nn, cfg.normal_max_nn);
+        let idx: Vec<usize> = nn.iter().map(|(j, _)| *j).collect();
+        let normal = normal_of(points, &points[i], &idx, &cfg.orientation);
+        let mut fb: Vec<(usize, f32)> = Vec::with_capacity(all.len());
+        fb.extend(
+            all.iter()
+                .filter(|&&(j, d2)| j as usize != i && d2 <= fr2)
+                .map(|&(j, d2)| (j as usize, d2)),
+        );
+        nearest_first(&mut fb, cfg.feature_max_nn);
+        (
+            normal,
+            fb.into_iter()
+                .map(|(j, d2)| (j as u32, d2))
+                .collect::<Vec<_>>(),
+        )
+    });
     let (nev, nbrs): (Vec<_>, Vec<_>) = per_point.into_iter().unzip();
     let (normals, ev) = nev.into_iter().unzip();
     (normals, ev, nbrs)
-}
-
-/// Open3D's pair feature (α, φ, θ) of a point pair with normals; `None` when undefined.
-#[inline]
-fn pair_features(p1: &[f32; 3], n1: &[f32; 3], p2: &[f32; 3], n2: &[f32; 3]) -> Option<[f32; 3]> {
-    let mut d = [p2[0] - p1[0], p2[1] - p1[1], p2[2] - p1[2]];
-    let len = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
-    if len == 0.0 {
-        return None;
-    }
-    let dot = |a: &[f32; 3], b: &[f32; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
-    let cross = |a: &[f32; 3], b: &[f32; 3]| {
-        [
-            a[1] * b[2] - a[2] * b[1],
-            a[2] * b[0] - a[0] * b[2],
-            a[0] * b[1] - a[1] * b[0],
-        ]
-    };
-    let a1 = dot(n1, &d) / len;
-    let a2 = dot(n2, &d) / len;
-    // The source of the Darboux frame is the point whose normal is more parallel to the line
-    // (acos(|a1|) > acos(|a2|) ⇔ |a1| < |a2|).
-    let (u, n2c, theta) = if a1.abs() < a2.abs() {
-        d = [-d[0], -d[1], -d[2]];
-        (*n2, *n1, -a2)
-    } else {
-        (*n1, *n2, a1)
-    };
-    let mut v = cross(&d, &u);
-    let vn = dot(&v, &v).sqrt();
-    if vn == 0.0 {
-        return None;
-    }
-    v = [v[0] / vn, v[1] / vn, v[2] / vn];
-    let w = cross(&u, &v);
-    let phi = dot(&v, &n2c);
-    let alpha = dot(&w, &n2c).atan2(dot(&u, &n2c));
-    Some([alpha, phi, theta])
-}
-
-#[inline]
-fn bin(x: f32) -> usize {
-    ((11.0 * x).floor().max(0.0) as usize).min(10)
-}
-
-fn spfh(
-    points: &[[f32; 3]],
-    normals: &[[f32; 3]],
-    nbrs: &[Vec<(u32, f32)>],
-) -> Vec<[f32; FPFH_DIM]> {
-    (0..points.len())
-        .into_par_iter()
-        .map(|i| {
-            let mut h = [0.0f32; FPFH_DIM];
-            let nb = &nbrs[i];
-            if nb.is_empty() || normals[i] == [0.0; 3] {
-                return h;
-            }
-            let inc = 100.0 / nb.len() as f32;
-            for &(j, _) in nb {
-                let j = j as usize;
-                if normals[j] == [0.0; 3] {
-                    continue;
-                }
-                let Some([alpha, phi, theta]) =
-                    pair_features(&points[i], &normals[i], &points[j], &normals[j])
-                else {
-                    continue;
-                };
-                h[bin((alpha + std::f32::consts::PI) / std::f32::consts::TAU)] += inc;
-                h[11 + bin((phi + 1.0) * 0.5)] += inc;
-                h[22 + bin((theta + 1.0) * 0.5)] += inc;
-            }
-            h
-        })
-        .collect()
 }
 
 fn uniform_keypoints(points: &[[f32; 3]], voxel: f32) -> Vec<usize> {
@@ -330,8 +301,7 @@ pub fn fpfh_keypoints(cloud: &PointCloud, cfg: &FpfhConfig) -> Keypoints {
             sigma: None,
         };
     }
-    let tree = KdTree3::new(&points);
-    let (normals, ev, nbrs) = normals_and_neighbourhoods(&points, &tree, cfg);
+    let (normals, ev, nbrs) = normals_and_neighbourhoods(&points, cfg);
     let keys: Vec<usize> = match &cfg.keypoints {
         KeypointMode::All => (0..points.len()).collect(),
         KeypointMode::Uniform { voxel } => uniform_keypoints(&points, *voxel),
@@ -339,14 +309,21 @@ pub fn fpfh_keypoints(cloud: &PointCloud, cfg: &FpfhConfig) -> Keypoints {
             nms_radius,
             gamma21,
             gamma32,
-        } => iss_keypoints(&points, &tree, &ev, *nms_radius, *gamma21, *gamma32),
+        } => iss_keypoints(
+            &points,
+            &KdTree3::new(&points),
+            &ev,
+            *nms_radius,
+            *gamma21,
+            *gamma32,
+        ),
     };
     // Points without a normal have no meaningful histogram: they are not keypoints.
     let keys: Vec<usize> = keys
         .into_iter()
         .filter(|&i| normals[i] != [0.0; 3] && !nbrs[i].is_empty())
         .collect();
-    let sp = spfh(&points, &normals, &nbrs);
+    let sp = crate::spfh::spfh(&points, &normals, &nbrs);
     let desc: Vec<f32> = keys
         .par_iter()
         .flat_map_iter(|&i| {
@@ -356,12 +333,15 @@ pub fn fpfh_keypoints(cloud: &PointCloud, cfg: &FpfhConfig) -> Keypoints {
                 if d2 == 0.0 {
                     continue;
                 }
+                // One division per neighbour, not per bin.
+                let w = 1.0 / d2;
                 let h = &sp[j as usize];
                 for k in 0..FPFH_DIM {
-                    let v = h[k] / d2;
-                    sum[k / 11] += v;
-                    f[k] += v;
+                    f[k] += h[k] * w;
                 }
+            }
+            for k in 0..FPFH_DIM {
+                sum[k / 11] += f[k];
             }
             for k in 0..FPFH_DIM {
                 let s = sum[k / 11];
@@ -440,6 +420,57 @@ mod tests {
             "{changed} of {} descriptors changed",
             a.len()
         );
+    }
+
+    #[test]
+    fn closed_form_eigen_matches_the_iterative_solver() {
+        use rand::{RngExt, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(6);
+        let mut solved = 0;
+        for t in 0..500 {
+            // Scatter of a random, mostly flat neighbourhood (as on walls and ground).
+            let pts: Vec<Vector3<f64>> = (0..30)
+                .map(|_| {
+                    let flat = if t % 5 == 0 { 1.0 } else { 0.02 };
+                    Vector3::new(
+                        rng.random_range(-1.0..1.0),
+                        rng.random_range(-0.6..0.6),
+                        flat * rng.random_range(-1.0..1.0),
+                    )
+                })
+                .collect();
+            let rot = nalgebra::Rotation3::new(Vector3::new(
+                rng.random_range(-3.0..3.0),
+                rng.random_range(-3.0..3.0),
+                rng.random_range(-3.0..3.0),
+            ));
+            let c = pts
+                .iter()
+                .map(|p| rot * p)
+                .fold(Matrix3::zeros(), |m, p| m + p * p.transpose())
+                / 30.0;
+            let eig = c.symmetric_eigen();
+            let k = eig.eigenvalues.imin();
+            let want = eig.eigenvectors.column(k);
+            let mut sorted: Vec<f64> = eig.eigenvalues.iter().copied().collect();
+            sorted.sort_by(|a, b| b.total_cmp(a));
+            let Some((ev, n)) = sym3_smallest(&c) else {
+                continue;
+            };
+            solved += 1;
+            for i in 0..3 {
+                assert!(
+                    (ev[i] - sorted[i]).abs() < 1e-9 * (1.0 + sorted[0]),
+                    "{t}: {ev:?} {sorted:?}"
+                );
+            }
+            let dot = (n[0] * want[0] + n[1] * want[1] + n[2] * want[2]).abs();
+            assert!(dot > 1.0 - 1e-9, "{t}: {n:?} vs {want}");
+        }
+        assert!(solved > 450, "{solved}");
+        // Repeated smallest eigenvalue (a line) and the zero matrix: left to the iterative solver.
+        assert!(sym3_smallest(&Matrix3::from_diagonal(&Vector3::new(4.0, 0.0, 0.0))).is_none());
+        assert!(sym3_smallest(&Matrix3::zeros()).is_none());
     }
 
     #[test]

@@ -7,15 +7,19 @@
 //! Every solver returns an error value, never a NaN transform, for degenerate input (fewer than 3
 //! usable correspondences, collinear or identical points, non-finite coordinates, unequal lengths).
 
+mod consistency;
 pub mod corr;
 pub mod csm;
 pub mod fpfh;
+mod grid;
 pub mod icp;
 pub mod kabsch;
 pub mod metrics;
 pub mod pipeline;
 pub mod ransac;
+mod seeds;
 pub mod spectral;
+mod spfh;
 pub mod synth;
 
 pub use corr::{Keypoints, correspondences, paired_points, top_n_by_saliency};

@@ -1,10 +1,24 @@
 //! Spectral matching (Leordeanu & Hebert 2005, as PointDSC and SOLVR use it) followed by a
 //! weighted least-squares fit (SPEC §5).
 //!
-//! The consistency matrix M is symmetric with a zero diagonal, so only its strict upper triangle
-//! is computed and stored. It is kept dense (packed rows) when most pairs are consistent and as a
-//! sparse matrix when few are (high outlier ratios), whichever the measured density favours.
+//! The consistency matrix (`crate::consistency`) is built once; power iteration starts from its
+//! row sums M·1, which is the first step from a vector of ones, so a run of at most `max_iters`
+//! products is the SPEC's iteration from ones.
+//!
+//! **Large inputs.** The exact matrix has n(n−1)/2 entries (12.5 M at n = 5,000, tens of ms).
+//! Above [`SpectralConfig::max_matrix_size`] correspondences the leading eigenvector is computed
+//! on a deterministic strided subset of that size (every (n/m)-th correspondence, so no region
+//! or descriptor rank is favoured); the subset's inliers (the same τ rule) are ranked by e and
+//! the strongest [`SpectralConfig::anchors`] of them become anchors. Every correspondence k is
+//! then scored by its e-weighted mean consistency with the anchors,
+//! s_k = Σ_a e_a m_ka / Σ_a e_a ∈ [0, 1] (one row of M against the anchors: n × anchors pairs),
+//! those with s_k above `tau_max_fraction` × max s are kept and the weighted fit runs on all of
+//! them with weights s_k. This is the eigenvector equation e ∝ M e restricted to the anchor
+//! columns, so it keeps every correspondence the subset's inlier cluster agrees with; it fails
+//! only when the subset itself holds too few inliers to form a dominant cluster (at n = 5,000 and
+//! 97 % outliers a subset of 1,000 still holds ~30, which the exact method solves at n = 1,000).
 
+use crate::consistency::{Consistency, Isa, Soa, values};
 use crate::{RegResult, check_pairs, kabsch::weighted_kabsch};
 use serde::{Deserialize, Serialize};
 use solvr_core::{Error, Result};
@@ -15,7 +29,7 @@ use std::time::Instant;
 pub struct SpectralConfig {
     /// Length-consistency scale d_thr (m): m_ij = max(0, 1 − d_ij²/d_thr²).
     pub d_thr: f32,
-    /// Power-iteration cap.
+    /// Power-iteration cap (matrix products, the free first one from the row sums included).
     pub max_iters: usize,
     /// Stop when the unit eigenvector estimate moves by less than this (L2).
     pub tol: f32,
@@ -30,6 +44,18 @@ pub struct SpectralConfig {
     /// lands near its true position is consistent with many inliers and biases the plain fit;
     /// this removes it. `None` is the plain SPEC fit.
     pub refine_factor: Option<f32>,
+    /// Above this many correspondences the eigenvector is computed on a strided subset of this
+    /// size and every correspondence is scored against the subset's inliers (module docs).
+    /// `None` always builds the exact matrix.
+    pub max_matrix_size: Option<usize>,
+    /// How many of the subset's strongest inliers score the rest (large inputs only).
+    pub anchors: usize,
+    /// When the spectral fit is supported by fewer than this many correspondences (residual
+    /// below d_thr) and the input has at most `seed_max_n` of them, also try every
+    /// correspondence as a seed of a local spectral clique and keep the best-supported
+    /// hypothesis (`crate::seeds`). `None` is the plain SPEC method.
+    pub seed_fallback_below: Option<usize>,
+    pub seed_max_n: usize,
 }
 
 impl Default for SpectralConfig {
@@ -41,176 +67,10 @@ impl Default for SpectralConfig {
             tau: 0.05,
             tau_max_fraction: Some(0.5),
             refine_factor: Some(3.0),
-        }
-    }
-}
-
-/// Upper-triangle storage of the consistency matrix.
-enum Consistency {
-    /// Row i holds columns i+1..n, rows concatenated.
-    Packed { n: usize, vals: Vec<f32> },
-    /// Row i holds (column > i, value) pairs.
-    Sparse {
-        row_ptr: Vec<u32>,
-        cols: Vec<u32>,
-        vals: Vec<f32>,
-    },
-}
-
-/// Dense packed storage above this density (the sparse product gathers and scatters, the
-/// packed one streams).
-const PACKED_MIN_DENSITY: f64 = 0.25;
-/// Packed storage is considered only up to this size (n²/2 floats, 18 MB).
-const PACKED_MAX_N: usize = 3000;
-
-struct Soa {
-    x: Vec<f32>,
-    y: Vec<f32>,
-    z: Vec<f32>,
-}
-
-impl Soa {
-    fn new(p: &[[f32; 3]]) -> Self {
-        Soa {
-            x: p.iter().map(|p| p[0]).collect(),
-            y: p.iter().map(|p| p[1]).collect(),
-            z: p.iter().map(|p| p[2]).collect(),
-        }
-    }
-}
-
-/// Values m_ij for j in i+1..n into `out` (length n−i−1). Written as plain slices so the loop
-/// vectorises (two square roots per pair dominate).
-#[inline]
-fn row_values(a: &Soa, b: &Soa, i: usize, inv_thr2: f32, out: &mut [f32]) {
-    let (ax, ay, az) = (a.x[i], a.y[i], a.z[i]);
-    let (bx, by, bz) = (b.x[i], b.y[i], b.z[i]);
-    let s = i + 1;
-    let (axs, ays, azs) = (&a.x[s..], &a.y[s..], &a.z[s..]);
-    let (bxs, bys, bzs) = (&b.x[s..], &b.y[s..], &b.z[s..]);
-    let n = out.len();
-    let (axs, ays, azs, bxs, bys, bzs) = (
-        &axs[..n],
-        &ays[..n],
-        &azs[..n],
-        &bxs[..n],
-        &bys[..n],
-        &bzs[..n],
-    );
-    for k in 0..n {
-        let (dx, dy, dz) = (axs[k] - ax, ays[k] - ay, azs[k] - az);
-        let (ex, ey, ez) = (bxs[k] - bx, bys[k] - by, bzs[k] - bz);
-        let d = (dx * dx + dy * dy + dz * dz).sqrt() - (ex * ex + ey * ey + ez * ez).sqrt();
-        out[k] = (1.0 - d * d * inv_thr2).max(0.0);
-    }
-}
-
-fn build(src: &[[f32; 3]], dst: &[[f32; 3]], d_thr: f32) -> Consistency {
-    let n = src.len();
-    let (a, b) = (Soa::new(src), Soa::new(dst));
-    let inv_thr2 = 1.0 / (d_thr * d_thr);
-    if n <= PACKED_MAX_N {
-        let mut vals = vec![0.0f32; n * (n - 1) / 2];
-        let mut off = 0;
-        for i in 0..n {
-            let len = n - i - 1;
-            row_values(&a, &b, i, inv_thr2, &mut vals[off..off + len]);
-            off += len;
-        }
-        let nnz = vals.iter().filter(|v| **v > 0.0).count();
-        if nnz as f64 >= PACKED_MIN_DENSITY * vals.len() as f64 {
-            return Consistency::Packed { n, vals };
-        }
-        let (mut row_ptr, mut cols, mut out) = (
-            Vec::with_capacity(n + 1),
-            Vec::with_capacity(nnz),
-            Vec::with_capacity(nnz),
-        );
-        row_ptr.push(0u32);
-        let mut off = 0;
-        for i in 0..n {
-            let len = n - i - 1;
-            compact(&vals[off..off + len], i + 1, &mut cols, &mut out);
-            off += len;
-            row_ptr.push(cols.len() as u32);
-        }
-        return Consistency::Sparse {
-            row_ptr,
-            cols,
-            vals: out,
-        };
-    }
-    let mut row = vec![0.0f32; n];
-    let (mut row_ptr, mut cols, mut vals) = (vec![0u32], Vec::new(), Vec::new());
-    for i in 0..n {
-        let len = n - i - 1;
-        row_values(&a, &b, i, inv_thr2, &mut row[..len]);
-        compact(&row[..len], i + 1, &mut cols, &mut vals);
-        row_ptr.push(cols.len() as u32);
-    }
-    Consistency::Sparse {
-        row_ptr,
-        cols,
-        vals,
-    }
-}
-
-fn compact(row: &[f32], first_col: usize, cols: &mut Vec<u32>, vals: &mut Vec<f32>) {
-    for (k, &m) in row.iter().enumerate() {
-        if m > 0.0 {
-            cols.push((first_col + k) as u32);
-            vals.push(m);
-        }
-    }
-}
-
-impl Consistency {
-    /// y = M x with M symmetric, from the upper triangle: each stored m_ij adds to y_i and y_j.
-    fn matvec(&self, x: &[f32], y: &mut [f32]) {
-        y.fill(0.0);
-        match self {
-            Consistency::Packed { n, vals } => {
-                let mut off = 0;
-                for i in 0..*n {
-                    let len = n - i - 1;
-                    let row = &vals[off..off + len];
-                    off += len;
-                    let xi = x[i];
-                    let (xs, ys) = (&x[i + 1..], &mut y[i + 1..]);
-                    let mut acc = [0.0f32; 8];
-                    let chunks = len / 8;
-                    for c in 0..chunks {
-                        for l in 0..8 {
-                            let k = c * 8 + l;
-                            acc[l] += row[k] * xs[k];
-                            ys[k] += row[k] * xi;
-                        }
-                    }
-                    let mut dot: f32 = acc.iter().sum();
-                    for k in chunks * 8..len {
-                        dot += row[k] * xs[k];
-                        ys[k] += row[k] * xi;
-                    }
-                    y[i] += dot;
-                }
-            }
-            Consistency::Sparse {
-                row_ptr,
-                cols,
-                vals,
-            } => {
-                for i in 0..row_ptr.len() - 1 {
-                    let (s, e) = (row_ptr[i] as usize, row_ptr[i + 1] as usize);
-                    let xi = x[i];
-                    let mut dot = 0.0f32;
-                    for k in s..e {
-                        let j = cols[k] as usize;
-                        dot += vals[k] * x[j];
-                        y[j] += vals[k] * xi;
-                    }
-                    y[i] += dot;
-                }
-            }
+            max_matrix_size: Some(1000),
+            anchors: 128,
+            seed_fallback_below: Some(12),
+            seed_max_n: 256,
         }
     }
 }
@@ -224,25 +84,32 @@ pub fn power_iteration(
     max_iters: usize,
     tol: f32,
 ) -> Option<(Vec<f32>, usize)> {
-    let mut x = vec![1.0 / (n as f32).sqrt(); n];
     let mut y = vec![0.0f32; n];
-    for it in 1..=max_iters.max(1) {
+    matvec(&vec![1.0; n], &mut y);
+    power_iteration_from(y, matvec, max_iters, tol)
+}
+
+/// Power iteration continued from `first` = M·1 (the first step from ones), which counts as
+/// one of the `max_iters`.
+pub fn power_iteration_from(
+    first: Vec<f32>,
+    mut matvec: impl FnMut(&[f32], &mut [f32]),
+    max_iters: usize,
+    tol: f32,
+) -> Option<(Vec<f32>, usize)> {
+    let n = first.len();
+    let mut x = first;
+    if !normalise(&mut x) {
+        return None;
+    }
+    let mut y = vec![0.0f32; n];
+    for it in 2..=max_iters.max(1) {
         matvec(&x, &mut y);
-        let norm = y
-            .iter()
-            .map(|v| (*v as f64) * (*v as f64))
-            .sum::<f64>()
-            .sqrt() as f32;
-        if !(norm > 0.0 && norm.is_finite()) {
+        if !normalise(&mut y) {
             return None;
         }
-        let inv = 1.0 / norm;
-        let mut change = 0.0f32;
-        for (xi, yi) in x.iter_mut().zip(&y) {
-            let v = yi * inv;
-            change += (v - *xi) * (v - *xi);
-            *xi = v;
-        }
+        let change: f32 = x.iter().zip(&y).map(|(a, b)| (a - b) * (a - b)).sum();
+        std::mem::swap(&mut x, &mut y);
         if change.sqrt() < tol {
             return Some((x, it));
         }
@@ -250,33 +117,185 @@ pub fn power_iteration(
     Some((x, max_iters.max(1)))
 }
 
-/// The inlier likelihoods e (unit norm) of paired correspondences, and the iterations used.
+/// Scales to unit L2 norm; false for a zero or non-finite vector.
+fn normalise(v: &mut [f32]) -> bool {
+    let norm = v
+        .iter()
+        .map(|v| (*v as f64) * (*v as f64))
+        .sum::<f64>()
+        .sqrt() as f32;
+    if !(norm > 0.0 && norm.is_finite()) {
+        return false;
+    }
+    let inv = 1.0 / norm;
+    v.iter_mut().for_each(|v| *v *= inv);
+    true
+}
+
+fn check_cfg(cfg: &SpectralConfig) -> Result<()> {
+    if !(cfg.d_thr > 0.0 && cfg.d_thr.is_finite()) {
+        solvr_core::invalid!("spectral: d_thr must be positive, got {}", cfg.d_thr);
+    }
+    Ok(())
+}
+
+/// The inlier likelihoods e (unit norm) of paired correspondences from the exact matrix, and
+/// the iterations used.
 pub fn inlier_likelihood(
     src: &[[f32; 3]],
     dst: &[[f32; 3]],
     cfg: &SpectralConfig,
 ) -> Result<(Vec<f32>, usize)> {
     check_pairs(src, dst)?;
-    if !(cfg.d_thr > 0.0 && cfg.d_thr.is_finite()) {
-        solvr_core::invalid!("spectral: d_thr must be positive, got {}", cfg.d_thr);
-    }
-    let m = build(src, dst, cfg.d_thr);
-    power_iteration(src.len(), |x, y| m.matvec(x, y), cfg.max_iters, cfg.tol)
+    check_cfg(cfg)?;
+    exact_likelihood(src, dst, cfg)
+}
+
+fn exact_likelihood(
+    src: &[[f32; 3]],
+    dst: &[[f32; 3]],
+    cfg: &SpectralConfig,
+) -> Result<(Vec<f32>, usize)> {
+    let m = Consistency::build(src, dst, cfg.d_thr);
+    let first = m.row_sums.clone();
+    power_iteration_from(first, |x, y| m.matvec(x, y), cfg.max_iters, cfg.tol)
         .ok_or_else(|| Error::invalid("spectral: no two correspondences are length-consistent"))
+}
+
+/// The SPEC's threshold on e, with the cap for large clusters.
+fn keep_threshold(e: &[f32], cfg: &SpectralConfig) -> f32 {
+    let max_e = e.iter().copied().fold(0.0f32, f32::max);
+    cfg.tau_max_fraction
+        .map_or(cfg.tau, |f| cfg.tau.min(f * max_e))
+}
+
+/// Per-correspondence weights (0 = dropped): e above the threshold for the exact matrix, the
+/// anchor score above its threshold for large inputs.
+pub fn inlier_weights(
+    src: &[[f32; 3]],
+    dst: &[[f32; 3]],
+    cfg: &SpectralConfig,
+) -> Result<Vec<f32>> {
+    check_pairs(src, dst)?;
+    check_cfg(cfg)?;
+    let n = src.len();
+    let cap = cfg.max_matrix_size.unwrap_or(usize::MAX).max(3);
+    if n <= cap {
+        let (mut e, _) = exact_likelihood(src, dst, cfg)?;
+        let thr = keep_threshold(&e, cfg);
+        e.iter_mut().for_each(|v| {
+            if *v <= thr {
+                *v = 0.0
+            }
+        });
+        return Ok(e);
+    }
+    let sub: Vec<usize> = (0..cap).map(|k| k * n / cap).collect();
+    let (ss, sd): (Vec<[f32; 3]>, Vec<[f32; 3]>) = sub.iter().map(|&i| (src[i], dst[i])).unzip();
+    let (e, _) = exact_likelihood(&ss, &sd, cfg)?;
+    let thr = keep_threshold(&e, cfg);
+    let mut ranked: Vec<usize> = (0..cap).filter(|&k| e[k] > thr).collect();
+    ranked.sort_by(|&a, &b| e[b].total_cmp(&e[a]).then(a.cmp(&b)));
+    ranked.truncate(cfg.anchors.max(3));
+    if ranked.len() < 3 {
+        solvr_core::invalid!(
+            "spectral: {} of the {cap}-correspondence subset above τ = {thr:.3}, at least 3 are needed",
+            ranked.len()
+        );
+    }
+    let anchors: Vec<usize> = ranked.iter().map(|&k| sub[k]).collect();
+    let w: Vec<f32> = ranked.iter().map(|&k| e[k]).collect();
+    let wsum: f32 = w.iter().sum();
+    let pick = |p: &[[f32; 3]]| Soa::new(&anchors.iter().map(|&i| p[i]).collect::<Vec<_>>());
+    let (aa, ab) = (pick(src), pick(dst));
+    let isa = Isa::detect();
+    let inv_thr2 = 1.0 / (cfg.d_thr * cfg.d_thr);
+    let mut row = vec![0.0f32; anchors.len()];
+    let mut score: Vec<f32> = (0..n)
+        .map(|k| {
+            values(isa, src[k], dst[k], aa.all(), ab.all(), inv_thr2, &mut row);
+            dot(&row, &w) / wsum
+        })
+        .collect();
+    // The kernel gives an anchor m = 1 with itself; M's diagonal is 0.
+    for (&i, &wi) in anchors.iter().zip(&w) {
+        score[i] -= wi / wsum;
+    }
+    let max_s = score.iter().copied().fold(0.0f32, f32::max);
+    let thr = cfg.tau_max_fraction.unwrap_or(0.5) * max_s;
+    score.iter_mut().for_each(|v| {
+        if *v <= thr {
+            *v = 0.0
+        }
+    });
+    Ok(score)
+}
+
+/// a · b in 16 lanes: a single f32 accumulator is a serial chain that does not vectorise.
+fn dot(a: &[f32], b: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 16];
+    let (ac, bc) = (a.chunks_exact(16), b.chunks_exact(16));
+    let tail: f32 = ac
+        .remainder()
+        .iter()
+        .zip(bc.remainder())
+        .map(|(x, y)| x * y)
+        .sum();
+    for (x, y) in ac.zip(bc) {
+        for l in 0..16 {
+            acc[l] += x[l] * y[l];
+        }
+    }
+    acc.iter().sum::<f32>() + tail
 }
 
 /// Spectral matching + weighted Kabsch over paired correspondences `src[i] ↔ dst[i]`.
 pub fn spectral(src: &[[f32; 3]], dst: &[[f32; 3]], cfg: &SpectralConfig) -> Result<RegResult> {
     let t0 = Instant::now();
-    let (e, _) = inlier_likelihood(src, dst, cfg)?;
-    let max_e = e.iter().copied().fold(0.0f32, f32::max);
-    let thr = cfg
-        .tau_max_fraction
-        .map_or(cfg.tau, |f| cfg.tau.min(f * max_e));
-    let keep: Vec<usize> = (0..e.len()).filter(|&i| e[i] > thr).collect();
+    let plain = spectral_fit(src, dst, cfg);
+    let Some(below) = cfg
+        .seed_fallback_below
+        .filter(|_| src.len() <= cfg.seed_max_n)
+    else {
+        return plain.map(|r| RegResult {
+            ms: t0.elapsed().as_secs_f64() * 1e3,
+            ..r
+        });
+    };
+    // Bad input (NaN, unequal lengths) is refused by the plain fit's checks; only a weak or
+    // failed solution of valid input goes on to the seeds.
+    check_pairs(src, dst)?;
+    let plain_support = plain.as_ref().map_or(0, |r| {
+        crate::seeds::support(src, dst, &r.target_from_source, cfg.d_thr)
+    });
+    if plain.is_ok() && plain_support >= below {
+        return plain.map(|r| RegResult {
+            ms: t0.elapsed().as_secs_f64() * 1e3,
+            ..r
+        });
+    }
+    let result = match crate::seeds::best_seeded(src, dst, cfg.d_thr) {
+        Some((t, support)) if support > plain_support && support >= 3 => RegResult {
+            target_from_source: t,
+            inliers: support,
+            ms: 0.0,
+        },
+        _ => plain?,
+    };
+    Ok(RegResult {
+        ms: t0.elapsed().as_secs_f64() * 1e3,
+        ..result
+    })
+}
+
+/// The SPEC's spectral matching and weighted fit (+ the optional residual refit).
+fn spectral_fit(src: &[[f32; 3]], dst: &[[f32; 3]], cfg: &SpectralConfig) -> Result<RegResult> {
+    let t0 = Instant::now();
+    let e = inlier_weights(src, dst, cfg)?;
+    let keep: Vec<usize> = (0..e.len()).filter(|&i| e[i] > 0.0).collect();
     if keep.len() < 3 {
         solvr_core::invalid!(
-            "spectral: {} correspondences above τ = {thr:.3}, at least 3 are needed",
+            "spectral: {} correspondences kept, at least 3 are needed",
             keep.len()
         );
     }
@@ -347,23 +366,66 @@ mod tests {
     #[test]
     fn both_storages_equal_the_dense_matrix() {
         let mut rng = ChaCha8Rng::seed_from_u64(3);
-        // Small extent: most pairs consistent (packed); large extent: few (sparse).
-        for (half, want_packed) in [(0.6f32, true), (40.0, false)] {
+        // Small extent: most pairs consistent (every block stored); large extent: few (most
+        // blocks empty and left out). 60 = 3 full blocks and a partial one.
+        let mut stored = Vec::new();
+        for half in [0.6f32, 40.0] {
             let (s, d) = (cloud(&mut rng, 60, half), cloud(&mut rng, 60, half));
-            let m = build(&s, &d, 0.5);
-            assert_eq!(matches!(m, Consistency::Packed { .. }), want_packed);
+            let m = Consistency::build(&s, &d, 0.5);
+            stored.push(m.blocks());
             let reference = dense(&s, &d, 0.5);
             let x: Vec<f32> = (0..60).map(|_| rng.random_range(0.0..1.0)).collect();
             let mut y = vec![0.0; 60];
             m.matvec(&x, &mut y);
             let xr = nalgebra::DVector::from_iterator(60, x.iter().map(|v| *v as f64));
             let yr = &reference * xr;
+            let ones = &reference * nalgebra::DVector::from_element(60, 1.0);
             for i in 0..60 {
                 assert!(
                     (y[i] as f64 - yr[i]).abs() < 1e-4 * (1.0 + yr[i].abs()),
                     "{half} {i}"
                 );
+                assert!((m.row_sums[i] as f64 - ones[i]).abs() < 1e-4 * (1.0 + ones[i]));
             }
+        }
+        // Rows 0–14 span 4 blocks, 15–30 3, 31–46 2, 47–58 1: at most 152, nearly all non-zero.
+        assert!(
+            stored[0] <= 15 * 4 + 16 * 3 + 16 * 2 + 12 && stored[0] > 140,
+            "{stored:?}"
+        );
+        assert!(stored[1] < stored[0] / 2, "{stored:?}");
+    }
+
+    #[test]
+    fn the_subset_approximation_keeps_the_exact_solution() {
+        use crate::metrics::{rre_deg, rte};
+        let mut rng = ChaCha8Rng::seed_from_u64(21);
+        let exact = SpectralConfig {
+            max_matrix_size: None,
+            ..Default::default()
+        };
+        let capped = SpectralConfig::default();
+        for ratio in [0.5, 0.95] {
+            let s = crate::synth::synth_pairs(&mut rng, 3000, ratio, 0.05);
+            let (a, b) = (
+                spectral(&s.src, &s.dst, &exact).unwrap(),
+                spectral(&s.src, &s.dst, &capped).unwrap(),
+            );
+            let gt = &s.target_from_source;
+            assert!(
+                rre_deg(&b.target_from_source, gt) < 0.2 && rte(&b.target_from_source, gt) < 0.05
+            );
+            assert!(rre_deg(&a.target_from_source, &b.target_from_source) < 0.1);
+            // The anchors' score reaches inliers outside the subset: most of them are kept.
+            let w = inlier_weights(&s.src, &s.dst, &capped).unwrap();
+            let kept_in = (0..3000).filter(|&i| s.is_inlier[i] && w[i] > 0.0).count();
+            let kept_out = (0..3000).filter(|&i| !s.is_inlier[i] && w[i] > 0.0).count();
+            let inl = s.is_inlier.iter().filter(|v| **v).count();
+            assert!(kept_in * 10 >= inl * 9, "{ratio}: {kept_in} of {inl}");
+            assert!(kept_out * 20 <= inl, "{ratio}: {kept_out} outliers kept");
+            // Deterministic.
+            let again = spectral(&s.src, &s.dst, &capped).unwrap();
+            assert_eq!(again.target_from_source, b.target_from_source);
         }
     }
 

@@ -27,6 +27,7 @@ pub mod metrics;
 pub mod occupancy;
 pub mod submap;
 pub mod synthetic;
+mod update;
 
 pub use config::{Mode, SensorModel, SigmaSource, SubmapConfig};
 pub use occupancy::{IntegrateStats, OccupancyMap, Voxel};

@@ -5,6 +5,8 @@
 //! parallel over blocks.
 
 use crate::config::{SensorModel, SigmaSource};
+pub use crate::update::sample;
+use crate::update::{Frame, View, update_block};
 use rayon::prelude::*;
 use rustc_hash::{FxHashMap, FxHashSet};
 use solvr_core::voxel::floor_i32;
@@ -73,23 +75,9 @@ const INV_W: [f32; W_MAX as usize + 1] = {
 
 pub type Block = [Voxel; BLOCK_VOXELS];
 
-/// The log-odds sample of a voxel `delta` metres behind the measured surface along the ray
-/// (negative = in front), or `None` when it is occluded (SPEC §2).
+/// The block of voxel `k` and the voxel's index in it.
 #[inline]
-pub fn sample(delta: f32, sigma: f32, tau: f32) -> Option<f32> {
-    if delta < -3.0 * sigma {
-        Some(L_MIN)
-    } else if delta < tau / 2.0 {
-        Some((L_MIN - (L_MIN / (3.0 * sigma)) * (delta + 3.0 * sigma)).min(L_MAX))
-    } else if delta < tau {
-        Some((-L_MIN * tau / (6.0 * sigma)).min(L_MAX))
-    } else {
-        None
-    }
-}
-
-#[inline]
-fn block_of(k: [i32; 3]) -> ([i32; 3], usize) {
+pub(crate) fn block_of(k: [i32; 3]) -> ([i32; 3], usize) {
     let b = [k[0] >> 3, k[1] >> 3, k[2] >> 3];
     let i = (k[0] & 7) as usize + 8 * (k[1] & 7) as usize + 64 * (k[2] & 7) as usize;
     (b, i)
@@ -124,69 +112,6 @@ pub fn check_pose(pose: &Iso3, what: &str) -> Result<()> {
         invalid!("{what}: pose has a non-finite translation {t:?}");
     }
     Ok(())
-}
-
-/// The camera's view: cam_from_world as f32 rows plus the intrinsics.
-struct View {
-    r: [[f32; 3]; 3],
-    t: [f32; 3],
-    fx: f32,
-    fy: f32,
-    cx: f32,
-    cy: f32,
-    width: usize,
-    height: usize,
-}
-
-impl View {
-    fn new(world_from_cam: &Iso3, calib: &Calibration) -> Self {
-        let cam_from_world = world_from_cam.inverse().to_homogeneous();
-        let mut r = [[0.0; 3]; 3];
-        let mut t = [0.0; 3];
-        for i in 0..3 {
-            for j in 0..3 {
-                r[i][j] = cam_from_world[(i, j)] as f32;
-            }
-            t[i] = cam_from_world[(i, 3)] as f32;
-        }
-        Self {
-            r,
-            t,
-            fx: calib.fx as f32,
-            fy: calib.fy as f32,
-            cx: calib.cx as f32,
-            cy: calib.cy as f32,
-            width: calib.width,
-            height: calib.height,
-        }
-    }
-
-    #[inline]
-    fn to_cam(&self, p: [f32; 3]) -> [f32; 3] {
-        let r = &self.r;
-        [
-            r[0][0] * p[0] + r[0][1] * p[1] + r[0][2] * p[2] + self.t[0],
-            r[1][0] * p[0] + r[1][1] * p[1] + r[1][2] * p[2] + self.t[1],
-            r[2][0] * p[0] + r[2][1] * p[1] + r[2][2] * p[2] + self.t[2],
-        ]
-    }
-
-    /// Conservative test of a sphere (camera frame) against the frustum's four side planes and
-    /// its near/far planes.
-    fn sphere_visible(&self, c: [f32; 3], radius: f32, near: f32, far: f32) -> bool {
-        if c[2] + radius < near || c[2] - radius > far {
-            return false;
-        }
-        let left = (-0.5 - self.cx) / self.fx;
-        let right = (self.width as f32 - 0.5 - self.cx) / self.fx;
-        let top = (-0.5 - self.cy) / self.fy;
-        let bottom = (self.height as f32 - 0.5 - self.cy) / self.fy;
-        let side = |x: f32, a: f32, sign: f32| sign * (x - a * c[2]) / (1.0 + a * a).sqrt();
-        side(c[0], left, 1.0) >= -radius
-            && side(c[0], right, -1.0) >= -radius
-            && side(c[1], top, 1.0) >= -radius
-            && side(c[1], bottom, -1.0) >= -radius
-    }
 }
 
 /// Checks a depth image against the calibration and returns the number of valid pixels.
@@ -290,6 +215,10 @@ impl OccupancyMap {
         self.blocks.get(&b).map(|blk| &blk[i])
     }
 
+    pub(crate) fn block(&self, key: &[i32; 3]) -> Option<&Block> {
+        self.blocks.get(key).map(|b| &**b)
+    }
+
     pub fn get_mut_or_insert(&mut self, k: [i32; 3]) -> &mut Voxel {
         let (b, i) = block_of(k);
         &mut self
@@ -340,6 +269,7 @@ impl OccupancyMap {
         let pixel_at_far = model.max_depth / view.fx.max(view.fy);
         let stride =
             ((ALLOC_SPACING_BLOCKS * block_size / pixel_at_far).floor() as usize).clamp(1, 8);
+        let existing = &self.blocks;
         let row_keys: Vec<Vec<[i32; 3]>> = (0..depth.height)
             .into_par_iter()
             .step_by(stride)
@@ -381,8 +311,23 @@ impl OccupancyMap {
                         }
                     }
                 }
-                keys.sort_unstable();
-                keys.dedup();
+                // Neighbouring rays hit the same few blocks over and over: a small direct-mapped
+                // cache drops most repeats without a sort. Within a partial most of the band's
+                // blocks exist already; dropping them here, in parallel, leaves the serial
+                // insertion below only the new ones.
+                let mut seen = [[i32::MIN; 3]; 64];
+                keys.retain(|k| {
+                    let h = (k[0].wrapping_mul(73_856_093)
+                        ^ k[1].wrapping_mul(19_349_663)
+                        ^ k[2].wrapping_mul(83_492_791)) as u32
+                        as usize
+                        % seen.len();
+                    if seen[h] == *k {
+                        return false;
+                    }
+                    seen[h] = *k;
+                    !existing.contains_key(k)
+                });
                 keys
             })
             .collect();
@@ -390,13 +335,17 @@ impl OccupancyMap {
         for keys in &row_keys {
             new_keys.extend(keys.iter().copied());
         }
-        let mut allocated = 0;
-        for k in new_keys {
-            self.blocks.entry(k).or_insert_with(|| {
-                allocated += 1;
-                Box::new([Voxel::default(); BLOCK_VOXELS])
-            });
-        }
+        let allocated = new_keys.len();
+        // A first frame allocates thousands of 4 KiB blocks: zeroing them is most of the
+        // allocation pass, so it runs in parallel and the serial insertion only moves pointers.
+        let new_blocks: Vec<([i32; 3], Box<Block>)> = new_keys
+            .into_iter()
+            .collect::<Vec<_>>()
+            .into_par_iter()
+            .map(|k| (k, Box::new([Voxel::default(); BLOCK_VOXELS])))
+            .collect();
+        self.blocks.reserve(allocated);
+        self.blocks.extend(new_blocks);
 
         // Visit every allocated block the frustum touches (old ones too: that is how free space
         // seen by a later frame carves voxels an earlier frame got wrong).
@@ -418,11 +367,18 @@ impl OccupancyMap {
             })
             .collect();
         let visited = visit.len();
+        let frame = Frame {
+            view: &view,
+            depth,
+            inv_depth: &inv_depth,
+            model,
+            voxel,
+            far,
+            simd: Frame::simd_available(),
+        };
         let updated: usize = visit
             .par_iter_mut()
-            .map(|(key, block)| {
-                update_block(key, block, &view, depth, &inv_depth, model, voxel, far)
-            })
+            .map(|(key, block)| update_block(key, block, &frame))
             .sum();
         let update_ms = t_update.elapsed().as_secs_f64() * 1e3;
         IntegrateStats {
@@ -553,107 +509,6 @@ impl OccupancyMap {
             blocks: blocks.into_iter().collect(),
         })
     }
-}
-
-/// Depth along the exact ray of image point (uf, vf): the bilinear interpolation of inverse depth
-/// (exact on a plane) over the four surrounding pixels, when all four are valid and lie on one
-/// surface (largest / smallest depth < 1.25). Nearest-pixel depth alone puts voxels on grazing
-/// surfaces (the road far ahead) up to half a pixel's depth step off, which at 30 m is metres.
-#[inline]
-fn interpolated_depth(depth: &DepthImage, inv_depth: &[f32], uf: f32, vf: f32) -> Option<f32> {
-    // For uf ≥ 0, truncation is ⌊uf⌋ and ⌊uf⌋ + 1 < W ⟺ uf < W − 1 (W is an integer).
-    if !(uf >= 0.0 && vf >= 0.0 && uf < depth.width as f32 - 1.0 && vf < depth.height as f32 - 1.0)
-    {
-        return None;
-    }
-    let (u0, v0) = (uf as usize, vf as usize);
-    let (a, b) = (uf - u0 as f32, vf - v0 as f32);
-    let i = v0 * depth.width + u0;
-    let w = depth.width;
-    let q = [
-        inv_depth[i],
-        inv_depth[i + 1],
-        inv_depth[i + w],
-        inv_depth[i + w + 1],
-    ];
-    // NaN (no depth) fails the comparison, so an invalid neighbour falls back as well.
-    let (lo, hi) = (
-        q[0].min(q[1]).min(q[2]).min(q[3]),
-        q[0].max(q[1]).max(q[2]).max(q[3]),
-    );
-    if !(q.iter().all(|v| v.is_finite()) && lo > 0.0 && hi < 1.25 * lo) {
-        return None;
-    }
-    let inv = (1.0 - b) * ((1.0 - a) * q[0] + a * q[1]) + b * ((1.0 - a) * q[2] + a * q[3]);
-    Some(1.0 / inv)
-}
-
-fn update_block(
-    key: &[i32; 3],
-    block: &mut Block,
-    view: &View,
-    depth: &DepthImage,
-    inv_depth: &[f32],
-    model: &SensorModel,
-    voxel: f32,
-    far: f32,
-) -> usize {
-    let origin = [
-        (key[0] * BLOCK) as f32 * voxel,
-        (key[1] * BLOCK) as f32 * voxel,
-        (key[2] * BLOCK) as f32 * voxel,
-    ];
-    // Voxel centres step along the world axes; in the camera frame that is a fixed vector.
-    let r = &view.r;
-    let ax = [r[0][0] * voxel, r[1][0] * voxel, r[2][0] * voxel];
-    let ay = [r[0][1] * voxel, r[1][1] * voxel, r[2][1] * voxel];
-    let az = [r[0][2] * voxel, r[1][2] * voxel, r[2][2] * voxel];
-    let base = view.to_cam([
-        origin[0] + 0.5 * voxel,
-        origin[1] + 0.5 * voxel,
-        origin[2] + 0.5 * voxel,
-    ]);
-    let (w, h) = (view.width as f32, view.height as f32);
-    let mut updated = 0;
-    for k in 0..BLOCK as usize {
-        for j in 0..BLOCK as usize {
-            let (kf, jf) = (k as f32, j as f32);
-            let row = [
-                base[0] + jf * ay[0] + kf * az[0],
-                base[1] + jf * ay[1] + kf * az[1],
-                base[2] + jf * ay[2] + kf * az[2],
-            ];
-            for i in 0..BLOCK as usize {
-                let f = i as f32;
-                let p = [row[0] + f * ax[0], row[1] + f * ax[1], row[2] + f * ax[2]];
-                if p[2] < model.near || p[2] > far {
-                    continue;
-                }
-                let inv_z = 1.0 / p[2];
-                let uf = view.fx * p[0] * inv_z + view.cx;
-                let vf = view.fy * p[1] * inv_z + view.cy;
-                // Rounded to the nearest pixel; for u ≥ 0 truncation is ⌊u⌋, and ⌊u⌋ < W ⟺ u < W.
-                let (u, v) = (uf + 0.5, vf + 0.5);
-                if !(u >= 0.0 && u < w && v >= 0.0 && v < h) {
-                    continue;
-                }
-                let px = v as usize * view.width + u as usize;
-                let nearest = depth.depth[px];
-                if !(nearest >= model.near && nearest <= model.max_depth) {
-                    continue;
-                }
-                let zm = interpolated_depth(depth, inv_depth, uf, vf).unwrap_or(nearest);
-                let (sigma, tau) = model.sigma_tau(zm, depth.sigma[px], voxel);
-                let range = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
-                let delta = (p[2] - zm) * range * inv_z;
-                if let Some(s) = sample(delta, sigma, tau) {
-                    block[i + 8 * j + 64 * k].update(s);
-                    updated += 1;
-                }
-            }
-        }
-    }
-    updated
 }
 
 #[cfg(test)]

@@ -6,7 +6,7 @@
 //! ranges and the ablation compares like with like.
 
 use crate::config::{Mode, SubmapConfig};
-use crate::occupancy::{OccupancyMap, check_depth, check_pose};
+use crate::occupancy::{OccupancyMap, block_of, check_depth, check_pose};
 use rayon::prelude::*;
 use rustc_hash::FxHashMap;
 use solvr_core::{Calibration, DepthImage, Iso3, PointCloud, Result, invalid};
@@ -111,16 +111,63 @@ fn largest_odd(partials: usize) -> usize {
     }
 }
 
-/// Fraction of the world voxels `keys` (each once) that are occupied in `map`.
-pub fn volumetric_intersection(keys: &[[i32; 3]], map: &OccupancyMap) -> f32 {
-    if keys.is_empty() {
+/// Volumetric intersection of a depth projection with a partial submap: the fraction of the
+/// world voxels holding at least one of `points` (each voxel once) that are occupied in `map`.
+///
+/// The voxels are collected as 512-bit masks per 8³ block, so deduplicating ~300k points costs
+/// one hash lookup per run of points in the same block instead of a sort.
+pub fn volumetric_intersection(points: &[[f32; 3]], map: &OccupancyMap) -> f32 {
+    let voxel = map.voxel();
+    let mut blocks: FxHashMap<[i32; 3], [u64; 8]> = FxHashMap::default();
+    let parts: Vec<Vec<([i32; 3], [u64; 8])>> = points
+        .par_chunks(16_384)
+        .map(|chunk| {
+            let mut index: FxHashMap<[i32; 3], usize> = FxHashMap::default();
+            let mut masks: Vec<([i32; 3], [u64; 8])> = Vec::new();
+            let mut last = ([i32::MIN; 3], 0usize);
+            for p in chunk {
+                let (b, i) = block_of(solvr_core::voxel::voxel_key(p, voxel));
+                if b != last.0 {
+                    let slot = *index.entry(b).or_insert_with(|| {
+                        masks.push((b, [0; 8]));
+                        masks.len() - 1
+                    });
+                    last = (b, slot);
+                }
+                masks[last.1].1[i / 64] |= 1 << (i % 64);
+            }
+            masks
+        })
+        .collect();
+    for (b, m) in parts.into_iter().flatten() {
+        let e = blocks.entry(b).or_insert([0; 8]);
+        for w in 0..8 {
+            e[w] |= m[w];
+        }
+    }
+    let (hit, total) = blocks
+        .par_iter()
+        .map(|(b, m)| {
+            let total: u32 = m.iter().map(|w| w.count_ones()).sum();
+            let Some(blk) = map.block(b) else {
+                return (0, total as usize);
+            };
+            let mut hit = 0;
+            for (w, &bits) in m.iter().enumerate() {
+                let mut bits = bits;
+                while bits != 0 {
+                    let i = 64 * w + bits.trailing_zeros() as usize;
+                    hit += blk[i].occupied() as usize;
+                    bits &= bits - 1;
+                }
+            }
+            (hit, total as usize)
+        })
+        .reduce(|| (0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
+    if total == 0 {
         return 0.0;
     }
-    let hit = keys
-        .par_iter()
-        .filter(|k| map.get(**k).is_some_and(|v| v.occupied()))
-        .count();
-    hit as f32 / keys.len() as f32
+    hit as f32 / total as f32
 }
 
 /// The depth projection's points with depth in [near, far], in the world, rows in parallel: at
@@ -156,55 +203,6 @@ fn frame_in_world(
             })
         })
         .collect()
-}
-
-/// The voxels the points fall in, each once. Neighbouring pixels mostly share a voxel, so runs
-/// are collapsed per chunk first; the rest are sorted as packed 64-bit keys, several times
-/// faster than sorting `[i32; 3]` (keys beyond ±2²⁰ voxels take the slow path).
-fn unique_voxel_keys(points: &[[f32; 3]], voxel: f32) -> Vec<[i32; 3]> {
-    const OFF: i64 = 1 << 20;
-    let pack = |k: [i32; 3]| -> Option<u64> {
-        let mut out = 0u64;
-        for c in k {
-            let c = c as i64 + OFF;
-            if !(0..2 * OFF).contains(&c) {
-                return None;
-            }
-            out = (out << 21) | c as u64;
-        }
-        Some(out)
-    };
-    let unpack = |p: u64| -> [i32; 3] {
-        let c = |shift: u32| (((p >> shift) & ((1 << 21) - 1)) as i64 - OFF) as i32;
-        [c(42), c(21), c(0)]
-    };
-    let runs: Vec<[i32; 3]> = points
-        .par_chunks(4096)
-        .flat_map_iter(|chunk| {
-            let mut out: Vec<[i32; 3]> = Vec::with_capacity(chunk.len() / 4);
-            for p in chunk {
-                let k = solvr_core::voxel::voxel_key(p, voxel);
-                if out.last() != Some(&k) {
-                    out.push(k);
-                }
-            }
-            out
-        })
-        .collect();
-    let packed: Option<Vec<u64>> = runs.par_iter().map(|k| pack(*k)).collect();
-    match packed {
-        Some(mut p) => {
-            p.par_sort_unstable();
-            p.dedup();
-            p.into_par_iter().map(unpack).collect()
-        }
-        None => {
-            let mut keys = runs;
-            keys.par_sort_unstable();
-            keys.dedup();
-            keys
-        }
-    }
 }
 
 /// Frames in order: the depth of each frame and its camera pose. `progress` is called with the
@@ -278,11 +276,10 @@ pub fn build_submaps_report(
         let pose = &world_from_cam[i];
         let (near, far) = (config.sensor.near, config.sensor.max_depth);
         let world = frame_in_world(&depth, calib, pose, near, far);
-        let keys = unique_voxel_keys(&world, voxel);
 
         let intersection = window
             .back()
-            .map(|prev| volumetric_intersection(&keys, &prev.map));
+            .map(|prev| volumetric_intersection(&world, &prev.map));
         report.intersections.push(intersection);
         let joins = current.frames.len() < config.min_partial_frames
             || intersection.is_some_and(|f| f > config.min_intersection);
@@ -455,6 +452,31 @@ fn complete(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn volumetric_intersection_counts_each_voxel_once() {
+        let mut map = OccupancyMap::new(0.5);
+        // Occupied: the voxels of (0.1, 0.1, 0.1) and (-3.2, 7.9, 0.3); free: (1.2, 0, 0).
+        map.get_mut_or_insert(map.voxel_key(&[0.1, 0.1, 0.1]))
+            .update(2.0);
+        map.get_mut_or_insert(map.voxel_key(&[-3.2, 7.9, 0.3]))
+            .update(1.0);
+        map.get_mut_or_insert(map.voxel_key(&[1.2, 0.0, 0.0]))
+            .update(-1.0);
+        let mut points = vec![[0.1, 0.1, 0.1]; 500];
+        points.extend([
+            [0.4, 0.2, 0.3],
+            [-3.1, 7.8, 0.4],
+            [1.2, 0.1, 0.0],
+            [40.0, 0.0, 0.0],
+        ]);
+        // The 20,000 copies of one more voxel land in several parallel chunks.
+        points.extend(vec![[9.9, 9.9, 9.9]; 20_000]);
+        // Voxels: the first (occupied, 501 points), the second (occupied), the free one, one in
+        // an unallocated block, and the repeated one: 2 of 5.
+        assert!((volumetric_intersection(&points, &map) - 0.4).abs() < 1e-6);
+        assert_eq!(volumetric_intersection(&[], &map), 0.0);
+    }
 
     #[test]
     fn largest_odd_window() {

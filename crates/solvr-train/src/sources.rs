@@ -157,12 +157,15 @@ fn build(
         let poses: Vec<Iso3> = (0..run.len()).map(|i| run.world_from_cam(i)).collect();
         let what = format!("{} submaps", run.name());
         let n = run.len();
-        let mut depth = |i: usize| {
+        let depth = |i: usize| {
             let (l, r) = run.stereo(i)?;
             sgm.estimate(&l, &r, &calib)
         };
-        let subs = solvr_submap::build_submaps(&mut depth, n, &poses, &calib, &sub_cfg, &|k| {
-            progress(&what, k + 1, n)
+        // The next frame's depth is computed while this one is fused.
+        let subs = solvr_core::pipeline::prefetch(n, depth, |next| {
+            solvr_submap::build_submaps(next, n, &poses, &calib, &sub_cfg, &|k| {
+                progress(&what, k + 1, n)
+            })
         })?;
         set.submaps.extend(subs.into_iter().map(|s| Place {
             cloud: s.cloud,

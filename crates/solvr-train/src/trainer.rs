@@ -109,8 +109,13 @@ pub fn model_config(name: &str) -> Result<ModelConfig> {
     match name {
         "small" => Ok(ModelConfig::small()),
         "paper" => Ok(ModelConfig::paper()),
+        "small-shared" => Ok(ModelConfig {
+            name: name.into(),
+            shared_branches: true,
+            ..ModelConfig::small()
+        }),
         _ => Err(Error::invalid(format!(
-            "unknown model {name:?} (small or paper)"
+            "unknown model {name:?} (small, small-shared or paper)"
         ))),
     }
 }

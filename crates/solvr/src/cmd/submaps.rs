@@ -38,6 +38,10 @@ pub struct Args {
     /// Camera trajectory (KITTI or TUM format) to use instead of the ground-truth poses.
     #[arg(long)]
     pub poses: Option<PathBuf>,
+    /// Compute each frame's depth and fusion one after the other instead of overlapping the
+    /// next frame's depth with this frame's fusion (to time each stage alone).
+    #[arg(long)]
+    pub sequential: bool,
     /// Print one JSON object instead of text.
     #[arg(long)]
     pub json: bool,
@@ -75,18 +79,26 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     });
     let pb = crate::progress::bar(n as u64, "submaps");
     let started = Instant::now();
-    let mut depth_ms = 0.0;
-    let mut depth = |i: usize| {
+    let depth_ms = std::sync::Mutex::new(0.0);
+    let depth = |i: usize| {
         let t = Instant::now();
         let (l, r) = seq.stereo(i)?;
         let d = sgm.estimate(&l, &r, &calib);
-        depth_ms += t.elapsed().as_secs_f64() * 1e3;
+        *depth_ms.lock().unwrap_or_else(|e| e.into_inner()) += t.elapsed().as_secs_f64() * 1e3;
         d
     };
-    let report = solvr_submap::build_submaps_report(&mut depth, n, &poses, &calib, &config, &|k| {
-        pb.set_position(k as u64)
-    })
+    let progress = |k: usize| pb.set_position(k as u64);
+    let report = if args.sequential {
+        solvr_submap::build_submaps_report(&mut |i| depth(i), n, &poses, &calib, &config, &progress)
+    } else {
+        // Depth of the next frame is computed while this one is fused (same output, less wall
+        // time).
+        solvr_core::pipeline::prefetch(n, depth, |next| {
+            solvr_submap::build_submaps_report(next, n, &poses, &calib, &config, &progress)
+        })
+    }
     .with_context(|| format!("building submaps of {}", seq.name()))?;
+    let depth_ms = depth_ms.into_inner().unwrap_or_else(|e| e.into_inner());
     pb.finish_and_clear();
     let total_ms = started.elapsed().as_secs_f64() * 1e3;
 
@@ -153,6 +165,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             / report.submaps.len() as f64
     };
     let fusion_ms = report.frame_ms.iter().sum::<f64>() / n as f64;
+    let integrate_ms = report.integrate_ms.iter().sum::<f64>() / n as f64;
     let mb_mean = report.submap_bytes.iter().sum::<usize>() as f64
         / report.submap_bytes.len().max(1) as f64
         / 1e6;
@@ -171,6 +184,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             "ms_per_frame": total_ms / n as f64,
             "ms_depth_per_frame": depth_ms / n as f64,
             "ms_fusion_per_frame": fusion_ms,
+            "ms_integrate_per_frame": integrate_ms,
+            "overlapped": !args.sequential,
             "submap_mb_mean": mb_mean,
             "peak_map_mb": report.peak_bytes as f64 / 1e6,
             "out": args.out.display().to_string(),
@@ -205,11 +220,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         println!("{:<22}{}", "complete submaps", report.submaps.len());
         println!("{:<22}{points_mean:.0}", "points (mean)");
         println!(
-            "{:<22}{:.1} ms (depth {:.1}, fusion {:.1})",
+            "{:<22}{:.1} ms wall (depth {:.1} and fusion {:.1}{})",
             "per frame",
             total_ms / n as f64,
             depth_ms / n as f64,
-            fusion_ms
+            fusion_ms,
+            if args.sequential { "" } else { ", overlapped" }
         );
         println!(
             "{:<22}{mb_mean:.1} MB per submap, peak {:.1} MB live",
