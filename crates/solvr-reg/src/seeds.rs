@@ -9,16 +9,14 @@
 //! only when the global solution is weakly supported and the input is small, so the usual case
 //! keeps the plain method's cost.
 
+use crate::consistency::{Isa, Soa, values};
 use crate::kabsch::weighted_kabsch;
 use solvr_core::Iso3;
 
-/// m_ij of SPEC §5: max(0, 1 − (‖p_i − p_j‖ − ‖q_i − q_j‖)² / d_thr²).
-fn consistency(src: &[[f32; 3]], dst: &[[f32; 3]], i: usize, j: usize, d_thr: f32) -> f32 {
-    let d = |a: &[f32; 3], b: &[f32; 3]| {
-        ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
-    };
-    let diff = d(&src[i], &src[j]) - d(&dst[i], &dst[j]);
-    (1.0 - diff * diff / (d_thr * d_thr)).max(0.0)
+/// Whether `t` maps p to within `d_thr` of q.
+fn agrees(m: &nalgebra::Matrix4<f32>, p: &[f32; 3], q: &[f32; 3], d_thr: f32) -> bool {
+    let r = m.transform_point(&nalgebra::Point3::from(*p));
+    (r.x - q[0]).powi(2) + (r.y - q[1]).powi(2) + (r.z - q[2]).powi(2) < d_thr * d_thr
 }
 
 /// How many correspondences `t` maps to within `d_thr` of their target.
@@ -26,10 +24,7 @@ pub(crate) fn support(src: &[[f32; 3]], dst: &[[f32; 3]], t: &Iso3, d_thr: f32) 
     let m = t.to_homogeneous().cast::<f32>();
     src.iter()
         .zip(dst)
-        .filter(|(p, q)| {
-            let r = m.transform_point(&nalgebra::Point3::from(**p));
-            (r.x - q[0]).powi(2) + (r.y - q[1]).powi(2) + (r.z - q[2]).powi(2) < d_thr * d_thr
-        })
+        .filter(|(p, q)| agrees(&m, p, q, d_thr))
         .count()
 }
 
@@ -37,35 +32,54 @@ pub(crate) fn support(src: &[[f32; 3]], dst: &[[f32; 3]], t: &Iso3, d_thr: f32) 
 /// that support; `None` when no seed has a clique of 3.
 pub(crate) fn best_seeded(src: &[[f32; 3]], dst: &[[f32; 3]], d_thr: f32) -> Option<(Iso3, usize)> {
     let n = src.len();
+    let (isa, inv_thr2) = (Isa::detect(), 1.0 / (d_thr * d_thr));
+    let (all_src, all_dst) = (Soa::new(src), Soa::new(dst));
     let mut best: Option<(Iso3, usize)> = None;
     let mut row = vec![0f32; n];
     for s in 0..n {
-        for (j, r) in row.iter_mut().enumerate() {
-            *r = if j == s {
-                0.0
-            } else {
-                consistency(src, dst, s, j, d_thr)
-            };
-        }
+        // One row of M (the kernel gives the seed m = 1 with itself; M's diagonal is 0).
+        values(
+            isa,
+            src[s],
+            dst[s],
+            all_src.all(),
+            all_dst.all(),
+            inv_thr2,
+            &mut row,
+        );
+        row[s] = 0.0;
         let mut nb: Vec<usize> = (0..n).filter(|&j| row[j] > 0.0).collect();
         if nb.len() < 2 {
             continue;
         }
         nb.push(s);
         let k = nb.len();
+        let (ns, nd): (Vec<[f32; 3]>, Vec<[f32; 3]>) = nb.iter().map(|&j| (src[j], dst[j])).unzip();
+        let (nb_src, nb_dst) = (Soa::new(&ns), Soa::new(&nd));
         let mut m = vec![0f32; k * k];
         for a in 0..k {
-            for b in a + 1..k {
-                let v = consistency(src, dst, nb[a], nb[b], d_thr);
-                m[a * k + b] = v;
-                m[b * k + a] = v;
-            }
+            values(
+                isa,
+                ns[a],
+                nd[a],
+                nb_src.all(),
+                nb_dst.all(),
+                inv_thr2,
+                &mut m[a * k..(a + 1) * k],
+            );
+            m[a * k + a] = 0.0;
         }
         // Power iteration from ones on the neighbourhood (as the global method does).
         let mut e = vec![1f32; k];
         for _ in 0..10 {
             let next: Vec<f32> = (0..k)
-                .map(|a| (0..k).map(|b| m[a * k + b] * e[b]).sum())
+                .map(|a| {
+                    m[a * k..(a + 1) * k]
+                        .iter()
+                        .zip(&e)
+                        .map(|(x, y)| x * y)
+                        .sum()
+                })
                 .collect();
             let norm = next.iter().map(|v| v * v).sum::<f32>().sqrt();
             if norm <= 0.0 {
@@ -78,8 +92,8 @@ pub(crate) fn best_seeded(src: &[[f32; 3]], dst: &[[f32; 3]], d_thr: f32) -> Opt
         if clique.len() < 3 {
             continue;
         }
-        let cs: Vec<[f32; 3]> = clique.iter().map(|&a| src[nb[a]]).collect();
-        let cd: Vec<[f32; 3]> = clique.iter().map(|&a| dst[nb[a]]).collect();
+        let cs: Vec<[f32; 3]> = clique.iter().map(|&a| ns[a]).collect();
+        let cd: Vec<[f32; 3]> = clique.iter().map(|&a| nd[a]).collect();
         let w: Vec<f64> = clique.iter().map(|&a| e[a] as f64).collect();
         let Ok(t) = weighted_kabsch(&cs, &cd, Some(&w)) else {
             continue;
@@ -95,10 +109,7 @@ pub(crate) fn best_seeded(src: &[[f32; 3]], dst: &[[f32; 3]], d_thr: f32) -> Opt
     let (is, id): (Vec<[f32; 3]>, Vec<[f32; 3]>) = src
         .iter()
         .zip(dst)
-        .filter(|(p, q)| {
-            let r = m.transform_point(&nalgebra::Point3::from(**p));
-            (r.x - q[0]).powi(2) + (r.y - q[1]).powi(2) + (r.z - q[2]).powi(2) < d_thr * d_thr
-        })
+        .filter(|(p, q)| agrees(&m, p, q, d_thr))
         .map(|(p, q)| (*p, *q))
         .unzip();
     let refit = weighted_kabsch(&is, &id, None).unwrap_or(t);
