@@ -20,7 +20,7 @@ for t in dual ${THRESHOLDS:-0.1 0.2 0.3}; do
   extra=()
   [ "$t" != dual ] && extra=(--single-threshold "$t")
   echo "== training: $t" >&2
-  "$bin" train --config configs/train-sim.toml --epochs "$epochs" --out "$out/$t" "${extra[@]}" >&2
+  "$bin" train --config configs/train-sim-shared.toml --epochs "$epochs" --out "$out/$t" "${extra[@]}" >&2
   echo "== evaluating: $t" >&2
   "$bin" demo --descriptors learned --model "$out/$t/model.safetensors" --out "$out/$t/demo" --json \
     | grep '^{' | tail -1 > "$out/$t/demo.json"

@@ -48,7 +48,7 @@ pub struct Args {
     pub registration: Vec<solvr_eval::pipeline::Method>,
 }
 
-/// The weights committed with the repository (configs/train-sim.toml).
+/// The weights committed with the repository (configs/train-sim-shared.toml).
 fn trained_weights() -> Option<PathBuf> {
     let repo =
         PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../weights/solvr-small.safetensors");
@@ -88,8 +88,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         mapping.len(),
         query.len()
     );
-    // The committed weights do not beat the classical descriptors yet (BENCHMARK.md, training),
-    // so the demo uses them only when asked.
+    // The committed weights are on par with the classical descriptors, not better (BENCHMARK.md,
+    // session 5), so the demo uses them only when asked.
     let descriptors = args.descriptors.unwrap_or(DescriptorKind::ScanContext);
     let weights = match descriptors {
         DescriptorKind::Learned => Some(args.model.clone().or_else(trained_weights).ok_or_else(
@@ -99,7 +99,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             eprintln!(
                 "classical descriptors (ScanContext retrieval, FPFH keypoints for spectral/RANSAC \
                  registration; csm needs no descriptors); `--descriptors learned` uses the \
-                 trained weights, which do not beat them yet"
+                 trained weights, which are on par with them, not better yet"
             );
             None
         }
