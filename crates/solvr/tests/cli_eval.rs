@@ -48,7 +48,7 @@ fn tiny_demo(extra: &[&str]) -> (tempfile::TempDir, serde_json::Value) {
 
 #[test]
 fn demo_tiny_town_is_non_trivial() {
-    let (dir, v) = tiny_demo(&["--registration", "csm"]);
+    let (dir, v) = tiny_demo(&["--descriptors", "scancontext", "--registration", "csm"]);
     let queries = f(&v, &["queries"]);
     assert!(queries >= 3.0, "too few queries: {v}");
     assert!(f(&v, &["candidates"]) >= 20.0);
@@ -91,7 +91,8 @@ fn demo_tiny_town_is_non_trivial() {
 
 #[test]
 fn demo_tiny_town_with_the_committed_weights() {
-    let (_dir, v) = tiny_demo(&["--descriptors", "learned"]);
+    // The default: the committed weights exist, so the demo uses them.
+    let (_dir, v) = tiny_demo(&[]);
     assert_eq!(v["descriptors"], "learned", "{v}");
     assert!(f(&v, &["queries"]) >= 3.0, "{v}");
     for k in ["r1_5m", "r5_5m", "r1_20m", "r5_20m"] {
@@ -99,6 +100,17 @@ fn demo_tiny_town_with_the_committed_weights() {
         assert!((0.0..=1.0).contains(&x), "{k} = {x}");
     }
     assert!(f(&v, &["comprehensive", "pairs"]) >= f(&v, &["queries"]));
+    // The trained descriptors retrieve better than chance (measured on this town: R@5 20 m 1.0,
+    // chance R@1 20 m 0.56; R@1 5 m 0.5, chance 0.13).
+    let (r5, chance) = (
+        f(&v, &["recall", "r5_20m"]),
+        f(&v, &["recall", "chance_r1_20m"]),
+    );
+    assert!(r5 >= chance + 0.2, "R@5 20 m {r5} vs chance R@1 {chance}");
+    assert!(
+        f(&v, &["recall", "r1_5m"]) > f(&v, &["recall", "chance_r1_5m"]),
+        "{v}"
+    );
 }
 
 #[test]

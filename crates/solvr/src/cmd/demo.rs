@@ -34,8 +34,9 @@ pub struct Args {
     /// Print the report as JSON (for scripts and tests) after the tables.
     #[arg(long)]
     pub json: bool,
-    /// Descriptors: `scancontext` (ScanContext retrieval + FPFH registration, the default) or
-    /// `learned` (the network, weights/solvr-small.safetensors unless --model says otherwise).
+    /// Descriptors: `learned` (the network; the committed weights/solvr-small.safetensors unless
+    /// --model says otherwise; the default when those weights are present) or `scancontext`
+    /// (ScanContext retrieval + FPFH keypoints, the classical baseline and the fallback).
     #[arg(long)]
     pub descriptors: Option<DescriptorKind>,
     /// Weights for the learned descriptors (default: weights/solvr-small.safetensors).
@@ -88,18 +89,38 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         mapping.len(),
         query.len()
     );
-    // The committed weights are on par with the classical descriptors, not better (BENCHMARK.md,
-    // session 5), so the demo uses them only when asked.
-    let descriptors = args.descriptors.unwrap_or(DescriptorKind::ScanContext);
+    // The project's own trained weights are the default once they exist (they are on par with
+    // ScanContext, BENCHMARK.md session 5); without them the classical descriptors stand in.
+    let descriptors =
+        args.descriptors
+            .unwrap_or(if args.model.is_some() || trained_weights().is_some() {
+                DescriptorKind::Learned
+            } else {
+                DescriptorKind::ScanContext
+            });
     let weights = match descriptors {
-        DescriptorKind::Learned => Some(args.model.clone().or_else(trained_weights).ok_or_else(
-            || anyhow::anyhow!("--descriptors learned: weights/solvr-small.safetensors is missing; pass --model"),
-        )?),
+        DescriptorKind::Learned => {
+            let w = args.model.clone().or_else(trained_weights).ok_or_else(|| {
+                anyhow::anyhow!(
+                    "--descriptors learned: weights/solvr-small.safetensors is missing; pass --model"
+                )
+            })?;
+            eprintln!(
+                "learned descriptors ({}): on par with ScanContext here, not better yet \
+                 (BENCHMARK.md); `--descriptors scancontext` runs the classical baseline",
+                w.display()
+            );
+            Some(w)
+        }
         DescriptorKind::ScanContext => {
             eprintln!(
                 "classical descriptors (ScanContext retrieval, FPFH keypoints for spectral/RANSAC \
-                 registration; csm needs no descriptors); `--descriptors learned` uses the \
-                 trained weights, which are on par with them, not better yet"
+                 registration; csm needs no descriptors){}",
+                if args.descriptors.is_some() {
+                    ""
+                } else {
+                    ": no trained weights found (weights/solvr-small.safetensors)"
+                }
             );
             None
         }
