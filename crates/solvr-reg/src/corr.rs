@@ -75,6 +75,18 @@ pub fn top_n_by_saliency(kp: &Keypoints, n: usize) -> Keypoints {
 /// descriptor length.
 const LANES: usize = 16;
 
+/// The smallest (distance, index) over the lanes, ties to the smaller index (the order the
+/// parallel merge uses too, so the result does not depend on the split).
+fn lane_min(d: &[f32; LANES], i: &[u32; LANES]) -> (f32, u32) {
+    let mut best = (f32::INFINITY, u32::MAX);
+    for l in 0..LANES {
+        if d[l] < best.0 || (d[l] == best.0 && i[l] < best.1) {
+            best = (d[l], i[l]);
+        }
+    }
+    best
+}
+
 /// `rows` (N × dim, row-major) regrouped as blocks of LANES rows stored dimension-major, padded
 /// with zero rows whose squared norm is +∞ so they never win.
 struct Blocked {
@@ -183,13 +195,7 @@ impl Blocked {
                     ci[l] = if col_better { qi } else { ci[l] };
                 }
             }
-            let mut best = (f32::INFINITY, u32::MAX);
-            for l in 0..LANES {
-                if rd[l] < best.0 || (rd[l] == best.0 && ri[l] < best.1) {
-                    best = (rd[l], ri[l]);
-                }
-            }
-            rows.push(best);
+            rows.push(lane_min(&rd, &ri));
         }
         let cols = col_d.into_iter().zip(col_i).take(self.n).collect();
         (rows, cols)
@@ -280,13 +286,7 @@ impl Blocked {
                 _mm512_storeu_ps(dl.as_mut_ptr(), rd);
                 _mm512_storeu_si512(il.as_mut_ptr().cast(), ri);
             }
-            let mut best = (f32::INFINITY, u32::MAX);
-            for l in 0..LANES {
-                if dl[l] < best.0 || (dl[l] == best.0 && il[l] < best.1) {
-                    best = (dl[l], il[l]);
-                }
-            }
-            rows.push(best);
+            rows.push(lane_min(&dl, &il));
         }
         let cols = col_d.into_iter().zip(col_i).take(self.n).collect();
         (rows, cols)
