@@ -253,34 +253,31 @@ fn dot(a: &[f32], b: &[f32]) -> f32 {
 pub fn spectral(src: &[[f32; 3]], dst: &[[f32; 3]], cfg: &SpectralConfig) -> Result<RegResult> {
     let t0 = Instant::now();
     let plain = spectral_fit(src, dst, cfg);
-    let Some(below) = cfg
+    let result = match cfg
         .seed_fallback_below
         .filter(|_| src.len() <= cfg.seed_max_n)
-    else {
-        return plain.map(|r| RegResult {
-            ms: t0.elapsed().as_secs_f64() * 1e3,
-            ..r
-        });
-    };
-    // Bad input (NaN, unequal lengths) is refused by the plain fit's checks; only a weak or
-    // failed solution of valid input goes on to the seeds.
-    check_pairs(src, dst)?;
-    let plain_support = plain.as_ref().map_or(0, |r| {
-        crate::seeds::support(src, dst, &r.target_from_source, cfg.d_thr)
-    });
-    if plain.is_ok() && plain_support >= below {
-        return plain.map(|r| RegResult {
-            ms: t0.elapsed().as_secs_f64() * 1e3,
-            ..r
-        });
-    }
-    let result = match crate::seeds::best_seeded(src, dst, cfg.d_thr) {
-        Some((t, support)) if support > plain_support && support >= 3 => RegResult {
-            target_from_source: t,
-            inliers: support,
-            ms: 0.0,
-        },
-        _ => plain?,
+    {
+        None => plain?,
+        Some(below) => {
+            // Bad input (NaN, unequal lengths) is refused; only a weak or failed solution of
+            // valid input goes on to the seeds.
+            check_pairs(src, dst)?;
+            let support = plain.as_ref().map_or(0, |r| {
+                crate::seeds::support(src, dst, &r.target_from_source, cfg.d_thr)
+            });
+            if plain.is_ok() && support >= below {
+                plain?
+            } else {
+                match crate::seeds::best_seeded(src, dst, cfg.d_thr) {
+                    Some((t, s)) if s > support && s >= 3 => RegResult {
+                        target_from_source: t,
+                        inliers: s,
+                        ms: 0.0,
+                    },
+                    _ => plain?,
+                }
+            }
+        }
     };
     Ok(RegResult {
         ms: t0.elapsed().as_secs_f64() * 1e3,
@@ -288,9 +285,9 @@ pub fn spectral(src: &[[f32; 3]], dst: &[[f32; 3]], cfg: &SpectralConfig) -> Res
     })
 }
 
-/// The SPEC's spectral matching and weighted fit (+ the optional residual refit).
+/// The SPEC's spectral matching and weighted fit (+ the optional residual refit); the caller
+/// times the whole call.
 fn spectral_fit(src: &[[f32; 3]], dst: &[[f32; 3]], cfg: &SpectralConfig) -> Result<RegResult> {
-    let t0 = Instant::now();
     let e = inlier_weights(src, dst, cfg)?;
     let keep: Vec<usize> = (0..e.len()).filter(|&i| e[i] > 0.0).collect();
     if keep.len() < 3 {
@@ -332,7 +329,7 @@ fn spectral_fit(src: &[[f32; 3]], dst: &[[f32; 3]], cfg: &SpectralConfig) -> Res
     Ok(RegResult {
         target_from_source,
         inliers,
-        ms: t0.elapsed().as_secs_f64() * 1e3,
+        ms: 0.0,
     })
 }
 

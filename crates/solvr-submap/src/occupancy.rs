@@ -339,8 +339,6 @@ impl OccupancyMap {
         // A first frame allocates thousands of 4 KiB blocks: zeroing them is most of the
         // allocation pass, so it runs in parallel and the serial insertion only moves pointers.
         let new_blocks: Vec<([i32; 3], Box<Block>)> = new_keys
-            .into_iter()
-            .collect::<Vec<_>>()
             .into_par_iter()
             .map(|k| (k, Box::new([Voxel::default(); BLOCK_VOXELS])))
             .collect();

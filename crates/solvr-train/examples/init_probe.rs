@@ -5,9 +5,10 @@
 //!
 //! cargo run --release -p solvr-train --example init_probe -- SEED...
 
-use solvr_net::{Branch, Model, ModelConfig};
+use solvr_net::{Model, ModelConfig};
 use solvr_train::recall::recall_at_1;
 use solvr_train::sources::{SourceConfig, sim_set};
+use solvr_train::trainer::set_globals;
 
 fn copy_lidar_into_submap(model: &Model) -> anyhow::Result<()> {
     let vars = model.varmap().data().lock().expect("varmap").clone();
@@ -29,39 +30,14 @@ fn main() -> anyhow::Result<()> {
             "target/train-cache".as_ref(),
             &|_, _, _| {},
         )?;
-        let qp: Vec<[f64; 3]> = set
-            .submaps
-            .iter()
-            .map(solvr_train::Place::position)
-            .collect();
-        let dp: Vec<[f64; 3]> = set.scans.iter().map(solvr_train::Place::position).collect();
+        let (qp, dp) = set.positions();
         for shared in [false, true] {
             let model = Model::new(ModelConfig::small(), 1)?;
             if shared {
                 copy_lidar_into_submap(&model)?;
             }
-            let g =
-                |clouds: Vec<solvr_core::PointCloud>, b: Branch| -> anyhow::Result<Vec<Vec<f32>>> {
-                    let mut out = Vec::new();
-                    for c in clouds.chunks(8) {
-                        out.extend(
-                            model
-                                .forward(c, b, true)?
-                                .global
-                                .detach()
-                                .to_vec2::<f32>()?,
-                        );
-                    }
-                    Ok(out)
-                };
-            let qd = g(
-                set.submaps.iter().map(|p| p.cloud.clone()).collect(),
-                Branch::Submap,
-            )?;
-            let dd = g(
-                set.scans.iter().map(|p| p.cloud.clone()).collect(),
-                Branch::Lidar,
-            )?;
+            // Batch statistics, as in training: an untrained model's running ones are the init.
+            let (qd, dd) = set_globals(&model, &set, 8, true)?;
             println!(
                 "seed {seed} {}: R@1 5 m {:?}, 20 m {:?} ({} queries, {} scans)",
                 if shared {

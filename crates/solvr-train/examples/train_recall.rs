@@ -7,9 +7,10 @@
 //!
 //! cargo run --release -p solvr-train --example train_recall -- WEIGHTS SEED...
 
-use solvr_net::{Branch, Model};
-use solvr_train::recall::recall_at_1;
+use solvr_net::Model;
+use solvr_train::recall::{hits_at_1, recall_at_1};
 use solvr_train::sources::{SourceConfig, sim_set};
+use solvr_train::trainer::set_globals;
 
 fn main() -> anyhow::Result<()> {
     solvr_core::alloc::retain_freed_memory();
@@ -24,12 +25,7 @@ fn main() -> anyhow::Result<()> {
             "target/train-cache".as_ref(),
             &|_, _, _| {},
         )?;
-        let qp: Vec<[f64; 3]> = set
-            .submaps
-            .iter()
-            .map(solvr_train::Place::position)
-            .collect();
-        let dp: Vec<[f64; 3]> = set.scans.iter().map(solvr_train::Place::position).collect();
+        let (qp, dp) = set.positions();
         {
             use rayon::prelude::*;
             use solvr_place::scancontext::{ScanContext, ScanContextConfig};
@@ -40,47 +36,28 @@ fn main() -> anyhow::Result<()> {
                     .collect()
             };
             let (qs, ds) = (sc(&set.submaps), sc(&set.scans));
-            // recall_at_1 ranks by L2: a one-hot "descriptor" of the ScanContext-nearest scan
-            // gives the same Recall@1 definition as the learned row.
-            let nearest: Vec<Vec<f32>> = qs
+            let retrieved: Vec<Option<usize>> = qs
                 .par_iter()
                 .map(|q| {
-                    let best = ds
-                        .iter()
+                    ds.iter()
                         .enumerate()
                         .map(|(i, d)| (i, q.distance(d).0))
                         .min_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)))
-                        .map_or(0, |b| b.0);
-                    (0..ds.len()).map(|i| (i == best) as u8 as f32).collect()
+                        .map(|b| b.0)
                 })
                 .collect();
-            let eye: Vec<Vec<f32>> = (0..ds.len())
-                .map(|i| (0..ds.len()).map(|j| (i == j) as u8 as f32).collect())
-                .collect();
+            let recall = |radius| {
+                let (h, e) = hits_at_1(&retrieved, &qp, &dp, radius);
+                (e > 0).then(|| h as f64 / e as f64)
+            };
             println!(
                 "seed {seed} scancontext: R@1 5 m {:?}, 20 m {:?}",
-                recall_at_1(&nearest, &qp, &eye, &dp, 5.0),
-                recall_at_1(&nearest, &qp, &eye, &dp, 20.0)
+                recall(5.0),
+                recall(20.0)
             );
         }
         for train in [false, true] {
-            let g =
-                |clouds: Vec<solvr_core::PointCloud>, b: Branch| -> anyhow::Result<Vec<Vec<f32>>> {
-                    let mut out = Vec::new();
-                    for c in clouds.chunks(8) {
-                        let o = model.forward(c, b, train)?;
-                        out.extend(o.global.detach().to_vec2::<f32>()?);
-                    }
-                    Ok(out)
-                };
-            let qd = g(
-                set.submaps.iter().map(|p| p.cloud.clone()).collect(),
-                Branch::Submap,
-            )?;
-            let dd = g(
-                set.scans.iter().map(|p| p.cloud.clone()).collect(),
-                Branch::Lidar,
-            )?;
+            let (qd, dd) = set_globals(&model, &set, 8, train)?;
             let r5 = recall_at_1(&qd, &qp, &dd, &dp, 5.0);
             let r20 = recall_at_1(&qd, &qp, &dd, &dp, 20.0);
             println!(

@@ -36,6 +36,12 @@ pub fn nearest(places: &[Place], t: &nalgebra::Vector3<f64>) -> Option<(usize, f
 }
 
 impl TrainSet {
+    /// The submaps' and the scans' positions in the world.
+    pub fn positions(&self) -> (Vec<[f64; 3]>, Vec<[f64; 3]>) {
+        let pos = |ps: &[Place]| ps.iter().map(Place::position).collect();
+        (pos(&self.submaps), pos(&self.scans))
+    }
+
     pub fn submap_pairs(&self) -> Vec<(&PointCloud, Iso3)> {
         self.submaps
             .iter()

@@ -1,6 +1,48 @@
 //! Recall@1 from global descriptors and positions (the per-epoch validation; solvr-eval has the
 //! full protocol).
 
+fn d3(a: &[f64; 3], b: &[f64; 3]) -> f64 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+}
+
+/// Per query, the database entry with the nearest descriptor (L2, ties to the lower index);
+/// `None` for an empty database.
+pub fn nearest_l2(query_desc: &[Vec<f32>], db_desc: &[Vec<f32>]) -> Vec<Option<usize>> {
+    query_desc
+        .iter()
+        .map(|q| {
+            db_desc
+                .iter()
+                .enumerate()
+                .map(|(i, d)| {
+                    let l2: f32 = d.iter().zip(q).map(|(a, b)| (a - b) * (a - b)).sum();
+                    (i, l2)
+                })
+                .min_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)))
+                .map(|(i, _)| i)
+        })
+        .collect()
+}
+
+/// (hits, evaluated) of Recall@1 for any retrieval: the queries with a database entry within
+/// `radius` are evaluated, and a hit is one whose retrieved entry lies within `radius`.
+pub fn hits_at_1(
+    retrieved: &[Option<usize>],
+    query_pos: &[[f64; 3]],
+    db_pos: &[[f64; 3]],
+    radius: f64,
+) -> (usize, usize) {
+    let (mut hits, mut evaluated) = (0, 0);
+    for (r, qp) in retrieved.iter().zip(query_pos) {
+        if !db_pos.iter().any(|p| d3(p, qp) <= radius) {
+            continue;
+        }
+        evaluated += 1;
+        hits += r.is_some_and(|i| d3(&db_pos[i], qp) <= radius) as usize;
+    }
+    (hits, evaluated)
+}
+
 /// Fraction of queries, among those with a database entry within `radius`, whose nearest database
 /// descriptor (L2) belongs to an entry within `radius`. `None` when no query can be evaluated.
 pub fn recall_at_1(
@@ -10,31 +52,7 @@ pub fn recall_at_1(
     db_pos: &[[f64; 3]],
     radius: f64,
 ) -> Option<f64> {
-    let d3 = |a: &[f64; 3], b: &[f64; 3]| {
-        ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
-    };
-    let (mut evaluated, mut hits) = (0usize, 0usize);
-    for (q, qp) in query_desc.iter().zip(query_pos) {
-        if !db_pos.iter().any(|p| d3(p, qp) <= radius) {
-            continue;
-        }
-        evaluated += 1;
-        let best = db_desc
-            .iter()
-            .enumerate()
-            .map(|(i, d)| {
-                (
-                    i,
-                    d.iter().zip(q).map(|(a, b)| (a - b) * (a - b)).sum::<f32>(),
-                )
-            })
-            .min_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)));
-        if let Some((i, _)) = best
-            && d3(&db_pos[i], qp) <= radius
-        {
-            hits += 1;
-        }
-    }
+    let (hits, evaluated) = hits_at_1(&nearest_l2(query_desc, db_desc), query_pos, db_pos, radius);
     (evaluated > 0).then(|| hits as f64 / evaluated as f64)
 }
 

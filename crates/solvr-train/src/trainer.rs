@@ -15,7 +15,7 @@ use crate::config::TrainConfig;
 use crate::dataset::{Place, TrainSet};
 use crate::inlier::cached_table;
 use crate::losses::{chamfer_loss, descriptor_loss, point_to_point_loss, triplet_loss};
-use crate::recall::recall_at_1;
+use crate::recall::{hits_at_1, nearest_l2};
 use crate::tuples::{Relation, Tuple, mine};
 use candle_core::{Tensor, Var};
 use rand::{RngExt, SeedableRng};
@@ -168,19 +168,35 @@ fn mine_sets(cfg: &TrainConfig, sets: Vec<TrainSet>) -> Result<(Vec<Mined>, Vec<
     Ok((out, stats))
 }
 
-/// The model's global descriptors of many clouds, in chunks, without gradients.
+/// The model's global descriptors of many clouds, in chunks, without gradients; `train` selects
+/// batch norm's batch statistics instead of the running ones (for diagnosis).
 pub fn globals(
     model: &Model,
     clouds: &[PointCloud],
     branch: Branch,
     chunk: usize,
+    train: bool,
 ) -> Result<Vec<Vec<f32>>> {
     let mut out = Vec::new();
     for c in clouds.chunks(chunk.max(1)) {
-        let b = model.forward(c, branch, false)?;
+        let b = model.forward(c, branch, train)?;
         out.extend(b.global.detach().to_vec2::<f32>().map_err(ce)?);
     }
     Ok(out)
+}
+
+/// The global descriptors of a set's submaps (submap branch) and scans (LiDAR branch).
+pub fn set_globals(
+    model: &Model,
+    set: &TrainSet,
+    chunk: usize,
+    train: bool,
+) -> Result<(Vec<Vec<f32>>, Vec<Vec<f32>>)> {
+    let clouds = |ps: &[Place]| ps.iter().map(|p| p.cloud.clone()).collect::<Vec<_>>();
+    Ok((
+        globals(model, &clouds(&set.submaps), Branch::Submap, chunk, train)?,
+        globals(model, &clouds(&set.scans), Branch::Lidar, chunk, train)?,
+    ))
 }
 
 /// Validation Recall@1 over sets: queries = submaps, database = scans of the same set.
@@ -190,29 +206,15 @@ pub fn validate(
     radius: f64,
     chunk: usize,
 ) -> Result<Option<f64>> {
-    let (mut hits, mut n) = (0.0, 0usize);
+    let (mut hits, mut n) = (0usize, 0usize);
     for s in sets {
-        let sub: Vec<PointCloud> = s.submaps.iter().map(|p| p.cloud.clone()).collect();
-        let scan: Vec<PointCloud> = s.scans.iter().map(|p| p.cloud.clone()).collect();
-        let qd = globals(model, &sub, Branch::Submap, chunk)?;
-        let dd = globals(model, &scan, Branch::Lidar, chunk)?;
-        let qp: Vec<[f64; 3]> = s.submaps.iter().map(Place::position).collect();
-        let dp: Vec<[f64; 3]> = s.scans.iter().map(Place::position).collect();
-        let evaluated = qp
-            .iter()
-            .filter(|q| {
-                dp.iter().any(|d| {
-                    ((d[0] - q[0]).powi(2) + (d[1] - q[1]).powi(2) + (d[2] - q[2]).powi(2)).sqrt()
-                        <= radius
-                })
-            })
-            .count();
-        if let Some(r) = recall_at_1(&qd, &qp, &dd, &dp, radius) {
-            hits += r * evaluated as f64;
-            n += evaluated;
-        }
+        let (qd, dd) = set_globals(model, s, chunk, false)?;
+        let (qp, dp) = s.positions();
+        let (h, e) = hits_at_1(&nearest_l2(&qd, &dd), &qp, &dp, radius);
+        hits += h;
+        n += e;
     }
-    Ok((n > 0).then(|| hits / n as f64))
+    Ok((n > 0).then(|| hits as f64 / n as f64))
 }
 
 fn named_trainable(model: &Model) -> Vec<(String, Var)> {
