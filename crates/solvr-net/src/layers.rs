@@ -219,6 +219,8 @@ pub enum ConvKind {
     Sub(u32),
     /// Kernel 2, stride 2, onto the coarser coordinates it creates.
     Down,
+    /// Kernel 3, stride 2, onto the same coarser coordinates (overlapping windows).
+    Down3,
     /// Transposed kernel 2, stride 2, onto an existing finer coordinate set.
     Up,
     /// 1×1: a per-site matrix product.
@@ -242,6 +244,7 @@ impl SparseConv {
         let vol = match kind {
             ConvKind::Sub(k) => (k * k * k) as usize,
             ConvKind::Down | ConvKind::Up => 8,
+            ConvKind::Down3 => 27,
             ConvKind::Pointwise => 1,
         };
         pb.push(name);
@@ -268,6 +271,11 @@ impl SparseConv {
             }
             ConvKind::Down => {
                 let (coarse, map) = x.coords.downsample();
+                let f = sparse_conv(&x.feats, &self.w, &map).map_err(ce)?;
+                SparseTensor::new(coarse, f)
+            }
+            ConvKind::Down3 => {
+                let (coarse, map) = x.coords.downsample3();
                 let f = sparse_conv(&x.feats, &self.w, &map).map_err(ce)?;
                 SparseTensor::new(coarse, f)
             }

@@ -131,6 +131,12 @@ impl Model {
         &self.config
     }
 
+    /// How many keypoints [`Model::describe`] keeps (SPEC §3: 128, configurable); an
+    /// inference setting, not part of the weights.
+    pub fn set_num_keypoints(&mut self, n: usize) {
+        self.config.num_keypoints = n;
+    }
+
     pub fn varmap(&self) -> &VarMap {
         &self.varmap
     }

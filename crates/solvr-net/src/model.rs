@@ -23,6 +23,9 @@ pub struct ModelConfig {
     pub channels: Vec<usize>,
     /// Kernel size of the level-0 convolution.
     pub conv0_kernel: u32,
+    /// Kernel size of the stride-2 downsampling convolutions: 2 (SPEC §3) or 3, whose windows
+    /// overlap and so alias less when the input's cylindrical grid shifts in phase.
+    pub down_kernel: u32,
     /// Backbone levels feeding the global head, lowest first (its output is at the lowest).
     pub global_levels: [usize; 2],
     pub global_channels: usize,
@@ -60,6 +63,7 @@ impl ModelConfig {
             name: "paper".into(),
             channels: vec![32, 32, 64, 64, 128, 128, 128, 128],
             conv0_kernel: 5,
+            down_kernel: 2,
             global_levels: [5, 7],
             global_channels: 128,
             global_hidden: 192,
@@ -111,6 +115,9 @@ impl ModelConfig {
                 self.local_levels,
                 l
             );
+        }
+        if !matches!(self.down_kernel, 2 | 3) {
+            invalid!("model config {}: down_kernel must be 2 or 3", self.name);
         }
         if self.conv0_kernel.is_multiple_of(2) {
             invalid!("model config {}: conv0_kernel must be odd", self.name);
@@ -193,11 +200,16 @@ impl Net {
         let c = &cfg.channels;
         let conv0 = SparseConv::new(pb, "conv0", ConvKind::Sub(cfg.conv0_kernel), 1, c[0])?;
         let bn0 = BatchNorm::new(pb, "bn0", c[0])?;
+        let down = if cfg.down_kernel == 3 {
+            ConvKind::Down3
+        } else {
+            ConvKind::Down
+        };
         let mut levels = Vec::new();
         for l in 1..c.len() {
             pb.push(format!("level{l}"));
             levels.push((
-                SparseConv::new(pb, "down", ConvKind::Down, c[l - 1], c[l - 1])?,
+                SparseConv::new(pb, "down", down, c[l - 1], c[l - 1])?,
                 BatchNorm::new(pb, "down_bn", c[l - 1])?,
                 ResBlock::new(pb, "block", c[l - 1], c[l])?,
             ));

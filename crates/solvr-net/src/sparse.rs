@@ -223,6 +223,8 @@ enum MapKey {
     Sub(u32),
     /// Kernel-2 stride-2 convolution onto the coarser set.
     Down,
+    /// Kernel-3 stride-2 convolution onto the same coarser set.
+    Down3,
 }
 
 /// An immutable set of active sites at one tensor stride, with its hash index and caches.
@@ -420,6 +422,48 @@ impl CoordSet {
     }
 }
 
+impl CoordSet {
+    /// The kernel-3 stride-2 map onto the same coarser set as [`CoordSet::downsample`]: coarse
+    /// site p (stride 2s) gathers the fine sites p + d·s, d ∈ {−1, 0, 1}³ (offset index
+    /// 9·(da+1) + 3·(db+1) + (dc+1), MinkowskiEngine's convention). The windows overlap by one
+    /// fine site per axis, so a shift of the input by one fine site changes the coarse features
+    /// smoothly instead of regrouping the children (the kernel-2 map aliases).
+    pub fn downsample3(&self) -> (Arc<CoordSet>, Arc<KernelMap>) {
+        let (coarse, _) = self.downsample();
+        let key = MapKey::Down3;
+        if let Some(m) = self.maps.lock().expect("kernel map cache").get(&key) {
+            return (coarse, m.clone());
+        }
+        let s = self.stride;
+        let offsets: Vec<[i32; 3]> = (-1..=1)
+            .flat_map(|a| (-1..=1).flat_map(move |b| (-1..=1).map(move |c| [a, b, c])))
+            .collect();
+        let mut out_rows = Vec::new();
+        let mut in_k = Vec::new();
+        for (o, p) in coarse.coords.iter().enumerate() {
+            for (kk, d) in offsets.iter().enumerate() {
+                let n = [p[0], p[1] + d[0] * s, p[2] + d[1] * s, p[3] + d[2] * s];
+                if let Some(i) = self.lookup(&n) {
+                    out_rows.push(o as u32);
+                    in_k.push((i, kk as u32));
+                }
+            }
+        }
+        let map = Arc::new(KernelMap::from_sorted_pairs(
+            self.len(),
+            coarse.len(),
+            offsets.len(),
+            &out_rows,
+            &in_k,
+        ));
+        self.maps
+            .lock()
+            .expect("kernel map cache")
+            .insert(key, map.clone());
+        (coarse, map)
+    }
+}
+
 fn parent(c: &Coord, s2: i32) -> Coord {
     [
         c[0],
@@ -506,6 +550,23 @@ mod tests {
         );
         let (c2, _) = s.downsample();
         assert!(Arc::ptr_eq(&c, &c2), "the coarser set is cached");
+        // Kernel 3: the same coarse set; [0,-1,0,0] now also feeds parent 0 (d = (−1,0,0),
+        // offset 4) besides its own parent (d = (1,0,0), offset 22); batches never mix.
+        let (c3, map3) = s.downsample3();
+        assert!(Arc::ptr_eq(&c, &c3));
+        let mut t = map3.triples();
+        t.sort();
+        assert_eq!(
+            t,
+            vec![
+                (0, 0, 13),
+                (1, 0, 26),
+                (2, 0, 4),
+                (2, 1, 22),
+                (3, 2, 14),
+                (4, 3, 13)
+            ]
+        );
     }
 
     #[test]

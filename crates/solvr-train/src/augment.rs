@@ -27,6 +27,12 @@ pub struct AugmentConfig {
     /// Local pairs: an extra yaw (±pair_yaw_deg) and xy shift (±pair_shift_m) of the scan.
     pub pair_yaw_deg: f64,
     pub pair_shift_m: f64,
+    /// When > 0, every yaw above is rounded to a multiple of this (°). The network quantises in
+    /// cylindrical coordinates (1° steps; the local head's coarsest input, level 4, has 16° cells),
+    /// so a turn by a multiple of 16° shifts the local head's grids exactly, while other turns
+    /// change their phase, which the `small` network does not learn to ignore (BENCHMARK.md,
+    /// session 6). 0 = continuous.
+    pub yaw_step_deg: f64,
 }
 
 impl Default for AugmentConfig {
@@ -43,6 +49,7 @@ impl Default for AugmentConfig {
             block_ratio: [0.3, 3.3],
             pair_yaw_deg: 180.0,
             pair_shift_m: 5.0,
+            yaw_step_deg: 0.0,
         }
     }
 }
@@ -52,6 +59,16 @@ pub fn normal(rng: &mut ChaCha8Rng) -> f64 {
     let u1: f64 = 1.0 - rng.random::<f64>();
     let u2: f64 = rng.random::<f64>();
     (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
+}
+
+/// A yaw drawn uniformly in ±range_deg, rounded to the config's step.
+fn draw_yaw(cfg: &AugmentConfig, range_deg: f64, rng: &mut ChaCha8Rng) -> f64 {
+    let yaw = rng.random_range(-range_deg..=range_deg);
+    if cfg.yaw_step_deg > 0.0 {
+        (yaw / cfg.yaw_step_deg).round() * cfg.yaw_step_deg
+    } else {
+        yaw
+    }
 }
 
 fn yaw_shift(yaw_deg: f64, t: [f64; 3]) -> Iso3 {
@@ -123,7 +140,7 @@ pub fn augment(
             !(x >= x0 && x <= x0 + bw && y >= y0 && y <= y0 + bh)
         });
     }
-    let yaw = rng.random_range(-cfg.rotation_deg..=cfg.rotation_deg);
+    let yaw = draw_yaw(cfg, cfg.rotation_deg, rng);
     let t = [
         normal(rng) * cfg.translation_sigma,
         normal(rng) * cfg.translation_sigma,
@@ -141,7 +158,7 @@ pub fn pair_motion(cfg: &AugmentConfig, rng: &mut ChaCha8Rng) -> Iso3 {
     if !cfg.enabled {
         return Iso3::identity();
     }
-    let yaw = rng.random_range(-cfg.pair_yaw_deg..=cfg.pair_yaw_deg);
+    let yaw = draw_yaw(cfg, cfg.pair_yaw_deg, rng);
     let s = cfg.pair_shift_m;
     yaw_shift(
         yaw,
@@ -208,6 +225,21 @@ mod tests {
             .flat_map(|(p, q)| (0..3).map(move |k| (p[k] - q[k]).abs()))
             .fold(0f32, f32::max);
         assert!(max_dev <= 0.2 + 1e-5 && max_dev > 0.1, "{max_dev}");
+        // A yaw step rounds both yaws to its multiples.
+        let stepped = AugmentConfig {
+            yaw_step_deg: 16.0,
+            ..rigid.clone()
+        };
+        for seed in 0..50 {
+            let mut r = ChaCha8Rng::seed_from_u64(seed);
+            let (_, t) = augment(&c, &stepped, &mut r);
+            let m = pair_motion(&stepped, &mut r);
+            for iso in [t, m] {
+                let deg = iso.rotation.angle().to_degrees();
+                let k = deg / 16.0;
+                assert!((k - k.round()).abs() < 1e-6, "{deg}");
+            }
+        }
         let mut r = ChaCha8Rng::seed_from_u64(1);
         let mean = (0..20000).map(|_| normal(&mut r)).sum::<f64>() / 20000.0;
         assert!(mean.abs() < 0.03);

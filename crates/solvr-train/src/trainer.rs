@@ -114,8 +114,14 @@ pub fn model_config(name: &str) -> Result<ModelConfig> {
             shared_branches: true,
             ..ModelConfig::small()
         }),
+        "small-shared-k3" => Ok(ModelConfig {
+            name: name.into(),
+            shared_branches: true,
+            down_kernel: 3,
+            ..ModelConfig::small()
+        }),
         _ => Err(Error::invalid(format!(
-            "unknown model {name:?} (small, small-shared or paper)"
+            "unknown model {name:?} (small, small-shared, small-shared-k3 or paper)"
         ))),
     }
 }

@@ -1,0 +1,101 @@
+//! Is yaw invariance what limits the learned global descriptor? Recall@1 of a trained model on
+//! sim towns three ways: as is; with the query submap described at K yaws and the smallest
+//! distance kept (test-time yaw search, like ScanContext's column shift); and, as an oracle that a
+//! real query cannot use, with every submap and scan turned to the world's yaw.
+//!
+//! cargo run --release -p solvr-train --example yaw_probe -- WEIGHTS K SPAN_DEG SEED...
+//!
+//! The K yaws are i · SPAN_DEG / K: a span of 360 searches the heading, a span of one grid cell
+//! (the network works on a cylindrical grid) searches its phase.
+
+use nalgebra::{UnitQuaternion, Vector3};
+use solvr_core::{Iso3, PointCloud};
+use solvr_net::{Branch, Model};
+use solvr_train::Place;
+use solvr_train::recall::{hits_at_1, recall_at_1};
+use solvr_train::sources::{SourceConfig, sim_set};
+use solvr_train::trainer::globals;
+
+fn yaw(rad: f64) -> Iso3 {
+    Iso3::from_parts(
+        Default::default(),
+        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), rad),
+    )
+}
+
+fn l2(a: &[f32], b: &[f32]) -> f32 {
+    a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum()
+}
+
+fn main() -> anyhow::Result<()> {
+    solvr_core::alloc::retain_freed_memory();
+    let mut args = std::env::args().skip(1);
+    let model = Model::load(args.next().expect("WEIGHTS").as_ref())?;
+    let k: usize = args.next().expect("K").parse()?;
+    let span_deg: f64 = args.next().expect("SPAN_DEG").parse()?;
+    for seed in args {
+        let seed: u64 = seed.parse()?;
+        let set = sim_set(
+            seed,
+            &SourceConfig::default(),
+            "target/train-cache".as_ref(),
+            &|_, _, _| {},
+        )?;
+        let (qp, dp) = set.positions();
+        let clouds = |ps: &[Place]| ps.iter().map(|p| p.cloud.clone()).collect::<Vec<_>>();
+        let world_yawed = |ps: &[Place]| -> Vec<PointCloud> {
+            ps.iter()
+                .map(|p| {
+                    let (_, _, y) = p.world_from_frame.rotation.euler_angles();
+                    p.cloud.transformed(&yaw(y))
+                })
+                .collect()
+        };
+        let dd = globals(&model, &clouds(&set.scans), Branch::Lidar, 8, false)?;
+        let q0 = globals(&model, &clouds(&set.submaps), Branch::Submap, 8, false)?;
+        let r = |qd: &[Vec<f32>], dd: &[Vec<f32>]| {
+            (
+                recall_at_1(qd, &qp, dd, &dp, 5.0),
+                recall_at_1(qd, &qp, dd, &dp, 20.0),
+            )
+        };
+        println!("seed {seed} as is: {:?}", r(&q0, &dd));
+        let mut per_yaw = Vec::new();
+        for i in 0..k {
+            let a = (i as f64 * span_deg / k as f64).to_radians();
+            let c: Vec<PointCloud> = set
+                .submaps
+                .iter()
+                .map(|p| p.cloud.transformed(&yaw(a)))
+                .collect();
+            per_yaw.push(globals(&model, &c, Branch::Submap, 8, false)?);
+        }
+        let retrieved: Vec<Option<usize>> = (0..set.submaps.len())
+            .map(|qi| {
+                (0..dd.len())
+                    .map(|j| {
+                        let d = per_yaw
+                            .iter()
+                            .map(|q| l2(&q[qi], &dd[j]))
+                            .fold(f32::INFINITY, f32::min);
+                        (j, d)
+                    })
+                    .min_by(|a, b| a.1.total_cmp(&b.1))
+                    .map(|b| b.0)
+            })
+            .collect();
+        let h = |radius| {
+            let (h, e) = hits_at_1(&retrieved, &qp, &dp, radius);
+            h as f64 / e.max(1) as f64
+        };
+        println!(
+            "seed {seed} yaw search K={k}: ({:.3}, {:.3})",
+            h(5.0),
+            h(20.0)
+        );
+        let qo = globals(&model, &world_yawed(&set.submaps), Branch::Submap, 8, false)?;
+        let d_o = globals(&model, &world_yawed(&set.scans), Branch::Lidar, 8, false)?;
+        println!("seed {seed} oracle world yaw: {:?}", r(&qo, &d_o));
+    }
+    Ok(())
+}
