@@ -488,6 +488,25 @@ mod tests {
     }
 
     #[test]
+    fn kernel3_downsampling_gradient_and_coarse_set() {
+        let fine = Arc::new(two_clouds());
+        let varmap = VarMap::new();
+        let mut pb = ParamBuilder::new(&varmap, 1, DType::F64);
+        let down = SparseConv::new(&mut pb, "down", ConvKind::Down3, 2, 3).unwrap();
+        let fine2 = fine.clone();
+        let x = Tensor::ones((5, 2), DType::F64, &Device::Cpu).unwrap();
+        let c = down
+            .forward(&SparseTensor::new(fine.clone(), x).unwrap(), None)
+            .unwrap();
+        // The same coarse set as kernel 2, so the FPN's transposed convs still apply.
+        assert!(Arc::ptr_eq(&c.coords, &fine.downsample().0));
+        check_grad(&[5, 2], 11, 0.0, &|t| {
+            let x = SparseTensor::new(fine2.clone(), t.clone()).unwrap();
+            Ok(down.forward(&x, None).unwrap().feats)
+        });
+    }
+
+    #[test]
     fn transposed_conv_lands_on_the_finer_set() {
         let fine = Arc::new(two_clouds());
         let varmap = VarMap::new();
