@@ -8,19 +8,14 @@ use nalgebra::{Translation3, UnitQuaternion, Vector3};
 use rustc_hash::FxHashSet;
 use solvr_core::Iso3;
 use solvr_reg::metrics::{rre_deg, rte};
-use solvr_train::sources::{SourceConfig, sim_set};
+use solvr_train::sources::default_sim_set;
 
 fn main() -> anyhow::Result<()> {
     let mut args = std::env::args().skip(1);
     let seed: u64 = args.next().and_then(|s| s.parse().ok()).unwrap_or(201);
     let max: usize = args.next().and_then(|s| s.parse().ok()).unwrap_or(20);
     let offset: f64 = args.next().and_then(|s| s.parse().ok()).unwrap_or(0.0);
-    let set = sim_set(
-        seed,
-        &SourceConfig::default(),
-        "target/train-cache".as_ref(),
-        &|_, _, _| {},
-    )?;
+    let set = default_sim_set(seed)?;
     let cell: f32 = args.next().and_then(|s| s.parse().ok()).unwrap_or(0.5);
     let zmin: f32 = args.next().and_then(|s| s.parse().ok()).unwrap_or(-1.3);
     let (mut ok, mut n) = (0, 0);

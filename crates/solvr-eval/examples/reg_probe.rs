@@ -7,19 +7,14 @@
 
 use solvr_eval::pipeline::{Classical, Describer, Learned, Method, RegistrationConfig, Source};
 use solvr_reg::metrics::{rre_deg, rte, success};
-use solvr_train::sources::{SourceConfig, sim_set};
+use solvr_train::sources::default_sim_set;
 
 fn main() -> anyhow::Result<()> {
     let mut args = std::env::args().skip(1);
     let seed: u64 = args.next().and_then(|s| s.parse().ok()).unwrap_or(201);
     let weights = args.next();
     let max: usize = args.next().and_then(|s| s.parse().ok()).unwrap_or(20);
-    let set = sim_set(
-        seed,
-        &SourceConfig::default(),
-        "target/train-cache".as_ref(),
-        &|_, _, _| {},
-    )?;
+    let set = default_sim_set(seed)?;
     let describer: Box<dyn Describer> = match &weights {
         Some(w) if w != "classical" => Box::new(Learned::load(w.as_ref())?),
         _ => Box::new(Classical::default()),

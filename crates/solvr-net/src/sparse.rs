@@ -312,6 +312,21 @@ impl CoordSet {
         self.coords.iter().map(|c| c[0] as u32).collect()
     }
 
+    fn cached_map(&self, key: &MapKey) -> Option<Arc<KernelMap>> {
+        self.maps
+            .lock()
+            .expect("kernel map cache")
+            .get(key)
+            .cloned()
+    }
+
+    fn cache_map(&self, key: MapKey, map: &Arc<KernelMap>) {
+        self.maps
+            .lock()
+            .expect("kernel map cache")
+            .insert(key, map.clone());
+    }
+
     /// The kernel map of the submanifold convolution of odd size `k` (output set = input set).
     /// Offsets are enumerated with the last axis fastest, from −(k−1)/2 to +(k−1)/2.
     pub fn submanifold_map(&self, k: u32) -> Result<Arc<KernelMap>> {
@@ -319,8 +334,8 @@ impl CoordSet {
             invalid!("submanifold kernel size {k} must be odd");
         }
         let key = MapKey::Sub(k);
-        if let Some(m) = self.maps.lock().expect("kernel map cache").get(&key) {
-            return Ok(m.clone());
+        if let Some(m) = self.cached_map(&key) {
+            return Ok(m);
         }
         let half = (k as i32 - 1) / 2;
         let offsets: Vec<[i32; 3]> = (-half..=half)
@@ -361,10 +376,7 @@ impl CoordSet {
             &out_rows,
             &in_k,
         ));
-        self.maps
-            .lock()
-            .expect("kernel map cache")
-            .insert(key, map.clone());
+        self.cache_map(key, &map);
         Ok(map)
     }
 
@@ -389,8 +401,8 @@ impl CoordSet {
             })
             .clone();
         let key = MapKey::Down;
-        if let Some(m) = self.maps.lock().expect("kernel map cache").get(&key) {
-            return (coarse, m.clone());
+        if let Some(m) = self.cached_map(&key) {
+            return (coarse, m);
         }
         let s = self.stride;
         let mut triples: Vec<(u32, u32, u32)> = self
@@ -414,10 +426,7 @@ impl CoordSet {
             &out_rows,
             &in_k,
         ));
-        self.maps
-            .lock()
-            .expect("kernel map cache")
-            .insert(key, map.clone());
+        self.cache_map(key, &map);
         (coarse, map)
     }
 }
@@ -431,8 +440,8 @@ impl CoordSet {
     pub fn downsample3(&self) -> (Arc<CoordSet>, Arc<KernelMap>) {
         let (coarse, _) = self.downsample();
         let key = MapKey::Down3;
-        if let Some(m) = self.maps.lock().expect("kernel map cache").get(&key) {
-            return (coarse, m.clone());
+        if let Some(m) = self.cached_map(&key) {
+            return (coarse, m);
         }
         let s = self.stride;
         let offsets: Vec<[i32; 3]> = (-1..=1)
@@ -456,10 +465,7 @@ impl CoordSet {
             &out_rows,
             &in_k,
         ));
-        self.maps
-            .lock()
-            .expect("kernel map cache")
-            .insert(key, map.clone());
+        self.cache_map(key, &map);
         (coarse, map)
     }
 }

@@ -7,7 +7,7 @@
 
 use solvr_net::{Model, ModelConfig};
 use solvr_train::recall::recall_at_1;
-use solvr_train::sources::{SourceConfig, sim_set};
+use solvr_train::sources::default_sim_set;
 use solvr_train::trainer::set_globals;
 
 fn copy_lidar_into_submap(model: &Model) -> anyhow::Result<()> {
@@ -24,12 +24,7 @@ fn main() -> anyhow::Result<()> {
     solvr_core::alloc::retain_freed_memory();
     for seed in std::env::args().skip(1) {
         let seed: u64 = seed.parse()?;
-        let set = sim_set(
-            seed,
-            &SourceConfig::default(),
-            "target/train-cache".as_ref(),
-            &|_, _, _| {},
-        )?;
+        let set = default_sim_set(seed)?;
         let (qp, dp) = set.positions();
         for shared in [false, true] {
             let model = Model::new(ModelConfig::small(), 1)?;

@@ -14,7 +14,7 @@
 
 use solvr_core::KdTree3;
 use solvr_net::{Branch, Model};
-use solvr_train::sources::{SourceConfig, sim_set};
+use solvr_train::sources::default_sim_set;
 
 fn main() -> anyhow::Result<()> {
     solvr_core::alloc::retain_freed_memory();
@@ -25,12 +25,7 @@ fn main() -> anyhow::Result<()> {
     }
     for seed in args {
         let seed: u64 = seed.parse()?;
-        let set = sim_set(
-            seed,
-            &SourceConfig::default(),
-            "target/train-cache".as_ref(),
-            &|_, _, _| {},
-        )?;
+        let set = default_sim_set(seed)?;
         let (mut n_s, mut n_d, mut rep, mut inl, mut ok, mut n, mut corr) =
             (0.0, 0.0, 0.0, 0.0, 0, 0, 0.0);
         let mut phase_hits = 0;

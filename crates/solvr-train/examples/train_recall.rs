@@ -9,7 +9,7 @@
 
 use solvr_net::Model;
 use solvr_train::recall::{hits_at_1, recall_at_1};
-use solvr_train::sources::{SourceConfig, sim_set};
+use solvr_train::sources::default_sim_set;
 use solvr_train::trainer::set_globals;
 
 fn main() -> anyhow::Result<()> {
@@ -19,12 +19,7 @@ fn main() -> anyhow::Result<()> {
     let model = Model::load(weights.as_ref())?;
     for seed in args {
         let seed: u64 = seed.parse()?;
-        let set = sim_set(
-            seed,
-            &SourceConfig::default(),
-            "target/train-cache".as_ref(),
-            &|_, _, _| {},
-        )?;
+        let set = default_sim_set(seed)?;
         let (qp, dp) = set.positions();
         {
             use rayon::prelude::*;
@@ -57,7 +52,17 @@ fn main() -> anyhow::Result<()> {
             );
         }
         for train in [false, true] {
-            let (qd, dd) = set_globals(&model, &set, 8, train)?;
+            // Batch statistics also update the running ones, so that pass gets a fresh copy of
+            // the weights: otherwise every later town is described with statistics from this
+            // one (the session-5 figures of the second and later towns were, BENCHMARK.md).
+            let fresh;
+            let m = if train {
+                fresh = Model::load(weights.as_ref())?;
+                &fresh
+            } else {
+                &model
+            };
+            let (qd, dd) = set_globals(m, &set, 8, train)?;
             let r5 = recall_at_1(&qd, &qp, &dd, &dp, 5.0);
             let r20 = recall_at_1(&qd, &qp, &dd, &dp, 20.0);
             println!(

@@ -13,7 +13,7 @@ use solvr_core::{Iso3, PointCloud};
 use solvr_net::{Branch, Model};
 use solvr_train::Place;
 use solvr_train::recall::{hits_at_1, recall_at_1};
-use solvr_train::sources::{SourceConfig, sim_set};
+use solvr_train::sources::default_sim_set;
 use solvr_train::trainer::globals;
 
 fn yaw(rad: f64) -> Iso3 {
@@ -35,12 +35,7 @@ fn main() -> anyhow::Result<()> {
     let span_deg: f64 = args.next().expect("SPAN_DEG").parse()?;
     for seed in args {
         let seed: u64 = seed.parse()?;
-        let set = sim_set(
-            seed,
-            &SourceConfig::default(),
-            "target/train-cache".as_ref(),
-            &|_, _, _| {},
-        )?;
+        let set = default_sim_set(seed)?;
         let (qp, dp) = set.positions();
         let clouds = |ps: &[Place]| ps.iter().map(|p| p.cloud.clone()).collect::<Vec<_>>();
         let world_yawed = |ps: &[Place]| -> Vec<PointCloud> {

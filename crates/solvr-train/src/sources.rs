@@ -72,6 +72,20 @@ impl SourceConfig {
 /// Progress of a long build: (what, done, total).
 pub type Progress<'a> = &'a (dyn Fn(&str, usize, usize) + Sync);
 
+/// The cache folder of the committed configs, relative to the workspace root.
+pub const DEFAULT_CACHE: &str = "target/train-cache";
+
+/// [`sim_set`] with the default sources and cache, silently: for the probes, run from the
+/// workspace root, that read the towns the training runs have cached.
+pub fn default_sim_set(seed: u64) -> Result<TrainSet> {
+    sim_set(
+        seed,
+        &SourceConfig::default(),
+        DEFAULT_CACHE.as_ref(),
+        &|_, _, _| {},
+    )
+}
+
 /// The training set of simulated town `seed` (both runs), built or read from the cache.
 pub fn sim_set(
     seed: u64,

@@ -106,8 +106,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 )
             })?;
             eprintln!(
-                "learned descriptors ({}): on par with ScanContext here, not better yet \
-                 (BENCHMARK.md); `--descriptors scancontext` runs the classical baseline",
+                "learned descriptors ({}): ahead of ScanContext at R@5 on unseen towns, about \
+                 on par at R@1 (BENCHMARK.md); `--descriptors scancontext` runs the classical \
+                 baseline",
                 w.display()
             );
             Some(w)
