@@ -119,11 +119,7 @@ impl Describer for Learned {
             Source::Lidar => solvr_net::Branch::Lidar,
         };
         let d = self.model.describe(cloud, branch)?;
-        let dim = if d.keypoints.is_empty() {
-            0
-        } else {
-            d.descriptors.len() / d.keypoints.len()
-        };
+        let dim = d.descriptor_dim();
         Ok((
             Query {
                 global: d.global,

@@ -71,6 +71,16 @@ pub struct Description {
     pub sigma: Vec<f32>,
 }
 
+impl Description {
+    /// Length of one keypoint descriptor (0 without keypoints).
+    pub fn descriptor_dim(&self) -> usize {
+        self.descriptors
+            .len()
+            .checked_div(self.keypoints.len())
+            .unwrap_or(0)
+    }
+}
+
 /// The differentiable outputs of a batch (candle tensors of the model's graph).
 pub struct BatchOutput {
     /// B×global_dim.
@@ -177,6 +187,29 @@ impl Model {
         train: bool,
     ) -> Result<BatchOutput> {
         self.branches.forward(&self.config, clouds, branch, train)
+    }
+
+    /// [`Model::forward`] with batch statistics in BN, leaving the running statistics as they
+    /// were: for diagnoses that compare the two without changing the model they probe.
+    pub fn forward_batch_statistics(
+        &self,
+        clouds: &[PointCloud],
+        branch: Branch,
+    ) -> Result<BatchOutput> {
+        // `Var::set` copies into the variable's storage, so the snapshot must own its data.
+        let saved: Vec<(Var, Tensor)> = {
+            let data = self.varmap.data().lock().expect("varmap lock");
+            data.iter()
+                .filter(|(k, _)| k.contains("running_"))
+                .map(|(_, v)| Ok((v.clone(), v.as_tensor().copy()?)))
+                .collect::<candle_core::Result<_>>()
+                .map_err(ce)?
+        };
+        let out = self.forward(clouds, branch, true);
+        for (v, t) in saved {
+            v.set(&t).map_err(ce)?;
+        }
+        out
     }
 
     /// Inference on one cloud in its (virtual) LiDAR frame.

@@ -152,6 +152,32 @@ fn save_load_gives_identical_outputs_and_checks_the_version() {
 }
 
 #[test]
+fn batch_statistics_pass_leaves_the_running_statistics() {
+    let model = Model::new(ModelConfig::small(), 4).unwrap();
+    let c = scene(11, 2000);
+    let before = model.describe(&c, Branch::Lidar).unwrap();
+    let batch = model
+        .forward_batch_statistics(&[scene(12, 2000)], Branch::Lidar)
+        .unwrap();
+    assert_eq!(
+        model.describe(&c, Branch::Lidar).unwrap().global,
+        before.global
+    );
+    // The same batch through `forward(.., true)` gives the same output and does move them.
+    let trained = model
+        .forward(&[scene(12, 2000)], Branch::Lidar, true)
+        .unwrap();
+    assert_eq!(
+        batch.global.to_vec2::<f32>().unwrap(),
+        trained.global.to_vec2::<f32>().unwrap()
+    );
+    assert_ne!(
+        model.describe(&c, Branch::Lidar).unwrap().global,
+        before.global
+    );
+}
+
+#[test]
 fn empty_input_is_an_error_not_a_panic() {
     let model = Model::new(ModelConfig::small(), 1).unwrap();
     let ground_only = PointCloud::new(vec![[5.0, 0.0, -1.7]; 10]);

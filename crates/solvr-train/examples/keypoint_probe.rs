@@ -12,7 +12,7 @@
 //! most inliers (`UNION=1` pools the phases' matches into one problem instead);
 //! `KEYPOINTS=n` keeps n keypoints per cloud instead of the weights' 128 (a large n keeps all).
 
-use solvr_core::KdTree3;
+use solvr_core::{KdTree3, PointCloud};
 use solvr_net::{Branch, Model};
 use solvr_train::sources::default_sim_set;
 
@@ -23,6 +23,29 @@ fn main() -> anyhow::Result<()> {
     if let Some(n) = std::env::var("KEYPOINTS").ok().and_then(|v| v.parse().ok()) {
         model.set_num_keypoints(n);
     }
+    let knob = |name: &str, default: f64| -> f64 {
+        std::env::var(name)
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(default)
+    };
+    // YAW_DEG / SHIFT_X move the submap first (the truth follows), to see whether the local
+    // descriptors hold across a heading or position change.
+    let turn = solvr_core::Iso3::from_parts(
+        nalgebra::Translation3::new(knob("SHIFT_X", 0.0), 0.0, 0.0),
+        nalgebra::UnitQuaternion::from_axis_angle(
+            &nalgebra::Vector3::z_axis(),
+            knob("YAW_DEG", 0.0).to_radians(),
+        ),
+    );
+    let mutual = std::env::var("MUTUAL").map_or(true, |v| v != "0");
+    let topk = knob("TOPK", 1.0) as usize;
+    // PHASES=P: also describe the submap turned by 0, c/P, …, (P−1)c/P (c = 16°, the period of
+    // the local head's grid in yaw), register each, keep the fit with the most inliers.
+    let phases = knob("PHASES", 0.0) as usize;
+    // UNION=1: pool the phases' correspondences (keypoints turned back into the submap's frame)
+    // into one spectral problem instead of keeping the best phase.
+    let union = std::env::var("UNION").is_ok_and(|v| v == "1");
     for seed in args {
         let seed: u64 = seed.parse()?;
         let set = default_sim_set(seed)?;
@@ -39,55 +62,23 @@ fn main() -> anyhow::Result<()> {
                 continue;
             }
             let scan = &set.scans[j];
-            // YAW_DEG turns the submap about its z axis first (the truth follows), to see whether
-            // the local descriptors hold across a heading change.
-            let yaw_deg: f64 = std::env::var("YAW_DEG")
-                .ok()
-                .and_then(|v| v.parse().ok())
-                .unwrap_or(0.0);
-            let shift_x: f64 = std::env::var("SHIFT_X")
-                .ok()
-                .and_then(|v| v.parse().ok())
-                .unwrap_or(0.0);
-            let turn = solvr_core::Iso3::from_parts(
-                nalgebra::Translation3::new(shift_x, 0.0, 0.0),
-                nalgebra::UnitQuaternion::from_axis_angle(
-                    &nalgebra::Vector3::z_axis(),
-                    yaw_deg.to_radians(),
-                ),
-            );
             let gt = scan.world_from_frame.inverse() * q.world_from_frame * turn.inverse();
-            let ds = model.describe(&q.cloud.transformed(&turn), Branch::Submap)?;
+            let turned = q.cloud.transformed(&turn);
+            let ds = model.describe(&turned, Branch::Submap)?;
             let dd = model.describe(&scan.cloud, Branch::Lidar)?;
             let to_kp = |d: &solvr_net::Description| solvr_reg::Keypoints {
                 xyz: d.keypoints.clone(),
                 desc: d.descriptors.clone(),
-                dim: if d.keypoints.is_empty() {
-                    0
-                } else {
-                    d.descriptors.len() / d.keypoints.len()
-                },
+                dim: d.descriptor_dim(),
                 sigma: Some(d.sigma.clone()),
             };
             let (s, d) = (to_kp(&ds), to_kp(&dd));
-            let moved: Vec<[f32; 3]> = s
-                .xyz
-                .iter()
-                .map(|p| {
-                    let v = gt * nalgebra::Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
-                    [v.x as f32, v.y as f32, v.z as f32]
-                })
-                .collect();
+            let moved = PointCloud::new(s.xyz.clone()).transformed(&gt).points;
             let tree = KdTree3::new(&d.xyz);
             let near = moved
                 .iter()
                 .filter(|p| tree.nearest(p).is_some_and(|(_, d2)| d2 <= 1.0))
                 .count();
-            let mutual = std::env::var("MUTUAL").map_or(true, |v| v != "0");
-            let topk: usize = std::env::var("TOPK")
-                .ok()
-                .and_then(|v| v.parse().ok())
-                .unwrap_or(1);
             let pairs = if topk <= 1 {
                 solvr_reg::correspondences(&s, &d, mutual)
             } else {
@@ -103,20 +94,10 @@ fn main() -> anyhow::Result<()> {
             let (a, b) = solvr_reg::paired_points(&s, &d, &pairs);
             let success = solvr_reg::spectral(&a, &b, &Default::default())
                 .is_ok_and(|r| solvr_reg::metrics::success(&r.target_from_source, &gt));
-            // PHASES=P: also describe the submap turned by 0, c/P, …, (P−1)c/P (c = 16°, the local
-            // head's grid cell in yaw), register each, keep the fit with the most inliers.
-            let phases: usize = std::env::var("PHASES")
-                .ok()
-                .and_then(|v| v.parse().ok())
-                .unwrap_or(0);
-            // UNION=1: pool the phases' correspondences (keypoints turned back into the submap's
-            // frame) into one spectral problem instead of keeping the best phase.
-            let union = std::env::var("UNION").is_ok_and(|v| v == "1");
             let phase_ok = (phases > 0)
                 .then(|| -> anyhow::Result<bool> {
                     let mut best: Option<solvr_reg::RegResult> = None;
                     let (mut ua, mut ub) = (Vec::new(), Vec::new());
-                    let turned = q.cloud.transformed(&turn);
                     for i in 0..phases {
                         let yp = solvr_core::Iso3::from_parts(
                             Default::default(),
@@ -127,12 +108,7 @@ fn main() -> anyhow::Result<()> {
                         );
                         let mut sp =
                             to_kp(&model.describe(&turned.transformed(&yp), Branch::Submap)?);
-                        let back = yp.inverse();
-                        for p in &mut sp.xyz {
-                            let v =
-                                back * nalgebra::Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
-                            *p = [v.x as f32, v.y as f32, v.z as f32];
-                        }
+                        sp.xyz = PointCloud::new(sp.xyz).transformed(&yp.inverse()).points;
                         let pairs = solvr_reg::correspondences(&sp, &d, mutual);
                         let (a, b) = solvr_reg::paired_points(&sp, &d, &pairs);
                         if union {

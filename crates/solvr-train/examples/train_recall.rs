@@ -8,7 +8,7 @@
 //! cargo run --release -p solvr-train --example train_recall -- WEIGHTS SEED...
 
 use solvr_net::Model;
-use solvr_train::recall::{hits_at_1, recall_at_1};
+use solvr_train::recall::{recall_at_1, recall_of};
 use solvr_train::sources::default_sim_set;
 use solvr_train::trainer::set_globals;
 
@@ -41,28 +41,14 @@ fn main() -> anyhow::Result<()> {
                         .map(|b| b.0)
                 })
                 .collect();
-            let recall = |radius| {
-                let (h, e) = hits_at_1(&retrieved, &qp, &dp, radius);
-                (e > 0).then(|| h as f64 / e as f64)
-            };
             println!(
                 "seed {seed} scancontext: R@1 5 m {:?}, 20 m {:?}",
-                recall(5.0),
-                recall(20.0)
+                recall_of(&retrieved, &qp, &dp, 5.0),
+                recall_of(&retrieved, &qp, &dp, 20.0)
             );
         }
         for train in [false, true] {
-            // Batch statistics also update the running ones, so that pass gets a fresh copy of
-            // the weights: otherwise every later town is described with statistics from this
-            // one (the session-5 figures of the second and later towns were, BENCHMARK.md).
-            let fresh;
-            let m = if train {
-                fresh = Model::load(weights.as_ref())?;
-                &fresh
-            } else {
-                &model
-            };
-            let (qd, dd) = set_globals(m, &set, 8, train)?;
+            let (qd, dd) = set_globals(&model, &set, 8, train)?;
             let r5 = recall_at_1(&qd, &qp, &dd, &dp, 5.0);
             let r20 = recall_at_1(&qd, &qp, &dd, &dp, 20.0);
             println!(

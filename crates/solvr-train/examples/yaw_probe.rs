@@ -9,22 +9,18 @@
 //! (the network works on a cylindrical grid) searches its phase.
 
 use nalgebra::{UnitQuaternion, Vector3};
-use solvr_core::{Iso3, PointCloud};
+use solvr_core::{Iso3, PointCloud, se3};
 use solvr_net::{Branch, Model};
 use solvr_train::Place;
-use solvr_train::recall::{hits_at_1, recall_at_1};
+use solvr_train::recall::{l2_sq, recall_at_1, recall_of};
 use solvr_train::sources::default_sim_set;
-use solvr_train::trainer::globals;
+use solvr_train::trainer::{globals, set_globals};
 
 fn yaw(rad: f64) -> Iso3 {
     Iso3::from_parts(
         Default::default(),
         UnitQuaternion::from_axis_angle(&Vector3::z_axis(), rad),
     )
-}
-
-fn l2(a: &[f32], b: &[f32]) -> f32 {
-    a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum()
 }
 
 fn main() -> anyhow::Result<()> {
@@ -37,17 +33,12 @@ fn main() -> anyhow::Result<()> {
         let seed: u64 = seed.parse()?;
         let set = default_sim_set(seed)?;
         let (qp, dp) = set.positions();
-        let clouds = |ps: &[Place]| ps.iter().map(|p| p.cloud.clone()).collect::<Vec<_>>();
         let world_yawed = |ps: &[Place]| -> Vec<PointCloud> {
             ps.iter()
-                .map(|p| {
-                    let (_, _, y) = p.world_from_frame.rotation.euler_angles();
-                    p.cloud.transformed(&yaw(y))
-                })
+                .map(|p| p.cloud.transformed(&yaw(se3::yaw(&p.world_from_frame))))
                 .collect()
         };
-        let dd = globals(&model, &clouds(&set.scans), Branch::Lidar, 8, false)?;
-        let q0 = globals(&model, &clouds(&set.submaps), Branch::Submap, 8, false)?;
+        let (q0, dd) = set_globals(&model, &set, 8, false)?;
         let r = |qd: &[Vec<f32>], dd: &[Vec<f32>]| {
             (
                 recall_at_1(qd, &qp, dd, &dp, 5.0),
@@ -71,7 +62,7 @@ fn main() -> anyhow::Result<()> {
                     .map(|j| {
                         let d = per_yaw
                             .iter()
-                            .map(|q| l2(&q[qi], &dd[j]))
+                            .map(|q| l2_sq(&q[qi], &dd[j]))
                             .fold(f32::INFINITY, f32::min);
                         (j, d)
                     })
@@ -79,10 +70,7 @@ fn main() -> anyhow::Result<()> {
                     .map(|b| b.0)
             })
             .collect();
-        let h = |radius| {
-            let (h, e) = hits_at_1(&retrieved, &qp, &dp, radius);
-            h as f64 / e.max(1) as f64
-        };
+        let h = |radius| recall_of(&retrieved, &qp, &dp, radius).unwrap_or(0.0);
         println!(
             "seed {seed} yaw search K={k}: ({:.3}, {:.3})",
             h(5.0),

@@ -5,6 +5,11 @@ fn d3(a: &[f64; 3], b: &[f64; 3]) -> f64 {
     ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
 }
 
+/// Squared L2 distance of two descriptors.
+pub fn l2_sq(a: &[f32], b: &[f32]) -> f32 {
+    a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum()
+}
+
 /// Per query, the database entry with the nearest descriptor (L2, ties to the lower index);
 /// `None` for an empty database.
 pub fn nearest_l2(query_desc: &[Vec<f32>], db_desc: &[Vec<f32>]) -> Vec<Option<usize>> {
@@ -14,10 +19,7 @@ pub fn nearest_l2(query_desc: &[Vec<f32>], db_desc: &[Vec<f32>]) -> Vec<Option<u
             db_desc
                 .iter()
                 .enumerate()
-                .map(|(i, d)| {
-                    let l2: f32 = d.iter().zip(q).map(|(a, b)| (a - b) * (a - b)).sum();
-                    (i, l2)
-                })
+                .map(|(i, d)| (i, l2_sq(d, q)))
                 .min_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)))
                 .map(|(i, _)| i)
         })
@@ -43,6 +45,18 @@ pub fn hits_at_1(
     (hits, evaluated)
 }
 
+/// Recall@1 of any retrieval: [`hits_at_1`] as a fraction, `None` when no query can be
+/// evaluated.
+pub fn recall_of(
+    retrieved: &[Option<usize>],
+    query_pos: &[[f64; 3]],
+    db_pos: &[[f64; 3]],
+    radius: f64,
+) -> Option<f64> {
+    let (hits, evaluated) = hits_at_1(retrieved, query_pos, db_pos, radius);
+    (evaluated > 0).then(|| hits as f64 / evaluated as f64)
+}
+
 /// Fraction of queries, among those with a database entry within `radius`, whose nearest database
 /// descriptor (L2) belongs to an entry within `radius`. `None` when no query can be evaluated.
 pub fn recall_at_1(
@@ -52,8 +66,7 @@ pub fn recall_at_1(
     db_pos: &[[f64; 3]],
     radius: f64,
 ) -> Option<f64> {
-    let (hits, evaluated) = hits_at_1(&nearest_l2(query_desc, db_desc), query_pos, db_pos, radius);
-    (evaluated > 0).then(|| hits as f64 / evaluated as f64)
+    recall_of(&nearest_l2(query_desc, db_desc), query_pos, db_pos, radius)
 }
 
 #[cfg(test)]

@@ -175,7 +175,8 @@ fn mine_sets(cfg: &TrainConfig, sets: Vec<TrainSet>) -> Result<(Vec<Mined>, Vec<
 }
 
 /// The model's global descriptors of many clouds, in chunks, without gradients; `train` selects
-/// batch norm's batch statistics instead of the running ones (for diagnosis).
+/// batch norm's batch statistics instead of the running ones (for diagnosis; the model's running
+/// statistics are left as they were).
 pub fn globals(
     model: &Model,
     clouds: &[PointCloud],
@@ -185,7 +186,11 @@ pub fn globals(
 ) -> Result<Vec<Vec<f32>>> {
     let mut out = Vec::new();
     for c in clouds.chunks(chunk.max(1)) {
-        let b = model.forward(c, branch, train)?;
+        let b = if train {
+            model.forward_batch_statistics(c, branch)?
+        } else {
+            model.forward(c, branch, false)?
+        };
         out.extend(b.global.detach().to_vec2::<f32>().map_err(ce)?);
     }
     Ok(out)
