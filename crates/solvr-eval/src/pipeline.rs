@@ -104,6 +104,12 @@ impl Learned {
             weights: weights.to_path_buf(),
         })
     }
+
+    /// Keep `n` keypoints per cloud (the most salient) instead of the weights' own count.
+    pub fn with_keypoints(mut self, n: usize) -> Self {
+        self.model.set_num_keypoints(n);
+        self
+    }
 }
 
 impl Describer for Learned {
@@ -353,15 +359,54 @@ impl Localizer<'_> {
 }
 
 /// The backend for a descriptor kind: classical needs nothing, learned needs weights.
+/// `keypoints` overrides the learned model's keypoint count (SPEC §3: 128 by default).
 pub fn make_describer(
     kind: DescriptorKind,
     model: Option<&std::path::Path>,
+    keypoints: Option<usize>,
 ) -> Result<Box<dyn Describer>> {
     match (kind, model) {
         (DescriptorKind::ScanContext, _) => Ok(Box::new(Classical::default())),
-        (DescriptorKind::Learned, Some(m)) => Ok(Box::new(Learned::load(m)?)),
+        (DescriptorKind::Learned, Some(m)) => {
+            let learned = Learned::load(m)?;
+            Ok(Box::new(match keypoints {
+                Some(n) => learned.with_keypoints(n),
+                None => learned,
+            }))
+        }
         (DescriptorKind::Learned, None) => {
             solvr_core::invalid!("learned descriptors need --model WEIGHTS.safetensors")
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn keypoints_override_caps_the_learned_keypoints() {
+        let weights = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../../weights/solvr-small.safetensors");
+        // Walls on a 40 m square around the sensor: hundreds of stride-8 cells.
+        let mut pts = Vec::new();
+        for i in 0..400 {
+            for k in 0..10 {
+                let (s, z) = (-20.0 + 0.1 * i as f32, -1.0 + 0.3 * k as f32);
+                pts.extend([[s, 20.0, z], [s, -20.0, z], [20.0, s, z], [-20.0, s, z]]);
+            }
+        }
+        let cloud = PointCloud::new(pts);
+        let count = |n: Option<usize>| {
+            let d = make_describer(DescriptorKind::Learned, Some(&weights), n).unwrap();
+            d.describe(&cloud, Source::Lidar).unwrap().1.xyz.len()
+        };
+        let (default, few) = (count(None), count(Some(5)));
+        assert_eq!(few, 5);
+        assert!(default > 5 && default <= 128, "{default}");
+        assert!(
+            make_describer(DescriptorKind::Learned, None, Some(5)).is_err(),
+            "learned descriptors need weights"
+        );
     }
 }

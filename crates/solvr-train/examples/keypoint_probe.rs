@@ -11,6 +11,9 @@
 //! `PHASES=P` also registers the submap turned by 16°·i/P for i < P and keeps the fit with the
 //! most inliers (`UNION=1` pools the phases' matches into one problem instead);
 //! `KEYPOINTS=n` keeps n keypoints per cloud instead of the weights' 128 (a large n keeps all).
+//! `SOURCE=scan` replaces the submap by a LiDAR scan `GAP_MIN`–`GAP_MAX` m (default 1–6) from the
+//! target scan (LiDAR to LiDAR through the scan branch; 0–0 is the scan itself), to tell a
+//! modality gap from a pose gap.
 
 use solvr_core::{KdTree3, PointCloud};
 use solvr_net::{Branch, Model};
@@ -46,6 +49,8 @@ fn main() -> anyhow::Result<()> {
     // UNION=1: pool the phases' correspondences (keypoints turned back into the submap's frame)
     // into one spectral problem instead of keeping the best phase.
     let union = std::env::var("UNION").is_ok_and(|v| v == "1");
+    let scan_source = std::env::var("SOURCE").is_ok_and(|v| v == "scan");
+    let gaps = knob("GAP_MIN", 1.0)..=knob("GAP_MAX", 6.0);
     for seed in args {
         let seed: u64 = seed.parse()?;
         let set = default_sim_set(seed)?;
@@ -62,9 +67,22 @@ fn main() -> anyhow::Result<()> {
                 continue;
             }
             let scan = &set.scans[j];
+            let (q, source_branch) = if scan_source {
+                let Some(other) = set.scans.iter().find(|p| {
+                    let gap = (p.world_from_frame.translation.vector
+                        - scan.world_from_frame.translation.vector)
+                        .norm();
+                    gaps.contains(&gap)
+                }) else {
+                    continue;
+                };
+                (other, Branch::Lidar)
+            } else {
+                (q, Branch::Submap)
+            };
             let gt = scan.world_from_frame.inverse() * q.world_from_frame * turn.inverse();
             let turned = q.cloud.transformed(&turn);
-            let ds = model.describe(&turned, Branch::Submap)?;
+            let ds = model.describe(&turned, source_branch)?;
             let dd = model.describe(&scan.cloud, Branch::Lidar)?;
             let to_kp = |d: &solvr_net::Description| solvr_reg::Keypoints {
                 xyz: d.keypoints.clone(),
@@ -107,7 +125,7 @@ fn main() -> anyhow::Result<()> {
                             ),
                         );
                         let mut sp =
-                            to_kp(&model.describe(&turned.transformed(&yp), Branch::Submap)?);
+                            to_kp(&model.describe(&turned.transformed(&yp), source_branch)?);
                         sp.xyz = PointCloud::new(sp.xyz).transformed(&yp.inverse()).points;
                         let pairs = solvr_reg::correspondences(&sp, &d, mutual);
                         let (a, b) = solvr_reg::paired_points(&sp, &d, &pairs);

@@ -29,6 +29,9 @@ pub struct TrainConfig {
     pub match_dist: f32,
     /// Recall@1 radius for the per-epoch validation (m).
     pub val_radius: f64,
+    /// Validate each town's submaps against the scans of its other drive only (as `solvr demo`
+    /// does), not against every scan of the town; see `trainer::validate_with`.
+    pub val_cross_drive: bool,
     /// Draw each batch from one training set (town or sequence) instead of from all of them.
     pub batch_per_set: bool,
     /// Stop an epoch after this many batches (0 = all): keeps CI runs short.
@@ -98,6 +101,7 @@ impl Default for TrainConfig {
             beta: 4.0,
             match_dist: 0.5,
             val_radius: 5.0,
+            val_cross_drive: false,
             batch_per_set: false,
             max_batches_per_epoch: 0,
             out: "target/train".into(),

@@ -24,6 +24,16 @@ pub struct TrainSet {
     pub name: String,
     pub submaps: Vec<Place>,
     pub scans: Vec<Place>,
+    /// The drive each submap and scan comes from, when the set holds several (a simulated
+    /// town's mapping and query runs); `None` for one drive or when unknown.
+    pub drives: Option<Drives>,
+}
+
+/// Drive indices parallel to a set's `submaps` and `scans`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Drives {
+    pub submaps: Vec<u8>,
+    pub scans: Vec<u8>,
 }
 
 /// The place of `places` nearest to the position `t` (world frame), and its distance (m).
@@ -36,6 +46,16 @@ pub fn nearest(places: &[Place], t: &nalgebra::Vector3<f64>) -> Option<(usize, f
 }
 
 impl TrainSet {
+    /// A set without drive labels.
+    pub fn new(name: impl Into<String>, submaps: Vec<Place>, scans: Vec<Place>) -> Self {
+        Self {
+            name: name.into(),
+            submaps,
+            scans,
+            drives: None,
+        }
+    }
+
     /// The submaps' and the scans' positions in the world.
     pub fn positions(&self) -> (Vec<[f64; 3]>, Vec<[f64; 3]>) {
         let pos = |ps: &[Place]| ps.iter().map(Place::position).collect();

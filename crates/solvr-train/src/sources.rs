@@ -12,7 +12,7 @@
 //! the hash covers the source, this config and the matcher's and fusion's configs, so a changed
 //! default rebuilds. A folder is written under a temporary name and renamed when complete.
 
-use crate::dataset::{Place, TrainSet};
+use crate::dataset::{Drives, Place, TrainSet};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use solvr_core::voxel::voxel_downsample;
@@ -103,9 +103,45 @@ pub fn sim_set(
         serde_json::to_string(&town).unwrap_or_default()
     );
     let name = format!("sim/seed{seed}");
-    cached(cache, &name, &key, cfg, || {
-        let (_, mapping, query) = solvr_sim::town_runs(seed, &town, cfg.sim_frames)?;
+    // Planning the runs is cheap (the rendering is lazy): done on every load to label drives.
+    let (_, mapping, query) = solvr_sim::town_runs(seed, &town, cfg.sim_frames)?;
+    let mut set = cached(cache, &name, &key, cfg, || {
         build(&name, &[&mapping, &query], cfg, progress)
+    })?;
+    set.drives = label_drives(&set, &[&mapping, &query]);
+    Ok(set)
+}
+
+/// Which run each place of `set` comes from: a scan's frame and a submap's reference frame are
+/// one of its run's LiDAR poses (`world_from_vvelo = world_from_cam[ref] · cam_from_velo`),
+/// exact up to the cache's text precision. `None` when a place matches no run's frame.
+pub fn label_drives(set: &TrainSet, runs: &[&dyn Sequence]) -> Option<Drives> {
+    const TOLERANCE_M: f64 = 0.01;
+    let frames: Vec<Vec<nalgebra::Vector3<f64>>> = runs
+        .iter()
+        .map(|r| {
+            (0..r.len())
+                .map(|i| r.world_from_velo(i).translation.vector)
+                .collect()
+        })
+        .collect();
+    let label = |places: &[Place]| -> Option<Vec<u8>> {
+        places
+            .iter()
+            .map(|p| {
+                let t = p.world_from_frame.translation.vector;
+                let (run, d) = frames
+                    .iter()
+                    .enumerate()
+                    .flat_map(|(r, f)| f.iter().map(move |x| (r, (x - t).norm())))
+                    .min_by(|a, b| a.1.total_cmp(&b.1))?;
+                (d <= TOLERANCE_M).then_some(run as u8)
+            })
+            .collect()
+    };
+    Some(Drives {
+        submaps: label(&set.submaps)?,
+        scans: label(&set.scans)?,
     })
 }
 
@@ -141,11 +177,7 @@ fn build(
 ) -> Result<TrainSet> {
     let sgm = Sgm::new(SgmConfig::default());
     let sub_cfg = cfg.submap_config();
-    let mut set = TrainSet {
-        name: name.to_string(),
-        submaps: Vec::new(),
-        scans: Vec::new(),
-    };
+    let mut set = TrainSet::new(name, Vec::new(), Vec::new());
     for run in runs {
         let kept = solvr_io::spaced_lidar_frames(*run, 0..run.len(), cfg.scan_spacing_m);
         let what = format!("{} scans", run.name());
@@ -273,11 +305,11 @@ fn read_places(dir: &Path, sub: &str) -> Result<Vec<Place>> {
 }
 
 fn read_set(dir: &Path, name: &str) -> Result<TrainSet> {
-    Ok(TrainSet {
-        name: name.to_string(),
-        scans: read_places(dir, "scans")?,
-        submaps: read_places(dir, "submaps")?,
-    })
+    Ok(TrainSet::new(
+        name,
+        read_places(dir, "submaps")?,
+        read_places(dir, "scans")?,
+    ))
 }
 
 #[cfg(test)]
@@ -310,6 +342,7 @@ mod tests {
                 world_from_frame: pose,
             }],
             scans: vec![],
+            drives: None,
         };
         let dir = std::env::temp_dir().join(format!("solvr-sources-{}", std::process::id()));
         let cfg = SourceConfig::default();
@@ -323,5 +356,48 @@ mod tests {
         assert!(d < 1e-6, "{d}");
         assert!(b.scans.is_empty());
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn drives_are_labelled_by_their_frames_and_split_for_validation() {
+        let town = solvr_sim::TownConfig {
+            blocks_x: 1,
+            blocks_y: 1,
+            ..Default::default()
+        };
+        let (_, mapping, query) = solvr_sim::town_runs(5, &town, 12).unwrap();
+        let at = |run: &dyn Sequence, i: usize| Place {
+            cloud: PointCloud::new(vec![[1.0, 0.0, 0.0]]),
+            // The cache's text precision moves a pose by far less than the tolerance.
+            world_from_frame: Iso3::from_parts(
+                (run.world_from_velo(i).translation.vector + nalgebra::Vector3::repeat(1e-4))
+                    .into(),
+                run.world_from_velo(i).rotation,
+            ),
+        };
+        let mut set = TrainSet::new(
+            "t",
+            vec![at(&mapping, 2), at(&query, 5), at(&query, 7)],
+            vec![at(&mapping, 0), at(&mapping, 6), at(&query, 3)],
+        );
+        let drives = label_drives(&set, &[&mapping, &query]).unwrap();
+        assert_eq!(drives.submaps, vec![0, 1, 1]);
+        assert_eq!(drives.scans, vec![0, 0, 1]);
+        set.drives = Some(drives);
+        // Cross-drive: each run's submaps against the other run's scans only.
+        assert_eq!(
+            crate::trainer::validation_splits(&set, true),
+            vec![(vec![0], vec![2]), (vec![1, 2], vec![0, 1])]
+        );
+        assert_eq!(
+            crate::trainer::validation_splits(&set, false),
+            vec![(vec![0, 1, 2], vec![0, 1, 2])]
+        );
+        // A place on neither run's trajectory leaves the set unlabelled.
+        set.scans.push(Place {
+            cloud: PointCloud::new(vec![[1.0, 0.0, 0.0]]),
+            world_from_frame: Iso3::translation(1e4, 0.0, 0.0),
+        });
+        assert_eq!(label_drives(&set, &[&mapping, &query]), None);
     }
 }

@@ -271,9 +271,5 @@ pub fn toy_town(seed: u64, cfg: &ToyConfig) -> TrainSet {
         });
         s += cfg.submap_step_m;
     }
-    TrainSet {
-        name: format!("toy/{seed}"),
-        submaps,
-        scans,
-    }
+    TrainSet::new(format!("toy/{seed}"), submaps, scans)
 }

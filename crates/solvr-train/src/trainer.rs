@@ -217,15 +217,67 @@ pub fn validate(
     radius: f64,
     chunk: usize,
 ) -> Result<Option<f64>> {
+    validate_with(model, sets, radius, chunk, false)
+}
+
+/// [`validate`]; with `cross_drive`, a set with drive labels is scored as `solvr demo` scores a
+/// town: each drive's submaps against the other drives' scans only, so a query cannot find the
+/// scan its own run took on the spot. Sets of one drive are scored within the set.
+pub fn validate_with(
+    model: &Model,
+    sets: &[TrainSet],
+    radius: f64,
+    chunk: usize,
+    cross_drive: bool,
+) -> Result<Option<f64>> {
     let (mut hits, mut n) = (0usize, 0usize);
     for s in sets {
         let (qd, dd) = set_globals(model, s, chunk, false)?;
         let (qp, dp) = s.positions();
-        let (h, e) = hits_at_1(&nearest_l2(&qd, &dd), &qp, &dp, radius);
-        hits += h;
-        n += e;
+        for (q, d) in validation_splits(s, cross_drive) {
+            let pick = |v: &[Vec<f32>], k: &[usize]| k.iter().map(|&i| v[i].clone()).collect();
+            let at = |v: &[[f64; 3]], k: &[usize]| k.iter().map(|&i| v[i]).collect::<Vec<_>>();
+            let (qd, dd): (Vec<_>, Vec<_>) = (pick(&qd, &q), pick(&dd, &d));
+            let (h, e) = hits_at_1(&nearest_l2(&qd, &dd), &at(&qp, &q), &at(&dp, &d), radius);
+            hits += h;
+            n += e;
+        }
     }
     Ok((n > 0).then(|| hits as f64 / n as f64))
+}
+
+/// The per-epoch validation as `cfg` asks for it.
+fn validate_config(model: &Model, val: &[TrainSet], cfg: &TrainConfig) -> Result<Option<f64>> {
+    validate_with(
+        model,
+        val,
+        cfg.val_radius,
+        cfg.batch_size,
+        cfg.val_cross_drive,
+    )
+}
+
+/// The (query submaps, database scans) index lists [`validate_with`] scores a set on.
+pub fn validation_splits(set: &TrainSet, cross_drive: bool) -> Vec<(Vec<usize>, Vec<usize>)> {
+    match (&set.drives, cross_drive) {
+        (Some(drives), true) => {
+            let mut ids = drives.submaps.clone();
+            ids.sort_unstable();
+            ids.dedup();
+            ids.into_iter()
+                .map(|id| {
+                    let of = |v: &[u8], same: bool| -> Vec<usize> {
+                        (0..v.len()).filter(|&i| (v[i] == id) == same).collect()
+                    };
+                    (of(&drives.submaps, true), of(&drives.scans, false))
+                })
+                .collect()
+        }
+        _ => vec![(
+            (0..set.submaps.len()).collect(),
+            (0..set.scans.len()).collect(),
+        )],
+    }
 }
 
 fn named_trainable(model: &Model) -> Vec<(String, Var)> {
@@ -417,7 +469,7 @@ pub fn train(
         None => {
             let model = Model::new(model_config(&cfg.model)?, cfg.seed)?;
             let opt = Adam::new(named_trainable(&model), params).map_err(ce)?;
-            let untrained = validate(&model, &val, cfg.val_radius, cfg.batch_size)?;
+            let untrained = validate_config(&model, &val, cfg)?;
             let state = State {
                 config: cfg.clone(),
                 epochs_done: 0,
@@ -465,7 +517,7 @@ pub fn train(
                 losses: &l,
             });
         }
-        let recall = validate(&model, &val, cfg.val_radius, cfg.batch_size)?;
+        let recall = validate_config(&model, &val, cfg)?;
         let rec = EpochRecord {
             epoch,
             lr,

@@ -47,6 +47,9 @@ pub struct Args {
     /// spectral,csm, and with --ablation spectral,ransac,csm.
     #[arg(long, value_delimiter = ',')]
     pub registration: Vec<solvr_eval::pipeline::Method>,
+    /// Learned keypoints kept per cloud, the most salient first (default: the weights' 128).
+    #[arg(long)]
+    pub keypoints: Option<usize>,
 }
 
 /// The weights committed with the repository (configs/train-sim-shared.toml).
@@ -147,6 +150,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         same: false,
         descriptors,
         model: weights.as_deref(),
+        keypoints: args.keypoints,
         modes: &modes,
         registrations: &regs,
         window: Some(window),

@@ -27,6 +27,9 @@ pub struct Args {
     /// Trained weights (safetensors) for `--descriptors learned`.
     #[arg(long)]
     pub model: Option<PathBuf>,
+    /// Learned keypoints kept per cloud, the most salient first (default: the weights' 128).
+    #[arg(long)]
+    pub keypoints: Option<usize>,
     /// Submap mode(s), comma-separated for an ablation: bayes, naive, single.
     #[arg(long, default_value = "bayes", value_delimiter = ',')]
     pub mode: Vec<Mode>,
@@ -60,6 +63,7 @@ pub struct Plan<'a> {
     pub same: bool,
     pub descriptors: DescriptorKind,
     pub model: Option<&'a Path>,
+    pub keypoints: Option<usize>,
     pub modes: &'a [Mode],
     pub registrations: &'a [Method],
     pub window: Option<usize>,
@@ -69,7 +73,7 @@ pub struct Plan<'a> {
 }
 
 pub fn execute(p: &Plan) -> anyhow::Result<Vec<EvalReport>> {
-    let describer = make_describer(p.descriptors, p.model)?;
+    let describer = make_describer(p.descriptors, p.model, p.keypoints)?;
     let say = |s: &str| {
         if !p.quiet {
             eprintln!("{s}");
@@ -186,6 +190,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         same,
         descriptors: args.descriptors,
         model: args.model.as_deref(),
+        keypoints: args.keypoints,
         modes: &args.mode,
         registrations: &args.registration,
         window: args.window,

@@ -16,6 +16,9 @@ pub struct Args {
     /// Trained weights for `--descriptors learned`.
     #[arg(long)]
     pub model: Option<PathBuf>,
+    /// Learned keypoints kept per scan (default: the weights' 128); `localize` uses the same.
+    #[arg(long)]
+    pub keypoints: Option<usize>,
     /// Only scans of the first T seconds (the map part of a time split).
     #[arg(long)]
     pub until_seconds: Option<f64>,
@@ -28,7 +31,11 @@ pub struct Args {
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     let seq = solvr_io::open(&args.dataset, args.seq.as_deref(), None)?;
-    let describer = solvr_eval::pipeline::make_describer(args.descriptors, args.model.as_deref())?;
+    let describer = solvr_eval::pipeline::make_describer(
+        args.descriptors,
+        args.model.as_deref(),
+        args.keypoints,
+    )?;
     eprintln!("descriptors: {}", describer.describe_self());
     for n in seq.notes() {
         eprintln!("note: {n}");
@@ -56,6 +63,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     if let Some(m) = &args.model {
         db.meta.insert("model".into(), m.display().to_string());
+        if let Some(n) = args.keypoints {
+            db.meta.insert("keypoints".into(), n.to_string());
+        }
     }
     db.save(&args.out)?;
     println!(

@@ -42,7 +42,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .model
         .clone()
         .or_else(|| db.meta.get("model").map(PathBuf::from));
-    let describer = make_describer(db.kind, model.as_deref())?;
+    let keypoints = match db.meta.get("keypoints") {
+        Some(n) => Some(n.parse::<usize>().map_err(|_| {
+            anyhow::anyhow!(
+                "{}: meta \"keypoints\" = {n:?} is not a count",
+                args.map.display()
+            )
+        })?),
+        None => None,
+    };
+    let describer = make_describer(db.kind, model.as_deref(), keypoints)?;
     let seq = solvr_io::open(&args.dataset, args.seq.as_deref(), None)?;
     eprintln!(
         "map {} ({} scans, {}); descriptors: {}",
