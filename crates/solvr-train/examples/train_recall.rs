@@ -8,7 +8,7 @@
 //! cargo run --release -p solvr-train --example train_recall -- WEIGHTS SEED...
 
 use solvr_net::Model;
-use solvr_train::recall::{hits_at_1, recall_at_1};
+use solvr_train::recall::{nearest_l2, recall_at_1};
 use solvr_train::sources::default_sim_set;
 use solvr_train::trainer::set_globals;
 
@@ -45,44 +45,42 @@ fn main() -> anyhow::Result<()> {
                     .collect()
             };
             for cross in [false, true] {
-                let (mut hits, mut n) = ([0; 2], [0; 2]);
-                for (q, d) in solvr_train::trainer::validation_splits(&set, cross) {
-                    let r = retrieve(&q, &d);
-                    let qpos: Vec<_> = q.iter().map(|&i| qp[i]).collect();
-                    let dpos: Vec<_> = d.iter().map(|&i| dp[i]).collect();
-                    for (k, radius) in [5.0, 20.0].into_iter().enumerate() {
-                        let (h, e) = hits_at_1(&r, &qpos, &dpos, radius);
-                        hits[k] += h;
-                        n[k] += e;
-                    }
-                }
-                let f = |k: usize| (n[k] > 0).then(|| hits[k] as f64 / n[k] as f64);
-                println!(
-                    "seed {seed} scancontext{}: R@1 5 m {:?}, 20 m {:?}",
-                    if cross { ", cross-drive" } else { "" },
-                    f(0),
-                    f(1)
-                );
+                let [r5, r20] = split_recall(&set, cross, retrieve);
+                let name = if cross { ", cross-drive" } else { "" };
+                println!("seed {seed} scancontext{name}: R@1 5 m {r5:?}, 20 m {r20:?}");
             }
         }
-        let cross =
-            solvr_train::trainer::validate_with(&model, std::slice::from_ref(&set), 5.0, 8, true)?;
-        let cross20 =
-            solvr_train::trainer::validate_with(&model, std::slice::from_ref(&set), 20.0, 8, true)?;
-        println!(
-            "seed {seed} bn-running, cross-drive (each run's submaps against the other run's scans): R@1 5 m {cross:?}, 20 m {cross20:?}"
-        );
         for train in [false, true] {
             let (qd, dd) = set_globals(&model, &set, 8, train)?;
             let r5 = recall_at_1(&qd, &qp, &dd, &dp, 5.0);
             let r20 = recall_at_1(&qd, &qp, &dd, &dp, 20.0);
+            let bn = if train { "batch" } else { "running" };
             println!(
-                "seed {seed} bn-{}: R@1 5 m {r5:?}, 20 m {r20:?} ({} queries, {} scans)",
-                if train { "batch" } else { "running" },
+                "seed {seed} bn-{bn}: R@1 5 m {r5:?}, 20 m {r20:?} ({} queries, {} scans)",
                 qd.len(),
                 dd.len()
             );
+            if !train {
+                let pick = |v: &[Vec<f32>], k: &[usize]| -> Vec<Vec<f32>> {
+                    k.iter().map(|&i| v[i].clone()).collect()
+                };
+                let [c5, c20] =
+                    split_recall(&set, true, |q, d| nearest_l2(&pick(&qd, q), &pick(&dd, d)));
+                println!(
+                    "seed {seed} bn-running, cross-drive (each run's submaps against the other run's scans): R@1 5 m {c5:?}, 20 m {c20:?}"
+                );
+            }
         }
     }
     Ok(())
+}
+
+/// R@1 at 5 m and 20 m over `trainer::validation_splits` (see `trainer::split_hits`).
+fn split_recall(
+    set: &solvr_train::TrainSet,
+    cross_drive: bool,
+    retrieve: impl Fn(&[usize], &[usize]) -> Vec<Option<usize>>,
+) -> [Option<f64>; 2] {
+    solvr_train::trainer::split_hits(set, cross_drive, &[5.0, 20.0], retrieve)
+        .map(|(h, n)| (n > 0).then(|| h as f64 / n as f64))
 }

@@ -233,17 +233,38 @@ pub fn validate_with(
     let (mut hits, mut n) = (0usize, 0usize);
     for s in sets {
         let (qd, dd) = set_globals(model, s, chunk, false)?;
-        let (qp, dp) = s.positions();
-        for (q, d) in validation_splits(s, cross_drive) {
-            let pick = |v: &[Vec<f32>], k: &[usize]| k.iter().map(|&i| v[i].clone()).collect();
-            let at = |v: &[[f64; 3]], k: &[usize]| k.iter().map(|&i| v[i]).collect::<Vec<_>>();
-            let (qd, dd): (Vec<_>, Vec<_>) = (pick(&qd, &q), pick(&dd, &d));
-            let (h, e) = hits_at_1(&nearest_l2(&qd, &dd), &at(&qp, &q), &at(&dp, &d), radius);
-            hits += h;
-            n += e;
-        }
+        let [(h, e)] = split_hits(s, cross_drive, &[radius], |q, d| {
+            let pick = |v: &[Vec<f32>], k: &[usize]| -> Vec<Vec<f32>> {
+                k.iter().map(|&i| v[i].clone()).collect()
+            };
+            nearest_l2(&pick(&qd, q), &pick(&dd, d))
+        });
+        hits += h;
+        n += e;
     }
     Ok((n > 0).then(|| hits as f64 / n as f64))
+}
+
+/// (hits, evaluated) of Recall@1 at each radius, pooled over [`validation_splits`] of `set`;
+/// `retrieve(queries, db)` gives, per query, the position in `db` of the retrieved scan.
+pub fn split_hits<const R: usize>(
+    set: &TrainSet,
+    cross_drive: bool,
+    radii: &[f64; R],
+    retrieve: impl Fn(&[usize], &[usize]) -> Vec<Option<usize>>,
+) -> [(usize, usize); R] {
+    let (qp, dp) = set.positions();
+    let mut out = [(0, 0); R];
+    for (q, d) in validation_splits(set, cross_drive) {
+        let r = retrieve(&q, &d);
+        let qpos: Vec<_> = q.iter().map(|&i| qp[i]).collect();
+        let dpos: Vec<_> = d.iter().map(|&i| dp[i]).collect();
+        for (o, &radius) in out.iter_mut().zip(radii) {
+            let (h, e) = hits_at_1(&r, &qpos, &dpos, radius);
+            *o = (o.0 + h, o.1 + e);
+        }
+    }
+    out
 }
 
 /// The per-epoch validation as `cfg` asks for it.
