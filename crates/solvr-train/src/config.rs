@@ -36,6 +36,8 @@ pub struct TrainConfig {
     pub batch_per_set: bool,
     /// Stop an epoch after this many batches (0 = all): keeps CI runs short.
     pub max_batches_per_epoch: usize,
+    /// The second scan of `loss_weights.lidar_pair` lies at most this far from the first (m).
+    pub lidar_pair_max_dist: f64,
     /// Checkpoints, summary and final weights go here (relative to the config file).
     pub out: PathBuf,
     /// Inlier-ratio cache folder (relative to the config file).
@@ -55,6 +57,11 @@ pub struct LossWeights {
     pub descriptor: f64,
     pub chamfer: f64,
     pub point_to_point: f64,
+    /// The descriptor loss between each batch's positive scan and a second scan of the same
+    /// place (within `lidar_pair_max_dist`, of the other drive when the set has two): teaches the
+    /// local head what a place looks like to two scans, which the cross-modal pairs alone do
+    /// not (BENCHMARK.md, session 7's probe). Not in SPEC §4, so 0 (off) by default.
+    pub lidar_pair: f64,
 }
 
 impl Default for LossWeights {
@@ -64,6 +71,7 @@ impl Default for LossWeights {
             descriptor: 1.0,
             chamfer: 1.0,
             point_to_point: 1.0,
+            lidar_pair: 0.0,
         }
     }
 }
@@ -104,6 +112,7 @@ impl Default for TrainConfig {
             val_cross_drive: false,
             batch_per_set: false,
             max_batches_per_epoch: 0,
+            lidar_pair_max_dist: 4.0,
             out: "target/train".into(),
             cache: "target/train-cache".into(),
             thresholds: Thresholds::default(),
@@ -166,9 +175,15 @@ impl TrainConfig {
             solvr_core::invalid!("train config: epochs must be at least 1");
         }
         let w = &self.loss_weights;
-        if [w.triplet, w.descriptor, w.chamfer, w.point_to_point]
-            .iter()
-            .any(|v| !(v.is_finite() && *v >= 0.0))
+        if [
+            w.triplet,
+            w.descriptor,
+            w.chamfer,
+            w.point_to_point,
+            w.lidar_pair,
+        ]
+        .iter()
+        .any(|v| !(v.is_finite() && *v >= 0.0))
         {
             solvr_core::invalid!("train config: loss weights must be finite and non-negative");
         }

@@ -6,6 +6,7 @@
 //!   `Thresholds::single` for EgoNN's baseline);
 //! - [`losses`]: batch-hard triplet, descriptor, probabilistic chamfer, point-to-point;
 //! - [`augment`]: EgoNN's augmentation, seeded; [`adam`]: Adam with L2 decay and exposed moments;
+//! - [`lidar_pairs`]: the second scan of a place for the optional LiDAR-pair descriptor loss;
 //! - [`trainer::train`]: the loop, [`checkpoint`]: atomic per-epoch state, [`recall`]: Recall@1;
 //! - [`sources`]: training sets from simulated towns and KITTI sequences (SGM submaps + scans,
 //!   cached); [`synthetic`]: a toy world (not the simulator) for tests and smoke training.
@@ -16,6 +17,7 @@ pub mod checkpoint;
 pub mod config;
 pub mod dataset;
 pub mod inlier;
+pub mod lidar_pairs;
 pub mod losses;
 pub mod recall;
 pub mod sources;

@@ -14,6 +14,7 @@ use crate::checkpoint::{self, State};
 use crate::config::TrainConfig;
 use crate::dataset::{Place, TrainSet};
 use crate::inlier::cached_table;
+use crate::lidar_pairs::{partner, q_in_from_p};
 use crate::losses::{chamfer_loss, descriptor_loss, point_to_point_loss, triplet_loss};
 use crate::recall::{hits_at_1, nearest_l2};
 use crate::tuples::{Relation, Tuple, mine};
@@ -37,6 +38,9 @@ pub struct Losses {
     pub descriptor: f64,
     pub chamfer: f64,
     pub point_to_point: f64,
+    /// The optional scan-to-scan descriptor loss (`loss_weights.lidar_pair`); 0 when off.
+    #[serde(default)]
+    pub lidar_pair: f64,
 }
 
 impl Losses {
@@ -46,6 +50,7 @@ impl Losses {
         self.descriptor += o.descriptor;
         self.chamfer += o.chamfer;
         self.point_to_point += o.point_to_point;
+        self.lidar_pair += o.lidar_pair;
     }
     fn scaled(&self, s: f64) -> Losses {
         Losses {
@@ -54,6 +59,7 @@ impl Losses {
             descriptor: self.descriptor * s,
             chamfer: self.chamfer * s,
             point_to_point: self.point_to_point * s,
+            lidar_pair: self.lidar_pair * s,
         }
     }
 }
@@ -318,6 +324,7 @@ fn train_batch(
     let mut scan_clouds = Vec::new();
     let mut scan_ids = Vec::new();
     let mut scan_from_sub = Vec::new();
+    let mut input_from_scan = Vec::new();
     for &(si, a) in batch {
         let m = &sets[si];
         let t = &m.tuples[a];
@@ -335,12 +342,35 @@ fn train_batch(
         let scan = scan.transformed(&motion);
         let gt = m.set.scans[s].world_from_frame.inverse() * m.set.submaps[a].world_from_frame;
         scan_from_sub.push(motion * scan_aug * gt * sub_aug.inverse());
+        input_from_scan.push(motion * scan_aug);
         sub_clouds.push(sub);
         scan_clouds.push(scan);
         scan_ids.push((si, s));
     }
     let out_a = model.forward(&sub_clouds, Branch::Submap, true)?;
     let out_p = model.forward(&scan_clouds, Branch::Lidar, true)?;
+    // Drawn after the pairs, so that with the loss off the run is the one it always was.
+    let mut partners = Vec::new();
+    if cfg.loss_weights.lidar_pair > 0.0 {
+        for (i, &(si, s)) in scan_ids.iter().enumerate() {
+            let set = &sets[si].set;
+            let Some(q) = partner(set, s, cfg.lidar_pair_max_dist, rng) else {
+                continue;
+            };
+            let (cloud, q_aug) = augment(&set.scans[q].cloud, &cfg.augment, rng);
+            partners.push((
+                i,
+                cloud,
+                q_in_from_p(set, s, q, &input_from_scan[i], &q_aug),
+            ));
+        }
+    }
+    let out_q = if partners.is_empty() {
+        None
+    } else {
+        let clouds: Vec<PointCloud> = partners.iter().map(|p| p.1.clone()).collect();
+        Some(model.forward(&clouds, Branch::Lidar, true)?)
+    };
     let relation = |i: usize, j: usize| {
         let (si, a) = batch[i];
         let (sj, s) = scan_ids[j];
@@ -386,11 +416,31 @@ fn train_batch(
             let n = v.len() as f64;
             Tensor::stack(&v, 0)?.sum_all()? / n
         };
-        let (desc, pc, p2p) = (mean(desc)?, mean(pc)?, mean(p2p)?);
+        let mut pair = Vec::new();
+        if let Some(out_q) = &out_q {
+            for (k, (i, _, q_from_p)) in partners.iter().enumerate() {
+                let (d, n) = descriptor_loss(
+                    &out_p.keypoints[*i],
+                    &out_p.descriptors[*i],
+                    &out_q.keypoints[k],
+                    &out_q.descriptors[k],
+                    q_from_p,
+                    cfg.match_dist,
+                    cfg.beta,
+                )?;
+                if n > 0 {
+                    pair.push(d);
+                }
+            }
+        }
+        let (desc, pc, p2p, pair) = (mean(desc)?, mean(pc)?, mean(p2p)?, mean(pair)?);
         let w = &cfg.loss_weights;
-        let total = (((trip.affine(w.triplet, 0.0)? + desc.affine(w.descriptor, 0.0)?)?
+        let mut total = (((trip.affine(w.triplet, 0.0)? + desc.affine(w.descriptor, 0.0)?)?
             + pc.affine(w.chamfer, 0.0)?)?
             + p2p.affine(w.point_to_point, 0.0)?)?;
+        if w.lidar_pair > 0.0 {
+            total = (total + pair.affine(w.lidar_pair, 0.0)?)?;
+        }
         let v = |t: &Tensor| -> candle_core::Result<f64> { Ok(t.to_scalar::<f32>()? as f64) };
         let l = Losses {
             total: v(&total)?,
@@ -398,6 +448,7 @@ fn train_batch(
             descriptor: v(&desc)?,
             chamfer: v(&pc)?,
             point_to_point: v(&p2p)?,
+            lidar_pair: v(&pair)?,
         };
         Ok((total, l))
     };

@@ -111,3 +111,25 @@ fn recall_rises_above_untrained() {
         "R@1 at 20 m {untrained20} → {trained20}"
     );
 }
+
+/// The optional scan-to-scan descriptor loss: off by default (and then 0 in the history), scored
+/// and finite when on; toy scans 4 m apart give every scan a partner within 5 m.
+#[test]
+fn lidar_pair_loss_is_off_by_default_and_scored_when_on() {
+    let root = std::env::temp_dir().join(format!("solvr-train-pair-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    let mut cfg = config(&root.join("off"), 1);
+    // One batch: its losses are scored before the step, so the other terms must match exactly.
+    cfg.max_batches_per_epoch = 1;
+    let off = run(&cfg, false);
+    assert_eq!(off.history[0].losses.lidar_pair, 0.0);
+    cfg.out = root.join("on");
+    cfg.loss_weights.lidar_pair = 1.0;
+    cfg.lidar_pair_max_dist = 5.0;
+    let on = run(&cfg, false);
+    let l = on.history[0].losses;
+    assert!(l.lidar_pair.is_finite() && l.lidar_pair > 0.0, "{l:?}");
+    // Same batches, same other losses: the pair term only adds to the total.
+    assert_eq!(l.triplet, off.history[0].losses.triplet);
+    let _ = std::fs::remove_dir_all(&root);
+}

@@ -61,6 +61,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     let mut bar: Option<indicatif::ProgressBar> = None;
     let json = args.json;
+    let pair_on = cfg.loss_weights.lidar_pair > 0.0;
+    let pair = move |l: &solvr_train::trainer::Losses| {
+        if pair_on {
+            format!(" pair {:.3}", l.lidar_pair)
+        } else {
+            String::new()
+        }
+    };
     let mut on_event = |ev: solvr_train::Event| match ev {
         solvr_train::Event::Start {
             start_epoch,
@@ -81,18 +89,19 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             if let Some(b) = &bar {
                 b.inc(1);
                 b.set_message(format!(
-                    "ep {epoch} L {:.3} (trip {:.3} desc {:.3} pc {:.3} p2p {:.3})",
+                    "ep {epoch} L {:.3} (trip {:.3} desc {:.3} pc {:.3} p2p {:.3}{})",
                     losses.total,
                     losses.triplet,
                     losses.descriptor,
                     losses.chamfer,
-                    losses.point_to_point
+                    losses.point_to_point,
+                    pair(losses)
                 ));
             }
         }
         solvr_train::Event::Epoch(r) => {
             let line = format!(
-                "epoch {:>3}  lr {:.0e}  loss {:.4}  triplet {:.4}  desc {:.4}  chamfer {:.4}  p2p {:.4}  R@1 {}  {:.1} s",
+                "epoch {:>3}  lr {:.0e}  loss {:.4}  triplet {:.4}  desc {:.4}  chamfer {:.4}  p2p {:.4}{}  R@1 {}  {:.1} s",
                 r.epoch,
                 r.lr,
                 r.losses.total,
@@ -100,6 +109,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 r.losses.descriptor,
                 r.losses.chamfer,
                 r.losses.point_to_point,
+                pair(&r.losses),
                 fmt_recall(r.recall_at_1),
                 r.seconds
             );
@@ -121,15 +131,19 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let series = |f: fn(&solvr_train::trainer::Losses) -> f64| -> Vec<f64> {
         h.iter().map(|r| f(&r.losses)).collect()
     };
+    let mut curve_set = vec![
+        ("total", series(|l| l.total)),
+        ("triplet", series(|l| l.triplet)),
+        ("descriptor", series(|l| l.descriptor)),
+        ("chamfer", series(|l| l.chamfer)),
+        ("point-to-point", series(|l| l.point_to_point)),
+    ];
+    if pair_on {
+        curve_set.push(("scan pair", series(|l| l.lidar_pair)));
+    }
     solvr_eval::plot::training_curves(
         &curves,
-        &[
-            ("total", series(|l| l.total)),
-            ("triplet", series(|l| l.triplet)),
-            ("descriptor", series(|l| l.descriptor)),
-            ("chamfer", series(|l| l.chamfer)),
-            ("point-to-point", series(|l| l.point_to_point)),
-        ],
+        &curve_set,
         &h.iter().map(|r| r.recall_at_1).collect::<Vec<_>>(),
     )?;
     if json {
