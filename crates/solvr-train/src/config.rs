@@ -212,4 +212,27 @@ mod tests {
         assert!(bad.validate().is_err());
         assert!(toml::from_str::<TrainConfig>("[loss_weights]\ntriplets = 1.0").is_err());
     }
+
+    /// Every config the repository ships (the committed weights' and the experiments') still
+    /// reads and validates, names training data, and keeps its outputs under `target/`.
+    #[test]
+    fn shipped_configs_load() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs");
+        let mut n = 0;
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.extension().is_some_and(|e| e == "toml") {
+                let cfg = TrainConfig::load(&path).unwrap_or_else(|e| panic!("{e}"));
+                assert!(cfg.has_data(), "{} names no data", path.display());
+                assert!(
+                    cfg.out.to_string_lossy().contains("target/"),
+                    "{}: out {}",
+                    path.display(),
+                    cfg.out.display()
+                );
+                n += 1;
+            }
+        }
+        assert!(n >= 5, "{n} configs in {}", dir.display());
+    }
 }
