@@ -350,7 +350,7 @@ fn train_batch(
     let out_a = model.forward(&sub_clouds, Branch::Submap, true)?;
     let out_p = model.forward(&scan_clouds, Branch::Lidar, true)?;
     // Drawn after the pairs, so that with the loss off the run is the one it always was.
-    let mut partners = Vec::new();
+    let (mut partners, mut partner_clouds) = (Vec::new(), Vec::new());
     if cfg.loss_weights.lidar_pair > 0.0 {
         for (i, &(si, s)) in scan_ids.iter().enumerate() {
             let set = &sets[si].set;
@@ -358,18 +358,14 @@ fn train_batch(
                 continue;
             };
             let (cloud, q_aug) = augment(&set.scans[q].cloud, &cfg.augment, rng);
-            partners.push((
-                i,
-                cloud,
-                q_in_from_p(set, s, q, &input_from_scan[i], &q_aug),
-            ));
+            partners.push((i, q_in_from_p(set, s, q, &input_from_scan[i], &q_aug)));
+            partner_clouds.push(cloud);
         }
     }
-    let out_q = if partners.is_empty() {
+    let out_q = if partner_clouds.is_empty() {
         None
     } else {
-        let clouds: Vec<PointCloud> = partners.iter().map(|p| p.1.clone()).collect();
-        Some(model.forward(&clouds, Branch::Lidar, true)?)
+        Some(model.forward(&partner_clouds, Branch::Lidar, true)?)
     };
     let relation = |i: usize, j: usize| {
         let (si, a) = batch[i];
@@ -418,7 +414,7 @@ fn train_batch(
         };
         let mut pair = Vec::new();
         if let Some(out_q) = &out_q {
-            for (k, (i, _, q_from_p)) in partners.iter().enumerate() {
+            for (k, (i, q_from_p)) in partners.iter().enumerate() {
                 let (d, n) = descriptor_loss(
                     &out_p.keypoints[*i],
                     &out_p.descriptors[*i],
