@@ -8,7 +8,7 @@
 //! cargo run --release -p solvr-train --example train_recall -- WEIGHTS SEED...
 
 use solvr_net::Model;
-use solvr_train::recall::{nearest_l2, recall_at_1};
+use solvr_train::recall::{nearest_l2_among, recall_at_1};
 use solvr_train::sources::default_sim_set;
 use solvr_train::trainer::set_globals;
 
@@ -61,11 +61,7 @@ fn main() -> anyhow::Result<()> {
                 dd.len()
             );
             if !train {
-                let pick = |v: &[Vec<f32>], k: &[usize]| -> Vec<Vec<f32>> {
-                    k.iter().map(|&i| v[i].clone()).collect()
-                };
-                let [c5, c20] =
-                    split_recall(&set, true, |q, d| nearest_l2(&pick(&qd, q), &pick(&dd, d)));
+                let [c5, c20] = split_recall(&set, true, |q, d| nearest_l2_among(&qd, &dd, q, d));
                 println!(
                     "seed {seed} bn-running, cross-drive (each run's submaps against the other run's scans): R@1 5 m {c5:?}, 20 m {c20:?}"
                 );

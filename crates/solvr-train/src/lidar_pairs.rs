@@ -2,10 +2,11 @@
 //! two scans of one place sample its surfaces differently, and the local descriptors must match
 //! across that before they can match a scan to a stereo submap.
 
+use crate::augment::{AugmentConfig, augment};
 use crate::dataset::TrainSet;
 use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
-use solvr_core::Iso3;
+use solvr_core::{Iso3, PointCloud};
 
 /// A scan of `set` other than `s` whose origin lies within `max_dist` of scan `s`'s, drawn at
 /// random; one of the other drive when the set's drives are known and one is in reach (the
@@ -42,12 +43,32 @@ pub fn q_in_from_p(
     q_in_from_q * q_from_s * p_from_s.inverse()
 }
 
+/// For each scan the network saw (its set, its index, and `p_from_s`, how it was moved), a
+/// partner scan, augmented: (the batch position and the truth `q_in_from_p`, the cloud), in batch
+/// order, for those with a partner in reach.
+pub fn draw(
+    seen: &[(&TrainSet, usize, Iso3)],
+    max_dist: f64,
+    cfg: &AugmentConfig,
+    rng: &mut ChaCha8Rng,
+) -> (Vec<(usize, Iso3)>, Vec<PointCloud>) {
+    let (mut pairs, mut clouds) = (Vec::new(), Vec::new());
+    for (i, &(set, s, p_from_s)) in seen.iter().enumerate() {
+        let Some(q) = partner(set, s, max_dist, rng) else {
+            continue;
+        };
+        let (cloud, q_aug) = augment(&set.scans[q].cloud, cfg, rng);
+        pairs.push((i, q_in_from_p(set, s, q, &p_from_s, &q_aug)));
+        clouds.push(cloud);
+    }
+    (pairs, clouds)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::dataset::{Drives, Place};
     use rand::SeedableRng;
-    use solvr_core::{Iso3, PointCloud};
 
     fn place(x: f64) -> Place {
         Place {

@@ -13,15 +13,31 @@ pub fn l2_sq(a: &[f32], b: &[f32]) -> f32 {
 /// Per query, the database entry with the nearest descriptor (L2, ties to the lower index);
 /// `None` for an empty database.
 pub fn nearest_l2(query_desc: &[Vec<f32>], db_desc: &[Vec<f32>]) -> Vec<Option<usize>> {
-    query_desc
-        .iter()
-        .map(|q| {
-            db_desc
-                .iter()
+    let all = |n: usize| (0..n).collect::<Vec<_>>();
+    nearest_l2_among(
+        query_desc,
+        db_desc,
+        &all(query_desc.len()),
+        &all(db_desc.len()),
+    )
+}
+
+/// [`nearest_l2`] of the queries `q` against the database entries `d` only (indices into
+/// `query_desc` / `db_desc`); each answer is a position in `d`. For validation splits, without
+/// copying the descriptors out.
+pub fn nearest_l2_among(
+    query_desc: &[Vec<f32>],
+    db_desc: &[Vec<f32>],
+    q: &[usize],
+    d: &[usize],
+) -> Vec<Option<usize>> {
+    q.iter()
+        .map(|&qi| {
+            d.iter()
                 .enumerate()
-                .map(|(i, d)| (i, l2_sq(d, q)))
+                .map(|(k, &di)| (k, l2_sq(&db_desc[di], &query_desc[qi])))
                 .min_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)))
-                .map(|(i, _)| i)
+                .map(|(k, _)| k)
         })
         .collect()
 }
@@ -83,5 +99,24 @@ mod tests {
         let q_pos = [[1.0, 0.0, 0.0], [9.0, 0.0, 0.0], [50.0, 0.0, 0.0]];
         assert_eq!(recall_at_1(&q, &q_pos, &db, &db_pos, 5.0), Some(0.5));
         assert_eq!(recall_at_1(&q[2..], &q_pos[2..], &db, &db_pos, 5.0), None);
+    }
+
+    #[test]
+    fn nearest_among_answers_positions_in_the_subset() {
+        let db = vec![vec![0.0], vec![1.0], vec![2.0], vec![3.0]];
+        let q = vec![vec![0.9], vec![2.9]];
+        assert_eq!(nearest_l2(&q, &db), vec![Some(1), Some(3)]);
+        // Queries 1 then 0 against entries 2 and 0 only: query 1 (2.9) finds entry 2, at
+        // position 0; query 0 (0.9) finds entry 0, at position 1.
+        assert_eq!(
+            nearest_l2_among(&q, &db, &[1, 0], &[2, 0]),
+            vec![Some(0), Some(1)]
+        );
+        // Ties go to the earlier position; an empty database answers None.
+        assert_eq!(
+            nearest_l2_among(&[vec![1.0]], &db, &[0], &[2, 0]),
+            vec![Some(0)]
+        );
+        assert_eq!(nearest_l2_among(&q, &db, &[0], &[]), vec![None]);
     }
 }

@@ -14,9 +14,9 @@ use crate::checkpoint::{self, State};
 use crate::config::TrainConfig;
 use crate::dataset::{Place, TrainSet};
 use crate::inlier::cached_table;
-use crate::lidar_pairs::{partner, q_in_from_p};
+use crate::lidar_pairs;
 use crate::losses::{chamfer_loss, descriptor_loss, point_to_point_loss, triplet_loss};
-use crate::recall::{hits_at_1, nearest_l2};
+use crate::recall::{hits_at_1, nearest_l2_among};
 use crate::tuples::{Relation, Tuple, mine};
 use candle_core::{Tensor, Var};
 use rand::{RngExt, SeedableRng};
@@ -240,10 +240,7 @@ pub fn validate_with(
     for s in sets {
         let (qd, dd) = set_globals(model, s, chunk, false)?;
         let [(h, e)] = split_hits(s, cross_drive, &[radius], |q, d| {
-            let pick = |v: &[Vec<f32>], k: &[usize]| -> Vec<Vec<f32>> {
-                k.iter().map(|&i| v[i].clone()).collect()
-            };
-            nearest_l2(&pick(&qd, q), &pick(&dd, d))
+            nearest_l2_among(&qd, &dd, q, d)
         });
         hits += h;
         n += e;
@@ -350,18 +347,14 @@ fn train_batch(
     let out_a = model.forward(&sub_clouds, Branch::Submap, true)?;
     let out_p = model.forward(&scan_clouds, Branch::Lidar, true)?;
     // Drawn after the pairs, so that with the loss off the run is the one it always was.
-    let (mut partners, mut partner_clouds) = (Vec::new(), Vec::new());
-    if cfg.loss_weights.lidar_pair > 0.0 {
-        for (i, &(si, s)) in scan_ids.iter().enumerate() {
-            let set = &sets[si].set;
-            let Some(q) = partner(set, s, cfg.lidar_pair_max_dist, rng) else {
-                continue;
-            };
-            let (cloud, q_aug) = augment(&set.scans[q].cloud, &cfg.augment, rng);
-            partners.push((i, q_in_from_p(set, s, q, &input_from_scan[i], &q_aug)));
-            partner_clouds.push(cloud);
-        }
-    }
+    let (partners, partner_clouds) = if cfg.loss_weights.lidar_pair > 0.0 {
+        let seen: Vec<_> = (scan_ids.iter().zip(&input_from_scan))
+            .map(|(&(si, s), p_from_s)| (&sets[si].set, s, *p_from_s))
+            .collect();
+        lidar_pairs::draw(&seen, cfg.lidar_pair_max_dist, &cfg.augment, rng)
+    } else {
+        (Vec::new(), Vec::new())
+    };
     let out_q = if partner_clouds.is_empty() {
         None
     } else {
