@@ -5,6 +5,7 @@
 #
 #   scripts/unseen-towns.sh [WEIGHTS] [SEED...]     # defaults: the committed weights; 7 11 12 13
 #   DESCRIPTORS=learned scripts/unseen-towns.sh …   # skip the ScanContext runs
+#   WINDOW=7 scripts/unseen-towns.sh …              # submaps of 7 partials (demo --window)
 #
 # One `solvr demo` per town and descriptor (~2-3 min each on one thread). Output: a Markdown table
 # on stdout; each run's report under target/unseen-towns/.
@@ -14,7 +15,7 @@ weights=${1:-weights/solvr-small.safetensors}
 shift || true
 seeds=("$@")
 [ ${#seeds[@]} -eq 0 ] && seeds=(7 11 12 13)
-out=target/unseen-towns/$(basename "$weights" .safetensors)
+out=target/unseen-towns/$(basename "$weights" .safetensors)${WINDOW:+-w$WINDOW}
 mkdir -p "$out"
 cargo build --release -p solvr >&2
 for d in ${DESCRIPTORS:-learned scancontext}; do
@@ -23,7 +24,7 @@ for d in ${DESCRIPTORS:-learned scancontext}; do
     [ -s "$f" ] && continue
     echo "== $d, town $s" >&2
     target/release/solvr demo --seed "$s" --descriptors "$d" --model "$weights" \
-      --registration csm --out "$out/$d-$s" --json | grep '^{' | tail -1 > "$f.tmp"
+      --registration csm ${WINDOW:+--window "$WINDOW"} --out "$out/$d-$s" --json | grep '^{' | tail -1 > "$f.tmp"
     mv "$f.tmp" "$f"
   done
 done

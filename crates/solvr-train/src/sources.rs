@@ -75,12 +75,22 @@ pub type Progress<'a> = &'a (dyn Fn(&str, usize, usize) + Sync);
 /// The cache folder of the committed configs, relative to the workspace root.
 pub const DEFAULT_CACHE: &str = "target/train-cache";
 
-/// [`sim_set`] with the default sources and cache, silently: for the probes, run from the
-/// workspace root, that read the towns the training runs have cached.
-pub fn default_sim_set(seed: u64) -> Result<TrainSet> {
+/// The probe examples' `WINDOW=k`: read the towns' submaps of k partials (a training config's
+/// `window`) instead of the default 3.
+pub fn probe_window() -> Option<usize> {
+    std::env::var("WINDOW").ok().and_then(|v| v.parse().ok())
+}
+
+/// [`sim_set`] with the default sources (or another submap window) and cache, silently: for the
+/// probes, run from the workspace root, that read the towns the training runs have cached.
+pub fn default_sim_set(seed: u64, window: Option<usize>) -> Result<TrainSet> {
+    let defaults = SourceConfig::default();
     sim_set(
         seed,
-        &SourceConfig::default(),
+        &SourceConfig {
+            window: window.unwrap_or(defaults.window),
+            ..defaults
+        },
         DEFAULT_CACHE.as_ref(),
         &|_, _, _| {},
     )

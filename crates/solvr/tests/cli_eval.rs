@@ -90,6 +90,19 @@ fn demo_tiny_town_is_non_trivial() {
 }
 
 #[test]
+fn demo_rejects_an_even_window_before_simulating() {
+    let out = solvr()
+        .args(["demo", "--size", "tiny", "--window", "4"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(err.contains("--window") && err.contains("odd"), "{err}");
+    // One line, so not after "simulating a Tiny town ...".
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+}
+
+#[test]
 fn demo_tiny_town_with_the_committed_weights() {
     // The default: the committed weights exist, so the demo uses them.
     let (_dir, v) = tiny_demo(&[]);

@@ -50,6 +50,10 @@ pub struct Args {
     /// Learned keypoints kept per cloud, the most salient first (default: the weights' 128).
     #[arg(long)]
     pub keypoints: Option<usize>,
+    /// Partial submaps fused into each complete submap (odd; SPEC §2's sliding window). Default 3,
+    /// the window the committed weights were trained on; the paper uses 7.
+    #[arg(long)]
+    pub window: Option<usize>,
 }
 
 /// The weights committed with the repository (configs/train-sim-shared.toml).
@@ -62,6 +66,15 @@ fn trained_weights() -> Option<PathBuf> {
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     let t0 = std::time::Instant::now();
+    if let Some(window) = args.window {
+        // Before the minutes of simulation and indexing, not after.
+        solvr_submap::SubmapConfig {
+            window,
+            ..Default::default()
+        }
+        .validate()
+        .map_err(|e| anyhow::anyhow!("--window: {e}"))?;
+    }
     let (town_cfg, frames, window) = match args.size {
         Size::Tiny => (
             TownConfig {
@@ -153,7 +166,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         keypoints: args.keypoints,
         modes: &modes,
         registrations: &regs,
-        window: Some(window),
+        window: Some(args.window.unwrap_or(window)),
         split_seconds: None,
         max_query_frames: None,
         quiet: false,
