@@ -9,8 +9,10 @@
 //!
 //! The cache (`<cache>/sets/<name>-<hash>/`) is plain KITTI: `scans/NNNNNN.bin` + `scans.txt`
 //! (`world_from_velo`, KITTI pose lines) and `submaps/…` + `submaps.txt` (`world_from_vvelo`);
-//! the hash covers the source, this config and the matcher's and fusion's configs, so a changed
-//! default rebuilds. A folder is written under a temporary name and renamed when complete.
+//! the hash covers the source, this config, the matcher's and fusion's configs and what this
+//! build of the simulator, matcher and fusion makes of a tiny town ([`code_fingerprint`]), so a
+//! changed default or a changed algorithm rebuilds. A folder is written under a temporary name
+//! and renamed when complete.
 
 use crate::dataset::{Drives, Place, TrainSet};
 use rayon::prelude::*;
@@ -233,6 +235,46 @@ fn build(
 
 const CACHE_VERSION: u32 = 1;
 
+/// A hash of the set this build makes of a one-block town's first 12 frames (scans and
+/// window-1 submaps, SGM and fusion as configured by default). Part of every cache key: sets
+/// cached by code that rendered, matched or fused differently are never read back, with no
+/// version number to remember to bump (session 8 found validation towns cached by older code).
+/// Computed once per process, in about a second.
+pub fn code_fingerprint() -> Result<u64> {
+    static FINGERPRINT: std::sync::OnceLock<u64> = std::sync::OnceLock::new();
+    if let Some(h) = FINGERPRINT.get() {
+        return Ok(*h);
+    }
+    let (h, _) = fingerprint_of(1)?;
+    Ok(*FINGERPRINT.get_or_init(|| h))
+}
+
+/// The hash, and how many submaps it covers.
+fn fingerprint_of(seed: u64) -> Result<(u64, usize)> {
+    let town = solvr_sim::TownConfig {
+        blocks_x: 1,
+        blocks_y: 1,
+        ..Default::default()
+    };
+    let cfg = SourceConfig {
+        sim_frames: 12,
+        window: 1,
+        ..SourceConfig::default()
+    };
+    let (_, mapping, _) = solvr_sim::town_runs(seed, &town, cfg.sim_frames)?;
+    let set = build("fingerprint", &[&mapping], &cfg, &|_, _, _| {})?;
+    let mut h = crate::inlier::FNV_OFFSET;
+    for p in set.submaps.iter().chain(&set.scans) {
+        for v in p.cloud.points.iter().flatten() {
+            h = crate::inlier::fnv1a(&v.to_le_bytes(), h);
+        }
+        for v in p.world_from_frame.to_homogeneous().iter() {
+            h = crate::inlier::fnv1a(&v.to_le_bytes(), h);
+        }
+    }
+    Ok((h, set.submaps.len()))
+}
+
 fn cached(
     cache: &Path,
     name: &str,
@@ -246,6 +288,7 @@ fn cached(
     }
     let full_key = serde_json::json!({
         "version": CACHE_VERSION,
+        "code": format!("{:016x}", code_fingerprint()?),
         "key": key,
         "source": keyed,
         "sgm": SgmConfig::default(),
@@ -326,6 +369,19 @@ fn read_set(dir: &Path, name: &str) -> Result<TrainSet> {
 mod tests {
     use super::*;
     use solvr_core::PointCloud;
+
+    #[test]
+    fn code_fingerprint_is_deterministic_and_sees_the_data() {
+        let t = std::time::Instant::now();
+        let (a, submaps) = fingerprint_of(1).unwrap();
+        println!("fingerprint {a:016x} in {:.2} s", t.elapsed().as_secs_f64());
+        // Fusion is in the fingerprint only through the submaps.
+        assert!(submaps >= 1);
+        // Were it not reproducible, no cached set would ever be read back.
+        assert_eq!(a, fingerprint_of(1).unwrap().0);
+        assert_ne!(a, fingerprint_of(2).unwrap().0);
+        assert_eq!(code_fingerprint().unwrap(), a);
+    }
 
     #[test]
     fn spacing_keeps_frames_apart_and_cache_round_trips() {
