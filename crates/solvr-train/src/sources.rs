@@ -239,7 +239,10 @@ const CACHE_VERSION: u32 = 1;
 /// window-1 submaps, SGM and fusion as configured by default). Part of every cache key: sets
 /// cached by code that rendered, matched or fused differently are never read back, with no
 /// version number to remember to bump (session 8 found validation towns cached by older code).
-/// Computed once per process, in about a second.
+/// It also tells thread counts apart: SGM's default bands follow the rayon threads, so a set
+/// built on 2 threads differs at the band seams from one built on 1 (the committed training
+/// command's `RAYON_NUM_THREADS=1` is part of its reproducibility). Computed once per process,
+/// in a few seconds.
 pub fn code_fingerprint() -> Result<u64> {
     static FINGERPRINT: std::sync::OnceLock<u64> = std::sync::OnceLock::new();
     if let Some(h) = FINGERPRINT.get() {
