@@ -15,7 +15,7 @@ fn main() -> anyhow::Result<()> {
     let seed: u64 = args.next().and_then(|s| s.parse().ok()).unwrap_or(201);
     let max: usize = args.next().and_then(|s| s.parse().ok()).unwrap_or(20);
     let offset: f64 = args.next().and_then(|s| s.parse().ok()).unwrap_or(0.0);
-    let set = default_sim_set(seed, solvr_train::sources::probe_window())?;
+    let set = default_sim_set(seed)?;
     let cell: f32 = args.next().and_then(|s| s.parse().ok()).unwrap_or(0.5);
     let zmin: f32 = args.next().and_then(|s| s.parse().ok()).unwrap_or(-1.3);
     let (mut ok, mut n) = (0, 0);

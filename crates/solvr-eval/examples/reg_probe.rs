@@ -14,7 +14,7 @@ fn main() -> anyhow::Result<()> {
     let seed: u64 = args.next().and_then(|s| s.parse().ok()).unwrap_or(201);
     let weights = args.next();
     let max: usize = args.next().and_then(|s| s.parse().ok()).unwrap_or(20);
-    let set = default_sim_set(seed, solvr_train::sources::probe_window())?;
+    let set = default_sim_set(seed)?;
     let describer: Box<dyn Describer> = match &weights {
         Some(w) if w != "classical" => Box::new(Learned::load(w.as_ref())?),
         _ => Box::new(Classical::default()),

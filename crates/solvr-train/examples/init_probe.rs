@@ -24,7 +24,7 @@ fn main() -> anyhow::Result<()> {
     solvr_core::alloc::retain_freed_memory();
     for seed in std::env::args().skip(1) {
         let seed: u64 = seed.parse()?;
-        let set = default_sim_set(seed, solvr_train::sources::probe_window())?;
+        let set = default_sim_set(seed)?;
         let (qp, dp) = set.positions();
         for shared in [false, true] {
             let model = Model::new(ModelConfig::small(), 1)?;

@@ -53,7 +53,7 @@ fn main() -> anyhow::Result<()> {
     let gaps = knob("GAP_MIN", 1.0)..=knob("GAP_MAX", 6.0);
     for seed in args {
         let seed: u64 = seed.parse()?;
-        let set = default_sim_set(seed, solvr_train::sources::probe_window())?;
+        let set = default_sim_set(seed)?;
         let (mut n_s, mut n_d, mut rep, mut inl, mut ok, mut n, mut corr) =
             (0.0, 0.0, 0.0, 0.0, 0, 0, 0.0);
         let mut phase_hits = 0;

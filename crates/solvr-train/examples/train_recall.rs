@@ -19,7 +19,7 @@ fn main() -> anyhow::Result<()> {
     let model = Model::load(weights.as_ref())?;
     for seed in args {
         let seed: u64 = seed.parse()?;
-        let set = default_sim_set(seed, solvr_train::sources::probe_window())?;
+        let set = default_sim_set(seed)?;
         let (qp, dp) = set.positions();
         {
             use rayon::prelude::*;

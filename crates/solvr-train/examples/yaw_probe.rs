@@ -31,7 +31,7 @@ fn main() -> anyhow::Result<()> {
     let span_deg: f64 = args.next().expect("SPAN_DEG").parse()?;
     for seed in args {
         let seed: u64 = seed.parse()?;
-        let set = default_sim_set(seed, solvr_train::sources::probe_window())?;
+        let set = default_sim_set(seed)?;
         let (qp, dp) = set.positions();
         let world_yawed = |ps: &[Place]| -> Vec<PointCloud> {
             ps.iter()

@@ -77,16 +77,13 @@ pub type Progress<'a> = &'a (dyn Fn(&str, usize, usize) + Sync);
 /// The cache folder of the committed configs, relative to the workspace root.
 pub const DEFAULT_CACHE: &str = "target/train-cache";
 
-/// The probe examples' `WINDOW=k`: read the towns' submaps of k partials (a training config's
-/// `window`) instead of the default 3.
-pub fn probe_window() -> Option<usize> {
-    std::env::var("WINDOW").ok().and_then(|v| v.parse().ok())
-}
-
-/// [`sim_set`] with the default sources (or another submap window) and cache, silently: for the
-/// probes, run from the workspace root, that read the towns the training runs have cached.
-pub fn default_sim_set(seed: u64, window: Option<usize>) -> Result<TrainSet> {
+/// [`sim_set`] with the default sources and cache, silently: for the probes, run from the
+/// workspace root, that read the towns the training runs have cached. `WINDOW=k` in the
+/// environment reads the towns' submaps of k partials (a training config's `window`) instead of
+/// the default 3, so every probe takes it without a flag of its own.
+pub fn default_sim_set(seed: u64) -> Result<TrainSet> {
     let defaults = SourceConfig::default();
+    let window = std::env::var("WINDOW").ok().and_then(|v| v.parse().ok());
     sim_set(
         seed,
         &SourceConfig {
