@@ -9,6 +9,7 @@ pub mod calib;
 pub mod cloud;
 pub mod depth;
 pub mod error;
+pub mod ground;
 pub mod image;
 pub mod kdtree;
 pub mod pipeline;

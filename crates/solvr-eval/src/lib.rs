@@ -7,6 +7,7 @@
 
 pub mod pipeline;
 pub mod plot;
+pub mod pooled;
 pub mod protocol;
 pub mod report;
 pub mod runner;

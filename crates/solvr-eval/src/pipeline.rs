@@ -42,6 +42,11 @@ pub struct Place {
 
 pub trait Describer: Send + Sync {
     fn kind(&self) -> DescriptorKind;
+    /// How the clouds this describer was trained on were made (learned weights carry it):
+    /// the submaps it is given should be made the same way.
+    fn recipe(&self) -> Option<&solvr_net::InputRecipe> {
+        None
+    }
     /// One line for the user: which descriptors these are.
     fn describe_self(&self) -> String;
     /// The global descriptor and keypoints of one cloud.
@@ -59,11 +64,24 @@ pub trait Describer: Send + Sync {
 }
 
 /// ScanContext for retrieval, FPFH keypoints for registration: no training needed.
-#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(default)]
 pub struct Classical {
     pub scancontext: ScanContextConfig,
     pub fpfh: FpfhConfig,
+    /// A submap is cropped to the map LiDAR's vertical field of view (degrees) first, as the
+    /// network crops it: the baseline sees what the network sees. `None`: the whole submap.
+    pub submap_elevation_deg: Option<[f32; 2]>,
+}
+
+impl Default for Classical {
+    fn default() -> Self {
+        Self {
+            scancontext: ScanContextConfig::default(),
+            fpfh: FpfhConfig::default(),
+            submap_elevation_deg: Some(solvr_net::quant::HDL64_ELEVATION_DEG),
+        }
+    }
 }
 
 impl Describer for Classical {
@@ -71,9 +89,25 @@ impl Describer for Classical {
         DescriptorKind::ScanContext
     }
     fn describe_self(&self) -> String {
-        "classical: ScanContext (20 rings × 60 sectors, 80 m) + FPFH keypoints".into()
+        let crop = match self.submap_elevation_deg {
+            Some([lo, hi]) => format!(", submaps cropped to {lo}°..{hi}° elevation"),
+            None => ", whole submaps".into(),
+        };
+        format!("classical: ScanContext (20 rings × 60 sectors, 80 m) + FPFH keypoints{crop}")
     }
-    fn describe(&self, cloud: &PointCloud, _source: Source) -> Result<(Query, Keypoints)> {
+    fn describe(&self, cloud: &PointCloud, source: Source) -> Result<(Query, Keypoints)> {
+        let cropped;
+        let cloud = match (source, self.submap_elevation_deg) {
+            (Source::Submap, Some(fov)) => {
+                let q = solvr_net::Quantisation {
+                    submap_elevation_deg: Some(fov),
+                    ..Default::default()
+                };
+                cropped = q.fov_crop(cloud);
+                &cropped
+            }
+            _ => cloud,
+        };
         let sc = ScanContext::new(cloud, &self.scancontext);
         let kp = solvr_reg::fpfh::fpfh_keypoints(cloud, &self.fpfh);
         Ok((
@@ -117,7 +151,16 @@ impl Describer for Learned {
         DescriptorKind::Learned
     }
     fn describe_self(&self) -> String {
-        format!("learned: {}", self.weights.display())
+        let r = &self.model.config().recipe;
+        format!(
+            "learned: {} (trained on window-{} {} submaps)",
+            self.weights.display(),
+            r.window,
+            r.mode
+        )
+    }
+    fn recipe(&self) -> Option<&solvr_net::InputRecipe> {
+        Some(&self.model.config().recipe)
     }
     fn describe(&self, cloud: &PointCloud, source: Source) -> Result<(Query, Keypoints)> {
         let branch = match source {

@@ -1,7 +1,6 @@
 //! The evaluation protocol of SPEC §6 as pure functions over positions, rankings and registration
 //! results, so that each rule can be checked on hand-computed cases.
 
-use nalgebra::Vector3;
 use serde::Serialize;
 use solvr_core::{Iso3, se3};
 
@@ -9,64 +8,7 @@ use solvr_core::{Iso3, se3};
 pub const SUCCESS_RRE_DEG: f64 = 5.0;
 pub const SUCCESS_RTE_M: f64 = 2.0;
 
-/// Positions of queries and map scans, with the world's vertical for ground-plane distances.
-///
-/// The world frame differs by dataset (KITTI odometry: cam0 of frame 0, y down; KITTI raw and the
-/// simulator: z up), so the vertical is taken as the mean LiDAR z axis of the map poses: the LiDAR
-/// is mounted level, whatever the world convention.
-#[derive(Clone, Debug)]
-pub struct Geometry {
-    pub up: Vector3<f64>,
-    pub query_xyz: Vec<Vector3<f64>>,
-    pub db_xyz: Vec<Vector3<f64>>,
-}
-
-impl Geometry {
-    pub fn new(world_from_query: &[Iso3], world_from_db: &[Iso3]) -> Self {
-        let sum: Vector3<f64> = world_from_db
-            .iter()
-            .map(|p| p.rotation * Vector3::z())
-            .sum();
-        let up = if sum.norm() > 1e-9 {
-            sum.normalize()
-        } else {
-            Vector3::z()
-        };
-        Self {
-            up,
-            query_xyz: world_from_query
-                .iter()
-                .map(|p| p.translation.vector)
-                .collect(),
-            db_xyz: world_from_db.iter().map(|p| p.translation.vector).collect(),
-        }
-    }
-
-    /// Distance in the ground plane between query `q` and map scan `j`.
-    pub fn distance(&self, q: usize, j: usize) -> f64 {
-        let d = self.query_xyz[q] - self.db_xyz[j];
-        (d - self.up * d.dot(&self.up)).norm()
-    }
-
-    /// Ground-plane coordinates of a world point (for top views): two axes orthogonal to `up`.
-    pub fn ground_xy(&self, p: &Vector3<f64>) -> [f64; 2] {
-        let seed = if self.up.x.abs() < 0.9 {
-            Vector3::x()
-        } else {
-            Vector3::y()
-        };
-        let e1 = (seed - self.up * seed.dot(&self.up)).normalize();
-        let e2 = self.up.cross(&e1);
-        [p.dot(&e1), p.dot(&e2)]
-    }
-
-    /// Map scans within `radius_m` of query `q`.
-    pub fn within(&self, q: usize, radius_m: f64) -> Vec<usize> {
-        (0..self.db_xyz.len())
-            .filter(|&j| self.distance(q, j) <= radius_m)
-            .collect()
-    }
-}
+pub use solvr_core::ground::Geometry;
 
 /// Recall@1..N at one radius.
 #[derive(Clone, Debug, Serialize)]

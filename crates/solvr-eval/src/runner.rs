@@ -88,19 +88,20 @@ pub struct Described {
     pub timings: Timings,
 }
 
+/// Describes and retrieves every query; `source` says which branch sees them (stereo submaps,
+/// or LiDAR scans for the LiDAR-to-LiDAR rung).
 pub fn describe_queries(
     db: &MapDb,
     submaps: &[Submap],
     describer: &dyn Describer,
+    source: Source,
     progress: &(dyn Fn(usize) + Sync),
 ) -> Result<Described> {
     let mut timings = Timings::default();
     let mut places = Vec::with_capacity(submaps.len());
     let mut ranked = Vec::with_capacity(submaps.len());
     for (k, s) in submaps.iter().enumerate() {
-        let place = timings.time("describe submap", || {
-            describer.place(&s.cloud, Source::Submap)
-        })?;
+        let place = timings.time("describe query", || describer.place(&s.cloud, source))?;
         let r = timings.time("retrieve", || db.retrieve(&place.query, MAX_N));
         ranked.push(r.into_iter().map(|x| x.0).collect());
         places.push(place);

@@ -1,5 +1,6 @@
 //! KITTI velodyne `.bin`: float32 little-endian records (x, y, z, reflectance), 16 bytes each.
 
+use crate::points::Points;
 use solvr_core::atomic::AtomicFile;
 use solvr_core::{Error, PointCloud, Result};
 use std::io::Write;
@@ -25,18 +26,19 @@ pub(crate) fn parse_bin(path: &Path, bytes: &[u8]) -> Result<PointCloud> {
             ),
         });
     }
-    let n = bytes.len() / 16;
-    let mut points = Vec::with_capacity(n);
-    let mut intensity = Vec::with_capacity(n);
+    let mut pts = Points::with_capacity(bytes.len() / 16, true);
     let f = |b: &[u8]| f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
     for rec in bytes.chunks_exact(16) {
-        points.push([f(&rec[0..4]), f(&rec[4..8]), f(&rec[8..12])]);
-        intensity.push(f(&rec[12..16]));
+        pts.push(
+            [f(&rec[0..4]), f(&rec[4..8]), f(&rec[8..12])],
+            f(&rec[12..16]),
+        );
     }
-    Ok(PointCloud::with_intensity(points, intensity))
+    Ok(pts.finish(path))
 }
 
-/// Number of points of a `.bin` scan from its size alone (no read).
+/// Number of records of a `.bin` scan from its size alone (no read); reading may drop some
+/// (non-finite or out-of-range points).
 pub fn bin_point_count(path: &Path) -> Result<usize> {
     let len = std::fs::metadata(path)
         .map_err(|e| Error::io(path, e))?
@@ -89,12 +91,19 @@ mod tests {
         let dir = crate::testutil::tmpdir("bin");
         let p = dir.join("a.bin");
         let c = PointCloud::with_intensity(
-            vec![[1.0, -2.5, 3.25], [f32::MAX, 0.0, -0.0]],
+            vec![[1.0, -2.5, 3.25], [9999.0, 0.0, -0.0]],
             vec![0.5, 0.99],
         );
         write_bin(&p, &c).unwrap();
         assert_eq!(read_bin(&p).unwrap(), c);
         assert_eq!(bin_point_count(&p).unwrap(), 2);
+        let mut bad = c.clone();
+        bad.points.push([f32::MAX, 0.0, 0.0]);
+        bad.points.push([0.0, f32::NAN, 0.0]);
+        bad.intensity.as_mut().unwrap().extend([0.1, 0.2]);
+        write_bin(&p, &bad).unwrap();
+        assert_eq!(read_bin(&p).unwrap(), c);
+        assert_eq!(bin_point_count(&p).unwrap(), 4);
 
         std::fs::write(&p, [0u8; 37]).unwrap();
         let e = read_bin(&p).unwrap_err().to_string();

@@ -105,7 +105,17 @@ pub fn read_calib(path: &Path) -> Result<(Calibration, bool)> {
         cam_from_velo,
         cam_from_velo_is_default: !has_tr,
     };
-    if calib.baseline.is_nan() || calib.baseline <= 0.0 {
+    if !(calib.fx > 0.0 && calib.fy > 0.0) {
+        return Err(Error::parse(
+            path,
+            kf.line_of("P0"),
+            format!(
+                "focal lengths fx {}, fy {} are not positive",
+                calib.fx, calib.fy
+            ),
+        ));
+    }
+    if !(calib.baseline > 0.0 && calib.baseline.is_finite()) {
         return Err(Error::parse(
             path,
             kf.line_of("P1"),

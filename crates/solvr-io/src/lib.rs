@@ -6,11 +6,14 @@
 pub mod bin;
 pub mod kitti;
 pub mod kitti360;
+mod lzf;
 pub mod map;
 pub mod pcd;
 pub mod ply;
 pub mod png;
+mod points;
 pub mod raw;
+mod scalar;
 mod seq;
 pub mod summary;
 #[cfg(test)]
@@ -23,6 +26,7 @@ use std::fmt;
 use std::path::{Path, PathBuf};
 
 pub use map::lidar_map;
+pub use points::{MAX_COORD_M, is_sane_point};
 pub use summary::{Summary, summarize};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -195,19 +199,41 @@ pub fn detect(path: &Path) -> Result<Format> {
     ))
 }
 
-/// Reads a point cloud by extension: `.bin` (KITTI), `.ply`, `.pcd`.
-pub fn read_cloud(path: &Path) -> Result<PointCloud> {
-    let ext = path
-        .extension()
+fn extension(path: &Path) -> String {
+    path.extension()
         .map(|e| e.to_string_lossy().to_ascii_lowercase())
-        .unwrap_or_default();
-    match ext.as_str() {
+        .unwrap_or_default()
+}
+
+/// Reads a point cloud by extension: `.bin` (KITTI), `.ply`, `.pcd`. Every reader drops
+/// points that fail [`is_sane_point`] and says how many on stderr.
+pub fn read_cloud(path: &Path) -> Result<PointCloud> {
+    match extension(path).as_str() {
         "bin" => bin::read_bin(path),
         "ply" => ply::read_ply(path),
         "pcd" => pcd::read_pcd(path),
         _ => Err(Error::file(
             path,
             "unknown point-cloud extension (.bin, .ply, .pcd)",
+        )),
+    }
+}
+
+/// Writes a point cloud in the format its extension names: `.ply` (binary little-endian
+/// PLY), `.pcd` (binary PCD v0.7) or `.bin` (KITTI float32 x y z reflectance, 0 without
+/// intensity). The file appears whole or not at all (written aside, then renamed).
+pub fn write_cloud(path: &Path, cloud: &PointCloud) -> Result<()> {
+    match extension(path).as_str() {
+        "ply" => ply::write_ply(path, cloud, &[]),
+        "pcd" => pcd::write_pcd(path, cloud),
+        "bin" => bin::write_bin(path, cloud),
+        "" => Err(Error::file(
+            path,
+            "no extension to tell the point-cloud format (.ply, .pcd, .bin)",
+        )),
+        e => Err(Error::file(
+            path,
+            format!("cannot write a point cloud as `.{e}` (.ply, .pcd, .bin)"),
         )),
     }
 }

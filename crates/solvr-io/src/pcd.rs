@@ -1,27 +1,42 @@
-//! PCD v0.7: written binary (`x y z [intensity]` float32); read from `ascii` or `binary` data
-//! (`binary_compressed` is refused with a clear error).
+//! PCD v0.7: written `binary` or `binary_compressed` (`x y z [intensity]` float32); read from
+//! `ascii`, `binary` or `binary_compressed` data.
+
+mod read;
+
+pub use read::read_pcd;
 
 use crate::bin::check_intensity;
-use crate::ply::{INTENSITY_NAMES, Scalar, find};
 use solvr_core::atomic::AtomicFile;
 use solvr_core::{Error, PointCloud, Result};
 use std::io::Write;
 use std::path::Path;
 
-pub fn write_pcd(path: &Path, c: &PointCloud) -> Result<()> {
-    check_intensity(c)?;
+fn header(c: &PointCloud, data: &str) -> String {
     let n = c.len();
     let (fields, size, ty, count) = if c.intensity.is_some() {
         ("x y z intensity", "4 4 4 4", "F F F F", "1 1 1 1")
     } else {
         ("x y z", "4 4 4", "F F F", "1 1 1")
     };
-    let header = format!(
-        "# .PCD v0.7 - Point Cloud Data file format\nVERSION 0.7\nFIELDS {fields}\nSIZE {size}\n\
-         TYPE {ty}\nCOUNT {count}\nWIDTH {n}\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {n}\nDATA binary\n"
-    );
-    let mut buf = Vec::with_capacity(header.len() + n * 16);
-    buf.extend_from_slice(header.as_bytes());
+    format!(
+        "# .PCD v0.7 - Point Cloud Data file format\nVERSION .7\nFIELDS {fields}\nSIZE {size}\n\
+         TYPE {ty}\nCOUNT {count}\nWIDTH {n}\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {n}\n\
+         DATA {data}\n"
+    )
+}
+
+fn write_all(path: &Path, header: &str, body: &[u8]) -> Result<()> {
+    let mut f = AtomicFile::create(path)?;
+    f.write_all(header.as_bytes())
+        .and_then(|_| f.write_all(body))
+        .map_err(|e| Error::io(path, e))?;
+    f.commit()
+}
+
+/// Writes `DATA binary`: point after point.
+pub fn write_pcd(path: &Path, c: &PointCloud) -> Result<()> {
+    check_intensity(c)?;
+    let mut buf = Vec::with_capacity(c.len() * 16);
     for (i, p) in c.points.iter().enumerate() {
         for v in p {
             buf.extend_from_slice(&v.to_le_bytes());
@@ -30,168 +45,44 @@ pub fn write_pcd(path: &Path, c: &PointCloud) -> Result<()> {
             buf.extend_from_slice(&it[i].to_le_bytes());
         }
     }
-    let mut f = AtomicFile::create(path)?;
-    f.write_all(&buf).map_err(|e| Error::io(path, e))?;
-    f.commit()
+    write_all(path, &header(c, "binary"), &buf)
 }
 
-pub fn read_pcd(path: &Path) -> Result<PointCloud> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    let perr = |line: usize, msg: String| Error::parse(path, line, msg);
-    let data_at = find(&bytes, b"\nDATA ")
-        .map(|i| i + 1)
-        .or_else(|| bytes.starts_with(b"DATA ").then_some(0))
-        .ok_or_else(|| Error::file(path, "not a PCD file (no `DATA` line)"))?;
-    let nl = bytes[data_at..]
-        .iter()
-        .position(|&b| b == b'\n')
-        .map_or(bytes.len(), |p| data_at + p);
-    let body = (nl + 1).min(bytes.len());
-    let header = String::from_utf8_lossy(&bytes[..nl]);
-    let (mut fields, mut sizes, mut types, mut counts) = (vec![], vec![], vec![], vec![]);
-    let (mut points, mut data) = (None, String::new());
-    let header_lines = header.lines().count();
-    for (i, l) in header.lines().enumerate() {
-        let mut w = l.split_whitespace();
-        let Some(key) = w.next() else { continue };
-        let rest: Vec<&str> = w.collect();
-        let ints = |v: &[&str]| -> Result<Vec<usize>> {
-            v.iter()
-                .map(|t| {
-                    t.parse()
-                        .map_err(|_| perr(i + 1, format!("`{key}`: `{t}` is not a count")))
-                })
-                .collect()
-        };
-        match key {
-            k if k.starts_with('#') => {}
-            "VERSION" | "VIEWPOINT" | "WIDTH" | "HEIGHT" => {}
-            "FIELDS" => fields = rest.iter().map(|s| s.to_string()).collect(),
-            "SIZE" => sizes = ints(&rest)?,
-            "COUNT" => counts = ints(&rest)?,
-            "TYPE" => types = rest.iter().map(|s| s.to_string()).collect(),
-            "POINTS" => points = Some(ints(&rest)?.first().copied().unwrap_or(0)),
-            "DATA" => data = rest.first().unwrap_or(&"").to_string(),
-            _ => return Err(perr(i + 1, format!("unknown PCD header key `{key}`"))),
+/// Writes `DATA binary_compressed`, as PCL does for large maps: the fields column by column
+/// (all x, then all y, ...), LZF-compressed, after their compressed and uncompressed sizes.
+pub fn write_pcd_compressed(path: &Path, c: &PointCloud) -> Result<()> {
+    check_intensity(c)?;
+    let mut raw = Vec::with_capacity(c.len() * 16);
+    for k in 0..3 {
+        for p in &c.points {
+            raw.extend_from_slice(&p[k].to_le_bytes());
         }
     }
-    let n = points.ok_or_else(|| Error::file(path, "PCD header has no POINTS line"))?;
-    if counts.is_empty() {
-        counts = vec![1; fields.len()];
+    for v in c.intensity.iter().flatten() {
+        raw.extend_from_slice(&v.to_le_bytes());
     }
-    if sizes.len() != fields.len() || types.len() != fields.len() || counts.len() != fields.len() {
-        return Err(Error::file(
-            path,
-            "PCD FIELDS, SIZE, TYPE and COUNT differ in length",
-        ));
-    }
-    let mut scalars = Vec::new();
-    for k in 0..fields.len() {
-        let s = match (types[k].as_str(), sizes[k]) {
-            ("F", 4) => Scalar::F32,
-            ("F", 8) => Scalar::F64,
-            ("U", 1) => Scalar::U8,
-            ("U", 2) => Scalar::U16,
-            ("U", 4) => Scalar::U32,
-            ("I", 1) => Scalar::I8,
-            ("I", 2) => Scalar::I16,
-            ("I", 4) => Scalar::I32,
-            (t, s) => {
-                return Err(Error::file(
-                    path,
-                    format!("unsupported PCD field type {t}{s}"),
-                ));
-            }
-        };
-        scalars.push(s);
-    }
-    // Column (in values, counting COUNT) of the first element of each field.
-    let mut col = Vec::new();
-    let mut acc = 0;
-    for c in &counts {
-        col.push(acc);
-        acc += c;
-    }
-    let nvals = acc;
-    let fi = |name: &str| fields.iter().position(|f| f == name);
-    let (Some(xi), Some(yi), Some(zi)) = (fi("x"), fi("y"), fi("z")) else {
-        return Err(Error::file(path, "PCD lacks x, y or z fields"));
+    let packed = crate::lzf::compress(&raw);
+    let (Ok(np), Ok(nr)) = (u32::try_from(packed.len()), u32::try_from(raw.len())) else {
+        return Err(Error::invalid(format!(
+            "{}: {} points are more than binary_compressed PCD holds (4 GiB)",
+            path.display(),
+            c.len()
+        )));
     };
-    let ii = INTENSITY_NAMES.iter().find_map(|n| fi(n));
-    let mut pts = Vec::with_capacity(n);
-    let mut inten = Vec::new();
-    let mut vals = vec![0.0f64; nvals];
-    match data.as_str() {
-        "ascii" => {
-            let text = String::from_utf8_lossy(&bytes[body..]);
-            let mut rows = text
-                .lines()
-                .enumerate()
-                .filter(|(_, l)| !l.trim().is_empty());
-            for _ in 0..n {
-                let (li, l) = rows
-                    .next()
-                    .ok_or_else(|| Error::file(path, format!("PCD ends before its {n} points")))?;
-                let line = header_lines + li + 1;
-                let v = crate::text::numbers(path, line, l)?;
-                if v.len() < nvals {
-                    return Err(perr(
-                        line,
-                        format!("expected {nvals} values, got {}", v.len()),
-                    ));
-                }
-                pts.push([v[col[xi]] as f32, v[col[yi]] as f32, v[col[zi]] as f32]);
-                if let Some(ii) = ii {
-                    inten.push(v[col[ii]] as f32);
-                }
-            }
-        }
-        "binary" => {
-            let row: usize = scalars.iter().zip(&counts).map(|(s, c)| s.size() * c).sum();
-            let need = body + row * n;
-            if bytes.len() < need {
-                return Err(Error::Binary {
-                    path: path.to_path_buf(),
-                    offset: bytes.len() as u64,
-                    msg: format!("file ends early: {n} points need {need} bytes"),
-                });
-            }
-            for r in 0..n {
-                let mut o = body + r * row;
-                let mut k = 0;
-                for (s, c) in scalars.iter().zip(&counts) {
-                    for _ in 0..*c {
-                        vals[k] = s.decode(&bytes[o..o + s.size()], true);
-                        o += s.size();
-                        k += 1;
-                    }
-                }
-                pts.push([
-                    vals[col[xi]] as f32,
-                    vals[col[yi]] as f32,
-                    vals[col[zi]] as f32,
-                ]);
-                if let Some(ii) = ii {
-                    inten.push(vals[col[ii]] as f32);
-                }
-            }
-        }
-        other => {
-            return Err(Error::file(
-                path,
-                format!("PCD `DATA {other}` is not supported (ascii or binary)"),
-            ));
-        }
-    }
-    Ok(match ii {
-        Some(_) => PointCloud::with_intensity(pts, inten),
-        None => PointCloud::new(pts),
-    })
+    let mut body = Vec::with_capacity(packed.len() + 8);
+    body.extend_from_slice(&np.to_le_bytes());
+    body.extend_from_slice(&nr.to_le_bytes());
+    body.extend_from_slice(&packed);
+    write_all(path, &header(c, "binary_compressed"), &body)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn f32s(v: &[f32]) -> Vec<u8> {
+        v.iter().flat_map(|x| x.to_le_bytes()).collect()
+    }
 
     #[test]
     fn round_trip_and_ascii() {
@@ -199,11 +90,24 @@ mod tests {
         let p = dir.join("a.pcd");
         let c =
             PointCloud::with_intensity(vec![[1.0, 2.0, 3.0], [-4.0, 5.5, 1e-9]], vec![0.0, 1.0]);
-        write_pcd(&p, &c).unwrap();
-        assert_eq!(read_pcd(&p).unwrap(), c);
-        let plain = PointCloud::new(vec![[7.0, 8.0, 9.0]]);
-        write_pcd(&p, &plain).unwrap();
-        assert_eq!(read_pcd(&p).unwrap(), plain);
+        let big = PointCloud::new(
+            (0..3000)
+                .map(|k| [(k % 17) as f32, 0.5, -(k as f32)])
+                .collect(),
+        );
+        for cloud in [
+            &c,
+            &PointCloud::new(vec![[7.0, 8.0, 9.0]]),
+            &big,
+            &PointCloud::default(),
+        ] {
+            write_pcd(&p, cloud).unwrap();
+            assert_eq!(read_pcd(&p).unwrap(), *cloud);
+            write_pcd_compressed(&p, cloud).unwrap();
+            assert_eq!(read_pcd(&p).unwrap(), *cloud);
+        }
+        write_pcd_compressed(&p, &big).unwrap();
+        assert!(std::fs::metadata(&p).unwrap().len() < 3000 * 12 / 2);
 
         std::fs::write(
             &p,
@@ -213,5 +117,61 @@ mod tests {
         .unwrap();
         let e = read_pcd(&p).unwrap_err().to_string();
         assert!(e.contains("a.pcd:11:") && e.contains("`x`"), "{e}");
+    }
+
+    #[test]
+    fn reads_hand_made_compressed() {
+        let dir = crate::testutil::tmpdir("pcd-lzf");
+        let p = dir.join("h.pcd");
+        let head = "VERSION .7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 2\n\
+                    HEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS 2\nDATA binary_compressed\n";
+        let file = |lzf: &[u8], unpacked: u32| {
+            let mut b = head.as_bytes().to_vec();
+            b.extend_from_slice(&(lzf.len() as u32).to_le_bytes());
+            b.extend_from_slice(&unpacked.to_le_bytes());
+            b.extend_from_slice(lzf);
+            b
+        };
+        // One literal run of the columns: x = (1, 4), y = (2, 5), z = (3, 6).
+        let mut lit = vec![23u8];
+        lit.extend(f32s(&[1.0, 4.0, 2.0, 5.0, 3.0, 6.0]));
+        std::fs::write(&p, file(&lit, 24)).unwrap();
+        assert_eq!(
+            read_pcd(&p).unwrap().points,
+            vec![[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]]
+        );
+        // 1.0 once, then a back-reference 4 bytes back for 20 more (long form: 7 + 11 + 2).
+        let mut rep = vec![3u8];
+        rep.extend(f32s(&[1.0]));
+        rep.extend([7 << 5, 11, 3]);
+        std::fs::write(&p, file(&rep, 24)).unwrap();
+        assert_eq!(read_pcd(&p).unwrap().points, vec![[1.0; 3]; 2]);
+
+        for (bytes, must) in [
+            (file(&rep, 28), "uncompressed size 28"),
+            (file(&rep[..7], 24), "bad LZF data"),
+            (
+                file(&[3, 0, 0, 0x80, 0x3f, 7 << 5, 11, 9], 24),
+                "bytes back",
+            ),
+        ] {
+            std::fs::write(&p, bytes).unwrap();
+            let e = read_pcd(&p).unwrap_err().to_string();
+            assert!(e.contains("h.pcd: byte") && e.contains(must), "{e}");
+        }
+        let mut b = file(&rep, 24);
+        b.truncate(b.len() - 1);
+        std::fs::write(&p, &b).unwrap();
+        let e = read_pcd(&p).unwrap_err().to_string();
+        assert!(e.contains("file ends early"), "{e}");
+        // A small file may not make the reader allocate 4 GiB.
+        let n = u32::MAX / 12;
+        let mut b = head.replace('2', &n.to_string()).into_bytes();
+        b.extend_from_slice(&8u32.to_le_bytes());
+        b.extend_from_slice(&(n * 12).to_le_bytes());
+        b.extend_from_slice(&[0; 8]);
+        std::fs::write(&p, &b).unwrap();
+        let e = read_pcd(&p).unwrap_err().to_string();
+        assert!(e.contains("more than LZF makes of 8 bytes"), "{e}");
     }
 }

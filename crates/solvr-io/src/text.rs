@@ -18,6 +18,58 @@ pub(crate) fn numbers(path: &Path, line: usize, text: &str) -> Result<Vec<f64>> 
         .collect()
 }
 
+/// One line of a byte buffer: its 1-based number, the offset of its first byte, the offset
+/// just past its line ending, and its content without `\n` or `\r\n`.
+pub(crate) struct ByteLine<'a> {
+    pub no: usize,
+    pub start: usize,
+    pub next: usize,
+    pub text: &'a [u8],
+}
+
+/// The lines of `bytes` from offset `start`, numbered from `first_no`. Binary formats with a
+/// text header are split here, on bytes, so a body that is not text never has to be decoded.
+pub(crate) fn byte_lines(
+    bytes: &[u8],
+    start: usize,
+    first_no: usize,
+) -> impl Iterator<Item = ByteLine<'_>> {
+    let (mut pos, mut no) = (start, first_no);
+    std::iter::from_fn(move || {
+        let rest = bytes.get(pos..).filter(|r| !r.is_empty())?;
+        let (end, next) = match rest.iter().position(|&b| b == b'\n') {
+            Some(k) => (pos + k, pos + k + 1),
+            None => (bytes.len(), bytes.len()),
+        };
+        let mut text = &bytes[pos..end];
+        if let [head @ .., b'\r'] = text {
+            text = head;
+        }
+        let line = ByteLine {
+            no,
+            start: pos,
+            next,
+            text,
+        };
+        (pos, no) = (next, no + 1);
+        Some(line)
+    })
+}
+
+/// The line as text, or an error naming it.
+pub(crate) fn line_text<'a>(path: &Path, l: &ByteLine<'a>) -> Result<&'a str> {
+    std::str::from_utf8(l.text).map_err(|e| {
+        Error::parse(
+            path,
+            l.no,
+            format!(
+                "byte {}: not text (invalid UTF-8)",
+                l.start + e.valid_up_to()
+            ),
+        )
+    })
+}
+
 /// A `KEY: values` file (KITTI calibration files). Values stay text until asked for, because
 /// some keys (`calib_time`) are not numbers and must not make the file unreadable.
 pub(crate) struct KeyFile {
@@ -77,6 +129,7 @@ impl KeyFile {
         Ok(())
     }
 
+    // `nan` and `inf` parse as numbers; no calibration value may be either.
     fn numbers_of(&self, key: &str, line: usize, text: &str, n: usize) -> Result<Vec<f64>> {
         let v = numbers(&self.path, line, text)?;
         if v.len() != n {
@@ -84,6 +137,13 @@ impl KeyFile {
                 &self.path,
                 line,
                 format!("`{key}:` needs {n} numbers, got {}", v.len()),
+            ));
+        }
+        if let Some(k) = v.iter().position(|x| !x.is_finite()) {
+            return Err(Error::parse(
+                &self.path,
+                line,
+                format!("`{key}:` number {} is {}, not finite", k + 1, v[k]),
             ));
         }
         Ok(v)
@@ -138,6 +198,15 @@ pub(crate) fn read_frame_stamps(
     notes: &mut Vec<String>,
 ) -> Result<Vec<f64>> {
     if !path.is_file() {
+        // `last` comes from file names; a stray huge number must not size an allocation.
+        if last > MAX_FRAME {
+            return Err(Error::file(
+                path,
+                format!(
+                    "missing, and frame {last} is beyond the {MAX_FRAME} frames a drive can have"
+                ),
+            ));
+        }
         notes.push("no image_00/timestamps.txt: timestamps assumed 0.1 s apart".into());
         return Ok((0..=last).map(|i| i as f64 * 0.1).collect());
     }
@@ -152,6 +221,10 @@ pub(crate) fn read_frame_stamps(
     Ok(s)
 }
 
+/// Largest frame number taken from a file name when nothing else bounds it (a KITTI-360 drive
+/// has under 20 000 frames).
+const MAX_FRAME: usize = 10_000_000;
+
 /// Seconds since 1970 of a KITTI raw / KITTI-360 timestamp `YYYY-MM-DD hh:mm:ss.fffffffff`.
 pub(crate) fn parse_datetime(s: &str) -> Option<f64> {
     let (date, time) = s.trim().split_once(' ')?;
@@ -163,7 +236,15 @@ pub(crate) fn parse_datetime(s: &str) -> Option<f64> {
         t.next()?.parse::<i64>().ok()?,
     );
     let sec: f64 = t.next()?.parse().ok()?;
-    if !(1..=12).contains(&mo) || !(1..=31).contains(&da) || h > 24 || mi > 59 {
+    // Bounded fields keep the day arithmetic far from overflow, and `nan` parses as an f64.
+    if !(1..=9999).contains(&y)
+        || !(1..=12).contains(&mo)
+        || !(1..=31).contains(&da)
+        || !(0..=24).contains(&h)
+        || !(0..=59).contains(&mi)
+        || !(0.0..61.0).contains(&sec)
+        || t.next().is_some()
+    {
         return None;
     }
     Some((days_from_civil(y, mo, da) * 86400 + h * 3600 + mi * 60) as f64 + sec)
@@ -204,6 +285,37 @@ pub(crate) fn read_datetimes(path: &Path) -> Result<Vec<f64>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        #![proptest_config(ProptestConfig {
+            cases: 300,
+            failure_persistence: None,
+            ..ProptestConfig::default()
+        })]
+
+        #[test]
+        fn datetimes_parse_or_refuse(
+            s in "[0-9]{1,20}-[0-9]{1,3}-[0-9]{1,3} [-0-9]{1,4}:[-0-9]{1,3}:[-0-9.naifNI]{1,12}",
+        ) {
+            if let Some(t) = parse_datetime(&s) {
+                prop_assert!(t.is_finite());
+            }
+        }
+
+        #[test]
+        fn key_files_parse_or_refuse(s in "[ -~\n]{0,200}") {
+            let dir = crate::testutil::tmpdir("keyfile-fuzz");
+            let p = dir.join("calib.txt");
+            std::fs::write(&p, &s).unwrap();
+            if let Ok(kf) = KeyFile::read(&p) {
+                let _ = kf.all_numeric();
+                if let Ok(v) = kf.get("P0", 3) {
+                    prop_assert!(v.iter().all(|x| x.is_finite()));
+                }
+            }
+        }
+    }
 
     #[test]
     fn datetime() {
@@ -214,5 +326,30 @@ mod tests {
         assert_eq!((a / 86400.0).floor() as i64, 15243);
         assert!(parse_datetime("2011-13-26 13:04:32").is_none());
         assert!(parse_datetime("garbage").is_none());
+        for bad in [
+            "99999999999999-09-26 13:04:32",
+            "2011-09-26 -1:04:32",
+            "2011-09-26 13:04:nan",
+            "2011-09-26 13:04:32:1",
+        ] {
+            assert!(parse_datetime(bad).is_none(), "{bad}");
+        }
+    }
+
+    #[test]
+    fn lines_of_bytes() {
+        let b = b"ply\r\nab\n\xff\nlast";
+        let v: Vec<_> = byte_lines(b, 0, 1).collect();
+        assert_eq!(v.len(), 4);
+        assert_eq!(
+            (v[0].no, v[0].start, v[0].next, v[0].text),
+            (1, 0, 5, &b"ply"[..])
+        );
+        assert_eq!((v[3].no, v[3].start, v[3].next), (4, 10, 14));
+        let p = Path::new("h.pcd");
+        let e = line_text(p, &v[2]).unwrap_err().to_string();
+        assert!(e.contains("h.pcd:3:") && e.contains("byte 8"), "{e}");
+        assert_eq!(byte_lines(b, 14, 1).count(), 0);
+        assert_eq!(byte_lines(b, 99, 1).count(), 0);
     }
 }

@@ -4,19 +4,14 @@ use solvr_core::{KdTree3, PointCloud};
 use solvr_io::{Format, Sequence, open, summarize};
 use std::path::PathBuf;
 
-fn data() -> Option<PathBuf> {
-    match std::env::var_os("SOLVR_DATA") {
-        Some(d) => Some(PathBuf::from(d)),
-        None => {
-            println!("skipped: SOLVR_DATA unset");
-            None
-        }
-    }
+fn data() -> PathBuf {
+    std::env::var_os("SOLVR_DATA").map(PathBuf::from).expect("needs SOLVR_DATA, the shared data folder: cargo test -- --include-ignored runs the data tests only with it set")
 }
 
 #[test]
+#[ignore = "needs SOLVR_DATA"]
 fn odometry_06() {
-    let Some(d) = data() else { return };
+    let d = data();
     let root = d.join("kitti-odometry");
     for seq in [
         open(&root, Some("06"), None).unwrap(),
@@ -56,14 +51,14 @@ fn odometry_06() {
     assert!(seq.lidar(0).unwrap().is_none());
 }
 
-fn raw() -> Option<Box<dyn Sequence>> {
-    let d = data()?;
-    Some(open(&d.join("kitti-raw/2011_09_26"), None, None).unwrap())
+fn raw() -> Box<dyn Sequence> {
+    open(&data().join("kitti-raw/2011_09_26"), None, None).unwrap()
 }
 
 #[test]
+#[ignore = "needs SOLVR_DATA"]
 fn raw_0005_summary() {
-    let Some(d) = data() else { return };
+    let d = data();
     let date = d.join("kitti-raw/2011_09_26");
     for seq in [
         open(&date, None, None).unwrap(),
@@ -108,7 +103,7 @@ fn raw_0005_summary() {
         );
     }
     assert!(open(&date, Some("0006"), None).is_err());
-    let seq = raw().unwrap();
+    let seq = raw();
     // Frame 0 is the origin; the first 5 frames cover 1.313 m (README).
     assert!(seq.world_from_pose_sensor(0).translation.vector.norm() < 1e-9);
     let p5: f64 = (1..5)
@@ -135,8 +130,9 @@ fn median_nn(a: &PointCloud, b: &PointCloud) -> f32 {
 }
 
 #[test]
+#[ignore = "needs SOLVR_DATA"]
 fn raw_scans_overlay_in_the_world() {
-    let Some(seq) = raw() else { return };
+    let seq = raw();
     let scans: Vec<PointCloud> = (0..5)
         .map(|i| seq.lidar(i).unwrap().unwrap().finite())
         .collect();
@@ -173,8 +169,9 @@ fn raw_scans_overlay_in_the_world() {
 }
 
 #[test]
+#[ignore = "needs SOLVR_DATA"]
 fn raw_scan_projects_into_image_00() {
-    let Some(seq) = raw() else { return };
+    let seq = raw();
     let c = seq.calib().clone();
     let scan = seq.lidar(0).unwrap().unwrap().finite();
     let cam = scan.transformed(&c.cam_from_velo);

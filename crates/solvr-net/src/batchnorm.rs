@@ -31,8 +31,10 @@ impl BatchNorm {
     pub fn new(pb: &mut ParamBuilder, name: &str, c: usize) -> Result<Self> {
         pb.push(name);
         let bn = BatchNorm {
-            gamma: pb.var("weight", &[c], crate::layers::Init::Const(1.0))?,
-            beta: pb.var("bias", &[c], crate::layers::Init::Const(0.0))?,
+            // Each branch normalises with its own γ/β and statistics, also when the
+            // convolutions are shared (`ParamBuilder::share_from`): see `Branches::new`.
+            gamma: pb.own_var("weight", &[c], crate::layers::Init::Const(1.0))?,
+            beta: pb.own_var("bias", &[c], crate::layers::Init::Const(0.0))?,
             running_mean: pb.stat("running_mean", &[c], 0.0)?,
             running_var: pb.stat("running_var", &[c], 1.0)?,
             momentum: 0.1,
@@ -71,7 +73,14 @@ impl BatchNorm {
             run.set(&((run.as_tensor() * (1.0 - m))? + (b * m)?)?)
         };
         update(&self.running_mean, st.mean).map_err(ce)?;
-        update(&self.running_var, st.var).map_err(ce)?;
+        // The running variance estimates the population's: the batch's unbiased variance.
+        let n = x.dim(0).map_err(ce)? as f64;
+        let unbiased = n / (n - 1.0).max(1.0);
+        update(
+            &self.running_var,
+            st.var.iter().map(|v| v * unbiased).collect(),
+        )
+        .map_err(ce)?;
         Ok(y)
     }
 

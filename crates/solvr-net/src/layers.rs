@@ -20,6 +20,9 @@ pub struct ParamBuilder<'a> {
     pub varmap: &'a VarMap,
     rng: ChaCha8Rng,
     prefix: Vec<String>,
+    /// While set, [`ParamBuilder::var`] hands out the variable of the same name under this
+    /// top-level prefix instead of creating one; [`ParamBuilder::own_var`] still creates.
+    share_from: Option<String>,
     pub dtype: DType,
     pub device: Device,
 }
@@ -36,6 +39,7 @@ impl<'a> ParamBuilder<'a> {
             varmap,
             rng: ChaCha8Rng::seed_from_u64(seed),
             prefix: Vec::new(),
+            share_from: None,
             dtype,
             device: Device::Cpu,
         }
@@ -49,7 +53,49 @@ impl<'a> ParamBuilder<'a> {
         self.prefix.pop();
     }
 
+    /// From now on, [`ParamBuilder::var`] reuses the variables already created under the
+    /// top-level prefix `from` (the same path below it); `None` ends the sharing. Normalisation
+    /// layers call [`ParamBuilder::own_var`], so two branches can share their convolutions while
+    /// each keeps its own normalisation.
+    pub fn share_from(&mut self, from: Option<&str>) {
+        self.share_from = from.map(str::to_string);
+    }
+
+    fn full_name(&self, name: &str) -> String {
+        let mut full = self.prefix.join(".");
+        if !full.is_empty() {
+            full.push('.');
+        }
+        full.push_str(name);
+        full
+    }
+
+    /// A weight: created, or while sharing ([`ParamBuilder::share_from`]) the shared one.
     pub fn var(&mut self, name: &str, shape: &[usize], init: Init) -> Result<Tensor> {
+        let Some(from) = self.share_from.clone() else {
+            return self.own_var(name, shape, init);
+        };
+        let mut path = self.prefix.clone();
+        if let Some(top) = path.first_mut() {
+            *top = from;
+        }
+        path.push(name.to_string());
+        let full = path.join(".");
+        let data = self.varmap.data().lock().expect("varmap lock");
+        let var = data
+            .get(&full)
+            .ok_or_else(|| Error::invalid(format!("shared parameter {full} does not exist")))?;
+        if var.dims() != shape {
+            return Err(Error::invalid(format!(
+                "shared parameter {full} has shape {:?}, wanted {shape:?}",
+                var.dims()
+            )));
+        }
+        Ok(var.as_tensor().clone())
+    }
+
+    /// A variable of this builder's own prefix, never shared.
+    pub fn own_var(&mut self, name: &str, shape: &[usize], init: Init) -> Result<Tensor> {
         let n: usize = shape.iter().product();
         let data: Vec<f64> = match init {
             Init::He(fan_in) => {
@@ -64,11 +110,7 @@ impl<'a> ParamBuilder<'a> {
             .and_then(|t| t.to_dtype(self.dtype))
             .map_err(ce)?;
         let var = Var::from_tensor(&t).map_err(ce)?;
-        let mut full = self.prefix.join(".");
-        if !full.is_empty() {
-            full.push('.');
-        }
-        full.push_str(name);
+        let full = self.full_name(name);
         let tensor = var.as_tensor().clone();
         let mut data = self.varmap.data().lock().expect("varmap lock");
         if data.insert(full.clone(), var).is_some() {
@@ -80,10 +122,8 @@ impl<'a> ParamBuilder<'a> {
     /// A running statistic: a variable (so it is saved) that the optimiser never sees a
     /// gradient for.
     pub fn stat(&mut self, name: &str, shape: &[usize], v: f64) -> Result<Var> {
-        self.var(name, shape, Init::Const(v))?;
-        let mut full = self.prefix.join(".");
-        full.push('.');
-        full.push_str(name);
+        self.own_var(name, shape, Init::Const(v))?;
+        let full = self.full_name(name);
         Ok(self.varmap.data().lock().expect("varmap lock")[&full].clone())
     }
 }
@@ -250,6 +290,9 @@ impl SparseConv {
         pb.push(name);
         let w = if kind == ConvKind::Pointwise {
             pb.var("kernel", &[cin, cout], Init::He(cin))?
+        } else if kind == ConvKind::Up {
+            // Each fine site receives exactly one (offset, coarse site) pair: its fan-in is cin.
+            pb.var("kernel", &[vol, cin, cout], Init::He(cin))?
         } else {
             pb.var("kernel", &[vol, cin, cout], Init::He(cin * vol))?
         };

@@ -59,10 +59,60 @@ impl std::fmt::Display for Branch {
     }
 }
 
+/// How the clouds a model was trained on were made, saved with its weights: a network trained
+/// on one kind of submap and evaluated on another measures nothing. Submaps are made by fusion
+/// (solvr-submap; `mode` is its mode's name), then voxel-downsampled at `submap_voxel`; scans are
+/// cropped to `scan_radius` and downsampled at `scan_voxel`. The network's own crops (ground,
+/// radius, the submaps' field of view) are in [`Quantisation`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct InputRecipe {
+    /// Partial submaps per complete submap (odd).
+    pub window: usize,
+    /// `bayes`, `naive` or `single`.
+    pub mode: String,
+    /// The fusion's voxel size (m).
+    pub fusion_voxel: f32,
+    /// Submaps are voxel-downsampled at this size (m) before the network sees them (0: not).
+    pub submap_voxel: f32,
+    /// Scans are cropped to this radius (m, xy) and downsampled at `scan_voxel` (m; 0: not).
+    pub scan_radius: f32,
+    pub scan_voxel: f32,
+}
+
+impl Default for InputRecipe {
+    fn default() -> Self {
+        Self {
+            window: 3,
+            mode: "bayes".into(),
+            fusion_voxel: 0.1,
+            submap_voxel: 0.2,
+            scan_radius: 45.0,
+            scan_voxel: 0.1,
+        }
+    }
+}
+
+impl InputRecipe {
+    /// A cloud as the network was trained to see it: a submap or scan made by `solvr`'s own
+    /// pipeline is downsampled (and a scan cropped) exactly as the training sets were.
+    pub fn prepare(&self, cloud: &PointCloud, branch: Branch) -> PointCloud {
+        let (cloud, voxel) = match branch {
+            Branch::Submap => (cloud.finite(), self.submap_voxel),
+            Branch::Lidar => (cloud.finite().cropped_xy(self.scan_radius), self.scan_voxel),
+        };
+        if voxel > 0.0 {
+            solvr_core::voxel::voxel_downsample(&cloud, voxel)
+        } else {
+            cloud
+        }
+    }
+}
+
 /// The inference result for one cloud.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Description {
-    /// The global descriptor (`global_dim`, 256), not normalised.
+    /// The global descriptor (`global_dim`, 256); unit length with `global_l2`.
     pub global: Vec<f32>,
     /// Keypoints in the cloud's frame, the `num_keypoints` with the smallest σ, σ ascending.
     pub keypoints: Vec<[f32; 3]>,
@@ -98,8 +148,9 @@ pub struct BatchOutput {
     pub inputs: Vec<Vec<[f32; 3]>>,
 }
 
-/// Version of the weight files' layout; bumped whenever parameter names or shapes change.
-pub const FORMAT_VERSION: u32 = 1;
+/// Version of the weight files' layout; bumped whenever parameter names or shapes change
+/// (2: each branch has its own batch norms, also with shared convolutions).
+pub const FORMAT_VERSION: u32 = 2;
 const FORMAT_NAME: &str = "solvr-net";
 
 #[derive(Serialize, Deserialize)]
@@ -212,9 +263,11 @@ impl Model {
         out
     }
 
-    /// Inference on one cloud in its (virtual) LiDAR frame.
+    /// Inference on one cloud in its (virtual) LiDAR frame, prepared by the weights' recipe
+    /// ([`InputRecipe::prepare`]) first.
     pub fn describe(&self, cloud: &PointCloud, branch: Branch) -> Result<Description> {
-        let out = self.forward(std::slice::from_ref(cloud), branch, false)?;
+        let cloud = self.config.recipe.prepare(cloud, branch);
+        let out = self.forward(std::slice::from_ref(&cloud), branch, false)?;
         let f = || -> candle_core::Result<Description> {
             let global: Vec<f32> = out.global.detach().get(0)?.to_vec1()?;
             let xyz: Vec<[f32; 3]> = out.keypoints[0]

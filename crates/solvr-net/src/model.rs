@@ -33,11 +33,16 @@ pub struct ModelConfig {
     pub global_dim: usize,
     pub gem_p: f64,
     pub gem_eps: f64,
-    /// Batch-normalise the pooled global descriptor (batch statistics in training, running ones
-    /// at inference). Off in the SPEC §3 design; weights without the field load with it off.
+    /// Batch-normalise the pooled global descriptor. Off: it makes a cloud's descriptor depend
+    /// on the rest of its batch in training (and so breaks a descriptor memory), and on the
+    /// other modality's statistics at inference. Kept only so that old configurations parse.
     pub global_bn: bool,
-    /// One network for both branches (submap and LiDAR) instead of two with separate weights.
-    /// Off in the SPEC §3 design; weights without the field load with it off.
+    /// L2-normalise the global descriptor (a per-cloud normalisation, so a cloud's descriptor
+    /// never depends on its batch); what the contrastive global loss expects.
+    pub global_l2: bool,
+    /// One set of convolution and MLP weights for both branches (submap and LiDAR) instead of
+    /// two. Each branch keeps its own batch normalisation (γ, β and running statistics) either
+    /// way: the modalities' feature statistics differ.
     pub shared_branches: bool,
     /// Backbone levels feeding the local head; keypoints live at the lowest.
     pub local_levels: [usize; 2],
@@ -49,6 +54,9 @@ pub struct ModelConfig {
     /// Keypoints kept by `describe` (smallest σ first).
     pub num_keypoints: usize,
     pub quant: Quantisation,
+    /// How the clouds the network was trained on were made; every command that feeds the
+    /// network makes its clouds the same way unless told otherwise.
+    pub recipe: crate::InputRecipe,
 }
 
 impl Default for ModelConfig {
@@ -71,6 +79,7 @@ impl ModelConfig {
             gem_p: 3.0,
             gem_eps: 1e-6,
             global_bn: false,
+            global_l2: true,
             shared_branches: false,
             local_levels: [3, 4],
             local_channels: 64,
@@ -80,13 +89,11 @@ impl ModelConfig {
             sigma_hidden: 32,
             num_keypoints: 128,
             quant: Quantisation::default(),
+            recipe: crate::InputRecipe::default(),
         }
     }
 
     /// The same structure with a quarter of the backbone channels: trains in minutes on 2 cores.
-    /// It batch-normalises its global descriptor: on the toy world's same-modality check that
-    /// doubled validation Recall@1 (BENCHMARK.md, session 4). Weights saved before the field existed
-    /// load without it.
     pub fn small() -> Self {
         ModelConfig {
             name: "small".into(),
@@ -98,7 +105,6 @@ impl ModelConfig {
             keypoint_hidden: 16,
             sigma_hidden: 16,
             conv0_kernel: 3,
-            global_bn: true,
             ..ModelConfig::paper()
         }
     }
@@ -267,18 +273,20 @@ impl Net {
 /// Voxelises a batch: the stride-1 input tensor (feature 1 per cell) and the points kept.
 pub fn voxelise(
     clouds: &[PointCloud],
+    branch: Branch,
     quant: &Quantisation,
     dtype: DType,
 ) -> Result<(SparseTensor, Vec<Vec<[f32; 3]>>)> {
     let mut coords: Vec<Coord> = Vec::new();
     let mut inputs = Vec::with_capacity(clouds.len());
     for (b, cloud) in clouds.iter().enumerate() {
-        let (cells, kept) = quant.quantise(&quant.preprocess(cloud));
+        let (cells, kept) = quant.quantise(&quant.preprocess_for(cloud, branch));
         if cells.is_empty() {
             invalid!(
-                "cloud {b} of the batch has no points left after pre-processing (z > {} m, radius {} m)",
+                "{branch} cloud {b} of the batch has no points left after pre-processing (z > {} m, radius {} m, submap elevation {:?}°)",
                 quant.ground_z,
-                quant.radius
+                quant.radius,
+                quant.submap_elevation_deg
             );
         }
         coords.extend(cells.iter().map(|c| [b as i32, c[0], c[1], c[2]]));
@@ -315,24 +323,30 @@ fn keypoint_positions(
 
 pub(crate) struct Branches {
     submap: Net,
-    /// `None` when the config shares one network between the branches.
-    lidar: Option<Net>,
+    lidar: Net,
 }
 
 impl Branches {
+    /// With `shared_branches` the LiDAR branch reuses the submap branch's convolutions and
+    /// MLPs but has batch norms of its own: one set of running statistics over both modalities
+    /// puts back at inference the offset between them that per-batch statistics remove in
+    /// training (memorising 20 submaps against 102 scans: R@1 at 5 m 90 % with per-branch
+    /// statistics, 20 % with shared ones).
     pub(crate) fn new(pb: &mut ParamBuilder, cfg: &ModelConfig) -> Result<Self> {
         pb.push("submap");
         let submap = Net::new(pb, cfg)?;
         pb.pop();
-        let lidar = if cfg.shared_branches {
-            None
-        } else {
-            pb.push("lidar");
-            let net = Net::new(pb, cfg)?;
-            pb.pop();
-            Some(net)
-        };
-        Ok(Branches { submap, lidar })
+        pb.push("lidar");
+        if cfg.shared_branches {
+            pb.share_from(Some("submap"));
+        }
+        let lidar = Net::new(pb, cfg);
+        pb.share_from(None);
+        pb.pop();
+        Ok(Branches {
+            submap,
+            lidar: lidar?,
+        })
     }
 
     pub(crate) fn forward(
@@ -347,9 +361,9 @@ impl Branches {
         }
         let net = match branch {
             Branch::Submap => &self.submap,
-            Branch::Lidar => self.lidar.as_ref().unwrap_or(&self.submap),
+            Branch::Lidar => &self.lidar,
         };
-        let (x, inputs) = voxelise(clouds, &cfg.quant, DType::F32)?;
+        let (x, inputs) = voxelise(clouds, branch, &cfg.quant, DType::F32)?;
         let feats = net.backbone(&x, train)?;
 
         let g = net.global.forward(&feats)?;
@@ -358,6 +372,11 @@ impl Branches {
         let global = match &net.global_bn {
             Some(bn) => bn.forward(&global, train)?,
             None => global,
+        };
+        let global = if cfg.global_l2 {
+            l2_normalise(&global).map_err(ce)?
+        } else {
+            global
         };
 
         let l = net.local.forward(&feats)?;

@@ -14,7 +14,14 @@ pub struct Quantisation {
     pub radius: f32,
     /// Cylindrical steps (θ in degrees, r in m, z in m).
     pub steps: [f32; 3],
+    /// Submaps keep only the points the map's LiDAR could see from the virtual LiDAR origin:
+    /// elevation atan2(z, r) within [lo, hi] degrees (HDL-64E: −24.8° to +2°). On simulated
+    /// towns 65–71 % of a submap's cells lie above +2°, which no scan holds. `None`: no crop.
+    pub submap_elevation_deg: Option<[f32; 2]>,
 }
+
+/// The HDL-64E's vertical field of view (degrees).
+pub const HDL64_ELEVATION_DEG: [f32; 2] = [-24.8, 2.0];
 
 impl Default for Quantisation {
     fn default() -> Self {
@@ -24,11 +31,43 @@ impl Default for Quantisation {
             // to 30–50 m: the same crop for both branches keeps them comparable.
             radius: 40.0,
             steps: [1.0, 0.3, 0.2],
+            submap_elevation_deg: Some(HDL64_ELEVATION_DEG),
         }
     }
 }
 
 impl Quantisation {
+    /// [`Quantisation::preprocess`] for one branch: a submap is also cropped to the map
+    /// LiDAR's vertical field of view ([`Quantisation::fov_crop`]).
+    pub fn preprocess_for(&self, cloud: &PointCloud, branch: crate::Branch) -> Vec<[f32; 3]> {
+        let mut pts = self.preprocess(cloud);
+        if branch == crate::Branch::Submap {
+            pts.retain(|p| self.in_fov(p));
+        }
+        pts
+    }
+
+    /// Whether the map LiDAR could see `p` (virtual LiDAR frame): always without a crop.
+    pub fn in_fov(&self, p: &[f32; 3]) -> bool {
+        self.submap_elevation_deg.is_none_or(|[lo, hi]| {
+            let e = p[2].atan2((p[0] * p[0] + p[1] * p[1]).sqrt()).to_degrees();
+            e >= lo && e <= hi
+        })
+    }
+
+    /// The submap crop as a cloud: what the network sees of a submap before quantisation,
+    /// for anything else that should see the same (ScanContext on a submap, the inlier ratio).
+    pub fn fov_crop(&self, cloud: &PointCloud) -> PointCloud {
+        PointCloud::new(
+            cloud
+                .points
+                .iter()
+                .filter(|p| self.in_fov(p))
+                .copied()
+                .collect(),
+        )
+    }
+
     /// Drops (0, 0, 0) and non-finite points, the ground and everything beyond the radius.
     pub fn preprocess(&self, cloud: &PointCloud) -> Vec<[f32; 3]> {
         let r2 = self.radius * self.radius;
@@ -96,6 +135,25 @@ mod tests {
             [f32::NAN, 0.0, 0.0],
         ]);
         assert_eq!(q.preprocess(&c), vec![[5.0, 0.0, -1.4]]);
+    }
+
+    #[test]
+    fn submaps_are_cropped_to_the_lidar_field_of_view_and_scans_are_not() {
+        let q = Quantisation::default();
+        // 10 m ahead: +1° is visible, a roof edge at +20° and the road at −30° are not.
+        let up = 10.0 * 20f32.to_radians().tan();
+        let down = -10.0 * 30f32.to_radians().tan();
+        let c = PointCloud::new(vec![[10.0, 0.0, 0.17], [10.0, 0.0, up], [3.0, 0.0, down]]);
+        assert_eq!(
+            q.preprocess_for(&c, crate::Branch::Submap),
+            vec![[10.0, 0.0, 0.17]]
+        );
+        assert_eq!(q.preprocess_for(&c, crate::Branch::Lidar).len(), 2);
+        let open = Quantisation {
+            submap_elevation_deg: None,
+            ..q
+        };
+        assert_eq!(open.preprocess_for(&c, crate::Branch::Submap).len(), 2);
     }
 
     #[test]

@@ -140,7 +140,14 @@ fn save_load_gives_identical_outputs_and_checks_the_version() {
     }
     let cfg_path = solvr_net::model_config_path(&path);
     let text = std::fs::read_to_string(&cfg_path).unwrap();
-    std::fs::write(&cfg_path, text.replace("\"version\": 1", "\"version\": 99")).unwrap();
+    std::fs::write(
+        &cfg_path,
+        text.replace(
+            &format!("\"version\": {}", solvr_net::FORMAT_VERSION),
+            "\"version\": 99",
+        ),
+    )
+    .unwrap();
     let err = Model::load(&path)
         .err()
         .expect("version mismatch refused")
@@ -192,11 +199,9 @@ fn empty_input_is_an_error_not_a_panic() {
 
 /// The paper configuration on the real KITTI scan: shapes and voxel counts.
 #[test]
+#[ignore = "needs SOLVR_DATA"]
 fn paper_model_on_a_real_scan() {
-    let Ok(root) = std::env::var("SOLVR_DATA") else {
-        println!("skipped: SOLVR_DATA unset");
-        return;
-    };
+    let root = std::env::var("SOLVR_DATA").expect("needs SOLVR_DATA, the shared data folder: cargo test -- --include-ignored runs the data tests only with it set");
     let path = std::path::Path::new(&root).join(
         "kitti-raw/2011_09_26/2011_09_26_drive_0005_sync/velodyne_points/data/0000000000.bin",
     );
@@ -219,4 +224,69 @@ fn paper_model_on_a_real_scan() {
     let d = model.describe(&cloud, Branch::Lidar).unwrap();
     assert_eq!(d.keypoints.len(), 128);
     assert!(d.global.iter().all(|v| v.is_finite()));
+}
+
+/// Shared convolutions, separate normalisation: the LiDAR branch of `shared_branches` uses the
+/// submap branch's convolution weights (the same storage) but batch norms of its own, so
+/// training one modality never moves the other's running statistics, and the two branches give
+/// different descriptors of one cloud once their statistics differ.
+#[test]
+fn shared_branches_keep_batch_norm_per_branch() {
+    let cfg = ModelConfig {
+        shared_branches: true,
+        ..ModelConfig::small()
+    };
+    let model = Model::new(cfg, 5).unwrap();
+    let names: Vec<String> = model
+        .trainable_named_vars()
+        .into_iter()
+        .map(|(n, _)| n)
+        .collect();
+    assert!(names.iter().any(|n| n == "lidar.bn0.weight"), "{names:?}");
+    assert!(
+        !names.iter().any(|n| n.starts_with("lidar.conv0")),
+        "convolutions are shared"
+    );
+    let stat = |name: &str| -> Vec<f32> {
+        let data = model.varmap().data().lock().unwrap();
+        data[name].as_tensor().to_vec1().unwrap()
+    };
+    let before = stat("lidar.bn0.running_mean");
+    model
+        .forward(&[scene(1, 3000), scene(2, 2000)], Branch::Submap, true)
+        .unwrap();
+    assert_eq!(
+        stat("lidar.bn0.running_mean"),
+        before,
+        "the submap pass moved LiDAR statistics"
+    );
+    assert_ne!(stat("submap.bn0.running_mean"), before);
+    let c = scene(3, 3000);
+    let g = |b| model.describe(&c, b).unwrap().global;
+    assert_ne!(g(Branch::Submap), g(Branch::Lidar));
+}
+
+/// The global descriptor is normalised per cloud (unit length) and never by its batch: the same
+/// cloud gets the same descriptor alone or beside another.
+#[test]
+fn global_descriptor_is_unit_and_independent_of_its_batch() {
+    let model = Model::new(ModelConfig::small(), 2).unwrap();
+    let (a, b) = (scene(1, 3000), scene(2, 2000));
+    let alone: Vec<Vec<f32>> = model
+        .forward(std::slice::from_ref(&a), Branch::Lidar, false)
+        .unwrap()
+        .global
+        .to_vec2()
+        .unwrap();
+    let pair: Vec<Vec<f32>> = model
+        .forward(&[a, b], Branch::Lidar, false)
+        .unwrap()
+        .global
+        .to_vec2()
+        .unwrap();
+    let norm: f32 = alone[0].iter().map(|v| v * v).sum::<f32>().sqrt();
+    assert!((norm - 1.0).abs() < 1e-5, "{norm}");
+    for (x, y) in alone[0].iter().zip(&pair[0]) {
+        assert!((x - y).abs() < 1e-5, "{x} vs {y}");
+    }
 }

@@ -6,17 +6,15 @@ use solvr_reg::metrics::{rre_deg, rte, success};
 use solvr_reg::{Method, PipelineConfig, register_clouds};
 use std::path::PathBuf;
 
-fn root() -> Option<PathBuf> {
-    let Some(d) = std::env::var_os("SOLVR_DATA") else {
-        eprintln!("skipped: SOLVR_DATA unset");
-        return None;
-    };
-    Some(PathBuf::from(d).join("kitti-raw/2011_09_26"))
+fn root() -> PathBuf {
+    let d = std::env::var_os("SOLVR_DATA").expect("needs SOLVR_DATA, the shared data folder: cargo test -- --include-ignored runs the data tests only with it set");
+    PathBuf::from(d).join("kitti-raw/2011_09_26")
 }
 
 #[test]
+#[ignore = "needs SOLVR_DATA"]
 fn fpfh_registers_scan_0_to_4_after_a_large_move() {
-    let Some(root) = root() else { return };
+    let root = root();
     let seq = solvr_io::open(&root, None, None).unwrap();
     let scan = |i| seq.lidar(i).unwrap().expect("scan present");
     let (s0, s4) = (scan(0), scan(4));

@@ -66,6 +66,25 @@ impl Sequence for SimSequence {
 }
 
 impl SimSequence {
+    /// The left camera's exact depth of frame `i` (what the stereo pair was rendered from),
+    /// invalid beyond `max_depth_m` as a matcher's would be: submaps fused from it separate what
+    /// stereo noise costs from what the rest of the pipeline does.
+    pub fn true_depth(&self, i: usize, max_depth_m: f32) -> solvr_core::DepthImage {
+        let (_, mut depth) = self.town.render_camera(
+            &self.town_from_cam[i],
+            &self.calib,
+            &self.camera,
+            1.0,
+            crate::geom::hash64(self.key ^ ((i as u64) << 8) ^ 0x1EF7),
+        );
+        for z in &mut depth.depth {
+            if *z > max_depth_m {
+                *z = f32::NAN;
+            }
+        }
+        depth
+    }
+
     /// `key` seeds the sensor noise; frame i uses `key ^ (i << 8)`.
     pub fn new(
         name: String,

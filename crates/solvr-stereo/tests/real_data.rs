@@ -4,19 +4,14 @@ use solvr_stereo::SgmConfig;
 use solvr_stereo::eval::{eval_kitti, eval_middlebury};
 use std::path::PathBuf;
 
-fn data() -> Option<PathBuf> {
-    match std::env::var_os("SOLVR_DATA") {
-        Some(d) => Some(PathBuf::from(d)),
-        None => {
-            println!("skipped: SOLVR_DATA unset");
-            None
-        }
-    }
+fn data() -> PathBuf {
+    std::env::var_os("SOLVR_DATA").map(PathBuf::from).expect("needs SOLVR_DATA, the shared data folder: cargo test -- --include-ignored runs the data tests only with it set")
 }
 
 #[test]
+#[ignore = "needs SOLVR_DATA"]
 fn middlebury_bad2_below_bound() {
-    let Some(d) = data() else { return };
+    let d = data();
     let r = eval_middlebury(&SgmConfig::default(), &d.join("middlebury-motorcycle"), 1).unwrap();
     println!("{r:?}");
     assert!(
@@ -32,8 +27,9 @@ fn middlebury_bad2_below_bound() {
 }
 
 #[test]
+#[ignore = "needs SOLVR_DATA"]
 fn kitti_raw_depth_against_lidar() {
-    let Some(d) = data() else { return };
+    let d = data();
     let raw = d.join("kitti-raw/2011_09_26");
     let r = eval_kitti(&SgmConfig::default(), &raw, Some("0005"), 5, 1, &|_| {}).unwrap();
     println!("{:?}", r.metrics);
@@ -50,7 +46,7 @@ fn kitti_raw_depth_against_lidar() {
     );
 }
 
-// Bounds from the measurement with the default configuration (session 3, 2026-12-13, 2 threads):
+// Bounds from the measurement with the default configuration (2 threads):
 // bad-2.0 13.37 %, MAE 0.83 px; KITTI raw 0005 frames 0-4 median relative error 1.65 %, coverage
 // 72.1 %. Every bound stays on the right side of OpenCV StereoSGBM 3WAY's figures in the same run
 // (bad-2.0 18.1 %, MAE 1.03 px, 1.75 % at 70.3 % coverage), so a regression that loses the lead over

@@ -3,7 +3,7 @@
 use solvr_sim::{CameraConfig, RunConfig, Town, TownConfig, kitti_calibration, plan_runs};
 use solvr_stereo::{DepthEstimator, Sgm, SgmConfig};
 
-// Measured 2026-12-13 (session 3 defaults: P1 20, P2 70, equiangular sub-pixel): median 1.77 %
+// Measured with the defaults (P1 20, P2 70, equiangular sub-pixel): median 1.77 %
 // within 30 m at 34 % coverage, median signed +0.1 %. The session-2 defaults gave 2.23 % at 36 %.
 // Coverage is low because the town's untextured facades and the road far ahead fail the
 // uniqueness and left-right checks; the bound only guards against a matcher that buys accuracy by

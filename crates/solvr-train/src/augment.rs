@@ -30,8 +30,8 @@ pub struct AugmentConfig {
     /// When > 0, every yaw above is rounded to a multiple of this (°). The network quantises in
     /// cylindrical coordinates (1° steps; the local head's coarsest input, level 4, has 16° cells),
     /// so a turn by a multiple of 16° shifts the local head's grids exactly, while other turns
-    /// change their phase, which the `small` network does not learn to ignore (BENCHMARK.md,
-    /// session 6). 0 = continuous.
+    /// change their phase, which the `small` network does not learn to ignore
+    /// (docs/bench/solvr-train.md). 0 = continuous.
     pub yaw_step_deg: f64,
 }
 

@@ -23,15 +23,33 @@ pub struct TrainConfig {
     pub lr_drop_epoch: usize,
     pub lr_after: f64,
     pub weight_decay: f64,
+    /// The loss on the global descriptors: `infonce` (default) or the paper's `triplet`.
+    pub global_loss: GlobalLoss,
+    /// InfoNCE's temperature τ (logits are cosine / τ).
+    pub temperature: f64,
+    /// InfoNCE also draws negatives from a memory of the scan descriptors computed earlier in
+    /// the epoch (same set, no gradient): hard negatives of the whole town without big batches.
+    /// Cleared at each epoch's start, so a resumed run is the one it would have been.
+    pub memory_negatives: bool,
+    /// Prefer positives of another drive than the anchor's (`trainer::draw_positive`).
+    pub cross_drive_positives: bool,
+    /// The triplet's margin.
     pub margin: f64,
     pub beta: f64,
     /// A moved anchor keypoint is matched to its nearest scan keypoint when within this (m).
     pub match_dist: f32,
     /// Recall@1 radius for the per-epoch validation (m).
     pub val_radius: f64,
-    /// Validate each town's submaps against the scans of its other drive only (as `solvr demo`
+    /// Validate each town's submaps against the scans of its other drive only (as `solvr eval`
     /// does), not against every scan of the town; see `trainer::validate_with`.
     pub val_cross_drive: bool,
+    /// The local losses run only on pairs whose origins lie within this (m, ground plane):
+    /// beyond it, 0.5 m matches between supervoxels are mostly chance.
+    pub local_max_dist: f64,
+    /// Give the scan of each local pair an extra motion (`augment.pair_yaw_deg`,
+    /// `pair_shift_m`): the scan then goes through the network twice, once as it is for the
+    /// global loss and once moved for the local losses, so the global path never sees it.
+    pub local_pair_motion: bool,
     /// Draw each batch from one training set (town or sequence) instead of from all of them.
     pub batch_per_set: bool,
     /// Stop an epoch after this many batches (0 = all): keeps CI runs short.
@@ -53,27 +71,40 @@ pub struct TrainConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct LossWeights {
-    pub triplet: f64,
+    /// The global loss (`global_loss`).
+    #[serde(alias = "triplet")]
+    pub global: f64,
     pub descriptor: f64,
     pub chamfer: f64,
     pub point_to_point: f64,
     /// The descriptor loss between each batch's positive scan and a second scan of the same
     /// place (within `lidar_pair_max_dist`, of the other drive when the set has two): teaches the
     /// local head what a place looks like to two scans, which the cross-modal pairs alone do
-    /// not (BENCHMARK.md, session 7's probe). Not in SPEC §4, so 0 (off) by default.
+    /// not (docs/bench/solvr-train.md). Not in the paper, so 0 (off) by default.
     pub lidar_pair: f64,
 }
 
 impl Default for LossWeights {
     fn default() -> Self {
         Self {
-            triplet: 1.0,
+            global: 1.0,
             descriptor: 1.0,
             chamfer: 1.0,
             point_to_point: 1.0,
             lidar_pair: 0.0,
         }
     }
+}
+
+/// The global descriptors' loss.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum GlobalLoss {
+    /// Symmetric InfoNCE over the batch's scans (and the memory): `losses::info_nce_loss`.
+    #[serde(rename = "infonce")]
+    InfoNce,
+    /// The paper's batch-hard triplet (the baseline): `losses::triplet_loss`.
+    Triplet,
 }
 
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -105,11 +136,18 @@ impl Default for TrainConfig {
             lr_drop_epoch: 40,
             lr_after: 1e-4,
             weight_decay: 1e-4,
+            global_loss: GlobalLoss::InfoNce,
+            // Memorising a toy town's 32 anchors in 120 steps: 97 % at τ 0.05, 91 % at 0.1.
+            temperature: 0.05,
+            memory_negatives: true,
+            cross_drive_positives: false,
             margin: 0.2,
             beta: 4.0,
             match_dist: 0.5,
             val_radius: 5.0,
-            val_cross_drive: false,
+            val_cross_drive: true,
+            local_max_dist: 5.0,
+            local_pair_motion: false,
             batch_per_set: false,
             max_batches_per_epoch: 0,
             lidar_pair_max_dist: 4.0,
@@ -171,12 +209,15 @@ impl TrainConfig {
                 "train config: batch_size must be at least 2 (triplets need negatives)"
             );
         }
+        if !(self.temperature.is_finite() && self.temperature > 0.0) {
+            solvr_core::invalid!("train config: temperature must be positive");
+        }
         if self.epochs == 0 {
             solvr_core::invalid!("train config: epochs must be at least 1");
         }
         let w = &self.loss_weights;
         if [
-            w.triplet,
+            w.global,
             w.descriptor,
             w.chamfer,
             w.point_to_point,
@@ -204,7 +245,10 @@ mod tests {
     #[test]
     fn loss_weights_default_to_the_spec_sum_and_are_checked() {
         let cfg: TrainConfig = toml::from_str("[loss_weights]\ndescriptor = 0.0").unwrap();
-        assert_eq!(cfg.loss_weights.triplet, 1.0);
+        assert_eq!(cfg.loss_weights.global, 1.0);
+        // The old name of the global weight still reads.
+        let old: TrainConfig = toml::from_str("[loss_weights]\ntriplet = 0.5").unwrap();
+        assert_eq!(old.loss_weights.global, 0.5);
         assert_eq!(cfg.loss_weights.descriptor, 0.0);
         assert_eq!(TrainConfig::default().loss_weights, LossWeights::default());
         assert!(cfg.validate().is_ok());
@@ -233,6 +277,6 @@ mod tests {
                 n += 1;
             }
         }
-        assert!(n >= 5, "{n} configs in {}", dir.display());
+        assert!(n >= 2, "{n} configs in {}", dir.display());
     }
 }

@@ -56,10 +56,21 @@ impl TrainSet {
         }
     }
 
-    /// The submaps' and the scans' positions in the world.
+    /// The submaps' and the scans' positions in the ground plane (`[x, y, 0]`, axes orthogonal
+    /// to the scans' mean vertical), so that distances between them are the evaluation's
+    /// ground-plane distances ([`solvr_core::ground::Geometry`]).
     pub fn positions(&self) -> (Vec<[f64; 3]>, Vec<[f64; 3]>) {
-        let pos = |ps: &[Place]| ps.iter().map(Place::position).collect();
-        (pos(&self.submaps), pos(&self.scans))
+        let poses = |ps: &[Place]| ps.iter().map(|p| p.world_from_frame).collect::<Vec<_>>();
+        let g = solvr_core::ground::Geometry::new(&poses(&self.submaps), &poses(&self.scans));
+        let flat = |v: &[nalgebra::Vector3<f64>]| -> Vec<[f64; 3]> {
+            v.iter()
+                .map(|p| {
+                    let [x, y] = g.ground_xy(p);
+                    [x, y, 0.0]
+                })
+                .collect()
+        };
+        (flat(&g.query_xyz), flat(&g.db_xyz))
     }
 
     pub fn submap_pairs(&self) -> Vec<(&PointCloud, Iso3)> {

@@ -1,4 +1,4 @@
-//! The four training losses of SPEC §4 as candle functions (differentiable in every tensor input).
+//! The training losses of SPEC §4 as candle functions (differentiable in every tensor input).
 //!
 //! Selections (hardest triplets, nearest keypoints) are made on the values and carry no gradient,
 //! as in EgoNN / USIP. Distances that are differentiated use `sqrt(|Δ|² + EPS)` so that the
@@ -92,6 +92,72 @@ pub fn triplet_loss(
     };
     let loss = (per.sum_all()? / nonzero.max(1) as f64)?;
     Ok((loss, stats))
+}
+
+/// Logits of masked columns: far below any cosine / τ, so exp() of it is 0 in f32.
+const MASKED: f64 = -1e4;
+
+/// Cross-entropy of rows of `logits` (R×K) against `target` (one column per row), with the
+/// columns where `keep(row, column)` is false left out of the softmax (the target never is).
+fn masked_ce(
+    logits: &Tensor,
+    target: &[usize],
+    keep: &dyn Fn(usize, usize) -> bool,
+) -> Result<Tensor> {
+    let (r, k) = logits.dims2()?;
+    let mask: Vec<f32> = (0..r)
+        .flat_map(|i| {
+            (0..k).map(move |j| {
+                if j == target[i] || keep(i, j) {
+                    0.0
+                } else {
+                    MASKED as f32
+                }
+            })
+        })
+        .collect();
+    let mask = Tensor::from_vec(mask, (r, k), logits.device())?.to_dtype(logits.dtype())?;
+    let logp = candle_nn::ops::log_softmax(&(logits + mask)?, D::Minus1)?;
+    let t = Tensor::from_vec(
+        target.iter().map(|&j| j as u32).collect::<Vec<_>>(),
+        (r, 1),
+        logits.device(),
+    )?;
+    logp.gather(&t, 1)?.sum_all()? / -(r as f64)
+}
+
+/// Symmetric InfoNCE on unit global descriptors: each submap anchor (row of `anchors`, A×D) is
+/// classified among the batch's scans (`candidates`, C×D) and the scans of a descriptor
+/// `memory` (M×D, no gradient: hard negatives from earlier batches without big batches), its
+/// target `target[i]`; and each anchor's target scan among the anchors. Logits are cosine / τ.
+/// `negative(i, j)` says whether column j (batch scans first, then memory) may serve as a
+/// negative for anchor i: other positives and scans at ambiguous distances are left out.
+/// Learns where the batch-hard triplet stalls (its loss reaches 0 on batches of 8 while recall
+/// over the database is far from done).
+pub fn info_nce_loss(
+    anchors: &Tensor,
+    candidates: &Tensor,
+    memory: Option<&Tensor>,
+    target: &[usize],
+    negative: &dyn Fn(usize, usize) -> bool,
+    temperature: f64,
+) -> Result<Tensor> {
+    let cols = match memory {
+        Some(m) => Tensor::cat(&[candidates, &m.detach()], 0)?,
+        None => candidates.clone(),
+    };
+    let logits = anchors.matmul(&cols.t()?)?.affine(1.0 / temperature, 0.0)?;
+    let forward = masked_ce(&logits, target, negative)?;
+    // Scan → submap: row k is anchor k's target scan, its columns the anchors; anchor i is a
+    // negative of it when anchor k's target scan is one for anchor i.
+    let rows = idx(target, anchors)?;
+    let back = candidates
+        .index_select(&rows, 0)?
+        .matmul(&anchors.t()?)?
+        .affine(1.0 / temperature, 0.0)?;
+    let own: Vec<usize> = (0..target.len()).collect();
+    let backward = masked_ce(&back, &own, &|k, i| negative(i, target[k]))?;
+    (forward + backward)? * 0.5
 }
 
 /// Keypoints `kp` (K×3) moved by `to_from_kp`, as a tensor in the graph.

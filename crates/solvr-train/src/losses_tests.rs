@@ -199,3 +199,51 @@ fn point_to_point_hand_computed_and_gradient() {
     check_grad(&kp, &|x| point_to_point_loss(x, &inputs).unwrap());
     assert_eq!(scalar(&point_to_point_loss(&kp, &[]).unwrap()), 0.0);
 }
+
+#[test]
+fn info_nce_is_low_when_pairs_match_masks_non_negatives_and_has_gradients() {
+    // Three anchors, three scans on the unit circle; anchor i's pair is scan i.
+    let unit = |a: f64| [a.cos(), a.sin()];
+    let a: Vec<f64> = [0.0, 2.0, 4.0].iter().flat_map(|&t| unit(t)).collect();
+    let c_same: Vec<f64> = [0.0, 2.0, 4.0].iter().flat_map(|&t| unit(t)).collect();
+    let c_swapped: Vec<f64> = [2.0, 0.0, 4.0].iter().flat_map(|&t| unit(t)).collect();
+    let all = |_: usize, _: usize| true;
+    let l = |c: &[f64], neg: &dyn Fn(usize, usize) -> bool| {
+        scalar(
+            &info_nce_loss(
+                &t64(&a, (3, 2)),
+                &t64(c, (3, 2)),
+                None,
+                &[0, 1, 2],
+                neg,
+                0.1,
+            )
+            .unwrap(),
+        )
+    };
+    let (good, bad) = (l(&c_same, &all), l(&c_swapped, &all));
+    assert!(good < 0.05 && bad > 5.0, "{good} {bad}");
+    // With every other scan masked out, nothing is left to confuse: the loss is 0.
+    let none = |_: usize, _: usize| false;
+    assert!(l(&c_swapped, &none).abs() < 1e-9);
+    // A memory of descriptors adds negatives: a memory entry equal to anchor 0 raises its loss.
+    let mem = t64(&unit(0.0), (1, 2));
+    let with = scalar(
+        &info_nce_loss(
+            &t64(&a, (3, 2)),
+            &t64(&c_same, (3, 2)),
+            Some(&mem),
+            &[0, 1, 2],
+            &all,
+            0.1,
+        )
+        .unwrap(),
+    );
+    assert!(with > good + 0.1, "{with} vs {good}");
+    check_grad(&t64(&a, (3, 2)), &|x| {
+        info_nce_loss(x, &t64(&c_swapped, (3, 2)), None, &[0, 1, 2], &all, 0.5).unwrap()
+    });
+    check_grad(&t64(&c_swapped, (3, 2)), &|x| {
+        info_nce_loss(&t64(&a, (3, 2)), x, None, &[0, 1, 2], &all, 0.5).unwrap()
+    });
+}

@@ -184,7 +184,7 @@ fn build(
     cfg: &SourceConfig,
     progress: Progress,
 ) -> Result<TrainSet> {
-    let sgm = Sgm::new(SgmConfig::default());
+    let sgm = Sgm::new(training_sgm());
     let sub_cfg = cfg.submap_config();
     let mut set = TrainSet::new(name, Vec::new(), Vec::new());
     for run in runs {
@@ -230,16 +230,22 @@ fn build(
     Ok(set)
 }
 
+/// The matcher of the training sets: SGM's defaults with a fixed number of row bands, so that a
+/// set is the same whatever the thread count of the process that builds it (the default, one
+/// band per rayon thread, changes the rows at the band seams).
+pub fn training_sgm() -> SgmConfig {
+    SgmConfig {
+        bands: 2,
+        ..SgmConfig::default()
+    }
+}
+
 const CACHE_VERSION: u32 = 1;
 
 /// A hash of the set this build makes of a one-block town's first 12 frames (scans and
 /// window-1 submaps, SGM and fusion as configured by default). Part of every cache key: sets
 /// cached by code that rendered, matched or fused differently are never read back, with no
-/// version number to remember to bump (session 8 found validation towns cached by older code).
-/// It also tells thread counts apart: SGM's default bands follow the rayon threads, so a set
-/// built on 2 threads differs at the band seams from one built on 1 (the committed training
-/// command's `RAYON_NUM_THREADS=1` is part of its reproducibility). Computed once per process,
-/// in a few seconds.
+/// version number to remember to bump. Computed once per process, in a few seconds.
 pub fn code_fingerprint() -> Result<u64> {
     static FINGERPRINT: std::sync::OnceLock<u64> = std::sync::OnceLock::new();
     if let Some(h) = FINGERPRINT.get() {
@@ -291,7 +297,7 @@ fn cached(
         "code": format!("{:016x}", code_fingerprint()?),
         "key": key,
         "source": keyed,
-        "sgm": SgmConfig::default(),
+        "sgm": training_sgm(),
         "submap": cfg.submap_config(),
     })
     .to_string();

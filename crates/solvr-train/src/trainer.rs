@@ -11,11 +11,14 @@
 use crate::adam::{Adam, AdamParams};
 use crate::augment::{augment, pair_motion};
 use crate::checkpoint::{self, State};
+use crate::config::GlobalLoss;
 use crate::config::TrainConfig;
 use crate::dataset::{Place, TrainSet};
 use crate::inlier::cached_table;
 use crate::lidar_pairs;
-use crate::losses::{chamfer_loss, descriptor_loss, point_to_point_loss, triplet_loss};
+use crate::losses::{
+    chamfer_loss, descriptor_loss, info_nce_loss, point_to_point_loss, triplet_loss,
+};
 use crate::recall::{hits_at_1, nearest_l2_among};
 use crate::tuples::{Relation, Tuple, mine};
 use candle_core::{Tensor, Var};
@@ -23,7 +26,7 @@ use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use solvr_core::{Error, Iso3, PointCloud, Result};
-use solvr_net::{Branch, Model, ModelConfig};
+use solvr_net::{BatchOutput, Branch, Model, ModelConfig};
 use std::time::Instant;
 
 fn ce(e: candle_core::Error) -> Error {
@@ -34,7 +37,9 @@ fn ce(e: candle_core::Error) -> Error {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Losses {
     pub total: f64,
-    pub triplet: f64,
+    /// The global loss (InfoNCE or triplet, `global_loss`).
+    #[serde(alias = "triplet")]
+    pub global: f64,
     pub descriptor: f64,
     pub chamfer: f64,
     pub point_to_point: f64,
@@ -46,7 +51,7 @@ pub struct Losses {
 impl Losses {
     fn add(&mut self, o: &Losses) {
         self.total += o.total;
-        self.triplet += o.triplet;
+        self.global += o.global;
         self.descriptor += o.descriptor;
         self.chamfer += o.chamfer;
         self.point_to_point += o.point_to_point;
@@ -55,7 +60,7 @@ impl Losses {
     fn scaled(&self, s: f64) -> Losses {
         Losses {
             total: self.total * s,
-            triplet: self.triplet * s,
+            global: self.global * s,
             descriptor: self.descriptor * s,
             chamfer: self.chamfer * s,
             point_to_point: self.point_to_point * s,
@@ -108,6 +113,9 @@ pub struct Summary {
     pub tuples: Vec<TupleStats>,
     pub untrained_recall_at_1: Option<f64>,
     pub history: Vec<EpochRecord>,
+    /// Memorisation: Recall@1 at `val_radius` of the final weights on the training anchors
+    /// ([`anchor_recall`]), in the deployed mode.
+    pub anchor_recall_at_1: Option<f64>,
     pub weights: std::path::PathBuf,
 }
 
@@ -132,6 +140,24 @@ pub fn model_config(name: &str) -> Result<ModelConfig> {
     }
 }
 
+/// The model configuration a run trains: the preset, with the run's input recipe (how its
+/// submaps and scans were made) recorded so that the weights carry it.
+pub fn recorded_model_config(cfg: &TrainConfig) -> Result<ModelConfig> {
+    let src = &cfg.data.source;
+    let sub = src.submap_config();
+    Ok(ModelConfig {
+        recipe: solvr_net::InputRecipe {
+            window: src.window,
+            mode: src.mode.to_string(),
+            fusion_voxel: sub.voxel,
+            submap_voxel: src.submap_voxel,
+            scan_radius: src.scan_radius,
+            scan_voxel: src.scan_voxel,
+        },
+        ..model_config(&cfg.model)?
+    })
+}
+
 /// Mixes the seed and the epoch into the epoch's RNG seed (SplitMix64's finaliser).
 pub fn epoch_seed(seed: u64, epoch: usize) -> u64 {
     let mut z = seed
@@ -146,6 +172,9 @@ pub fn epoch_seed(seed: u64, epoch: usize) -> u64 {
 struct Mined {
     set: TrainSet,
     tuples: Vec<Tuple>,
+    /// Ground-plane positions of the set's submaps and scans.
+    sub_xy: Vec<[f64; 3]>,
+    scan_xy: Vec<[f64; 3]>,
 }
 
 fn mine_sets(cfg: &TrainConfig, sets: Vec<TrainSet>) -> Result<(Vec<Mined>, Vec<TupleStats>)> {
@@ -175,7 +204,13 @@ fn mine_sets(cfg: &TrainConfig, sets: Vec<TrainSet>) -> Result<(Vec<Mined>, Vec<
             mean_reg_positives: tuples.iter().map(|t| t.reg_positives.len()).sum::<usize>() as f64
                 / n,
         });
-        out.push(Mined { set, tuples });
+        let (sub_xy, scan_xy) = set.positions();
+        out.push(Mined {
+            set,
+            tuples,
+            sub_xy,
+            scan_xy,
+        });
     }
     Ok((out, stats))
 }
@@ -270,6 +305,41 @@ pub fn split_hits<const R: usize>(
     out
 }
 
+/// Memorisation: (hits, anchors) of Recall@1 at `cfg.val_radius` over the training anchors of
+/// `sets` (the submaps with a place-recognition positive), each against every scan of its set,
+/// in the deployed mode. The first rung of the measures: a recipe that cannot retrieve its own
+/// anchors' scans will not retrieve unseen ones.
+pub fn anchor_recall(
+    model: &Model,
+    cfg: &TrainConfig,
+    sets: Vec<TrainSet>,
+) -> Result<(usize, usize)> {
+    let (mined, _) = mine_sets(cfg, sets)?;
+    mined_anchor_recall(model, cfg, &mined)
+}
+
+fn mined_anchor_recall(
+    model: &Model,
+    cfg: &TrainConfig,
+    mined: &[Mined],
+) -> Result<(usize, usize)> {
+    let (mut hits, mut n) = (0, 0);
+    for m in mined {
+        let (qd, dd) = set_globals(model, &m.set, cfg.batch_size, false)?;
+        let anchors: Vec<usize> = (m.tuples.iter())
+            .filter(|t| !t.pr_positives.is_empty())
+            .map(|t| t.anchor)
+            .collect();
+        let all: Vec<usize> = (0..dd.len()).collect();
+        let top = nearest_l2_among(&qd, &dd, &anchors, &all);
+        let qpos: Vec<_> = anchors.iter().map(|&a| m.sub_xy[a]).collect();
+        let (h, e) = hits_at_1(&top, &qpos, &m.scan_xy, cfg.val_radius);
+        hits += h;
+        n += e;
+    }
+    Ok((hits, n))
+}
+
 /// The per-epoch validation as `cfg` asks for it.
 fn validate_config(model: &Model, val: &[TrainSet], cfg: &TrainConfig) -> Result<Option<f64>> {
     validate_with(
@@ -308,6 +378,260 @@ fn named_trainable(model: &Model) -> Vec<(String, Var)> {
     model.trainable_named_vars()
 }
 
+/// A batch's (submap, scan) pairs as the network sees them.
+struct Pairs {
+    sub_clouds: Vec<PointCloud>,
+    scan_clouds: Vec<PointCloud>,
+    /// (set, scan) of each pair's scan.
+    scan_ids: Vec<(usize, usize)>,
+    /// Scan input ← submap input: the ground truth composed with both augmentations.
+    scan_from_sub: Vec<Iso3>,
+    /// Scan input ← scan: the scan's augmentation.
+    input_from_scan: Vec<Iso3>,
+    /// Whether the pair can correspond (a registration positive within `local_max_dist`).
+    local: Vec<bool>,
+}
+
+/// The positive scan of anchor `t` for this batch. InfoNCE takes a place-recognition positive
+/// (within `positive_max_dist`); the triplet baseline draws as the paper's set-up did: half from
+/// the place-recognition positives (when there are any), half from the registration positives.
+/// With `cross_drive_positives`, an anchor with a positive of another drive takes one of those:
+/// the evaluation retrieves across drives (lateral offsets, reverse and crossing revisits), and
+/// a scan its own drive took on the spot is the easy case it never meets there.
+fn draw_positive(cfg: &TrainConfig, m: &Mined, t: &Tuple, rng: &mut ChaCha8Rng) -> usize {
+    let pick = |v: &[usize], rng: &mut ChaCha8Rng| v[rng.random_range(0..v.len())];
+    let other: Vec<usize> = match (&m.set.drives, cfg.cross_drive_positives) {
+        (Some(d), true) => (t.pr_positives.iter().copied())
+            .filter(|&s| d.scans[s] != d.submaps[t.anchor])
+            .collect(),
+        _ => Vec::new(),
+    };
+    match cfg.global_loss {
+        GlobalLoss::InfoNce if !other.is_empty() => pick(&other, rng),
+        GlobalLoss::InfoNce => pick(&t.pr_positives, rng),
+        GlobalLoss::Triplet if !t.pr_positives.is_empty() && rng.random_bool(0.5) => {
+            pick(&t.pr_positives, rng)
+        }
+        GlobalLoss::Triplet => pick(&t.reg_positives, rng),
+    }
+}
+
+fn draw_pairs(
+    cfg: &TrainConfig,
+    sets: &[Mined],
+    batch: &[(usize, usize)],
+    rng: &mut ChaCha8Rng,
+) -> Pairs {
+    let mut p = Pairs {
+        sub_clouds: Vec::new(),
+        scan_clouds: Vec::new(),
+        scan_ids: Vec::new(),
+        scan_from_sub: Vec::new(),
+        input_from_scan: Vec::new(),
+        local: Vec::new(),
+    };
+    for &(si, a) in batch {
+        let m = &sets[si];
+        let t = &m.tuples[a];
+        let s = draw_positive(cfg, m, t, rng);
+        let (sub, sub_aug) = augment(&m.set.submaps[a].cloud, &cfg.augment, rng);
+        let (scan, scan_aug) = augment(&m.set.scans[s].cloud, &cfg.augment, rng);
+        let gt = m.set.scans[s].world_from_frame.inverse() * m.set.submaps[a].world_from_frame;
+        let (qa, ds) = (m.sub_xy[a], m.scan_xy[s]);
+        let dist = ((qa[0] - ds[0]).powi(2) + (qa[1] - ds[1]).powi(2)).sqrt();
+        p.local
+            .push(dist <= cfg.local_max_dist && t.reg_positives.binary_search(&s).is_ok());
+        p.scan_from_sub.push(scan_aug * gt * sub_aug.inverse());
+        p.input_from_scan.push(scan_aug);
+        p.sub_clouds.push(sub);
+        p.scan_clouds.push(scan);
+        p.scan_ids.push((si, s));
+    }
+    p
+}
+
+/// The scan descriptors computed earlier in the epoch, per set (no gradient): InfoNCE's
+/// memory of hard negatives. Ordered maps, so that the columns, and so training, are
+/// deterministic.
+struct Memory {
+    by_set: Vec<std::collections::BTreeMap<usize, Vec<f32>>>,
+}
+
+impl Memory {
+    fn new(n_sets: usize) -> Self {
+        Self {
+            by_set: vec![Default::default(); n_sets],
+        }
+    }
+
+    /// The entries of the batch's sets other than the batch's own scans: ((set, scan), rows).
+    fn columns(&self, batch_scans: &[(usize, usize)]) -> (Vec<(usize, usize)>, Vec<f32>) {
+        let mut sets: Vec<usize> = batch_scans.iter().map(|s| s.0).collect();
+        sets.sort_unstable();
+        sets.dedup();
+        let (mut ids, mut rows) = (Vec::new(), Vec::new());
+        for si in sets {
+            for (&s, d) in &self.by_set[si] {
+                if !batch_scans.contains(&(si, s)) {
+                    ids.push((si, s));
+                    rows.extend_from_slice(d);
+                }
+            }
+        }
+        (ids, rows)
+    }
+
+    fn update(&mut self, batch_scans: &[(usize, usize)], global: &Tensor) -> Result<()> {
+        let rows = global.detach().to_vec2::<f32>().map_err(ce)?;
+        for (&(si, s), r) in batch_scans.iter().zip(rows) {
+            self.by_set[si].insert(s, r);
+        }
+        Ok(())
+    }
+}
+
+/// The global loss of a batch: InfoNCE (with the memory) or the triplet baseline.
+fn global_loss(
+    cfg: &TrainConfig,
+    sets: &[Mined],
+    batch: &[(usize, usize)],
+    pairs: &Pairs,
+    memory: &Memory,
+    anchors: &Tensor,
+    candidates: &Tensor,
+) -> candle_core::Result<Tensor> {
+    let relation = |i: usize, (sj, s): (usize, usize)| {
+        let (si, a) = batch[i];
+        if si != sj {
+            Relation::Negative
+        } else {
+            sets[si].tuples[a].relation(s)
+        }
+    };
+    if cfg.global_loss == GlobalLoss::Triplet {
+        let rel = |i: usize, j: usize| relation(i, pairs.scan_ids[j]);
+        return Ok(triplet_loss(anchors, candidates, &rel, cfg.margin)?.0);
+    }
+    let (ids, rows) = if cfg.memory_negatives {
+        memory.columns(&pairs.scan_ids)
+    } else {
+        (Vec::new(), Vec::new())
+    };
+    let mem = if ids.is_empty() {
+        None
+    } else {
+        let d = rows.len() / ids.len();
+        Some(Tensor::from_vec(rows, (ids.len(), d), anchors.device())?)
+    };
+    let b = pairs.scan_ids.len();
+    let negative = |i: usize, j: usize| {
+        let id = if j < b { pairs.scan_ids[j] } else { ids[j - b] };
+        relation(i, id) == Relation::Negative
+    };
+    let target: Vec<usize> = (0..b).collect();
+    info_nce_loss(
+        anchors,
+        candidates,
+        mem.as_ref(),
+        &target,
+        &negative,
+        cfg.temperature,
+    )
+}
+
+/// The three local losses over the pairs that can correspond, each averaged over them.
+fn local_losses(
+    cfg: &TrainConfig,
+    out_a: &BatchOutput,
+    out_p: &BatchOutput,
+    scan_from_sub: &[Iso3],
+    local: &[bool],
+) -> candle_core::Result<[Tensor; 3]> {
+    let (mut desc, mut pc, mut p2p) = (Vec::new(), Vec::new(), Vec::new());
+    let w = &cfg.loss_weights;
+    let on = w.descriptor > 0.0 || w.chamfer > 0.0 || w.point_to_point > 0.0;
+    for i in (0..local.len()).filter(|&i| on && local[i]) {
+        let sig_a = out_a.sigma[i].flatten_all()?;
+        let sig_p = out_p.sigma[i].flatten_all()?;
+        let (kp_a, kp_p) = (&out_a.keypoints[i], &out_p.keypoints[i]);
+        let (d, n) = descriptor_loss(
+            kp_a,
+            &out_a.descriptors[i],
+            kp_p,
+            &out_p.descriptors[i],
+            &scan_from_sub[i],
+            cfg.match_dist,
+            cfg.beta,
+        )?;
+        if n > 0 {
+            desc.push(d);
+        }
+        pc.push(chamfer_loss(kp_a, &sig_a, kp_p, &sig_p, &scan_from_sub[i])?);
+        let la = point_to_point_loss(kp_a, &out_a.inputs[i])?;
+        let lp = point_to_point_loss(kp_p, &out_p.inputs[i])?;
+        p2p.push(((la + lp)? * 0.5)?);
+    }
+    let zero = out_a.global.sum_all()?.affine(0.0, 0.0)?;
+    let mean = |v: Vec<Tensor>| -> candle_core::Result<Tensor> {
+        if v.is_empty() {
+            return Ok(zero.clone());
+        }
+        let n = v.len() as f64;
+        Tensor::stack(&v, 0)?.sum_all()? / n
+    };
+    Ok([mean(desc)?, mean(pc)?, mean(p2p)?])
+}
+
+/// The optional scan-to-scan descriptor loss (`loss_weights.lidar_pair`): each positive scan
+/// against a second scan of its place.
+fn lidar_pair_loss(
+    cfg: &TrainConfig,
+    model: &Model,
+    sets: &[Mined],
+    pairs: &Pairs,
+    out_p: &BatchOutput,
+    rng: &mut ChaCha8Rng,
+) -> Result<Option<Tensor>> {
+    if cfg.loss_weights.lidar_pair <= 0.0 {
+        return Ok(None);
+    }
+    let seen: Vec<_> = (pairs.scan_ids.iter().zip(&pairs.input_from_scan))
+        .map(|(&(si, s), p_from_s)| (&sets[si].set, s, *p_from_s))
+        .collect();
+    let (partners, clouds) = lidar_pairs::draw(&seen, cfg.lidar_pair_max_dist, &cfg.augment, rng);
+    if clouds.is_empty() {
+        return Ok(None);
+    }
+    let out_q = model.forward(&clouds, Branch::Lidar, true)?;
+    let mut terms = Vec::new();
+    for (k, (i, q_from_p)) in partners.iter().enumerate() {
+        let (d, n) = descriptor_loss(
+            &out_p.keypoints[*i],
+            &out_p.descriptors[*i],
+            &out_q.keypoints[k],
+            &out_q.descriptors[k],
+            q_from_p,
+            cfg.match_dist,
+            cfg.beta,
+        )
+        .map_err(ce)?;
+        if n > 0 {
+            terms.push(d);
+        }
+    }
+    if terms.is_empty() {
+        return Ok(None);
+    }
+    let n = terms.len() as f64;
+    Ok(Some(
+        (Tensor::stack(&terms, 0)
+            .and_then(|t| t.sum_all())
+            .map_err(ce)?
+            / n)
+            .map_err(ce)?,
+    ))
+}
+
 /// One optimisation step on a batch of (set, anchor) pairs; returns its losses.
 fn train_batch(
     cfg: &TrainConfig,
@@ -315,129 +639,58 @@ fn train_batch(
     opt: &mut Adam,
     sets: &[Mined],
     batch: &[(usize, usize)],
+    memory: &mut Memory,
     rng: &mut ChaCha8Rng,
 ) -> Result<Losses> {
-    let mut sub_clouds = Vec::new();
-    let mut scan_clouds = Vec::new();
-    let mut scan_ids = Vec::new();
-    let mut scan_from_sub = Vec::new();
-    let mut input_from_scan = Vec::new();
-    for &(si, a) in batch {
-        let m = &sets[si];
-        let t = &m.tuples[a];
-        // Half the pairs from the place-recognition positives (when the anchor has any): drawn
-        // from the registration positives alone, the batch would rarely hold a triplet positive
-        // (α_reg admits ~50 scans per anchor on simulated towns, α_pr ~1–3).
-        let s = if !t.pr_positives.is_empty() && rng.random_bool(0.5) {
-            t.pr_positives[rng.random_range(0..t.pr_positives.len())]
-        } else {
-            t.reg_positives[rng.random_range(0..t.reg_positives.len())]
-        };
-        let (sub, sub_aug) = augment(&m.set.submaps[a].cloud, &cfg.augment, rng);
-        let (scan, scan_aug) = augment(&m.set.scans[s].cloud, &cfg.augment, rng);
-        let motion = pair_motion(&cfg.augment, rng);
-        let scan = scan.transformed(&motion);
-        let gt = m.set.scans[s].world_from_frame.inverse() * m.set.submaps[a].world_from_frame;
-        scan_from_sub.push(motion * scan_aug * gt * sub_aug.inverse());
-        input_from_scan.push(motion * scan_aug);
-        sub_clouds.push(sub);
-        scan_clouds.push(scan);
-        scan_ids.push((si, s));
-    }
-    let out_a = model.forward(&sub_clouds, Branch::Submap, true)?;
-    let out_p = model.forward(&scan_clouds, Branch::Lidar, true)?;
-    // Drawn after the pairs, so that with the loss off the run is the one it always was.
-    let (partners, partner_clouds) = if cfg.loss_weights.lidar_pair > 0.0 {
-        let seen: Vec<_> = (scan_ids.iter().zip(&input_from_scan))
-            .map(|(&(si, s), p_from_s)| (&sets[si].set, s, *p_from_s))
+    let pairs = draw_pairs(cfg, sets, batch, rng);
+    let out_a = model.forward(&pairs.sub_clouds, Branch::Submap, true)?;
+    let out_p = model.forward(&pairs.scan_clouds, Branch::Lidar, true)?;
+    // The pair motion is drawn after the pairs, so that with it off the run is the one it was.
+    let moved = if cfg.local_pair_motion {
+        let motions: Vec<Iso3> = (0..batch.len())
+            .map(|_| pair_motion(&cfg.augment, rng))
             .collect();
-        lidar_pairs::draw(&seen, cfg.lidar_pair_max_dist, &cfg.augment, rng)
+        let clouds: Vec<PointCloud> = (pairs.scan_clouds.iter().zip(&motions))
+            .map(|(c, m)| c.transformed(m))
+            .collect();
+        let truth: Vec<Iso3> = (motions.iter().zip(&pairs.scan_from_sub))
+            .map(|(m, t)| m * t)
+            .collect();
+        Some((model.forward(&clouds, Branch::Lidar, true)?, truth))
     } else {
-        (Vec::new(), Vec::new())
-    };
-    let out_q = if partner_clouds.is_empty() {
         None
-    } else {
-        Some(model.forward(&partner_clouds, Branch::Lidar, true)?)
     };
-    let relation = |i: usize, j: usize| {
-        let (si, a) = batch[i];
-        let (sj, s) = scan_ids[j];
-        if si != sj {
-            Relation::Negative
-        } else {
-            sets[si].tuples[a].relation(s)
-        }
+    let (out_local, scan_from_sub) = match &moved {
+        Some((o, t)) => (o, t.as_slice()),
+        None => (&out_p, pairs.scan_from_sub.as_slice()),
     };
+    let pair = lidar_pair_loss(cfg, model, sets, &pairs, &out_p, rng)?;
     let f = || -> candle_core::Result<(Tensor, Losses)> {
-        let (trip, _) = triplet_loss(&out_a.global, &out_p.global, &relation, cfg.margin)?;
-        let (mut desc, mut pc, mut p2p) = (Vec::new(), Vec::new(), Vec::new());
-        for i in 0..batch.len() {
-            let sig_a = out_a.sigma[i].flatten_all()?;
-            let sig_p = out_p.sigma[i].flatten_all()?;
-            let (d, n) = descriptor_loss(
-                &out_a.keypoints[i],
-                &out_a.descriptors[i],
-                &out_p.keypoints[i],
-                &out_p.descriptors[i],
-                &scan_from_sub[i],
-                cfg.match_dist,
-                cfg.beta,
-            )?;
-            if n > 0 {
-                desc.push(d);
-            }
-            pc.push(chamfer_loss(
-                &out_a.keypoints[i],
-                &sig_a,
-                &out_p.keypoints[i],
-                &sig_p,
-                &scan_from_sub[i],
-            )?);
-            let la = point_to_point_loss(&out_a.keypoints[i], &out_a.inputs[i])?;
-            let lp = point_to_point_loss(&out_p.keypoints[i], &out_p.inputs[i])?;
-            p2p.push(((la + lp)? * 0.5)?);
-        }
-        let mean = |v: Vec<Tensor>| -> candle_core::Result<Tensor> {
-            if v.is_empty() {
-                return out_a.global.sum_all()?.affine(0.0, 0.0);
-            }
-            let n = v.len() as f64;
-            Tensor::stack(&v, 0)?.sum_all()? / n
-        };
-        let mut pair = Vec::new();
-        if let Some(out_q) = &out_q {
-            for (k, (i, q_from_p)) in partners.iter().enumerate() {
-                let (d, n) = descriptor_loss(
-                    &out_p.keypoints[*i],
-                    &out_p.descriptors[*i],
-                    &out_q.keypoints[k],
-                    &out_q.descriptors[k],
-                    q_from_p,
-                    cfg.match_dist,
-                    cfg.beta,
-                )?;
-                if n > 0 {
-                    pair.push(d);
-                }
-            }
-        }
-        let (desc, pc, p2p, pair) = (mean(desc)?, mean(pc)?, mean(p2p)?, mean(pair)?);
+        let global = global_loss(
+            cfg,
+            sets,
+            batch,
+            &pairs,
+            memory,
+            &out_a.global,
+            &out_p.global,
+        )?;
+        let [desc, pc, p2p] = local_losses(cfg, &out_a, out_local, scan_from_sub, &pairs.local)?;
         let w = &cfg.loss_weights;
-        let mut total = (((trip.affine(w.triplet, 0.0)? + desc.affine(w.descriptor, 0.0)?)?
+        let mut total = (((global.affine(w.global, 0.0)? + desc.affine(w.descriptor, 0.0)?)?
             + pc.affine(w.chamfer, 0.0)?)?
             + p2p.affine(w.point_to_point, 0.0)?)?;
-        if w.lidar_pair > 0.0 {
+        if let Some(pair) = &pair {
             total = (total + pair.affine(w.lidar_pair, 0.0)?)?;
         }
         let v = |t: &Tensor| -> candle_core::Result<f64> { Ok(t.to_scalar::<f32>()? as f64) };
         let l = Losses {
             total: v(&total)?,
-            triplet: v(&trip)?,
+            global: v(&global)?,
             descriptor: v(&desc)?,
             chamfer: v(&pc)?,
             point_to_point: v(&p2p)?,
-            lidar_pair: v(&pair)?,
+            lidar_pair: pair.as_ref().map_or(Ok(0.0), v)?,
         };
         Ok((total, l))
     };
@@ -447,6 +700,7 @@ fn train_batch(
             "training: non-finite loss {losses:?}"
         )));
     }
+    memory.update(&pairs.scan_ids, &out_p.global)?;
     let grads = total.backward().map_err(ce)?;
     opt.step(&grads).map_err(ce)?;
     Ok(losses)
@@ -503,13 +757,16 @@ pub fn train(
         .flat_map(|(si, m)| {
             m.tuples
                 .iter()
-                .filter(|t| !t.reg_positives.is_empty())
+                .filter(|t| match cfg.global_loss {
+                    GlobalLoss::InfoNce => !t.pr_positives.is_empty(),
+                    GlobalLoss::Triplet => !t.reg_positives.is_empty(),
+                })
                 .map(move |t| (si, t.anchor))
         })
         .collect();
     if anchors.len() < cfg.batch_size {
         return Err(Error::invalid(format!(
-            "training: only {} anchors have a registration positive (batch_size {})",
+            "training: only {} anchors have a positive (batch_size {})",
             anchors.len(),
             cfg.batch_size
         )));
@@ -528,7 +785,7 @@ pub fn train(
             (model, opt, state)
         }
         None => {
-            let model = Model::new(model_config(&cfg.model)?, cfg.seed)?;
+            let model = Model::new(recorded_model_config(cfg)?, cfg.seed)?;
             let opt = Adam::new(named_trainable(&model), params).map_err(ce)?;
             let untrained = validate_config(&model, &val, cfg)?;
             let state = State {
@@ -569,8 +826,9 @@ pub fn train(
         let mut rng = ChaCha8Rng::seed_from_u64(epoch_seed(cfg.seed, epoch));
         let batches = epoch_batches(&anchors, cfg.batch_size, cfg.batch_per_set, &mut rng);
         let mut sum = Losses::default();
+        let mut memory = Memory::new(sets.len());
         for (b, batch) in batches.iter().take(per_epoch).enumerate() {
-            let l = train_batch(cfg, &model, &mut opt, &sets, batch, &mut rng)?;
+            let l = train_batch(cfg, &model, &mut opt, &sets, batch, &mut memory, &mut rng)?;
             sum.add(&l);
             progress(Event::Batch {
                 epoch,
@@ -595,7 +853,9 @@ pub fn train(
     }
     let weights = cfg.out.join("model.safetensors");
     model.save(&weights)?;
+    let (hits, n) = mined_anchor_recall(&model, cfg, &sets)?;
     let summary = Summary {
+        anchor_recall_at_1: (n > 0).then(|| hits as f64 / n as f64),
         config: cfg.clone(),
         num_params: model.num_params(),
         tuples: tuple_stats,

@@ -8,7 +8,8 @@ use solvr_core::Iso3;
 /// (the three local losses); `negative_dist`: a scan farther than this from the submap's
 /// reference position is a negative. The single-threshold baseline sets `alpha_pr == alpha_reg`.
 ///
-/// `positive_max_dist` also bounds the place-recognition positives by distance. In street
+/// `positive_max_dist` also bounds the place-recognition positives by distance: 5 m, the radius
+/// at which Recall@1 is scored, so the global objective asks for what is measured. In street
 /// canyons the inlier ratio hardly falls with distance: facades seen by a submap are seen by
 /// every scan along the street (simulated towns: median ratio 0.39 at 0–5 m, 0.15–0.24 at
 /// 30–35 m, the 90th percentile ≈ 0.5 out to 40 m). By ratio alone, a third of the scans
@@ -29,7 +30,7 @@ impl Default for Thresholds {
             alpha_pr: 0.3,
             alpha_reg: 0.1,
             negative_dist: 20.0,
-            positive_max_dist: 10.0,
+            positive_max_dist: 5.0,
         }
     }
 }
@@ -54,25 +55,25 @@ pub struct Tuple {
     pub negatives: Vec<usize>,
 }
 
-/// One tuple per submap. Distances are 3-D between the submap's reference position and the scan
-/// position (frame-agnostic: KITTI's world is a camera frame with y down).
+/// One tuple per submap. Distances are in the ground plane between the submap's reference
+/// position and the scan position, as the evaluation measures them.
 pub fn mine(
     table: &InlierTable,
     world_from_submap: &[Iso3],
     world_from_scan: &[Iso3],
     th: &Thresholds,
 ) -> Vec<Tuple> {
+    let geo = solvr_core::ground::Geometry::new(world_from_submap, world_from_scan);
     (0..table.n_submaps)
         .map(|a| {
             let row = table.row(a);
-            let pa = world_from_submap[a].translation.vector;
             let mut t = Tuple {
                 anchor: a,
                 ..Default::default()
             };
             let max_pos = th.positive_max_dist.min(th.negative_dist);
             for (s, r) in row.iter().enumerate() {
-                let d = (world_from_scan[s].translation.vector - pa).norm();
+                let d = geo.distance(a, s);
                 if *r >= th.alpha_pr && d <= max_pos {
                     t.pr_positives.push(s);
                 }
@@ -152,6 +153,17 @@ mod tests {
             .map(|x| Iso3::translation(*x, 0.0, 0.0))
             .collect();
         let t = &mine(&table, &sub, &scans, &Thresholds::default())[0];
+        // A scan 2 m away but 6 m higher (a bridge above) is 2 m away in the ground plane.
+        let above = [Iso3::translation(2.0, 0.0, 6.0)];
+        let up = InlierTable {
+            n_submaps: 1,
+            n_scans: 1,
+            pairs: vec![(0, 0, 0.4)],
+        };
+        assert_eq!(
+            mine(&up, &sub, &above, &Thresholds::default())[0].pr_positives,
+            vec![0]
+        );
         assert_eq!(t.pr_positives, vec![0]);
         assert_eq!(t.reg_positives, vec![0, 1, 2]);
         assert_eq!(t.negatives, vec![2]);

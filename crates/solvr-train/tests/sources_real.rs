@@ -6,11 +6,9 @@ use solvr_train::inlier::{InlierConfig, inlier_ratio};
 use solvr_train::sources::{SourceConfig, sequence_set};
 
 #[test]
+#[ignore = "needs SOLVR_DATA"]
 fn raw_drive_gives_matching_submaps_and_scans() {
-    let Some(data) = std::env::var_os("SOLVR_DATA") else {
-        eprintln!("skipped: SOLVR_DATA unset");
-        return;
-    };
+    let data = std::env::var_os("SOLVR_DATA").expect("needs SOLVR_DATA, the shared data folder: cargo test -- --include-ignored runs the data tests only with it set");
     let spec = format!(
         "{}:0005",
         std::path::Path::new(&data)

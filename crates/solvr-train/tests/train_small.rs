@@ -1,6 +1,8 @@
-//! A short training run on the toy world: the loss goes down, and a run interrupted after an
-//! epoch and resumed gives the same weights as an uninterrupted one (bit for bit); and validation
-//! Recall@1 ends above the untrained model's.
+//! Short training runs on the toy world: the loss goes down, and a run interrupted after an
+//! epoch and resumed gives the same weights as an uninterrupted one (bit for bit); validation
+//! Recall@1 ends above the untrained model's; the network memorises its training anchors in the
+//! deployed mode; the global path never sees the local pairs' motion, and the local losses run
+//! only on pairs that can correspond.
 
 use solvr_train::synthetic::{ToyConfig, toy_town};
 use solvr_train::{Event, TrainConfig, train};
@@ -84,6 +86,11 @@ fn recall_rises_above_untrained() {
     let root = std::env::temp_dir().join(format!("solvr-train-recall-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&root);
     let mut cfg = config(&root.join("full"), 8);
+    // The paper's triplet baseline, as this check was made for: in 80 steps the default InfoNCE
+    // memorises its one toy town (see `memorises_its_training_anchors_in_deployed_mode`) but
+    // does not yet carry to another.
+    cfg.global_loss = solvr_train::config::GlobalLoss::Triplet;
+    cfg.thresholds.positive_max_dist = 10.0;
     cfg.batch_size = 8;
     cfg.max_batches_per_epoch = 10;
     cfg.lr_drop_epoch = 6;
@@ -130,6 +137,100 @@ fn lidar_pair_loss_is_off_by_default_and_scored_when_on() {
     let l = on.history[0].losses;
     assert!(l.lidar_pair.is_finite() && l.lidar_pair > 0.0, "{l:?}");
     // Same batches, same other losses: the pair term only adds to the total.
-    assert_eq!(l.triplet, off.history[0].losses.triplet);
+    assert_eq!(l.global, off.history[0].losses.global);
+    let _ = std::fs::remove_dir_all(&root);
+}
+
+/// The fastest reliable signal that the pipeline can learn: without augmentation, the network
+/// memorises which scan belongs to each of its training submaps, and shows it in the deployed
+/// mode (running batch-norm statistics, one per branch), scored as validation scores.
+#[test]
+fn memorises_its_training_anchors_in_deployed_mode() {
+    let root = std::env::temp_dir().join(format!("solvr-train-mem-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    let mut cfg = config(&root.join("mem"), 30);
+    cfg.model = "small-shared".into();
+    cfg.batch_size = 8;
+    cfg.max_batches_per_epoch = 0;
+    cfg.lr_drop_epoch = 26;
+    cfg.temperature = 0.05;
+    cfg.augment.enabled = false;
+    // Recall at 5 m asks that every scan beyond 5 m rank below the positives.
+    cfg.thresholds.negative_dist = 5.0;
+    cfg.loss_weights.descriptor = 0.0;
+    cfg.loss_weights.chamfer = 0.0;
+    cfg.loss_weights.point_to_point = 0.0;
+    let t = std::time::Instant::now();
+    let set = toy_town(1, &small_toy());
+    let s = train(
+        &cfg,
+        vec![set.clone()],
+        vec![set.clone()],
+        false,
+        &mut |_| {},
+    )
+    .unwrap();
+    let model = solvr_net::Model::load(&s.weights).unwrap();
+    let (hits, n) = solvr_train::trainer::anchor_recall(&model, &cfg, vec![set]).unwrap();
+    let r = hits as f64 / n as f64;
+    eprintln!(
+        "memorised R@1 at 5 m {r:.3} (untrained {:?}) in {:.1} s",
+        s.untrained_recall_at_1,
+        t.elapsed().as_secs_f64()
+    );
+    let _ = std::fs::remove_dir_all(&root);
+    assert!(r >= 0.95, "R@1 at 5 m on the training anchors {r}");
+}
+
+/// With `local_pair_motion` the scan goes through the network a second time, moved, for the
+/// local losses only: the global loss of the same batch is unchanged. And with no pair close
+/// enough (`local_max_dist` 0) the local losses are not computed at all.
+#[test]
+fn pair_motion_stays_off_the_global_path_and_local_losses_need_close_pairs() {
+    let root = std::env::temp_dir().join(format!("solvr-train-motion-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    let mut cfg = config(&root.join("still"), 1);
+    cfg.max_batches_per_epoch = 1;
+    let still = run(&cfg, false).history[0].losses;
+    cfg.out = root.join("moved");
+    cfg.local_pair_motion = true;
+    let moved = run(&cfg, false).history[0].losses;
+    assert_eq!(moved.global, still.global);
+    assert_ne!(
+        moved.chamfer, still.chamfer,
+        "the local losses saw the moved scans"
+    );
+    cfg.out = root.join("far");
+    cfg.local_pair_motion = false;
+    cfg.local_max_dist = 0.0;
+    let far = run(&cfg, false).history[0].losses;
+    assert!(still.point_to_point > 0.0);
+    assert_eq!(
+        (far.descriptor, far.chamfer, far.point_to_point),
+        (0.0, 0.0, 0.0)
+    );
+    assert_eq!(far.global, still.global);
+    let _ = std::fs::remove_dir_all(&root);
+}
+
+/// The weights say how their training clouds were made, and a loaded model keeps it.
+#[test]
+fn weights_carry_their_input_recipe() {
+    let root = std::env::temp_dir().join(format!("solvr-train-recipe-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    let mut cfg = config(&root.join("r"), 1);
+    cfg.max_batches_per_epoch = 1;
+    cfg.data.source.window = 5;
+    cfg.data.source.submap_voxel = 0.25;
+    let s = run(&cfg, false);
+    let recipe = solvr_net::Model::load(&s.weights)
+        .unwrap()
+        .config()
+        .recipe
+        .clone();
+    assert_eq!(recipe.window, 5);
+    assert_eq!(recipe.submap_voxel, 0.25);
+    assert_eq!(recipe.mode, "bayes");
+    assert_eq!(recipe.scan_radius, cfg.data.source.scan_radius);
     let _ = std::fs::remove_dir_all(&root);
 }

@@ -127,11 +127,9 @@ fn demo_tiny_town_with_the_committed_weights() {
 }
 
 #[test]
+#[ignore = "needs SOLVR_DATA"]
 fn kitti_raw_cross_modal() {
-    let Some(data) = std::env::var_os("SOLVR_DATA") else {
-        eprintln!("skipped: SOLVR_DATA unset");
-        return;
-    };
+    let data = std::env::var_os("SOLVR_DATA").expect("needs SOLVR_DATA, the shared data folder: cargo test -- --include-ignored runs the data tests only with it set");
     let ds = std::path::Path::new(&data).join("kitti-raw/2011_09_26");
     let spec = format!("{}:0005", ds.display());
     let out = solvr()
@@ -164,4 +162,52 @@ fn kitti_raw_cross_modal() {
     let acc = f(&v, &["comprehensive", "acc"]);
     assert!(acc >= 0.6, "comprehensive accuracy {acc}: {v}");
     assert!(f(&v, &["comprehensive", "rte_m"]) < 3.0, "{v}");
+}
+
+/// `eval --sim-seeds` pools freshly simulated towns; `--query-source lidar` runs the
+/// LiDAR-to-LiDAR rung (the query run's scans against the mapping run's). The single-evaluation
+/// keys (`recall.r1_5m`, `comprehensive.acc`) stand at the top of the pooled JSON too.
+#[test]
+fn eval_pools_simulated_towns_with_lidar_queries() {
+    let cache = tempfile::tempdir().unwrap();
+    let out = solvr()
+        .args([
+            "eval",
+            "--sim-seeds",
+            "3",
+            "--sim-frames",
+            "40",
+            "--query-source",
+            "lidar",
+            "--descriptors",
+            "scancontext",
+            "--registration",
+            "spectral",
+            "--json",
+            "--cache",
+        ])
+        .arg(cache.path())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "eval failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v = last_json(&out.stdout);
+    assert_eq!(v["query_source"], "lidar", "{v}");
+    assert_eq!(v["towns"], serde_json::json!([3]), "{v}");
+    assert_eq!(v["per_town"].as_array().map(|a| a.len()), Some(1), "{v}");
+    let n = f(&v, &["recall", "evaluated_5m"]);
+    assert!(n >= 5.0, "{v}");
+    // A scan against the other run's scans of the same street: ScanContext finds most.
+    assert!(f(&v, &["recall", "r1_5m"]) >= 0.5, "{v}");
+    let by: f64 = (v["by_revisit"].as_array().unwrap().iter())
+        .map(|k| k["evaluated"].as_f64().unwrap())
+        .sum();
+    assert_eq!(by, n, "every evaluated query has one revisit type");
+    assert!(
+        (0.0..=1.0).contains(&f(&v, &["comprehensive", "acc"])),
+        "{v}"
+    );
 }

@@ -16,17 +16,14 @@ fn solvr(args: &[&str]) -> (bool, String, String) {
     )
 }
 
-fn data() -> Option<PathBuf> {
-    let d = std::env::var_os("SOLVR_DATA").map(PathBuf::from);
-    if d.is_none() {
-        println!("skipped: SOLVR_DATA unset");
-    }
-    d
+fn data() -> PathBuf {
+    std::env::var_os("SOLVR_DATA").map(PathBuf::from).expect("needs SOLVR_DATA, the shared data folder: cargo test -- --include-ignored runs the data tests only with it set")
 }
 
 #[test]
+#[ignore = "needs SOLVR_DATA"]
 fn inspect_json_on_real_data() {
-    let Some(d) = data() else { return };
+    let d = data();
     let odo = d.join("kitti-odometry");
     let (ok, out, err) = solvr(&["inspect", odo.to_str().unwrap(), "--seq", "06", "--json"]);
     assert!(ok, "{err}");
@@ -54,11 +51,12 @@ fn inspect_json_on_real_data() {
 }
 
 #[test]
+#[ignore = "needs SOLVR_DATA"]
 fn export_ply_and_config_dump() {
     let (ok, out, err) = solvr(&["config", "dump"]);
     assert!(ok, "{err}");
     assert!(out.contains("[dataset]"), "{out}");
-    let Some(d) = data() else { return };
+    let d = data();
     let raw = d.join("kitti-raw/2011_09_26");
     let dir = std::env::temp_dir().join(format!("solvr-cli-io-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();

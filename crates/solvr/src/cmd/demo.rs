@@ -50,13 +50,14 @@ pub struct Args {
     /// Learned keypoints kept per cloud, the most salient first (default: the weights' 128).
     #[arg(long)]
     pub keypoints: Option<usize>,
-    /// Partial submaps fused into each complete submap (odd; SPEC §2's sliding window). Default 3,
-    /// the window the committed weights were trained on; the paper uses 7.
+    /// Partial submaps fused into each complete submap (odd; the sliding window of
+    /// docs/DESIGN.md). Default 3, the window the committed weights were trained on; the paper
+    /// uses 7.
     #[arg(long)]
     pub window: Option<usize>,
 }
 
-/// The weights committed with the repository (configs/train-sim-shared.toml).
+/// The weights committed with the repository (configs/train-sim.toml).
 fn trained_weights() -> Option<PathBuf> {
     let repo =
         PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../weights/solvr-small.safetensors");
@@ -105,8 +106,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         mapping.len(),
         query.len()
     );
-    // The project's own trained weights are the default once they exist (they are on par with
-    // ScanContext, BENCHMARK.md session 5); without them the classical descriptors stand in.
+    // The project's own trained weights are the default once they exist; without them the
+    // classical descriptors stand in.
     let descriptors =
         args.descriptors
             .unwrap_or(if args.model.is_some() || trained_weights().is_some() {
@@ -122,9 +123,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 )
             })?;
             eprintln!(
-                "learned descriptors ({}): ahead of ScanContext at R@5 on unseen towns, about \
-                 on par at R@1 (BENCHMARK.md); `--descriptors scancontext` runs the classical \
-                 baseline",
+                "learned descriptors ({}); `--descriptors scancontext` runs the classical \
+                 baseline (BENCHMARK.md compares them)",
                 w.display()
             );
             Some(w)
@@ -157,7 +157,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     } else {
         vec![Method::Spectral, Method::Csm]
     };
-    let mut reports = execute(&Plan {
+    let mut reports: Vec<solvr_eval::EvalReport> = execute(&Plan {
         map: &mapping,
         query: &query,
         same: false,
@@ -169,8 +169,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         window: Some(args.window.unwrap_or(window)),
         split_seconds: None,
         max_query_frames: None,
+        query_source: super::eval::QuerySource::Stereo,
+        fov_crop: true,
+        cache: None,
+        true_depth: None,
         quiet: false,
-    })?;
+    })?
+    .into_iter()
+    .map(|e| e.report)
+    .collect();
     // The main table row is the paper's configuration (bayes, spectral) whatever the order.
     if let Some(k) = reports
         .iter()

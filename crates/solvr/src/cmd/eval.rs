@@ -2,23 +2,77 @@
 
 use crate::progress::bar;
 use anyhow::Context;
-use solvr_eval::pipeline::{Method, RegistrationConfig, make_describer, query_submaps};
+use solvr_core::Iso3;
+use solvr_eval::pipeline::{
+    Classical, Describer, Method, RegistrationConfig, Source, make_describer, query_submaps,
+};
 use solvr_eval::runner::{self, Labels};
-use solvr_eval::{EvalReport, report};
+use solvr_eval::{EvalReport, pooled, report};
 use solvr_io::Sequence;
 use solvr_place::DescriptorKind;
+use solvr_place::MapDb;
 use solvr_stereo::{Sgm, SgmConfig};
+use solvr_submap::Submap;
 use solvr_submap::{Mode, SubmapConfig};
 use std::path::{Path, PathBuf};
+
+/// What the queries are.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum QuerySource {
+    /// Stereo submaps of the query run (cross-modal: the paper's task).
+    Stereo,
+    /// The query run's own LiDAR scans, one per 2 m of travel (LiDAR to LiDAR: EgoNN's task).
+    Lidar,
+}
+
+impl std::fmt::Display for QuerySource {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            QuerySource::Stereo => "stereo",
+            QuerySource::Lidar => "lidar",
+        })
+    }
+}
+
+/// Where the query submaps' depth comes from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DepthSource {
+    Sgm,
+    True,
+}
 
 #[derive(clap::Args)]
 pub struct Args {
     /// Map dataset, `PATH[:SEQ]` (its LiDAR scans form the database).
-    #[arg(long)]
-    pub map: String,
+    #[arg(long, required_unless_present = "sim_seeds")]
+    pub map: Option<String>,
     /// Query dataset, `PATH[:SEQ]` (its stereo submaps are the queries); may equal --map.
+    #[arg(long, required_unless_present = "sim_seeds")]
+    pub query: Option<String>,
+    /// Evaluate on freshly simulated towns instead (`solvr simulate`'s defaults: each seed's
+    /// mapping run is the map, its query run the queries), pooled over the towns with a
+    /// per-town breakdown, e.g. `--sim-seeds 7,11,12,13`.
+    #[arg(long, value_delimiter = ',', conflicts_with_all = ["map", "query"])]
+    pub sim_seeds: Vec<u64>,
+    /// Frames of each simulated run (with --sim-seeds).
+    #[arg(long, default_value_t = 400)]
+    pub sim_frames: usize,
+    /// Where --sim-seeds keeps the towns' query submaps between runs (they do not depend on
+    /// the descriptors). Default: $XDG_CACHE_HOME/solvr or ~/.cache/solvr.
     #[arg(long)]
-    pub query: String,
+    pub cache: Option<PathBuf>,
+    /// The queries: `stereo` submaps (cross-modal) or the query run's `lidar` scans.
+    #[arg(long, value_enum, default_value_t = QuerySource::Stereo)]
+    pub query_source: QuerySource,
+    /// Depth of the --sim-seeds query submaps: `sgm` (stereo matching, what a robot has) or
+    /// `true` (the simulator's exact depth: separates stereo noise from the rest).
+    #[arg(long, value_enum, default_value_t = DepthSource::Sgm)]
+    pub depth: DepthSource,
+    /// ScanContext / FPFH see the whole submap instead of the part the map's LiDAR could see
+    /// (the network's crop, the default for both).
+    #[arg(long)]
+    pub no_fov_crop: bool,
     #[arg(long, default_value = "scancontext")]
     pub descriptors: DescriptorKind,
     /// Registration method(s), comma-separated for an ablation: spectral, ransac, csm.
@@ -33,7 +87,8 @@ pub struct Args {
     /// Submap mode(s), comma-separated for an ablation: bayes, naive, single.
     #[arg(long, default_value = "bayes", value_delimiter = ',')]
     pub mode: Vec<Mode>,
-    /// Partial submaps per complete submap (odd).
+    /// Partial submaps per complete submap (odd). Default: the window the learned weights were
+    /// trained on, else 7.
     #[arg(long)]
     pub window: Option<usize>,
     /// With the same dataset for map and query: map = the first T seconds, queries = the rest.
@@ -55,7 +110,7 @@ pub fn open(s: &str) -> anyhow::Result<Box<dyn Sequence>> {
     solvr_io::open(&p, seq.as_deref(), None).with_context(|| format!("opening dataset {s}"))
 }
 
-/// Everything `eval` and `demo` share: build the map, then per mode the submaps, then per
+/// Everything `eval` and `demo` share: build the map, then per mode the queries, then per
 /// registration method the protocol.
 pub struct Plan<'a> {
     pub map: &'a dyn Sequence,
@@ -69,17 +124,130 @@ pub struct Plan<'a> {
     pub window: Option<usize>,
     pub split_seconds: Option<f64>,
     pub max_query_frames: Option<usize>,
+    pub query_source: QuerySource,
+    pub fov_crop: bool,
+    /// Keep the query submaps here (a folder per configuration).
+    pub cache: Option<PathBuf>,
+    /// Fuse the query submaps from this simulated run's exact depth instead of stereo.
+    pub true_depth: Option<&'a solvr_sim::SimSequence>,
     pub quiet: bool,
 }
 
-pub fn execute(p: &Plan) -> anyhow::Result<Vec<EvalReport>> {
-    let describer = make_describer(p.descriptors, p.model, p.keypoints)?;
+/// One report and the per-query hits at 5 m it was scored from.
+pub struct Evaluated {
+    pub report: EvalReport,
+    pub hits: Vec<pooled::QueryHit>,
+}
+
+fn describer_for(p: &Plan) -> anyhow::Result<Box<dyn Describer>> {
+    if p.descriptors == DescriptorKind::ScanContext {
+        return Ok(Box::new(Classical {
+            submap_elevation_deg: p.fov_crop.then_some(solvr_net::quant::HDL64_ELEVATION_DEG),
+            ..Classical::default()
+        }));
+    }
+    Ok(make_describer(p.descriptors, p.model, p.keypoints)?)
+}
+
+/// The submaps' configuration: the weights' recipe unless the command says otherwise.
+fn submap_config(p: &Plan, mode: Mode, describer: &dyn Describer) -> SubmapConfig {
+    let mut cfg = SubmapConfig {
+        mode,
+        ..SubmapConfig::default()
+    };
+    if let Some(r) = describer.recipe() {
+        cfg.window = r.window;
+        cfg.voxel = r.fusion_voxel;
+    }
+    if let Some(w) = p.window {
+        cfg.window = w;
+    }
+    cfg
+}
+
+fn build_db(p: &Plan, frames: &[usize], describer: &dyn Describer) -> anyhow::Result<(MapDb, f64)> {
+    let t = std::time::Instant::now();
+    let pb = bar(frames.len() as u64, "index");
+    let db =
+        solvr_eval::pipeline::build_map(p.map, frames.iter().copied(), describer, 0.1, &|k| {
+            pb.set_position(k as u64 + 1)
+        })?;
+    pb.finish_and_clear();
+    if db.is_empty() {
+        anyhow::bail!("{}: no LiDAR scans in the map frames", p.map.name());
+    }
+    Ok((db, t.elapsed().as_secs_f64()))
+}
+
+/// The queries of one mode: stereo submaps (from the cache when it has them) or LiDAR scans.
+fn queries(p: &Plan, q: std::ops::Range<usize>, cfg: &SubmapConfig) -> anyhow::Result<Vec<Submap>> {
+    if p.query_source == QuerySource::Lidar {
+        return Ok(pooled::lidar_queries(p.query, q, 2.0)?);
+    }
+    let make = || {
+        let pb = bar(q.len() as u64, &format!("{} submaps", cfg.mode));
+        let subs = match p.true_depth {
+            Some(sim) => {
+                true_depth_submaps(sim, q.clone(), cfg, &|k| pb.set_position(k as u64 + 1))
+            }
+            None => {
+                let sgm = Sgm::new(SgmConfig::default());
+                query_submaps(p.query, q.clone(), &sgm, cfg, &|k| {
+                    pb.set_position(k as u64 + 1)
+                })
+            }
+        };
+        pb.finish_and_clear();
+        subs
+    };
+    let Some(cache) = &p.cache else {
+        return Ok(make()?);
+    };
+    let key = serde_json::json!({
+        "query": p.query.name(), "frames": [q.start, q.end], "submap": cfg, "sgm": SgmConfig::default(),
+        "true_depth": p.true_depth.is_some(),
+    })
+    .to_string();
+    let dir = cache.join(format!("{:016x}", fnv1a(key.as_bytes())));
+    Ok(pooled::cached_submaps(&dir, &key, cfg, make)?)
+}
+
+/// Query submaps fused from a simulated run's exact depth (cut at the matcher's range).
+fn true_depth_submaps(
+    sim: &solvr_sim::SimSequence,
+    q: std::ops::Range<usize>,
+    cfg: &SubmapConfig,
+    progress: &dyn Fn(usize),
+) -> solvr_core::Result<Vec<Submap>> {
+    let poses: Vec<Iso3> = q.clone().map(|i| sim.world_from_cam(i)).collect();
+    let max = SgmConfig::default().max_depth;
+    let mut depth = |i: usize| Ok(sim.true_depth(q.start + i, max));
+    let mut subs =
+        solvr_submap::build_submaps(&mut depth, q.len(), &poses, sim.calib(), cfg, progress)?;
+    for s in &mut subs {
+        s.ref_frame += q.start;
+        s.frames = s.frames.start + q.start..s.frames.end + q.start;
+    }
+    Ok(subs)
+}
+
+fn fnv1a(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, b| {
+        (h ^ *b as u64).wrapping_mul(0x0100_0000_01b3)
+    })
+}
+
+pub fn execute(p: &Plan) -> anyhow::Result<Vec<Evaluated>> {
+    let describer = describer_for(p)?;
     let say = |s: &str| {
         if !p.quiet {
             eprintln!("{s}");
         }
     };
     say(&format!("descriptors: {}", describer.describe_self()));
+    if p.query_source == QuerySource::Lidar && p.same {
+        anyhow::bail!("--query-source lidar needs a query run other than the map run");
+    }
     let split = runner::split(p.map, p.query, p.same, p.split_seconds)?;
     say(&split.note);
     let mut notes: Vec<String> = vec![split.note.clone()];
@@ -87,63 +255,45 @@ pub fn execute(p: &Plan) -> anyhow::Result<Vec<EvalReport>> {
     if !p.same {
         notes.extend(p.query.notes().iter().cloned());
     }
-    let t = std::time::Instant::now();
-    let pb = bar(split.map_frames.len() as u64, "index");
-    let db = solvr_eval::pipeline::build_map(
-        p.map,
-        split.map_frames.iter().copied(),
-        describer.as_ref(),
-        0.1,
-        &|k| pb.set_position(k as u64 + 1),
-    )?;
-    pb.finish_and_clear();
-    let index_s = t.elapsed().as_secs_f64();
+    let (db, index_s) = build_db(p, &split.map_frames, describer.as_ref())?;
     say(&format!(
         "map: {} LiDAR scans indexed in {index_s:.1} s",
         db.len()
     ));
-    if db.is_empty() {
-        anyhow::bail!("{}: no LiDAR scans in the map frames", p.map.name());
-    }
     let mut q = split.query_frames.clone();
     if let Some(n) = p.max_query_frames {
         q.end = q.end.min(q.start + n);
     }
-    let sgm = Sgm::new(SgmConfig::default());
-    let mut reports = Vec::new();
+    let source = match p.query_source {
+        QuerySource::Stereo => Source::Submap,
+        QuerySource::Lidar => Source::Lidar,
+    };
+    let mut out = Vec::new();
     for &mode in p.modes {
-        let mut cfg = SubmapConfig {
-            mode,
-            ..SubmapConfig::default()
-        };
-        if let Some(w) = p.window {
-            cfg.window = w;
-        }
+        let cfg = submap_config(p, mode, describer.as_ref());
         let t = std::time::Instant::now();
-        let pb = bar(q.len() as u64, &format!("{mode} submaps"));
-        let subs = query_submaps(p.query, q.clone(), &sgm, &cfg, &|k| {
-            pb.set_position(k as u64 + 1)
-        })?;
-        pb.finish_and_clear();
+        let subs = queries(p, q.clone(), &cfg)?;
         let submap_s = t.elapsed().as_secs_f64();
         say(&format!(
-            "{} {mode} submaps (window {}) from {} frames in {submap_s:.1} s",
+            "{} {} queries ({mode}, window {}) from {} frames in {submap_s:.1} s",
             subs.len(),
+            p.query_source,
             cfg.window,
             q.len()
         ));
         if subs.is_empty() {
             anyhow::bail!(
-                "{}: no complete submap in frames {:?} (window {})",
+                "{}: no query in frames {:?} (window {})",
                 p.query.name(),
                 q,
                 cfg.window
             );
         }
         let pb = bar(subs.len() as u64, "describe");
-        let mut described = runner::describe_queries(&db, &subs, describer.as_ref(), &|k| {
-            pb.set_position(k as u64)
-        })?;
+        let mut described =
+            runner::describe_queries(&db, &subs, describer.as_ref(), source, &|k| {
+                pb.set_position(k as u64)
+            })?;
         pb.finish_and_clear();
         described.timings.add("index map (total)", index_s * 1e3);
         described
@@ -157,20 +307,25 @@ pub fn execute(p: &Plan) -> anyhow::Result<Vec<EvalReport>> {
             window: cfg.window,
             notes: notes.clone(),
         };
+        let world_from_q: Vec<Iso3> = subs.iter().map(|s| s.world_from_vvelo).collect();
+        let hits = pooled::hits_at_5m(&world_from_q, db.poses(), &described.ranked);
         for &method in p.registrations {
             let reg = RegistrationConfig {
                 method,
                 ..RegistrationConfig::default()
             };
             let pb = bar(0, &format!("{method}"));
-            let r = runner::score(&db, &subs, &described, &reg, &labels, &|k| {
+            let report = runner::score(&db, &subs, &described, &reg, &labels, &|k| {
                 pb.set_position(k as u64)
             })?;
             pb.finish_and_clear();
-            reports.push(r);
+            out.push(Evaluated {
+                report,
+                hits: hits.clone(),
+            });
         }
     }
-    Ok(reports)
+    Ok(out)
 }
 
 pub fn print_tables(reports: &[EvalReport]) {
@@ -179,14 +334,23 @@ pub fn print_tables(reports: &[EvalReport]) {
     }
 }
 
-pub fn run(args: Args) -> anyhow::Result<()> {
-    let map = open(&args.map)?;
-    let same = args.map == args.query;
-    let query = if same { None } else { Some(open(&args.query)?) };
-    let query_ref: &dyn Sequence = query.as_deref().unwrap_or(map.as_ref());
-    let reports = execute(&Plan {
-        map: map.as_ref(),
-        query: query_ref,
+/// The default cache of --sim-seeds: $XDG_CACHE_HOME/solvr, else ~/.cache/solvr.
+fn default_cache() -> Option<PathBuf> {
+    let base = std::env::var_os("XDG_CACHE_HOME")
+        .map(PathBuf::from)
+        .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache")))?;
+    Some(base.join("solvr").join("eval"))
+}
+
+fn plan<'a>(
+    args: &'a Args,
+    map: &'a dyn Sequence,
+    query: &'a dyn Sequence,
+    same: bool,
+) -> Plan<'a> {
+    Plan {
+        map,
+        query,
         same,
         descriptors: args.descriptors,
         model: args.model.as_deref(),
@@ -196,8 +360,82 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         window: args.window,
         split_seconds: args.split_seconds,
         max_query_frames: args.max_query_frames,
+        query_source: args.query_source,
+        fov_crop: !args.no_fov_crop,
+        cache: None,
+        true_depth: None,
         quiet: args.json,
-    })?;
+    }
+}
+
+/// `--sim-seeds`: every town evaluated alone, then pooled per registration method.
+fn run_towns(args: &Args) -> anyhow::Result<()> {
+    if args.sim_frames < 20 {
+        anyhow::bail!("--sim-frames must be at least 20, got {}", args.sim_frames);
+    }
+    let cache = args.cache.clone().or_else(default_cache);
+    let mut rows: Vec<Vec<pooled::TownRow>> = vec![Vec::new(); args.registration.len()];
+    for &seed in &args.sim_seeds {
+        let (_, mapping, query) =
+            solvr_sim::town_runs(seed, &solvr_sim::TownConfig::default(), args.sim_frames)?;
+        if !args.json {
+            eprintln!("town {seed}: {} + {} frames", mapping.len(), query.len());
+        }
+        let mut p = plan(args, &mapping, &query, false);
+        p.modes = &args.mode[..1];
+        p.cache = cache.clone();
+        if args.depth == DepthSource::True {
+            p.true_depth = Some(&query);
+        }
+        for (k, e) in execute(&p)?.into_iter().enumerate() {
+            rows[k].push(pooled::TownRow {
+                seed,
+                report: e.report,
+                hits: e.hits,
+            });
+        }
+    }
+    let source = args.query_source.to_string();
+    let pooled: Vec<pooled::Pooled> = rows
+        .iter()
+        .map(|r| pooled::pool(r, &source))
+        .collect::<solvr_core::Result<_>>()?;
+    if let Some(dir) = &args.out {
+        let all: Vec<EvalReport> = rows.iter().flatten().map(|r| r.report.clone()).collect();
+        solvr_eval::write_outputs(dir, &all)?;
+        let json = serde_json::to_vec_pretty(&pooled)?;
+        solvr_core::atomic::write_atomic(dir.join("pooled.json"), &json)?;
+    }
+    if args.json {
+        let v = if pooled.len() == 1 {
+            serde_json::to_string(&pooled[0])?
+        } else {
+            serde_json::to_string(&pooled)?
+        };
+        println!("{v}");
+    } else {
+        for t in report::pooled_tables(&pooled) {
+            println!("{}", t.to_text());
+        }
+    }
+    Ok(())
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    if !args.sim_seeds.is_empty() {
+        return run_towns(&args);
+    }
+    let (Some(map_spec), Some(query_spec)) = (&args.map, &args.query) else {
+        anyhow::bail!("eval needs --map and --query, or --sim-seeds");
+    };
+    let map = open(map_spec)?;
+    let same = map_spec == query_spec;
+    let query = if same { None } else { Some(open(query_spec)?) };
+    let query_ref: &dyn Sequence = query.as_deref().unwrap_or(map.as_ref());
+    let reports: Vec<EvalReport> = execute(&plan(&args, map.as_ref(), query_ref, same))?
+        .into_iter()
+        .map(|e| e.report)
+        .collect();
     if let Some(dir) = &args.out {
         let files = solvr_eval::write_outputs(dir, &reports)?;
         if !args.json {

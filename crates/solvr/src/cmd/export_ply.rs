@@ -29,7 +29,7 @@ pub struct Args {
     /// A range of frames: `A..B` (B excluded) or `A..=B`.
     #[arg(long)]
     pub frames: Option<String>,
-    /// Output PLY file.
+    /// Output file; its extension decides the format: .ply, .pcd or .bin (KITTI).
     #[arg(long)]
     pub out: PathBuf,
     /// Voxel size (m) for downsampling.
@@ -61,6 +61,14 @@ fn parse_range(s: &str) -> anyhow::Result<Range<usize>> {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
+    // The format is known from the name: refuse a wrong one before reading any scan.
+    let ext = args.out.extension().and_then(|e| e.to_str()).unwrap_or("");
+    if !matches!(ext.to_ascii_lowercase().as_str(), "ply" | "pcd" | "bin") {
+        bail!(
+            "{}: unknown output format {ext:?} (.ply, .pcd or .bin)",
+            args.out.display()
+        );
+    }
     let seq = solvr_io::open(&args.dataset, args.seq.as_deref(), args.format)?;
     let range = match (&args.frame, &args.frames) {
         (Some(i), _) => *i..*i + 1,
@@ -86,7 +94,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         pb.set_position((i + 1 - start) as u64)
     })?;
     pb.finish_and_clear();
-    solvr_io::ply::write_ply(&args.out, &map, &[])?;
+    solvr_io::write_cloud(&args.out, &map)?;
     let skipped = range.len() - used;
     println!(
         "wrote {} points from {used} scan(s) of {} to {}{}",

@@ -13,6 +13,7 @@ pub struct Args {
     pub map: PathBuf,
     /// Query dataset folder.
     pub dataset: PathBuf,
+    /// Sequence within the dataset (KITTI odometry: 06; KITTI raw: the drive number).
     #[arg(long)]
     pub seq: Option<String>,
     /// Weights for a learned map (default: the `model` recorded in the database).
@@ -23,8 +24,10 @@ pub struct Args {
     /// submap to a LiDAR scan here; see BENCHMARK.md).
     #[arg(long, default_value = "csm")]
     pub registration: Method,
+    /// Submap mode: bayes (occupancy fusion), naive (concatenation) or single (one frame).
     #[arg(long, default_value = "bayes")]
     pub mode: Mode,
+    /// Partial submaps per complete submap (odd). Default: the learned weights' window, else 7.
     #[arg(long)]
     pub window: Option<usize>,
     /// Trajectory prefix: writes PREFIX.kitti.txt and PREFIX.tum.txt (estimated world_from_cam of
@@ -64,6 +67,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         mode: args.mode,
         ..SubmapConfig::default()
     };
+    // The submaps are made the way the weights' training submaps were, unless told otherwise.
+    if let Some(r) = describer.recipe() {
+        cfg.window = r.window;
+        cfg.voxel = r.fusion_voxel;
+    }
     if let Some(w) = args.window {
         cfg.window = w;
     }

@@ -23,6 +23,10 @@ pub struct Args {
     /// EgoNN's single-threshold baseline: use this α for both positives (the ablation).
     #[arg(long)]
     single_threshold: Option<f32>,
+    /// Build (or read) the training and validation sets, print their sizes and stop: fills the
+    /// cache ahead of a long run, e.g. on more threads than the run itself uses.
+    #[arg(long)]
+    prepare_only: bool,
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
@@ -59,6 +63,19 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if let Some((_, b)) = current.lock().unwrap_or_else(|e| e.into_inner()).take() {
         b.finish_and_clear();
     }
+    if args.prepare_only {
+        for (role, sets) in [("train", &train), ("val", &val)] {
+            for s in sets {
+                println!(
+                    "{role} {}: {} submaps, {} scans",
+                    s.name,
+                    s.submaps.len(),
+                    s.scans.len()
+                );
+            }
+        }
+        return Ok(());
+    }
     let mut bar: Option<indicatif::ProgressBar> = None;
     let json = args.json;
     let pair_on = cfg.loss_weights.lidar_pair > 0.0;
@@ -89,9 +106,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             if let Some(b) = &bar {
                 b.inc(1);
                 b.set_message(format!(
-                    "ep {epoch} L {:.3} (trip {:.3} desc {:.3} pc {:.3} p2p {:.3}{})",
+                    "ep {epoch} L {:.3} (global {:.3} desc {:.3} pc {:.3} p2p {:.3}{})",
                     losses.total,
-                    losses.triplet,
+                    losses.global,
                     losses.descriptor,
                     losses.chamfer,
                     losses.point_to_point,
@@ -101,11 +118,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
         solvr_train::Event::Epoch(r) => {
             let line = format!(
-                "epoch {:>3}  lr {:.0e}  loss {:.4}  triplet {:.4}  desc {:.4}  chamfer {:.4}  p2p {:.4}{}  R@1 {}  {:.1} s",
+                "epoch {:>3}  lr {:.0e}  loss {:.4}  global {:.4}  desc {:.4}  chamfer {:.4}  p2p {:.4}{}  R@1 {}  {:.1} s",
                 r.epoch,
                 r.lr,
                 r.losses.total,
-                r.losses.triplet,
+                r.losses.global,
                 r.losses.descriptor,
                 r.losses.chamfer,
                 r.losses.point_to_point,
@@ -133,7 +150,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     let mut curve_set = vec![
         ("total", series(|l| l.total)),
-        ("triplet", series(|l| l.triplet)),
+        ("global", series(|l| l.global)),
         ("descriptor", series(|l| l.descriptor)),
         ("chamfer", series(|l| l.chamfer)),
         ("point-to-point", series(|l| l.point_to_point)),
@@ -158,11 +175,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         );
         if let Some(last) = summary.history.last() {
             println!(
-                "final     loss {:.4}  R@1 {}",
+                "final     loss {:.4}  validation R@1 {}",
                 last.losses.total,
                 fmt_recall(last.recall_at_1)
             );
         }
+        println!(
+            "training anchors R@1 {} (memorisation, deployed mode)",
+            fmt_recall(summary.anchor_recall_at_1)
+        );
     }
     Ok(())
 }
