@@ -203,11 +203,13 @@ fn queries(p: &Plan, q: std::ops::Range<usize>, cfg: &SubmapConfig) -> anyhow::R
     let Some(cache) = &p.cache else {
         return Ok(make()?);
     };
-    let key = serde_json::json!({
+    let mut key = serde_json::json!({
         "query": p.query.name(), "frames": [q.start, q.end], "submap": cfg, "sgm": SgmConfig::default(),
-        "true_depth": p.true_depth.is_some(),
-    })
-    .to_string();
+    });
+    if p.true_depth.is_some() {
+        key["true_depth"] = true.into();
+    }
+    let key = key.to_string();
     let dir = cache.join(format!("{:016x}", fnv1a(key.as_bytes())));
     Ok(pooled::cached_submaps(&dir, &key, cfg, make)?)
 }
