@@ -79,7 +79,7 @@ impl Default for Classical {
         Self {
             scancontext: ScanContextConfig::default(),
             fpfh: FpfhConfig::default(),
-            submap_elevation_deg: Some(solvr_net::quant::HDL64_ELEVATION_DEG),
+            submap_elevation_deg: Some(solvr_core::elevation::HDL64_ELEVATION_DEG),
         }
     }
 }
@@ -99,11 +99,8 @@ impl Describer for Classical {
         let cropped;
         let cloud = match (source, self.submap_elevation_deg) {
             (Source::Submap, Some(fov)) => {
-                let q = solvr_net::Quantisation {
-                    submap_elevation_deg: Some(fov),
-                    ..Default::default()
-                };
-                cropped = q.fov_crop(cloud);
+                let fov = solvr_core::elevation::ElevationWindow::from_deg(fov);
+                cropped = cloud.filtered(|p| fov.contains(p));
                 &cropped
             }
             _ => cloud,
@@ -280,8 +277,8 @@ impl RegistrationConfig {
     }
 }
 
-/// depth → fuse: the complete submaps of frames `first..first + n` of a sequence. Frame indices
-/// in the result are the sequence's.
+/// depth → fuse: the complete submaps of frames `first..first + n` of a sequence, with depth
+/// from a matcher. Frame indices in the result are the sequence's.
 pub fn query_submaps(
     seq: &dyn Sequence,
     frames: std::ops::Range<usize>,
@@ -291,15 +288,33 @@ pub fn query_submaps(
 ) -> Result<Vec<Submap>> {
     let calib: Calibration = seq.calib().clone();
     let first = frames.start;
+    submaps_from_depth(
+        seq,
+        frames,
+        |i| {
+            let (l, r) = seq.stereo(first + i)?;
+            depth.estimate(&l, &r, &calib)
+        },
+        config,
+        progress,
+    )
+}
+
+/// fuse: the complete submaps of frames `first..first + n` of a sequence, with frame i's depth
+/// from `depth_of(i)` (i counted from `first`; a matcher, or a simulator's exact depth).
+pub fn submaps_from_depth(
+    seq: &dyn Sequence,
+    frames: std::ops::Range<usize>,
+    depth_of: impl Fn(usize) -> Result<solvr_core::DepthImage> + Sync,
+    config: &SubmapConfig,
+    progress: &dyn Fn(usize),
+) -> Result<Vec<Submap>> {
+    let first = frames.start;
     let n = frames.len();
     let poses: Vec<Iso3> = frames.clone().map(|i| seq.world_from_cam(i)).collect();
-    let depth_of = |i: usize| {
-        let (l, r) = seq.stereo(first + i)?;
-        depth.estimate(&l, &r, &calib)
-    };
     // The next frame's depth is computed while this one is fused.
     let mut subs = solvr_core::pipeline::prefetch(n, depth_of, |next| {
-        solvr_submap::build_submaps(next, n, &poses, &calib, config, progress)
+        solvr_submap::build_submaps(next, n, &poses, seq.calib(), config, progress)
     })?;
     for s in &mut subs {
         s.ref_frame += first;

@@ -5,8 +5,8 @@
 //! depend on the descriptors, so they are cached: a second evaluation of other weights on the
 //! same towns only describes, retrieves and registers.
 
-use crate::protocol::Geometry;
-use crate::report::EvalReport;
+use crate::protocol::{self, Geometry, PairResult, RegSummary};
+use crate::report::{EvalReport, RecallReport};
 use nalgebra::Vector3;
 use serde::Serialize;
 use solvr_core::{Error, Iso3, Result};
@@ -108,28 +108,6 @@ pub struct TownRow {
     pub hits: Vec<QueryHit>,
 }
 
-/// Pooled recall (keys as in a single evaluation's `recall`).
-#[derive(Clone, Debug, Default, Serialize)]
-pub struct PooledRecall {
-    pub r1_5m: Option<f64>,
-    pub r5_5m: Option<f64>,
-    pub r1_20m: Option<f64>,
-    pub r5_20m: Option<f64>,
-    pub evaluated_5m: usize,
-    pub evaluated_20m: usize,
-}
-
-/// Pooled registration (keys as in a single evaluation's `top1` / `comprehensive`).
-#[derive(Clone, Debug, Default, Serialize)]
-pub struct PooledReg {
-    pub pairs: usize,
-    pub successes: usize,
-    pub acc: Option<f64>,
-    /// Means over the towns' pairs, weighted by their pair counts.
-    pub rre_deg: Option<f64>,
-    pub rte_m: Option<f64>,
-}
-
 #[derive(Clone, Debug, Serialize)]
 pub struct PooledRevisit {
     pub revisit: Revisit,
@@ -137,7 +115,8 @@ pub struct PooledRevisit {
     pub recall: GroupRecall,
 }
 
-/// The pooled evaluation of one (descriptors, registration) over many towns.
+/// The pooled evaluation of one (descriptors, registration) over many towns; `recall`, `top1`
+/// and `comprehensive` have a single evaluation's keys.
 #[derive(Clone, Debug, Serialize)]
 pub struct Pooled {
     pub descriptors: String,
@@ -145,10 +124,10 @@ pub struct Pooled {
     pub query_source: String,
     pub towns: Vec<u64>,
     pub queries: usize,
-    pub recall: PooledRecall,
+    pub recall: RecallReport,
     pub by_revisit: Vec<PooledRevisit>,
-    pub top1: PooledReg,
-    pub comprehensive: PooledReg,
+    pub top1: RegSummary,
+    pub comprehensive: RegSummary,
     pub per_town: Vec<TownSummary>,
 }
 
@@ -164,48 +143,62 @@ pub struct TownSummary {
     pub comprehensive_acc: Option<f64>,
 }
 
-fn weighted(parts: &[(Option<f64>, usize)]) -> Option<f64> {
-    let (s, n) = parts.iter().fold((0.0, 0usize), |(s, n), (v, k)| match v {
-        Some(v) => (s + v * *k as f64, n + k),
+/// The mean of per-town fractions weighted by how many queries each town evaluated: the
+/// fraction over all towns' queries at once.
+fn weighted(parts: impl Iterator<Item = (Option<f64>, usize)>) -> Option<f64> {
+    let (s, n) = parts.fold((0.0, 0usize), |(s, n), (v, k)| match v {
+        Some(v) => (s + v * k as f64, n + k),
         None => (s, n),
     });
     (n > 0).then(|| s / n as f64)
 }
 
-fn pool_reg(regs: &[&crate::protocol::RegSummary]) -> PooledReg {
-    let pairs = regs.iter().map(|r| r.pairs).sum();
-    let successes = regs.iter().map(|r| r.successes).sum();
-    PooledReg {
-        pairs,
-        successes,
-        acc: (pairs > 0).then(|| successes as f64 / pairs as f64),
-        rre_deg: weighted(
-            &regs
-                .iter()
-                .map(|r| (r.rre_deg, r.pairs))
-                .collect::<Vec<_>>(),
-        ),
-        rte_m: weighted(&regs.iter().map(|r| (r.rte_m, r.pairs)).collect::<Vec<_>>()),
+/// The towns' recall as one evaluation over all their queries.
+fn pool_recall(reports: &[&EvalReport]) -> RecallReport {
+    let r = |f: &dyn Fn(&RecallReport) -> (Option<f64>, usize)| {
+        weighted(reports.iter().map(|e| f(&e.recall)))
+    };
+    let curve = |f: &dyn Fn(&RecallReport) -> (&[Option<f64>], usize)| -> Vec<Option<f64>> {
+        let n = reports
+            .iter()
+            .map(|e| f(&e.recall).0.len())
+            .max()
+            .unwrap_or(0);
+        (0..n)
+            .map(|k| {
+                weighted(
+                    reports
+                        .iter()
+                        .map(|e| f(&e.recall))
+                        .map(|(c, w)| (c.get(k).copied().flatten(), w)),
+                )
+            })
+            .collect()
+    };
+    RecallReport {
+        r1_5m: r(&|x| (x.r1_5m, x.evaluated_5m)),
+        r5_5m: r(&|x| (x.r5_5m, x.evaluated_5m)),
+        r1_20m: r(&|x| (x.r1_20m, x.evaluated_20m)),
+        r5_20m: r(&|x| (x.r5_20m, x.evaluated_20m)),
+        evaluated_5m: reports.iter().map(|e| e.recall.evaluated_5m).sum(),
+        evaluated_20m: reports.iter().map(|e| e.recall.evaluated_20m).sum(),
+        curve_5m: curve(&|x| (&x.curve_5m, x.evaluated_5m)),
+        curve_20m: curve(&|x| (&x.curve_20m, x.evaluated_20m)),
+        chance_r1_5m: r(&|x| (x.chance_r1_5m, x.evaluated_5m)),
+        chance_r1_20m: r(&|x| (x.chance_r1_20m, x.evaluated_20m)),
     }
 }
 
-/// Pools towns evaluated with one (descriptors, registration).
+/// Pools towns evaluated with one (descriptors, registration): recall over all their queries,
+/// registration over all their pairs (the protocol's own summaries of the pooled pairs).
 pub fn pool(rows: &[TownRow], query_source: &str) -> Result<Pooled> {
     let first = rows
         .first()
         .ok_or_else(|| Error::invalid("no town to pool"))?;
+    let reports: Vec<&EvalReport> = rows.iter().map(|r| &r.report).collect();
     let hits: Vec<&QueryHit> = rows.iter().flat_map(|r| &r.hits).collect();
-    let r = |f: &dyn Fn(&EvalReport) -> (Option<f64>, usize)| {
-        weighted(&rows.iter().map(|t| f(&t.report)).collect::<Vec<_>>())
-    };
-    let five = GroupRecall::of(hits.iter().copied());
-    let recall = PooledRecall {
-        r1_5m: five.r1_5m,
-        r5_5m: five.r5_5m,
-        r1_20m: r(&|e| (e.recall.r1_20m, e.recall.evaluated_20m)),
-        r5_20m: r(&|e| (e.recall.r5_20m, e.recall.evaluated_20m)),
-        evaluated_5m: five.evaluated,
-        evaluated_20m: rows.iter().map(|t| t.report.recall.evaluated_20m).sum(),
+    let all = |f: &dyn Fn(&EvalReport) -> &Vec<PairResult>| -> Vec<PairResult> {
+        reports.iter().flat_map(|e| f(e).iter().cloned()).collect()
     };
     Ok(Pooled {
         descriptors: first.report.descriptors.clone(),
@@ -213,7 +206,7 @@ pub fn pool(rows: &[TownRow], query_source: &str) -> Result<Pooled> {
         query_source: query_source.to_string(),
         towns: rows.iter().map(|t| t.seed).collect(),
         queries: rows.iter().map(|t| t.report.queries).sum(),
-        recall,
+        recall: pool_recall(&reports),
         by_revisit: Revisit::ALL
             .iter()
             .map(|&k| PooledRevisit {
@@ -221,13 +214,8 @@ pub fn pool(rows: &[TownRow], query_source: &str) -> Result<Pooled> {
                 recall: GroupRecall::of(hits.iter().copied().filter(|h| h.revisit == k)),
             })
             .collect(),
-        top1: pool_reg(&rows.iter().map(|t| &t.report.top1).collect::<Vec<_>>()),
-        comprehensive: pool_reg(
-            &rows
-                .iter()
-                .map(|t| &t.report.comprehensive)
-                .collect::<Vec<_>>(),
-        ),
+        top1: protocol::top1_summary(&all(&|e| &e.top1_pairs)),
+        comprehensive: protocol::comprehensive_summary(&all(&|e| &e.comprehensive_pairs)),
         per_town: rows
             .iter()
             .map(|t| {
@@ -269,7 +257,8 @@ pub fn lidar_queries(
 }
 
 /// Query submaps read from `dir` when a complete earlier build is there (`key.txt` equal to
-/// `key`), otherwise made by `make` and written there (under a temporary name, renamed whole).
+/// `key`), otherwise made by `make` and written there whole ([`solvr_io::posed`]: the clouds
+/// and poses, plus each submap's reference and frame range in `frames.txt`).
 pub fn cached_submaps(
     dir: &Path,
     key: &str,
@@ -280,30 +269,20 @@ pub fn cached_submaps(
         return read_submaps(dir, config);
     }
     let subs = make()?;
-    let tmp = dir.with_extension(format!("partial{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&tmp);
-    std::fs::create_dir_all(&tmp).map_err(|e| Error::io(&tmp, e))?;
-    let mut frames = String::new();
-    for (k, s) in subs.iter().enumerate() {
-        solvr_io::bin::write_bin(&tmp.join(format!("{k:06}.bin")), &s.cloud)?;
-        frames.push_str(&format!(
-            "{} {} {}\n",
-            s.ref_frame, s.frames.start, s.frames.end
-        ));
-    }
-    let poses: Vec<Iso3> = subs.iter().map(|s| s.world_from_vvelo).collect();
-    solvr_io::trajectory::write_kitti(&tmp.join("poses.txt"), &poses)?;
-    std::fs::write(tmp.join("frames.txt"), frames).map_err(|e| Error::io(&tmp, e))?;
-    std::fs::write(tmp.join("key.txt"), key).map_err(|e| Error::io(&tmp, e))?;
-    if dir.exists() {
-        std::fs::remove_dir_all(dir).map_err(|e| Error::io(dir, e))?;
-    }
-    std::fs::rename(&tmp, dir).map_err(|e| Error::io(dir, e))?;
+    solvr_io::posed::replace_dir(dir, |tmp| {
+        let items = subs.iter().map(|s| (&s.cloud, s.world_from_vvelo));
+        solvr_io::posed::write_posed(tmp, "submaps", items)?;
+        let frames: String = (subs.iter())
+            .map(|s| format!("{} {} {}\n", s.ref_frame, s.frames.start, s.frames.end))
+            .collect();
+        std::fs::write(tmp.join("frames.txt"), frames).map_err(|e| Error::io(tmp, e))?;
+        std::fs::write(tmp.join("key.txt"), key).map_err(|e| Error::io(tmp, e))
+    })?;
     Ok(subs)
 }
 
 fn read_submaps(dir: &Path, config: &SubmapConfig) -> Result<Vec<Submap>> {
-    let poses = solvr_io::trajectory::read_trajectory(&dir.join("poses.txt"))?;
+    let posed = solvr_io::posed::read_posed(dir, "submaps")?;
     let path = dir.join("frames.txt");
     let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
     let frames: Vec<[usize; 3]> = text
@@ -318,20 +297,18 @@ fn read_submaps(dir: &Path, config: &SubmapConfig) -> Result<Vec<Submap>> {
                 .map_err(|_| Error::parse(&path, n + 1, "want 3 frame numbers"))
         })
         .collect::<Result<_>>()?;
-    if frames.len() != poses.len() {
-        return Err(Error::file(dir, "poses.txt and frames.txt disagree"));
+    if frames.len() != posed.len() {
+        return Err(Error::file(dir, "submaps.txt and frames.txt disagree"));
     }
-    (poses.into_iter().zip(frames).enumerate())
-        .map(|(k, ((_, pose), [r, a, b]))| {
-            Ok(Submap {
-                cloud: solvr_io::bin::read_bin(&dir.join(format!("{k:06}.bin")))?,
-                world_from_vvelo: pose,
-                ref_frame: r,
-                frames: a..b,
-                mode: config.mode,
-            })
+    Ok((posed.into_iter().zip(frames))
+        .map(|((cloud, pose), [r, a, b])| Submap {
+            cloud,
+            world_from_vvelo: pose,
+            ref_frame: r,
+            frames: a..b,
+            mode: config.mode,
         })
-        .collect()
+        .collect())
 }
 
 #[cfg(test)]

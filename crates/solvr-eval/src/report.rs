@@ -378,15 +378,11 @@ pub fn write_outputs(dir: &Path, reports: &[EvalReport]) -> Result<Vec<PathBuf>>
     Ok(written)
 }
 
-fn pct_of(v: Option<f64>) -> String {
-    v.map_or("–".into(), |x| format!("{:.1} %", 100.0 * x))
-}
-
 /// The tables of a pooled evaluation: one line per (descriptors, registration); then per
 /// revisit type; then per town.
 pub fn pooled_tables(pooled: &[crate::pooled::Pooled]) -> Vec<Table> {
     let mut main = Table::new(
-        "Pooled over towns",
+        "Pooled over towns (recall and success %)",
         &[
             "queries",
             "source",
@@ -403,11 +399,11 @@ pub fn pooled_tables(pooled: &[crate::pooled::Pooled]) -> Vec<Table> {
         ],
     );
     let mut by_kind = Table::new(
-        "Recall at 5 m by revisit type",
+        "Recall at 5 m by revisit type (%)",
         &["descriptors", "revisit", "queries", "R@1 5 m", "R@5 5 m"],
     );
     let mut towns = Table::new(
-        "Per town",
+        "Per town (%)",
         &[
             "descriptors",
             "registration",
@@ -426,13 +422,13 @@ pub fn pooled_tables(pooled: &[crate::pooled::Pooled]) -> Vec<Table> {
             p.query_source.clone(),
             p.descriptors.clone(),
             p.registration.clone(),
-            pct_of(r.r1_5m),
-            pct_of(r.r5_5m),
-            pct_of(r.r1_20m),
-            pct_of(r.r5_20m),
+            pct(r.r1_5m),
+            pct(r.r5_5m),
+            pct(r.r1_20m),
+            pct(r.r5_20m),
             r.evaluated_5m.to_string(),
-            pct_of(p.top1.acc),
-            pct_of(p.comprehensive.acc),
+            pct(p.top1.acc),
+            pct(p.comprehensive.acc),
             p.comprehensive.pairs.to_string(),
         ]);
         for k in &p.by_revisit {
@@ -440,8 +436,8 @@ pub fn pooled_tables(pooled: &[crate::pooled::Pooled]) -> Vec<Table> {
                 p.descriptors.clone(),
                 format!("{:?}", k.revisit).to_lowercase(),
                 k.recall.evaluated.to_string(),
-                pct_of(k.recall.r1_5m),
-                pct_of(k.recall.r5_5m),
+                pct(k.recall.r1_5m),
+                pct(k.recall.r5_5m),
             ]);
         }
         for t in &p.per_town {
@@ -451,9 +447,9 @@ pub fn pooled_tables(pooled: &[crate::pooled::Pooled]) -> Vec<Table> {
                 t.seed.to_string(),
                 t.queries.to_string(),
                 t.evaluated_5m.to_string(),
-                pct_of(t.r1_5m),
-                pct_of(t.r5_5m),
-                pct_of(t.comprehensive_acc),
+                pct(t.r1_5m),
+                pct(t.r5_5m),
+                pct(t.comprehensive_acc),
             ]);
         }
     }

@@ -12,6 +12,7 @@ pub mod pcd;
 pub mod ply;
 pub mod png;
 mod points;
+pub mod posed;
 pub mod raw;
 mod scalar;
 mod seq;

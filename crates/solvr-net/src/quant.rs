@@ -20,8 +20,8 @@ pub struct Quantisation {
     pub submap_elevation_deg: Option<[f32; 2]>,
 }
 
-/// The HDL-64E's vertical field of view (degrees).
-pub const HDL64_ELEVATION_DEG: [f32; 2] = [-24.8, 2.0];
+use solvr_core::elevation::ElevationWindow;
+pub use solvr_core::elevation::HDL64_ELEVATION_DEG;
 
 impl Default for Quantisation {
     fn default() -> Self {
@@ -38,34 +38,15 @@ impl Default for Quantisation {
 
 impl Quantisation {
     /// [`Quantisation::preprocess`] for one branch: a submap is also cropped to the map
-    /// LiDAR's vertical field of view ([`Quantisation::fov_crop`]).
+    /// LiDAR's vertical field of view (`submap_elevation_deg`).
     pub fn preprocess_for(&self, cloud: &PointCloud, branch: crate::Branch) -> Vec<[f32; 3]> {
         let mut pts = self.preprocess(cloud);
-        if branch == crate::Branch::Submap {
-            pts.retain(|p| self.in_fov(p));
+        if branch == crate::Branch::Submap
+            && let Some(fov) = self.submap_elevation_deg.map(ElevationWindow::from_deg)
+        {
+            pts.retain(|p| fov.contains(p));
         }
         pts
-    }
-
-    /// Whether the map LiDAR could see `p` (virtual LiDAR frame): always without a crop.
-    pub fn in_fov(&self, p: &[f32; 3]) -> bool {
-        self.submap_elevation_deg.is_none_or(|[lo, hi]| {
-            let e = p[2].atan2((p[0] * p[0] + p[1] * p[1]).sqrt()).to_degrees();
-            e >= lo && e <= hi
-        })
-    }
-
-    /// The submap crop as a cloud: what the network sees of a submap before quantisation,
-    /// for anything else that should see the same (ScanContext on a submap, the inlier ratio).
-    pub fn fov_crop(&self, cloud: &PointCloud) -> PointCloud {
-        PointCloud::new(
-            cloud
-                .points
-                .iter()
-                .filter(|p| self.in_fov(p))
-                .copied()
-                .collect(),
-        )
     }
 
     /// Drops (0, 0, 0) and non-finite points, the ground and everything beyond the radius.

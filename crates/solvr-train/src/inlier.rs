@@ -19,6 +19,7 @@
 use rayon::prelude::*;
 use rustc_hash::FxHashMap;
 use serde::{Deserialize, Serialize};
+use solvr_core::elevation::{ElevationWindow, HDL64_ELEVATION_DEG};
 use solvr_core::voxel::{voxel_downsample, voxel_key};
 use solvr_core::{Iso3, PointCloud, Result};
 use std::path::Path;
@@ -45,7 +46,7 @@ impl Default for InlierConfig {
             radius: 40.0,
             voxel: 0.3,
             inlier_dist: 0.5,
-            lidar_fov_deg: Some([-24.8, 2.0]),
+            lidar_fov_deg: Some(HDL64_ELEVATION_DEG),
         }
     }
 }
@@ -114,18 +115,12 @@ pub fn ratio_prepared(
         return 0.0;
     }
     let m = scan_from_submap.to_homogeneous().cast::<f32>();
-    // tan of the beam limits: elevation test without atan2 per point.
-    let fov = cfg
-        .lidar_fov_deg
-        .map(|[lo, hi]| (lo.to_radians().tan(), hi.to_radians().tan()));
+    let fov = cfg.lidar_fov_deg.map(ElevationWindow::from_deg);
     let (mut seen, mut inliers) = (0usize, 0usize);
     for p in &submap.points {
         let q = m.transform_point(&nalgebra::Point3::new(p[0], p[1], p[2]));
-        if let Some((lo, hi)) = fov {
-            let r = (q.x * q.x + q.y * q.y).sqrt();
-            if q.z < lo * r || q.z > hi * r {
-                continue;
-            }
+        if fov.is_some_and(|w| !w.contains(&[q.x, q.y, q.z])) {
+            continue;
         }
         seen += 1;
         inliers += scan.has_neighbour(&[q.x, q.y, q.z], cfg.inlier_dist) as usize;
@@ -215,16 +210,7 @@ pub fn compute_table(
     }
 }
 
-/// 64-bit FNV-1a, stable across runs and platforms, to key the disk cache by content.
-pub fn fnv1a(bytes: &[u8], mut h: u64) -> u64 {
-    for b in bytes {
-        h ^= *b as u64;
-        h = h.wrapping_mul(0x100_0000_01b3);
-    }
-    h
-}
-
-pub const FNV_OFFSET: u64 = 0xcbf2_9ce4_8422_2325;
+pub use solvr_core::hash::{FNV_OFFSET, fnv1a};
 
 /// A content key of the clouds, poses and parameters that determine a table.
 pub fn table_key(

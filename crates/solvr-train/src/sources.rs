@@ -17,9 +17,9 @@
 use crate::dataset::{Drives, Place, TrainSet};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
-use solvr_core::voxel::voxel_downsample;
 use solvr_core::{Error, Iso3, Result};
 use solvr_io::Sequence;
+use solvr_net::{Branch, InputRecipe};
 use solvr_stereo::{DepthEstimator, Sgm, SgmConfig};
 use solvr_submap::{Mode, SubmapConfig};
 use std::path::Path;
@@ -67,6 +67,19 @@ impl SourceConfig {
             mode: self.mode,
             window: self.window,
             ..SubmapConfig::default()
+        }
+    }
+
+    /// How these sources make the network's clouds, as the weights record it: the trainer's
+    /// sets and every command that feeds the network prepare clouds with this one recipe.
+    pub fn recipe(&self) -> InputRecipe {
+        InputRecipe {
+            window: self.window,
+            mode: self.mode.to_string(),
+            fusion_voxel: self.submap_config().voxel,
+            submap_voxel: self.submap_voxel,
+            scan_radius: self.scan_radius,
+            scan_voxel: self.scan_voxel,
         }
     }
 }
@@ -191,14 +204,12 @@ fn build(
         let kept = solvr_io::spaced_lidar_frames(*run, 0..run.len(), cfg.scan_spacing_m);
         let what = format!("{} scans", run.name());
         let done = std::sync::atomic::AtomicUsize::new(0);
+        let recipe = cfg.recipe();
         let scans: Vec<Option<Place>> = kept
             .par_iter()
             .map(|&i| {
                 let p = run.lidar(i)?.map(|c| Place {
-                    cloud: voxel_downsample(
-                        &c.finite().cropped_xy(cfg.scan_radius),
-                        cfg.scan_voxel,
-                    ),
+                    cloud: recipe.prepare(&c, Branch::Lidar),
                     world_from_frame: run.world_from_velo(i),
                 });
                 let k = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
@@ -317,50 +328,31 @@ fn cached(
         write_set(&dir, &set)?;
         set
     };
-    if cfg.submap_voxel > 0.0 {
-        set.submaps
-            .par_iter_mut()
-            .for_each(|p| p.cloud = voxel_downsample(&p.cloud, cfg.submap_voxel));
-    }
+    let recipe = cfg.recipe();
+    set.submaps
+        .par_iter_mut()
+        .for_each(|p| p.cloud = recipe.prepare(&p.cloud, Branch::Submap));
     Ok(set)
 }
 
-fn write_clouds(dir: &Path, places: &[Place]) -> Result<()> {
-    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
-    for (k, p) in places.iter().enumerate() {
-        solvr_io::bin::write_bin(&dir.join(format!("{k:06}.bin")), &p.cloud)?;
-    }
-    Ok(())
-}
-
 fn write_set(dir: &Path, set: &TrainSet) -> Result<()> {
-    let tmp = dir.with_extension("partial");
-    if tmp.exists() {
-        std::fs::remove_dir_all(&tmp).map_err(|e| Error::io(&tmp, e))?;
-    }
-    for (sub, places) in [("scans", &set.scans), ("submaps", &set.submaps)] {
-        write_clouds(&tmp.join(sub), places)?;
-        let poses: Vec<Iso3> = places.iter().map(|p| p.world_from_frame).collect();
-        solvr_io::trajectory::write_kitti(&tmp.join(format!("{sub}.txt")), &poses)?;
-    }
-    if dir.exists() {
-        std::fs::remove_dir_all(dir).map_err(|e| Error::io(dir, e))?;
-    }
-    std::fs::rename(&tmp, dir).map_err(|e| Error::io(dir, e))
+    solvr_io::posed::replace_dir(dir, |tmp| {
+        for (sub, places) in [("scans", &set.scans), ("submaps", &set.submaps)] {
+            let items = places.iter().map(|p| (&p.cloud, p.world_from_frame));
+            solvr_io::posed::write_posed(tmp, sub, items)?;
+        }
+        Ok(())
+    })
 }
 
 fn read_places(dir: &Path, sub: &str) -> Result<Vec<Place>> {
-    let poses = solvr_io::trajectory::read_trajectory(&dir.join(format!("{sub}.txt")))?;
-    poses
-        .into_par_iter()
-        .enumerate()
-        .map(|(k, (_, pose))| {
-            Ok(Place {
-                cloud: solvr_io::bin::read_bin(&dir.join(sub).join(format!("{k:06}.bin")))?,
-                world_from_frame: pose,
-            })
+    Ok(solvr_io::posed::read_posed(dir, sub)?
+        .into_iter()
+        .map(|(cloud, world_from_frame)| Place {
+            cloud,
+            world_from_frame,
         })
-        .collect()
+        .collect())
 }
 
 fn read_set(dir: &Path, name: &str) -> Result<TrainSet> {

@@ -143,17 +143,8 @@ pub fn model_config(name: &str) -> Result<ModelConfig> {
 /// The model configuration a run trains: the preset, with the run's input recipe (how its
 /// submaps and scans were made) recorded so that the weights carry it.
 pub fn recorded_model_config(cfg: &TrainConfig) -> Result<ModelConfig> {
-    let src = &cfg.data.source;
-    let sub = src.submap_config();
     Ok(ModelConfig {
-        recipe: solvr_net::InputRecipe {
-            window: src.window,
-            mode: src.mode.to_string(),
-            fusion_voxel: sub.voxel,
-            submap_voxel: src.submap_voxel,
-            scan_radius: src.scan_radius,
-            scan_voxel: src.scan_voxel,
-        },
+        recipe: cfg.data.source.recipe(),
         ..model_config(&cfg.model)?
     })
 }
@@ -291,9 +282,20 @@ pub fn split_hits<const R: usize>(
     radii: &[f64; R],
     retrieve: impl Fn(&[usize], &[usize]) -> Vec<Option<usize>>,
 ) -> [(usize, usize); R] {
+    hits_over(set, validation_splits(set, cross_drive), radii, retrieve)
+}
+
+/// (hits, evaluated) of Recall@1 at each radius, pooled over the given (queries, database)
+/// splits of `set`; ground-plane distances.
+fn hits_over<const R: usize>(
+    set: &TrainSet,
+    splits: Vec<(Vec<usize>, Vec<usize>)>,
+    radii: &[f64; R],
+    retrieve: impl Fn(&[usize], &[usize]) -> Vec<Option<usize>>,
+) -> [(usize, usize); R] {
     let (qp, dp) = set.positions();
     let mut out = [(0, 0); R];
-    for (q, d) in validation_splits(set, cross_drive) {
+    for (q, d) in splits {
         let r = retrieve(&q, &d);
         let qpos: Vec<_> = q.iter().map(|&i| qp[i]).collect();
         let dpos: Vec<_> = d.iter().map(|&i| dp[i]).collect();
@@ -330,10 +332,10 @@ fn mined_anchor_recall(
             .filter(|t| !t.pr_positives.is_empty())
             .map(|t| t.anchor)
             .collect();
-        let all: Vec<usize> = (0..dd.len()).collect();
-        let top = nearest_l2_among(&qd, &dd, &anchors, &all);
-        let qpos: Vec<_> = anchors.iter().map(|&a| m.sub_xy[a]).collect();
-        let (h, e) = hits_at_1(&top, &qpos, &m.scan_xy, cfg.val_radius);
+        let split = vec![(anchors, (0..dd.len()).collect())];
+        let [(h, e)] = hits_over(&m.set, split, &[cfg.val_radius], |q, d| {
+            nearest_l2_among(&qd, &dd, q, d)
+        });
         hits += h;
         n += e;
     }

@@ -27,22 +27,27 @@ fn f(v: &serde_json::Value, path: &[&str]) -> f64 {
         .unwrap_or_else(|| panic!("{path:?} is not a number: {x}"))
 }
 
+/// Runs a `--json` command, asserts it succeeded, and returns its last JSON line.
+fn json_of(cmd: &mut Command) -> serde_json::Value {
+    let out = cmd.output().unwrap();
+    assert!(
+        out.status.success(),
+        "{cmd:?} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    last_json(&out.stdout)
+}
+
 /// `solvr demo --size tiny --json` with `extra` arguments: its output folder and its report.
 fn tiny_demo(extra: &[&str]) -> (tempfile::TempDir, serde_json::Value) {
     let dir = tempfile::tempdir().unwrap();
-    let out = solvr()
-        .args(["demo", "--size", "tiny", "--json"])
-        .args(extra)
-        .arg("--out")
-        .arg(dir.path())
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "demo failed: {}",
-        String::from_utf8_lossy(&out.stderr)
+    let v = json_of(
+        solvr()
+            .args(["demo", "--size", "tiny", "--json"])
+            .args(extra)
+            .arg("--out")
+            .arg(dir.path()),
     );
-    let v = last_json(&out.stdout);
     (dir, v)
 }
 
@@ -134,27 +139,18 @@ fn kitti_raw_cross_modal() {
     let data = std::env::var_os("SOLVR_DATA").expect("needs SOLVR_DATA, the shared data folder: cargo test -- --include-ignored runs the data tests only with it set");
     let ds = std::path::Path::new(&data).join("kitti-raw/2011_09_26");
     let spec = format!("{}:0005", ds.display());
-    let out = solvr()
-        .args([
-            "eval",
-            "--map",
-            &spec,
-            "--query",
-            &spec,
-            "--window",
-            "3",
-            "--registration",
-            "csm",
-            "--json",
-        ])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "eval failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v = last_json(&out.stdout);
+    let v = json_of(solvr().args([
+        "eval",
+        "--map",
+        &spec,
+        "--query",
+        &spec,
+        "--window",
+        "3",
+        "--registration",
+        "csm",
+        "--json",
+    ]));
     assert_eq!(f(&v, &["candidates"]), 5.0, "the drive has 5 LiDAR scans");
     assert!(f(&v, &["queries"]) >= 2.0, "{v}");
     let pairs = f(&v, &["comprehensive", "pairs"]);
@@ -172,31 +168,25 @@ fn kitti_raw_cross_modal() {
 #[test]
 fn eval_pools_simulated_towns_with_lidar_queries() {
     let cache = tempfile::tempdir().unwrap();
-    let out = solvr()
-        .args([
-            "eval",
-            "--sim-seeds",
-            "3",
-            "--sim-frames",
-            "40",
-            "--query-source",
-            "lidar",
-            "--descriptors",
-            "scancontext",
-            "--registration",
-            "spectral",
-            "--json",
-            "--cache",
-        ])
-        .arg(cache.path())
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "eval failed: {}",
-        String::from_utf8_lossy(&out.stderr)
+    let v = json_of(
+        solvr()
+            .args([
+                "eval",
+                "--sim-seeds",
+                "3",
+                "--sim-frames",
+                "40",
+                "--query-source",
+                "lidar",
+                "--descriptors",
+                "scancontext",
+                "--registration",
+                "spectral",
+                "--json",
+                "--cache",
+            ])
+            .arg(cache.path()),
     );
-    let v = last_json(&out.stdout);
     assert_eq!(v["query_source"], "lidar", "{v}");
     assert_eq!(v["towns"], serde_json::json!([3]), "{v}");
     assert_eq!(v["per_town"].as_array().map(|a| a.len()), Some(1), "{v}");

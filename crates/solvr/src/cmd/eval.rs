@@ -5,6 +5,7 @@ use anyhow::Context;
 use solvr_core::Iso3;
 use solvr_eval::pipeline::{
     Classical, Describer, Method, RegistrationConfig, Source, make_describer, query_submaps,
+    submaps_from_depth,
 };
 use solvr_eval::runner::{self, Labels};
 use solvr_eval::{EvalReport, pooled, report};
@@ -142,7 +143,9 @@ pub struct Evaluated {
 fn describer_for(p: &Plan) -> anyhow::Result<Box<dyn Describer>> {
     if p.descriptors == DescriptorKind::ScanContext {
         return Ok(Box::new(Classical {
-            submap_elevation_deg: p.fov_crop.then_some(solvr_net::quant::HDL64_ELEVATION_DEG),
+            submap_elevation_deg: p
+                .fov_crop
+                .then_some(solvr_core::elevation::HDL64_ELEVATION_DEG),
             ..Classical::default()
         }));
     }
@@ -205,12 +208,16 @@ fn queries(p: &Plan, q: std::ops::Range<usize>, cfg: &SubmapConfig) -> anyhow::R
     };
     let mut key = serde_json::json!({
         "query": p.query.name(), "frames": [q.start, q.end], "submap": cfg, "sgm": SgmConfig::default(),
+        "layout": "posed",
     });
     if p.true_depth.is_some() {
         key["true_depth"] = true.into();
     }
     let key = key.to_string();
-    let dir = cache.join(format!("{:016x}", fnv1a(key.as_bytes())));
+    let dir = cache.join(format!(
+        "{:016x}",
+        solvr_core::hash::fnv1a(key.as_bytes(), solvr_core::hash::FNV_OFFSET)
+    ));
     Ok(pooled::cached_submaps(&dir, &key, cfg, make)?)
 }
 
@@ -221,22 +228,14 @@ fn true_depth_submaps(
     cfg: &SubmapConfig,
     progress: &dyn Fn(usize),
 ) -> solvr_core::Result<Vec<Submap>> {
-    let poses: Vec<Iso3> = q.clone().map(|i| sim.world_from_cam(i)).collect();
-    let max = SgmConfig::default().max_depth;
-    let mut depth = |i: usize| Ok(sim.true_depth(q.start + i, max));
-    let mut subs =
-        solvr_submap::build_submaps(&mut depth, q.len(), &poses, sim.calib(), cfg, progress)?;
-    for s in &mut subs {
-        s.ref_frame += q.start;
-        s.frames = s.frames.start + q.start..s.frames.end + q.start;
-    }
-    Ok(subs)
-}
-
-fn fnv1a(bytes: &[u8]) -> u64 {
-    bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, b| {
-        (h ^ *b as u64).wrapping_mul(0x0100_0000_01b3)
-    })
+    let (first, max) = (q.start, SgmConfig::default().max_depth);
+    submaps_from_depth(
+        sim,
+        q,
+        |i| Ok(sim.true_depth(first + i, max)),
+        cfg,
+        progress,
+    )
 }
 
 pub fn execute(p: &Plan) -> anyhow::Result<Vec<Evaluated>> {
