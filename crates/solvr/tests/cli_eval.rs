@@ -203,3 +203,28 @@ fn eval_pools_simulated_towns_with_lidar_queries() {
         "{v}"
     );
 }
+
+/// `--model` alone selects the learned descriptors: what a user with trained weights types.
+#[test]
+fn eval_with_a_model_uses_the_learned_descriptors() {
+    let weights = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../weights/solvr-small.safetensors");
+    let cache = tempfile::tempdir().unwrap();
+    let v = json_of(
+        solvr()
+            .args([
+                "eval",
+                "--sim-seeds",
+                "3",
+                "--sim-frames",
+                "30",
+                "--query-source",
+                "lidar",
+            ])
+            .args(["--registration", "spectral", "--json", "--model"])
+            .arg(&weights)
+            .arg("--cache")
+            .arg(cache.path()),
+    );
+    assert_eq!(v["descriptors"], "learned", "{v}");
+}

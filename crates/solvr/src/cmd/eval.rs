@@ -74,8 +74,10 @@ pub struct Args {
     /// (the network's crop, the default for both).
     #[arg(long)]
     pub no_fov_crop: bool,
-    #[arg(long, default_value = "scancontext")]
-    pub descriptors: DescriptorKind,
+    /// `learned` (the network of --model) or `scancontext` (ScanContext + FPFH keypoints).
+    /// Default: learned when --model is given, else scancontext.
+    #[arg(long)]
+    pub descriptors: Option<DescriptorKind>,
     /// Registration method(s), comma-separated for an ablation: spectral, ransac, csm.
     #[arg(long, default_value = "spectral", value_delimiter = ',')]
     pub registration: Vec<Method>,
@@ -353,7 +355,10 @@ fn plan<'a>(
         map,
         query,
         same,
-        descriptors: args.descriptors,
+        descriptors: args.descriptors.unwrap_or(match args.model {
+            Some(_) => DescriptorKind::Learned,
+            None => DescriptorKind::ScanContext,
+        }),
         model: args.model.as_deref(),
         keypoints: args.keypoints,
         modes: &args.mode,
