@@ -21,6 +21,7 @@ impl AtomicFile {
             .ok_or_else(|| Error::file(&target, "not a file name"))?
             .to_string_lossy()
             .into_owned();
+        remove_stale(&target, &format!(".{name}.tmp"));
         let tmp = target.with_file_name(format!(".{name}.tmp{}", std::process::id()));
         let f = std::fs::File::create(&tmp).map_err(|e| Error::io(&target, e))?;
         Ok(Self {
@@ -62,6 +63,39 @@ impl Drop for AtomicFile {
     }
 }
 
+/// Removes the temporary siblings of `target` named `{prefix}{PID}` whose process is gone: a
+/// killed run cannot remove its own, so the next run that writes the same target does. Only
+/// where a process's liveness can be read (`/proc`); elsewhere nothing is removed.
+pub fn remove_stale(target: &Path, prefix: &str) {
+    let dir = match target.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    if !Path::new("/proc/self").exists() {
+        return;
+    }
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for e in entries.flatten() {
+        let name = e.file_name();
+        let Some(pid) = name.to_str().and_then(|n| n.strip_prefix(prefix)) else {
+            continue;
+        };
+        let alive = pid
+            .parse::<u32>()
+            .is_ok_and(|p| Path::new(&format!("/proc/{p}")).exists());
+        if !pid.is_empty() && pid.bytes().all(|b| b.is_ascii_digit()) && !alive {
+            let p = e.path();
+            let _ = if p.is_dir() {
+                std::fs::remove_dir_all(&p)
+            } else {
+                std::fs::remove_file(&p)
+            };
+        }
+    }
+}
+
 /// Writes `bytes` to `path` atomically.
 pub fn write_atomic(path: impl AsRef<Path>, bytes: &[u8]) -> Result<()> {
     let path = path.as_ref();
@@ -92,5 +126,32 @@ mod tests {
             "no temporary left behind"
         );
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_dead_process_temporary_is_removed_by_the_next_write() {
+        let dir = tempfile_dir("stale");
+        let dead = dir.join(".c.txt.tmp999999999");
+        let live = dir.join(".c.txt.tmp1");
+        let other = dir.join(".d.txt.tmp999999999");
+        for p in [&dead, &live, &other] {
+            std::fs::write(p, b"left by a killed run").unwrap();
+        }
+        write_atomic(dir.join("c.txt"), b"new").unwrap();
+        if Path::new("/proc/self").exists() {
+            assert!(!dead.exists(), "a dead process's temporary stays");
+        }
+        assert!(
+            live.exists(),
+            "a live process's temporary is not ours to remove"
+        );
+        assert!(other.exists(), "another target's temporary is left alone");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    fn tempfile_dir(name: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("solvr-atomic-{name}-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        dir
     }
 }

@@ -58,10 +58,11 @@ pub fn write_times(path: &Path, times: &[f64]) -> Result<()> {
     write_text(path, &out)
 }
 
-/// Reads `times.txt`: one number per line.
+/// Reads `times.txt`: one number per line, increasing.
 pub fn read_times(path: &Path) -> Result<Vec<f64>> {
     let text = crate::text::read_to_string(path)?;
     let mut out = Vec::new();
+    let mut lines = Vec::new();
     for (i, l) in text.lines().enumerate() {
         if l.trim().is_empty() {
             continue;
@@ -75,7 +76,9 @@ pub fn read_times(path: &Path) -> Result<Vec<f64>> {
             ));
         }
         out.push(v[0]);
+        lines.push(i + 1);
     }
+    crate::text::check_increasing(path, lines.into_iter().zip(out.iter().copied()))?;
     Ok(out)
 }
 

@@ -210,6 +210,7 @@ pub(crate) fn open_kitti360(root: &Path, seq: Option<&str>) -> Result<FrameSeq> 
         .join(&drive)
         .join("image_00/timestamps.txt");
     let stamps = crate::text::read_frame_stamps(&ts, *ids.last().expect("non-empty"), &mut notes)?;
+    crate::text::check_increasing(&ts, ids.iter().map(|&id| (id + 1, stamps[id])))?;
     let t0 = stamps[ids[0]];
     let velo = root
         .join("data_3d_raw")

@@ -41,6 +41,10 @@ pub fn read_posed(dir: &Path, name: &str) -> Result<Vec<(PointCloud, Iso3)>> {
 /// Fills a folder under a temporary name with `fill`, then puts it in place of `dir` whole: a
 /// reader never sees half a folder, and an interrupted fill leaves `dir` as it was.
 pub fn replace_dir(dir: &Path, fill: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
+    let stale = dir.with_extension("partial");
+    if let Some(prefix) = stale.file_name().and_then(|n| n.to_str()) {
+        solvr_core::atomic::remove_stale(dir, prefix);
+    }
     let tmp = dir.with_extension(format!("partial{}", std::process::id()));
     if tmp.exists() {
         std::fs::remove_dir_all(&tmp).map_err(|e| Error::io(&tmp, e))?;

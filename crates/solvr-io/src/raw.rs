@@ -214,6 +214,7 @@ pub(crate) fn open_raw(path: &Path, seq: Option<&str>) -> Result<FrameSeq> {
     let ts_path = drive.join("image_00/timestamps.txt");
     let stamps =
         crate::text::read_frame_stamps(&ts_path, *found.last().expect("non-empty"), &mut notes)?;
+    crate::text::check_increasing(&ts_path, found.iter().map(|&id| (id + 1, stamps[id])))?;
     let t0 = stamps[found[0]];
 
     let oxts_dir = drive.join("oxts/data");

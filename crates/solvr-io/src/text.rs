@@ -221,6 +221,29 @@ pub(crate) fn read_frame_stamps(
     Ok(s)
 }
 
+/// Frames' timestamps must increase: a pose file evo or a TUM tool reads is ascending, and a
+/// velocity or a duration from equal times is meaningless. `stamps` are (line, seconds) in frame
+/// order; the first line whose time does not exceed the one before is the error.
+pub(crate) fn check_increasing(
+    path: &Path,
+    stamps: impl IntoIterator<Item = (usize, f64)>,
+) -> Result<()> {
+    let mut prev: Option<(usize, f64)> = None;
+    for (line, t) in stamps {
+        if let Some((pl, pt)) = prev
+            && t <= pt
+        {
+            return Err(Error::parse(
+                path,
+                line,
+                format!("timestamp {t} s is not after line {pl}'s {pt} s: times must increase"),
+            ));
+        }
+        prev = Some((line, t));
+    }
+    Ok(())
+}
+
 /// Largest frame number taken from a file name when nothing else bounds it (a KITTI-360 drive
 /// has under 20 000 frames).
 const MAX_FRAME: usize = 10_000_000;

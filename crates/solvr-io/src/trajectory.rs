@@ -20,7 +20,20 @@ pub fn write_kitti(path: &Path, poses: &[Iso3]) -> Result<()> {
     write_text(path, &out)
 }
 
+/// Writes a TUM trajectory; its timestamps must increase (evo and the TUM tools require it).
 pub fn write_tum(path: &Path, stamped: &[(f64, Iso3)]) -> Result<()> {
+    if let Some(k) = (1..stamped.len())
+        .find(|&k| stamped[k].0.partial_cmp(&stamped[k - 1].0) != Some(std::cmp::Ordering::Greater))
+    {
+        return Err(Error::invalid(format!(
+            "{}: pose {k}'s timestamp {} s is not after pose {}'s {} s: a TUM file must be \
+             ascending",
+            path.display(),
+            stamped[k].0,
+            k - 1,
+            stamped[k - 1].0
+        )));
+    }
     let mut out = String::from("# timestamp tx ty tz qx qy qz qw\n");
     for (t, p) in stamped {
         let tr = p.translation.vector;
@@ -136,6 +149,16 @@ mod tests {
             assert_eq!(Some(*ta), tb);
             assert!((a.to_homogeneous() - b.to_homogeneous()).abs().max() < 1e-14);
         }
+        // Equal times are refused before anything is written.
+        let mut still = stamped.clone();
+        still[3].0 = still[2].0;
+        let q = dir.join("still.txt");
+        let e = write_tum(&q, &still).unwrap_err().to_string();
+        assert!(
+            e.contains("pose 3's timestamp") && e.contains("ascending"),
+            "{e}"
+        );
+        assert!(!q.exists());
     }
 
     #[test]

@@ -463,6 +463,7 @@ proptest! {
         check_text(&p, &r)?;
         if let Ok(v) = r {
             prop_assert!(v.iter().all(|x| x.is_finite()));
+            prop_assert!(v.windows(2).all(|w| w[1] > w[0]));
         }
     }
 

@@ -119,6 +119,19 @@ fn odometry_bad_input() {
     std::fs::write(root.join("poses/07.txt"), &poses).unwrap();
     assert!(open(&root, None, None).is_ok());
 
+    // Times that stand still or run back: the line that does not increase is named.
+    let times = std::fs::read_to_string(s.join("times.txt")).unwrap();
+    for bad in ["1.037e-1", "0.05"] {
+        let mut lines: Vec<String> = times.lines().map(String::from).collect();
+        lines[2] = bad.into();
+        std::fs::write(s.join("times.txt"), lines.join("\n")).unwrap();
+        one_line(
+            &err_of(open(&root, None, None)),
+            &["times.txt:3:", "not after line 2", "must increase"],
+        );
+    }
+    std::fs::write(s.join("times.txt"), &times).unwrap();
+
     // A malformed calib.txt line.
     let calib_txt = std::fs::read_to_string(s.join("calib.txt")).unwrap();
     std::fs::write(

@@ -328,7 +328,23 @@ impl Model {
     /// Reads weights written by [`Model::save`]; refuses a missing or mismatching config,
     /// another format version, and missing, extra or mis-shaped tensors.
     pub fn load(path: &Path) -> Result<Model> {
+        // The file the user named comes first: a missing weight file is not a missing JSON.
+        if !path.is_file() {
+            return Err(Error::file(
+                path,
+                "no such weight file (a .safetensors file)",
+            ));
+        }
         let cpath = model_config_path(path);
+        if !cpath.is_file() {
+            return Err(Error::file(
+                path,
+                format!(
+                    "its configuration {} is missing (written beside the weights by `solvr train`)",
+                    cpath.display()
+                ),
+            ));
+        }
         let text = std::fs::read(&cpath).map_err(|e| Error::io(&cpath, e))?;
         let saved: SavedConfig = serde_json::from_slice(&text)
             .map_err(|e| Error::parse(&cpath, e.line(), e.to_string()))?;

@@ -156,6 +156,19 @@ fn save_load_gives_identical_outputs_and_checks_the_version() {
     std::fs::write(&cfg_path, text).unwrap();
     std::fs::write(&path, b"not safetensors").unwrap();
     assert!(Model::load(&path).is_err());
+    // A missing file is named as the user gave it, and a missing configuration as what it is.
+    let missing = dir.path().join("nonexist.safetensors");
+    let err = Model::load(&missing).err().expect("missing").to_string();
+    assert!(
+        err.contains("nonexist.safetensors") && !err.contains("nonexist.json"),
+        "{err}"
+    );
+    std::fs::remove_file(&cfg_path).unwrap();
+    let err = Model::load(&path).err().expect("no json").to_string();
+    assert!(
+        err.contains("m.safetensors") && err.contains("m.json is missing"),
+        "{err}"
+    );
 }
 
 #[test]

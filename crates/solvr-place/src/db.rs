@@ -1,7 +1,7 @@
 //! The map database: one safetensors file (a documented, self-describing layout), written atomically
 //! and read through a memory map.
 //!
-//! Layout, format version 2 (N entries, K keypoints and P structure points in total):
+//! Layout, format version 3 (N entries, K keypoints and P structure points in total):
 //!
 //! | tensor            | dtype | shape              | content                                        |
 //! |-------------------|-------|--------------------|------------------------------------------------|
@@ -18,10 +18,14 @@
 //! | `st_xyz`          | F32   | P × 3              | the scan's non-ground points on a coarse grid  |
 //!
 //! Structure points serve correspondence-free registration (`solvr_reg::csm`), whatever the
-//! descriptors. Version 1 files (no structure) are refused with a request to re-index.
+//! descriptors. Older versions are refused with a request to re-index.
 //!
-//! Metadata: `format = "solvr-map"`, `version = "2"`, `kind`, `name`, `global_dim`, `kp_dim`,
+//! Metadata: `format = "solvr-map"`, `version = "3"`, `checksum`, `kind`, `name`, `global_dim`, `kp_dim`,
 //! `sc_rings`, `sc_sectors`, plus any caller-supplied `meta.*` strings (e.g. the model file).
+//! `checksum` is the CRC-32 of every other metadata pair and every tensor's name, dtype, shape
+//! and bytes, in name order: a flipped byte anywhere is refused on load, not used (a flipped
+//! pose byte used to move an entry by metres with exit 0). Values are checked too: finite, poses
+//! rotations, frames below 2^40.
 //! The tensor data is copied out of the map once on load (safetensors does not align tensors, and
 //! retrieval wants aligned `f32` rows); the memory map avoids reading the file through a buffer.
 
@@ -33,7 +37,7 @@ use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 
 pub const FORMAT: &str = "solvr-map";
-pub const VERSION: u32 = 2;
+pub const VERSION: u32 = 3;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -375,6 +379,14 @@ impl MapDb {
         for (key, v) in &self.meta {
             meta.insert(format!("meta.{key}"), v.clone());
         }
+        t.sort_by(|a, b| a.0.cmp(b.0));
+        let views = t
+            .iter()
+            .map(|(name, v)| (*name, v.dtype(), v.shape(), v.data()));
+        meta.insert(
+            "checksum".into(),
+            format!("{:08x}", content_crc(&meta, views)),
+        );
         let bytes = safetensors::serialize(t, Some(meta))
             .map_err(|e| Error::file(path, format!("cannot serialise map: {e}")))?;
         solvr_core::atomic::write_atomic(path, &bytes)
@@ -425,6 +437,18 @@ impl MapDb {
         if version != VERSION as usize {
             return Err(bad(format!(
                 "map database format version {version}, this build reads version {VERSION}; rebuild it with `solvr index`"
+            )));
+        }
+        let mut named = st.tensors();
+        named.sort_by(|a, b| a.0.cmp(&b.0));
+        let views = named
+            .iter()
+            .map(|(name, v)| (name.as_str(), v.dtype(), v.shape(), v.data()));
+        let crc = format!("{:08x}", content_crc(&meta, views));
+        if get("checksum")? != crc {
+            return Err(bad(format!(
+                "corrupt map database: checksum {crc}, the file says {}; rebuild it with `solvr index`",
+                meta["checksum"]
             )));
         }
         let kind: DescriptorKind = get("kind")?.parse().map_err(bad)?;
@@ -529,6 +553,28 @@ impl MapDb {
         } else {
             Vec::new()
         };
+        let finite32 = |name: &str, v: &[f32]| -> Result<()> {
+            match v.iter().position(|x| !x.is_finite()) {
+                Some(i) => Err(bad(format!(
+                    "tensor {name:?} holds a non-finite value at {i}"
+                ))),
+                None => Ok(()),
+            }
+        };
+        finite32("global", &f32s(&globals))?;
+        finite32("kp_desc", &f32s(&desc))?;
+        finite32("kp_xyz", kp_xyz.as_flattened())?;
+        finite32("st_xyz", st_xyz.as_flattened())?;
+        let timestamps = f64s(&ts);
+        if let Some(i) = timestamps.iter().position(|t| !t.is_finite()) {
+            return Err(bad(format!("timestamp of entry {i} is not finite")));
+        }
+        if let Some(i) = frames.iter().position(|&f| f >= 1 << 40) {
+            return Err(bad(format!(
+                "frame of entry {i} is {}, out of range",
+                frames[i]
+            )));
+        }
         let user_meta = meta
             .iter()
             .filter_map(|(k, v)| k.strip_prefix("meta.").map(|k| (k.to_string(), v.clone())))
@@ -543,7 +589,7 @@ impl MapDb {
             meta: user_meta,
             sc_candidates: ScanContextConfig::default().candidates,
             frames,
-            timestamps: f64s(&ts),
+            timestamps,
             poses,
             globals: f32s(&globals),
             sc,
@@ -555,6 +601,32 @@ impl MapDb {
             st_xyz,
         })
     }
+}
+
+/// The CRC-32 of the metadata (but its `checksum`) and the tensors, in the order given.
+fn content_crc<'a>(
+    meta: &HashMap<String, String>,
+    tensors: impl Iterator<Item = (&'a str, Dtype, &'a [usize], &'a [u8])>,
+) -> u32 {
+    let mut h = crc32fast::Hasher::new();
+    let mut pairs: Vec<_> = meta.iter().filter(|(k, _)| *k != "checksum").collect();
+    pairs.sort();
+    for (k, v) in pairs {
+        for s in [k, v] {
+            h.update(&(s.len() as u64).to_le_bytes());
+            h.update(s.as_bytes());
+        }
+    }
+    for (name, dtype, shape, data) in tensors {
+        h.update(&(name.len() as u64).to_le_bytes());
+        h.update(name.as_bytes());
+        h.update(format!("{dtype:?}").as_bytes());
+        for &d in shape {
+            h.update(&(d as u64).to_le_bytes());
+        }
+        h.update(data);
+    }
+    h.finalize()
 }
 
 #[cfg(test)]

@@ -114,7 +114,7 @@ fn truncated_and_corrupt_refused() {
     let e = MapDb::load(&p).unwrap_err().to_string();
     assert!(e.contains("lacks \"format\""), "{e}");
     // A future version.
-    let needle = b"\"version\":\"2\"";
+    let needle = b"\"version\":\"3\"";
     let at = bytes
         .windows(needle.len())
         .position(|w| w == needle)
@@ -124,6 +124,33 @@ fn truncated_and_corrupt_refused() {
     std::fs::write(&p, &future).unwrap();
     let e = MapDb::load(&p).unwrap_err().to_string();
     assert!(e.contains("version 7"), "{e}");
+}
+
+#[test]
+fn every_flipped_byte_is_refused() {
+    for kind in [DescriptorKind::ScanContext, DescriptorKind::Learned] {
+        let db = build(kind, 2);
+        let p = tmp("map.db");
+        db.save(&p).unwrap();
+        let bytes = std::fs::read(&p).unwrap();
+        let mut data_flips_caught = 0;
+        for at in 0..bytes.len() {
+            let mut bad = bytes.clone();
+            bad[at] ^= 0x01;
+            std::fs::write(&p, &bad).unwrap();
+            let e = match MapDb::load(&p) {
+                Ok(_) => panic!(
+                    "{kind}: byte {at} of {} flipped, and the map loaded",
+                    bytes.len()
+                ),
+                Err(e) => e.to_string(),
+            };
+            assert!(e.contains("map.db") && e.lines().count() == 1, "{e}");
+            // The tensor bytes end the file; only the checksum tells a flip among them.
+            data_flips_caught += (at >= bytes.len() - 64 && e.contains("checksum")) as usize;
+        }
+        assert_eq!(data_flips_caught, 64);
+    }
 }
 
 #[test]

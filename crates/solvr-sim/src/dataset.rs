@@ -93,6 +93,12 @@ impl RunId {
     }
 }
 
+/// The sensor-noise key of frame `i` of a written dataset's run (the LiDAR's; the stereo pair
+/// uses it `^ 0xC0FFEE`).
+pub(crate) fn dataset_key(seed: u64, id: RunId, i: usize) -> u64 {
+    geom::hash64(seed ^ ((id as u64 + 1) << 56) ^ (i as u64).wrapping_mul(0x9E37_79B9))
+}
+
 /// Town + runs + calibration, rendering frames on demand.
 pub struct Simulation {
     pub config: SimConfig,
@@ -131,9 +137,7 @@ impl Simulation {
     }
 
     fn key(&self, id: RunId, i: usize) -> u64 {
-        geom::hash64(
-            self.config.seed ^ ((id as u64 + 1) << 56) ^ (i as u64).wrapping_mul(0x9E37_79B9),
-        )
+        dataset_key(self.config.seed, id, i)
     }
 
     /// The LiDAR scan of frame `i` (LiDAR frame, intensity = reflectance).

@@ -35,6 +35,6 @@ pub use dataset::{
 pub use layout::TownConfig;
 pub use render::{CameraConfig, LidarConfig, StereoFrame, kitti_calibration};
 pub use runs::{Run, RunConfig, Runs, plan_runs, revisit_distances};
-pub use sequence::{SimSequence, town_runs};
+pub use sequence::{SimSequence, simulated_runs, town_runs};
 pub use stats::{ScanStats, scan_stats};
 pub use town::{Town, TownStats};

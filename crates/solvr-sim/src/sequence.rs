@@ -2,7 +2,7 @@
 //! frame in memory, so that the demo and training run the exact code paths `solvr eval` runs on
 //! KITTI without writing a dataset to disk.
 
-use crate::{CameraConfig, LidarConfig, Run, RunConfig, Runs, Town, TownConfig};
+use crate::{CameraConfig, LidarConfig, Run, RunConfig, RunId, Runs, Town, TownConfig};
 use solvr_core::{Calibration, Gray8, Iso3, PointCloud, Result};
 use solvr_io::{Format, Sequence};
 use std::sync::Arc;
@@ -18,8 +18,33 @@ pub struct SimSequence {
     calib: Calibration,
     lidar: LidarConfig,
     camera: CameraConfig,
-    key: u64,
+    noise: Noise,
     notes: Vec<String>,
+}
+
+/// How a sequence draws its sensor noise, frame by frame.
+#[derive(Clone, Copy, Debug)]
+enum Noise {
+    /// `key ^ (i << 8)` for both sensors: the towns of [`town_runs`] (training, the demo).
+    PerFrame(u64),
+    /// The keys `solvr simulate` writes with, so the run equals the written dataset.
+    Dataset { seed: u64, run: RunId },
+}
+
+impl Noise {
+    fn lidar(self, i: usize) -> u64 {
+        match self {
+            Noise::PerFrame(k) => k ^ ((i as u64) << 8),
+            Noise::Dataset { seed, run } => crate::dataset::dataset_key(seed, run, i),
+        }
+    }
+
+    fn stereo(self, i: usize) -> u64 {
+        match self {
+            Noise::PerFrame(_) => self.lidar(i),
+            Noise::Dataset { .. } => self.lidar(i) ^ 0xC0FFEE,
+        }
+    }
 }
 
 impl Sequence for SimSequence {
@@ -46,7 +71,7 @@ impl Sequence for SimSequence {
             &self.town_from_cam[i],
             &self.calib,
             &self.camera,
-            self.key ^ ((i as u64) << 8),
+            self.noise.stereo(i),
         );
         Ok((f.left, f.right))
     }
@@ -54,7 +79,7 @@ impl Sequence for SimSequence {
         Ok(Some(self.town.render_lidar(
             &self.town_from_velo[i],
             &self.lidar,
-            self.key ^ ((i as u64) << 8),
+            self.noise.lidar(i),
         )))
     }
     fn notes(&self) -> &[String] {
@@ -75,7 +100,7 @@ impl SimSequence {
             &self.calib,
             &self.camera,
             1.0,
-            crate::geom::hash64(self.key ^ ((i as u64) << 8) ^ 0x1EF7),
+            crate::geom::hash64(self.noise.stereo(i) ^ 0x1EF7),
         );
         for z in &mut depth.depth {
             if *z > max_depth_m {
@@ -104,7 +129,7 @@ impl SimSequence {
             calib,
             lidar: LidarConfig::default(),
             camera: CameraConfig::default(),
-            key,
+            noise: Noise::PerFrame(key),
             notes: Vec::new(),
         }
     }
@@ -117,6 +142,40 @@ pub fn town_runs(
     town: &TownConfig,
     frames_per_run: usize,
 ) -> Result<(Arc<Town>, SimSequence, SimSequence)> {
+    runs_of(seed, town, frames_per_run, |run| {
+        let (name, k) = match run {
+            RunId::Mapping => ("mapping", 1),
+            RunId::Query => ("query", 2),
+        };
+        (
+            format!("sim/seed{seed}-{name}"),
+            Noise::PerFrame(seed.wrapping_mul(31) + k),
+        )
+    })
+}
+
+/// The two runs `solvr simulate --seed SEED --frames N` writes (sequences 00 and 01), rendered
+/// in memory with the same sensor noise: an evaluation of these is an evaluation of the written
+/// dataset, without writing it. Names `simulate/seed{seed}:00|01`.
+pub fn simulated_runs(
+    seed: u64,
+    town: &TownConfig,
+    frames_per_run: usize,
+) -> Result<(Arc<Town>, SimSequence, SimSequence)> {
+    runs_of(seed, town, frames_per_run, |run| {
+        (
+            format!("simulate/seed{seed}:{}", run.sequence()),
+            Noise::Dataset { seed, run },
+        )
+    })
+}
+
+fn runs_of(
+    seed: u64,
+    town: &TownConfig,
+    frames_per_run: usize,
+    label: impl Fn(RunId) -> (String, Noise),
+) -> Result<(Arc<Town>, SimSequence, SimSequence)> {
     let town = Arc::new(Town::generate(seed, town));
     let calib = crate::kitti_calibration();
     let run_cfg = RunConfig {
@@ -125,17 +184,54 @@ pub fn town_runs(
         ..RunConfig::default()
     };
     let runs = crate::plan_runs(&town, &run_cfg, &calib.cam_from_velo)?;
-    let seq = |name: &str, run: &Run, key: u64| {
-        SimSequence::new(
-            format!("sim/seed{seed}-{name}"),
-            town.clone(),
-            &runs,
-            run,
-            calib.clone(),
-            key,
-        )
+    let seq = |id: RunId, run: &Run| {
+        let (name, noise) = label(id);
+        let mut s = SimSequence::new(name, town.clone(), &runs, run, calib.clone(), 0);
+        s.noise = noise;
+        s
     };
-    let mapping = seq("mapping", &runs.mapping, seed.wrapping_mul(31) + 1);
-    let query = seq("query", &runs.query, seed.wrapping_mul(31) + 2);
+    let mapping = seq(RunId::Mapping, &runs.mapping);
+    let query = seq(RunId::Query, &runs.query);
     Ok((town, mapping, query))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{SimConfig, Simulation};
+    use solvr_io::Sequence;
+
+    /// An in-memory run of `simulated_runs` renders what `solvr simulate` writes, frame by frame.
+    #[test]
+    fn simulated_runs_equal_the_written_dataset() {
+        let town = TownConfig {
+            blocks_x: 1,
+            blocks_y: 1,
+            ..TownConfig::default()
+        };
+        let cfg = SimConfig {
+            seed: 5,
+            town: town.clone(),
+            runs: RunConfig {
+                frames_mapping: 6,
+                frames_query: 6,
+                ..RunConfig::default()
+            },
+            ..SimConfig::default()
+        };
+        let sim = Simulation::new(&cfg).unwrap();
+        let (_, mapping, query) = simulated_runs(5, &town, 6).unwrap();
+        for (seq, id) in [(&mapping, RunId::Mapping), (&query, RunId::Query)] {
+            let i = 3;
+            assert_eq!(seq.lidar(i).unwrap().unwrap(), sim.lidar(id, i));
+            let (l, r) = seq.stereo(i).unwrap();
+            let f = sim.stereo(id, i);
+            assert_eq!((l.data, r.data), (f.left.data, f.right.data));
+            let d = (seq.world_from_cam(i).translation.vector
+                - sim.world_from_cam(id, i).translation.vector)
+                .norm();
+            assert!(d < 1e-9, "{d}");
+        }
+        assert_eq!(query.name(), "simulate/seed5:01");
+    }
 }

@@ -44,6 +44,11 @@ pub struct SourceConfig {
     /// for training; the network's cells are coarser (1°, 0.3 m, 0.2 m) and 5× fewer points make
     /// augmentation and quantisation 5× cheaper. Not part of the cache key.
     pub submap_voxel: f32,
+    /// Segmentations of each run into partial submaps, the k-th starting `k ·
+    /// min_partial_frames / anchor_phases` frames late: k phases fuse k× the anchors, centred
+    /// between one another, from the same depth images (computed once). 1 is the segmentation
+    /// localisation uses.
+    pub anchor_phases: usize,
 }
 
 impl Default for SourceConfig {
@@ -57,6 +62,7 @@ impl Default for SourceConfig {
             scan_radius: 45.0,
             scan_voxel: 0.1,
             submap_voxel: 0.2,
+            anchor_phases: 1,
         }
     }
 }
@@ -198,7 +204,6 @@ fn build(
     progress: Progress,
 ) -> Result<TrainSet> {
     let sgm = Sgm::new(training_sgm());
-    let sub_cfg = cfg.submap_config();
     let mut set = TrainSet::new(name, Vec::new(), Vec::new());
     for run in runs {
         let kept = solvr_io::spaced_lidar_frames(*run, 0..run.len(), cfg.scan_spacing_m);
@@ -219,26 +224,65 @@ fn build(
             .collect::<Result<_>>()?;
         set.scans.extend(scans.into_iter().flatten());
 
-        let calib = run.calib().clone();
-        let poses: Vec<Iso3> = (0..run.len()).map(|i| run.world_from_cam(i)).collect();
-        let what = format!("{} submaps", run.name());
-        let n = run.len();
-        let depth = |i: usize| {
-            let (l, r) = run.stereo(i)?;
-            sgm.estimate(&l, &r, &calib)
-        };
-        // The next frame's depth is computed while this one is fused.
-        let subs = solvr_core::pipeline::prefetch(n, depth, |next| {
-            solvr_submap::build_submaps(next, n, &poses, &calib, &sub_cfg, &|k| {
-                progress(&what, k + 1, n)
-            })
-        })?;
+        let subs = run_submaps(*run, &sgm, cfg, progress)?;
         set.submaps.extend(subs.into_iter().map(|s| Place {
             cloud: s.cloud,
             world_from_frame: s.world_from_vvelo,
         }));
     }
     Ok(set)
+}
+
+/// The SGM submaps of one run, in every phase of [`SourceConfig::anchor_phases`].
+fn run_submaps(
+    run: &dyn Sequence,
+    sgm: &Sgm,
+    cfg: &SourceConfig,
+    progress: Progress,
+) -> Result<Vec<solvr_submap::Submap>> {
+    let sub_cfg = cfg.submap_config();
+    let calib = run.calib().clone();
+    let poses: Vec<Iso3> = (0..run.len()).map(|i| run.world_from_cam(i)).collect();
+    let what = format!("{} submaps", run.name());
+    let n = run.len();
+    let depth = |i: usize| {
+        let (l, r) = run.stereo(i)?;
+        sgm.estimate(&l, &r, &calib)
+    };
+    let phases = cfg.anchor_phases.max(1);
+    if phases == 1 {
+        // The next frame's depth is computed while this one is fused.
+        return solvr_core::pipeline::prefetch(n, depth, |next| {
+            solvr_submap::build_submaps(next, n, &poses, &calib, &sub_cfg, &|k| {
+                progress(&what, k + 1, n)
+            })
+        });
+    }
+    let depths: Vec<_> = (0..n)
+        .map(|i| {
+            progress(&format!("{} depth", run.name()), i + 1, n);
+            depth(i)
+        })
+        .collect::<Result<_>>()?;
+    let mut subs = Vec::new();
+    for k in 0..phases {
+        let offset = k * sub_cfg.min_partial_frames / phases;
+        let m = n - offset.min(n);
+        // A late phase of a short run may not fill a window: it adds nothing.
+        if m.div_ceil(sub_cfg.min_partial_frames) < sub_cfg.window {
+            continue;
+        }
+        let mut next = |i: usize| Ok(depths[offset + i].clone());
+        subs.extend(solvr_submap::build_submaps(
+            &mut next,
+            m,
+            &poses[offset..],
+            &calib,
+            &sub_cfg,
+            &|j| progress(&what, k * n + j + 1, phases * n),
+        )?);
+    }
+    Ok(subs)
 }
 
 /// The matcher of the training sets: SGM's defaults with a fixed number of row bands, so that a
@@ -420,6 +464,40 @@ mod tests {
         assert!(d < 1e-6, "{d}");
         assert!(b.scans.is_empty());
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn anchor_phases_fuse_anchors_between_the_first_ones() {
+        let town = solvr_sim::TownConfig {
+            blocks_x: 1,
+            blocks_y: 1,
+            ..Default::default()
+        };
+        let (_, mapping, _) = solvr_sim::town_runs(5, &town, 20).unwrap();
+        let build_with = |phases| {
+            let cfg = SourceConfig {
+                window: 1,
+                anchor_phases: phases,
+                ..SourceConfig::default()
+            };
+            build("t", &[&mapping], &cfg, &|_, _, _| {})
+                .unwrap()
+                .submaps
+        };
+        let (one, two) = (build_with(1), build_with(2));
+        assert!(two.len() > one.len(), "{} vs {}", two.len(), one.len());
+        // The first phase is the segmentation localisation uses, point for point.
+        for (a, b) in one.iter().zip(&two) {
+            assert_eq!(a.cloud.points, b.cloud.points);
+        }
+        let centre = |p: &Place| p.world_from_frame.translation.vector;
+        let late = centre(&two[one.len()]);
+        let nearest = one
+            .iter()
+            .map(|p| (centre(p) - late).norm())
+            .fold(f64::INFINITY, f64::min);
+        // A late phase's anchor lies between the first phase's, not on one of them.
+        assert!(nearest > 1.0, "{nearest}");
     }
 
     #[test]

@@ -91,3 +91,69 @@ fn export_ply_and_config_dump() {
     assert!(!ok && err.contains("no LiDAR"), "{err}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// Ranges and output paths are checked before any data is read: every case here names a dataset
+/// that does not exist, so an error about the dataset would mean the check came too late.
+#[test]
+fn bad_parameters_and_outputs_are_refused_before_any_work() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("a-file");
+    std::fs::write(&file, b"x").unwrap();
+    let full = dir.path().join("full");
+    std::fs::create_dir(&full).unwrap();
+    std::fs::write(full.join("000000.bin"), b"old").unwrap();
+    let (f, full_s) = (file.to_str().unwrap(), full.to_str().unwrap());
+    let missing = "/nonexistent/solvr-dataset";
+    let fresh = dir.path().join("fresh");
+    let fresh = fresh.to_str().unwrap();
+    let cases: Vec<(Vec<&str>, &str)> = vec![
+        (
+            vec!["submaps", missing, "--voxel", "1e-6", "--out", fresh],
+            "accepted range",
+        ),
+        (
+            vec!["submaps", missing, "--voxel", "1e9", "--out", fresh],
+            "accepted range",
+        ),
+        (vec!["depth", missing, "--max-depth", "0"], "accepted range"),
+        (
+            vec!["depth", missing, "--max-depth", "nan"],
+            "accepted range",
+        ),
+        (vec!["depth", missing, "--max-depth=-5"], "accepted range"),
+        (
+            vec!["index", missing, "--min-spacing=-1", "--out", fresh],
+            "accepted range",
+        ),
+        (
+            vec!["index", missing, "--keypoints", "0", "--out", fresh],
+            "accepted range",
+        ),
+        (vec!["submaps", missing, "--out", f], "is a file"),
+        (vec!["submaps", missing, "--out", full_s], "not empty"),
+        (vec!["index", missing, "--out", full_s], "is a folder"),
+        (
+            vec!["depth", missing, "--out", "x.jpg"],
+            "unknown output format",
+        ),
+        (
+            vec!["localize", missing, missing, "--out", "/proc/solvr-traj"],
+            "/proc",
+        ),
+    ];
+    for (args, want) in cases {
+        let (ok, _, err) = solvr(&args);
+        assert!(!ok, "{args:?} succeeded");
+        assert!(
+            err.contains(want) && !err.contains(missing),
+            "{args:?}: `{err}` lacks `{want}` or reached the dataset"
+        );
+    }
+    // With --force the check passes and the run goes on to the (missing) dataset.
+    let (ok, _, err) = solvr(&["submaps", missing, "--out", full_s, "--force"]);
+    assert!(!ok && err.contains(missing), "{err}");
+    assert!(
+        full.join("000000.bin").exists(),
+        "a failed run leaves the folder as it was"
+    );
+}

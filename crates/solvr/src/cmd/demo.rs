@@ -47,8 +47,9 @@ pub struct Args {
     /// spectral,csm, and with --ablation spectral,ransac,csm.
     #[arg(long, value_delimiter = ',')]
     pub registration: Vec<solvr_eval::pipeline::Method>,
-    /// Learned keypoints kept per cloud, the most salient first (default: the weights' 128).
-    #[arg(long)]
+    /// Learned keypoints kept per cloud, the most salient first (1–10000; default: the
+    /// weights' 128).
+    #[arg(long, value_parser = super::range::within(1usize, 10_000))]
     pub keypoints: Option<usize>,
     /// Partial submaps fused into each complete submap (odd; the sliding window of
     /// docs/DESIGN.md). Default 3, the window the committed weights were trained on; the paper

@@ -28,11 +28,11 @@ pub struct Args {
     /// Aggregation paths: 3, 4, 5 or 8.
     #[arg(long)]
     pub paths: Option<solvr_stereo::Paths>,
-    /// Disparities searched.
-    #[arg(long)]
+    /// Disparities searched (8–1024).
+    #[arg(long, value_parser = super::range::within(8usize, 1024))]
     pub max_disparity: Option<usize>,
-    /// Depth cut (m).
-    #[arg(long)]
+    /// Depth cut (m, 0.5–1000).
+    #[arg(long, value_parser = super::range::within(0.5f32, 1000.0))]
     pub max_depth: Option<f32>,
     /// Print JSON instead of text.
     #[arg(long)]
@@ -40,6 +40,20 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
+    // The extension decides the format; a wrong one is refused before any matching.
+    for (path, exts) in [(&args.out, ["png"]), (&args.ply, ["ply"])] {
+        if let Some(p) = path {
+            let ext = p.extension().and_then(|e| e.to_str()).unwrap_or("");
+            if !exts.contains(&ext.to_ascii_lowercase().as_str()) {
+                anyhow::bail!(
+                    "{}: unknown output format {ext:?} (.{})",
+                    p.display(),
+                    exts[0]
+                );
+            }
+            super::output::check_file(p)?;
+        }
+    }
     let seq = solvr_io::open(&args.dataset, args.seq.as_deref(), args.format)?;
     if args.frame >= seq.len() {
         anyhow::bail!(

@@ -51,9 +51,10 @@ pub struct Args {
     /// Query dataset, `PATH[:SEQ]` (its stereo submaps are the queries); may equal --map.
     #[arg(long, required_unless_present = "sim_seeds")]
     pub query: Option<String>,
-    /// Evaluate on freshly simulated towns instead (`solvr simulate`'s defaults: each seed's
-    /// mapping run is the map, its query run the queries), pooled over the towns with a
-    /// per-town breakdown, e.g. `--sim-seeds 7,11,12,13`.
+    /// Evaluate on freshly simulated towns instead: for each seed, the two runs
+    /// `solvr simulate --seed S` writes, rendered in memory with the same sensor noise (map =
+    /// sequence 00's LiDAR, queries = sequence 01), pooled over the towns with a per-town
+    /// breakdown, e.g. `--sim-seeds 7,11,12,13`.
     #[arg(long, value_delimiter = ',', conflicts_with_all = ["map", "query"])]
     pub sim_seeds: Vec<u64>,
     /// Frames of each simulated run (with --sim-seeds).
@@ -84,8 +85,9 @@ pub struct Args {
     /// Trained weights (safetensors) for `--descriptors learned`.
     #[arg(long)]
     pub model: Option<PathBuf>,
-    /// Learned keypoints kept per cloud, the most salient first (default: the weights' 128).
-    #[arg(long)]
+    /// Learned keypoints kept per cloud, the most salient first (1–10000; default: the
+    /// weights' 128).
+    #[arg(long, value_parser = super::range::within(1usize, 10_000))]
     pub keypoints: Option<usize>,
     /// Submap mode(s), comma-separated for an ablation: bayes, naive, single.
     #[arg(long, default_value = "bayes", value_delimiter = ',')]
@@ -383,7 +385,7 @@ fn run_towns(args: &Args) -> anyhow::Result<()> {
     let mut rows: Vec<Vec<pooled::TownRow>> = vec![Vec::new(); args.registration.len()];
     for &seed in &args.sim_seeds {
         let (_, mapping, query) =
-            solvr_sim::town_runs(seed, &solvr_sim::TownConfig::default(), args.sim_frames)?;
+            solvr_sim::simulated_runs(seed, &solvr_sim::TownConfig::default(), args.sim_frames)?;
         if !args.json {
             eprintln!("town {seed}: {} + {} frames", mapping.len(), query.len());
         }

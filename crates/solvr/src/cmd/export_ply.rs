@@ -69,6 +69,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             args.out.display()
         );
     }
+    super::output::check_file(&args.out)?;
     let seq = solvr_io::open(&args.dataset, args.seq.as_deref(), args.format)?;
     let range = match (&args.frame, &args.frames) {
         (Some(i), _) => *i..*i + 1,

@@ -16,20 +16,23 @@ pub struct Args {
     /// Trained weights for `--descriptors learned`.
     #[arg(long)]
     pub model: Option<PathBuf>,
-    /// Learned keypoints kept per scan (default: the weights' 128); `localize` uses the same.
-    #[arg(long)]
+    /// Learned keypoints kept per scan (1–10000; default: the weights' 128); `localize` uses
+    /// the same.
+    #[arg(long, value_parser = super::range::within(1usize, 10_000))]
     pub keypoints: Option<usize>,
     /// Only scans of the first T seconds (the map part of a time split).
     #[arg(long)]
     pub until_seconds: Option<f64>,
-    /// Skip scans closer than this to the previously kept one (m).
-    #[arg(long, default_value_t = 0.1)]
+    /// Skip scans closer than this to the previously kept one (m, 0–1000).
+    #[arg(long, default_value_t = 0.1, value_parser = super::range::within(0.0f64, 1000.0))]
     pub min_spacing: f64,
+    /// The map database to write (one safetensors file).
     #[arg(long)]
     pub out: PathBuf,
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
+    super::output::check_file(&args.out)?;
     let seq = solvr_io::open(&args.dataset, args.seq.as_deref(), None)?;
     let describer = solvr_eval::pipeline::make_describer(
         args.descriptors,

@@ -40,6 +40,9 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
+    if let Some(prefix) = &args.out {
+        super::output::check_file(prefix)?;
+    }
     let db = MapDb::load(&args.map)?;
     let model = args
         .model

@@ -7,6 +7,8 @@ pub mod export_ply;
 pub mod index;
 pub mod inspect;
 pub mod localize;
+pub mod output;
+pub mod range;
 pub mod register;
 pub mod simulate;
 pub mod stereo_eval;

@@ -31,11 +31,11 @@ pub struct Args {
     /// spectral, ransac or csm.
     #[arg(long, default_value = "spectral")]
     pub method: Method,
-    /// Voxel size (m) before features.
-    #[arg(long, default_value_t = 0.3)]
+    /// Voxel size (m, 0.05–5) before features.
+    #[arg(long, default_value_t = 0.3, value_parser = super::range::within(0.05f32, 5.0))]
     pub voxel: f32,
-    /// Keypoint grid (m): one keypoint per cell.
-    #[arg(long, default_value_t = 1.0)]
+    /// Keypoint grid (m, 0.1–20): one keypoint per cell.
+    #[arg(long, default_value_t = 1.0, value_parser = super::range::within(0.1f32, 20.0))]
     pub keypoint_voxel: f32,
     /// Refine with point-to-plane ICP.
     #[arg(long)]

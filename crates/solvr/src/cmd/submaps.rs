@@ -6,7 +6,6 @@ use solvr_core::Iso3;
 use solvr_io::Sequence;
 use solvr_stereo::{DepthEstimator, Sgm, SgmConfig};
 use solvr_submap::{Mode, SubmapConfig, metrics};
-use std::fmt::Write as _;
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -23,17 +22,21 @@ pub struct Args {
     /// single | naive | bayes.
     #[arg(long, default_value = "bayes")]
     pub mode: Mode,
-    /// Output folder (created).
+    /// Output folder (created): NNNNNN.bin / .ply, index.txt and poses.txt (world_from_vvelo
+    /// of each submap, KITTI format), written under a temporary name and renamed when complete.
     #[arg(long)]
     pub out: PathBuf,
+    /// Replace the contents of a non-empty output folder.
+    #[arg(long)]
+    pub force: bool,
     /// Partial submaps per complete submap (odd; the paper uses 7; short sequences need 1 or 3).
     #[arg(long)]
     pub window: Option<usize>,
-    /// Voxel size (m).
-    #[arg(long)]
+    /// Voxel size (m, 0.02–2; default 0.1).
+    #[arg(long, value_parser = super::range::within(0.02f32, 2.0))]
     pub voxel: Option<f32>,
-    /// Crop radius (m) around the reference pose, in the virtual LiDAR frame's xy plane.
-    #[arg(long)]
+    /// Crop radius (m, 1–500) around the reference pose, in the virtual LiDAR frame's xy plane.
+    #[arg(long, value_parser = super::range::within(1.0f32, 500.0))]
     pub radius: Option<f32>,
     /// Camera trajectory (KITTI or TUM format) to use instead of the ground-truth poses.
     #[arg(long)]
@@ -48,6 +51,7 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
+    super::output::check_folder(&args.out, args.force)?;
     let seq = solvr_io::open(&args.dataset, args.seq.as_deref(), args.format)?;
     let n = seq.len();
     if n == 0 {
@@ -102,25 +106,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     pb.finish_and_clear();
     let total_ms = started.elapsed().as_secs_f64() * 1e3;
 
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("{}: cannot create", args.out.display()))?;
-    let mut index = String::from("# id ref_frame first_frame end_frame points mode\n");
-    for (k, s) in report.submaps.iter().enumerate() {
-        solvr_io::bin::write_bin(&args.out.join(format!("{k:06}.bin")), &s.cloud)?;
-        solvr_io::ply::write_ply(&args.out.join(format!("{k:06}.ply")), &s.cloud, &[])?;
-        writeln!(
-            index,
-            "{k:06} {} {} {} {} {}",
-            s.ref_frame,
-            s.frames.start,
-            s.frames.end,
-            s.cloud.len(),
-            s.mode
-        )?;
+    if report.submaps.iter().all(|s| s.cloud.is_empty()) {
+        bail!(
+            "{}: no submap has a point ({} submaps from {n} frames); nothing written to {}",
+            seq.name(),
+            report.submaps.len(),
+            args.out.display()
+        );
     }
-    let ref_poses: Vec<Iso3> = report.submaps.iter().map(|s| s.world_from_vvelo).collect();
-    solvr_io::trajectory::write_kitti(&args.out.join("poses.txt"), &ref_poses)?;
-    solvr_core::atomic::write_atomic(args.out.join("index.txt"), index.as_bytes())?;
+    solvr_io::posed::replace_dir(&args.out, |dir| write_submaps(dir, &report.submaps))
+        .with_context(|| format!("writing {}", args.out.display()))?;
 
     // Cleanliness against the LiDAR scans of each submap's frames, where there are any.
     let mut evals = Vec::new();
@@ -244,6 +239,29 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         println!("{:<22}{}", "written to", args.out.display());
     }
     Ok(())
+}
+
+/// The folder's files: each submap as `.bin` and `.ply`, `index.txt`, and `poses.txt`.
+fn write_submaps(
+    dir: &std::path::Path,
+    submaps: &[solvr_submap::Submap],
+) -> solvr_core::Result<()> {
+    let mut index = String::from("# id ref_frame first_frame end_frame points mode\n");
+    for (k, s) in submaps.iter().enumerate() {
+        solvr_io::bin::write_bin(&dir.join(format!("{k:06}.bin")), &s.cloud)?;
+        solvr_io::ply::write_ply(&dir.join(format!("{k:06}.ply")), &s.cloud, &[])?;
+        index.push_str(&format!(
+            "{k:06} {} {} {} {} {}\n",
+            s.ref_frame,
+            s.frames.start,
+            s.frames.end,
+            s.cloud.len(),
+            s.mode
+        ));
+    }
+    let ref_poses: Vec<Iso3> = submaps.iter().map(|s| s.world_from_vvelo).collect();
+    solvr_io::trajectory::write_kitti(&dir.join("poses.txt"), &ref_poses)?;
+    solvr_core::atomic::write_atomic(dir.join("index.txt"), index.as_bytes())
 }
 
 fn load_poses(seq: &dyn Sequence, path: Option<&PathBuf>) -> anyhow::Result<Vec<Iso3>> {
