@@ -80,6 +80,26 @@ fn export_ply_and_config_dump() {
     );
     let map = solvr_io::ply::read_ply(&out_ply).unwrap();
     assert!(map.len() > 10_000 && map.intensity.is_some());
+    let out_pcd = dir.join("map.pcd");
+    let (ok, out, err) = solvr(&[
+        "export-ply",
+        raw.to_str().unwrap(),
+        "--frames",
+        "0..10",
+        "--voxel",
+        "0.2",
+        "--out",
+        out_pcd.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(ok, "{err}");
+    let j: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(j["points"].as_u64().unwrap() as usize, map.len());
+    assert_eq!(
+        (j["scans"].as_u64(), j["frames_without_lidar"].as_u64()),
+        (Some(5), Some(5))
+    );
+    assert_eq!(solvr_io::read_cloud(&out_pcd).unwrap().len(), map.len());
     let (ok, _, err) = solvr(&[
         "export-ply",
         raw.to_str().unwrap(),

@@ -58,14 +58,6 @@ pub struct Args {
     pub window: Option<usize>,
 }
 
-/// The weights committed with the repository (configs/train-sim.toml).
-fn trained_weights() -> Option<PathBuf> {
-    let repo =
-        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../weights/solvr-small.safetensors");
-    let cwd = PathBuf::from("weights/solvr-small.safetensors");
-    [cwd, repo].into_iter().find(|p| p.is_file())
-}
-
 pub fn run(args: Args) -> anyhow::Result<()> {
     let t0 = std::time::Instant::now();
     if let Some(window) = args.window {
@@ -109,20 +101,20 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     );
     // The project's own trained weights are the default once they exist; without them the
     // classical descriptors stand in.
-    let descriptors =
-        args.descriptors
-            .unwrap_or(if args.model.is_some() || trained_weights().is_some() {
-                DescriptorKind::Learned
-            } else {
-                DescriptorKind::ScanContext
-            });
+    let descriptors = args.descriptors.unwrap_or(
+        if args.model.is_some() || super::weights::committed().is_some() {
+            DescriptorKind::Learned
+        } else {
+            DescriptorKind::ScanContext
+        },
+    );
     let weights = match descriptors {
         DescriptorKind::Learned => {
-            let w = args.model.clone().or_else(trained_weights).ok_or_else(|| {
-                anyhow::anyhow!(
-                    "--descriptors learned: weights/solvr-small.safetensors is missing; pass --model"
-                )
-            })?;
+            let w = (args.model.clone())
+                .or_else(super::weights::committed)
+                .ok_or_else(|| {
+                    anyhow::anyhow!("--descriptors learned: {}", super::weights::not_found())
+                })?;
             eprintln!(
                 "learned descriptors ({}); `--descriptors scancontext` runs the classical \
                  baseline (BENCHMARK.md compares them)",
@@ -137,7 +129,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 if args.descriptors.is_some() {
                     ""
                 } else {
-                    ": no trained weights found (weights/solvr-small.safetensors)"
+                    ": no trained weights found (SOLVR_WEIGHTS, weights/ here, beside the binary)"
                 }
             );
             None
@@ -187,8 +179,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let main = reports.remove(k);
         reports.insert(0, main);
     }
+    // In the repository's target/ when the binary runs from its build tree, else here.
     let out = args.out.unwrap_or_else(|| {
-        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../target/solvr-demo")
+        let repo = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../target");
+        if repo.is_dir() {
+            repo.join("solvr-demo")
+        } else {
+            PathBuf::from("solvr-demo")
+        }
     });
     let files = solvr_eval::write_outputs(&out, &reports)?;
     println!();

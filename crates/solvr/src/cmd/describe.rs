@@ -11,9 +11,10 @@ pub struct Args {
     /// Which branch: `lidar` (scans) or `submap` (stereo submaps).
     #[arg(long, default_value = "lidar")]
     branch: String,
-    /// `small` or `paper` (seeded random weights), or a weight file written by `solvr train`.
-    #[arg(long, default_value = "paper")]
-    model: String,
+    /// A weight file written by `solvr train`, or `small` / `paper` (seeded random weights).
+    /// Default: the committed weights, found as `solvr demo` finds them.
+    #[arg(long)]
+    model: Option<String>,
     /// Seed of the random initialisation when no weight file is given.
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -24,9 +25,16 @@ pub struct Args {
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     let branch: Branch = args.branch.parse()?;
-    let model = match args.model.as_str() {
+    let name = match &args.model {
+        Some(m) => m.clone(),
+        None => super::weights::committed()
+            .ok_or_else(|| anyhow::anyhow!("{}", super::weights::not_found()))?
+            .display()
+            .to_string(),
+    };
+    let model = match name.as_str() {
         "small" | "paper" => {
-            let config = if args.model == "small" {
+            let config = if name == "small" {
                 ModelConfig::small()
             } else {
                 ModelConfig::paper()
@@ -34,7 +42,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             eprintln!(
                 "note: no weights given: `{}` model with a random initialisation (seed {}); \
                  its descriptors are not meaningful",
-                args.model, args.seed
+                name, args.seed
             );
             Model::new(config, args.seed)?
         }

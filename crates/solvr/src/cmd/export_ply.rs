@@ -32,6 +32,9 @@ pub struct Args {
     /// Output file; its extension decides the format: .ply, .pcd or .bin (KITTI).
     #[arg(long)]
     pub out: PathBuf,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    pub json: bool,
     /// Voxel size (m) for downsampling.
     #[arg(long)]
     pub voxel: Option<f32>,
@@ -97,6 +100,17 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     pb.finish_and_clear();
     solvr_io::write_cloud(&args.out, &map)?;
     let skipped = range.len() - used;
+    if args.json {
+        let v = serde_json::json!({
+            "dataset": seq.name(),
+            "points": map.len(),
+            "scans": used,
+            "frames_without_lidar": skipped,
+            "out": args.out.display().to_string(),
+        });
+        println!("{}", serde_json::to_string_pretty(&v)?);
+        return Ok(());
+    }
     println!(
         "wrote {} points from {used} scan(s) of {} to {}{}",
         map.len(),

@@ -29,6 +29,9 @@ pub struct Args {
     /// The map database to write (one safetensors file).
     #[arg(long)]
     pub out: PathBuf,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    pub json: bool,
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
@@ -71,6 +74,19 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
     }
     db.save(&args.out)?;
+    if args.json {
+        let v = serde_json::json!({
+            "dataset": seq.name(),
+            "scans": db.len(),
+            "descriptors": db.kind.to_string(),
+            "global_dim": db.global_dim,
+            "keypoint_dim": db.kp_dim,
+            "seconds": t.elapsed().as_secs_f64(),
+            "out": args.out.display().to_string(),
+        });
+        println!("{}", serde_json::to_string_pretty(&v)?);
+        return Ok(());
+    }
     println!(
         "{}: {} scans, {} descriptors (global dim {}, keypoint dim {}), {:.1} s → {}",
         seq.name(),

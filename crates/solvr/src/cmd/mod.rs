@@ -14,3 +14,4 @@ pub mod simulate;
 pub mod stereo_eval;
 pub mod submaps;
 pub mod train;
+pub mod weights;
