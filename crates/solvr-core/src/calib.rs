@@ -60,7 +60,7 @@ impl Calibration {
 }
 
 /// KITTI odometry's `Tr` for sequences 04–12 (cam0 from velo), used when a dataset has no
-/// LiDAR calibration of its own (SPEC §0: "and say so").
+/// LiDAR calibration of its own (docs/DESIGN.md, Frames: "and say so").
 pub fn kitti_cam_from_velo() -> Iso3 {
     let r = Matrix3::new(
         -1.857739385241e-03,

@@ -1,4 +1,4 @@
-//! Depth images with per-pixel uncertainty and their back-projection (SPEC §1).
+//! Depth images with per-pixel uncertainty and their back-projection (docs/DESIGN.md, stage 1).
 
 use crate::{Calibration, Gray8, PointCloud};
 
@@ -34,7 +34,7 @@ impl DepthImage {
         self.depth.iter().filter(|z| z.is_finite()).count()
     }
 
-    /// The depth projection D_i (SPEC §1): every valid pixel back-projected into the camera
+    /// The depth projection D_i (docs/DESIGN.md, stage 1): every valid pixel back-projected into the camera
     /// frame, with σ_z as the intensity channel unless `grey` is given (then grey / 255).
     pub fn project(&self, calib: &Calibration, grey: Option<&Gray8>) -> DepthProjection {
         let mut points = Vec::with_capacity(self.valid_count());

@@ -1,4 +1,4 @@
-//! Distances in the ground plane: place recognition's "within 5 m" ignores height (SPEC §6), in
+//! Distances in the ground plane: place recognition's "within 5 m" ignores height (docs/DESIGN.md, stage 6), in
 //! the evaluation and in the trainer's validation alike, so both call this one definition.
 
 use crate::Iso3;

@@ -1,6 +1,6 @@
 //! Shared geometry and types of solvr.
 //!
-//! Conventions (SPEC §0): metres and radians; a transform is named `a_from_b` and maps points
+//! Conventions (docs/DESIGN.md, Frames): metres and radians; a transform is named `a_from_b` and maps points
 //! of frame `b` into frame `a`, so `world_from_velo = world_from_cam * cam_from_velo`.
 
 pub mod alloc;

@@ -1,5 +1,5 @@
 //! Rigid transforms. `Iso3` is nalgebra's `Isometry3<f64>`; this module adds the checked
-//! constructors that file readers need (SPEC §0: a matrix read from a file must be a rotation).
+//! constructors that file readers need (docs/DESIGN.md, Frames: a matrix read from a file must be a rotation).
 
 use nalgebra::{Isometry3, Matrix3, Matrix4, Rotation3, Translation3, UnitQuaternion, Vector3};
 
@@ -95,7 +95,7 @@ pub fn iso_to_4x4(iso: &Iso3) -> [f64; 16] {
     out
 }
 
-/// Relative rotation error in degrees, clamped so that round-off never gives NaN (SPEC §5).
+/// Relative rotation error in degrees, clamped so that round-off never gives NaN (docs/DESIGN.md, stage 5).
 pub fn rre_deg(r_est: &Matrix3<f64>, r_gt: &Matrix3<f64>) -> f64 {
     let c = (((r_gt.transpose() * r_est).trace() - 1.0) / 2.0).clamp(-1.0, 1.0);
     c.acos().to_degrees()

@@ -1,4 +1,4 @@
-//! solvr-eval: the evaluation protocol of SPEC §6 (Recall@N at 5/20 m, Top-1 and Comprehensive
+//! solvr-eval: the evaluation protocol of docs/DESIGN.md, stage 6 (Recall@N at 5/20 m, Top-1 and Comprehensive
 //! registration, success vs distance, ablation, timing), the tables and plots, and the
 //! localisation pipeline that the protocol drives.
 //!

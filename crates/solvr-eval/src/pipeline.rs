@@ -217,7 +217,7 @@ impl std::str::FromStr for Method {
 #[serde(default)]
 pub struct RegistrationConfig {
     pub method: Method,
-    /// Mutual nearest neighbours in descriptor space (SPEC §5: optional). On by default: FPFH's
+    /// Mutual nearest neighbours in descriptor space (docs/DESIGN.md, stage 5: optional). On by default: FPFH's
     /// one-way matches are mostly outliers across modalities.
     pub mutual: bool,
     pub spectral: SpectralConfig,
@@ -250,7 +250,7 @@ fn to_reg(k: &Keypoints) -> solvr_reg::Keypoints {
 
 impl RegistrationConfig {
     /// `target_from_source` of a query place and a map entry (its keypoints and structure
-    /// points): from descriptor correspondences (SPEC §5), or by correlative matching.
+    /// points): from descriptor correspondences (docs/DESIGN.md, stage 5), or by correlative matching.
     pub fn register(
         &self,
         source: &Place,
@@ -417,7 +417,7 @@ impl Localizer<'_> {
 }
 
 /// The backend for a descriptor kind: classical needs nothing, learned needs weights.
-/// `keypoints` overrides the learned model's keypoint count (SPEC §3: 128 by default).
+/// `keypoints` overrides the learned model's keypoint count (docs/DESIGN.md, stage 3: 128 by default).
 pub fn make_describer(
     kind: DescriptorKind,
     model: Option<&std::path::Path>,

@@ -1,10 +1,10 @@
-//! The evaluation protocol of SPEC §6 as pure functions over positions, rankings and registration
+//! The evaluation protocol of docs/DESIGN.md, stage 6 as pure functions over positions, rankings and registration
 //! results, so that each rule can be checked on hand-computed cases.
 
 use serde::Serialize;
 use solvr_core::{Iso3, se3};
 
-/// SPEC §5: a registration succeeds with RRE ≤ 5° and RTE ≤ 2 m.
+/// docs/DESIGN.md, stage 5: a registration succeeds with RRE ≤ 5° and RTE ≤ 2 m.
 pub const SUCCESS_RRE_DEG: f64 = 5.0;
 pub const SUCCESS_RTE_M: f64 = 2.0;
 

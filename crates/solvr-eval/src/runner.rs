@@ -1,4 +1,4 @@
-//! Runs the SPEC §6 protocol: map and queries from datasets, descriptions, retrieval, Top-1 and
+//! Runs the docs/DESIGN.md, stage 6 protocol: map and queries from datasets, descriptions, retrieval, Top-1 and
 //! Comprehensive registration, and the report.
 
 use crate::pipeline::{Describer, Place, RegistrationConfig, Source};

@@ -1,5 +1,5 @@
 //! KITTI odometry layout: `ROOT/sequences/XX/{calib.txt,times.txt,image_0,image_1,velodyne}`
-//! and `ROOT/poses/XX.txt` (SPEC §0). Also the writers the simulator uses to produce it.
+//! and `ROOT/poses/XX.txt` (docs/DESIGN.md, Frames). Also the writers the simulator uses to produce it.
 
 use crate::Format;
 use crate::seq::{FrameSeq, ranges};

@@ -1,4 +1,4 @@
-//! KITTI-360 (SPEC §0): `calibration/`, `data_2d_raw/<drive>/image_0{0,1}/data_rect/`,
+//! KITTI-360 (docs/DESIGN.md, Frames): `calibration/`, `data_2d_raw/<drive>/image_0{0,1}/data_rect/`,
 //! `data_3d_raw/<drive>/velodyne_points/data/`, `data_poses/<drive>/{cam0_to_world,poses}.txt`.
 //! Only some frames have poses; the others are skipped and said, never interpolated.
 //! Also a writer for a small tree in this layout (no real sample is available to test on).

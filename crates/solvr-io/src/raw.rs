@@ -1,5 +1,5 @@
 //! KITTI raw, synced + rectified (`ROOT/<date>/` with the calibration files and
-//! `<date>_drive_NNNN_sync/`). Poses come from OXTS by the devkit's rule (SPEC §0).
+//! `<date>_drive_NNNN_sync/`). Poses come from OXTS by the devkit's rule (docs/DESIGN.md, Frames).
 
 use crate::Format;
 use crate::kitti::lidar_notes;

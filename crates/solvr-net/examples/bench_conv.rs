@@ -1,5 +1,5 @@
 //! One sparse convolution layer (k3, 64→64) on the voxels of a real KITTI scan, cylindrically
-//! quantised as SPEC §3: the fused op vs candle's stock ops, forward and forward + backward.
+//! quantised as docs/DESIGN.md, stage 3: the fused op vs candle's stock ops, forward and forward + backward.
 //! Also writes the pairs, features, weights and output to a folder for the PyTorch peer
 //! (`bench/torch_conv.py`).
 //!
@@ -59,7 +59,7 @@ fn main() {
     std::fs::create_dir_all(&out_dir).unwrap();
 
     let cloud = read_bin(&scan);
-    // `no-ground` keeps the ground and drops the radius crop: ~2× the voxels of SPEC §3's
+    // `no-ground` keeps the ground and drops the radius crop: ~2× the voxels of docs/DESIGN.md, stage 3's
     // pre-processing, the size of the CRATES.md measurement.
     let mut q = Quantisation::default();
     if args.get(4).map(String::as_str) == Some("no-ground") {

@@ -1,5 +1,5 @@
 //! solvr-net: a pure-Rust sparse 3-D convolution engine on candle and the EgoNN-style network
-//! of SPEC §3 (two branches — submaps and LiDAR scans — of one design with separate weights).
+//! of docs/DESIGN.md, stage 3 (two branches — submaps and LiDAR scans — of one design with separate weights).
 //!
 //! - [`sparse`]: coordinate sets (batch index + 3 integer coordinates, a tensor stride), hashed,
 //!   with cached kernel maps; [`conv`]: the fused sparse convolution (a candle `CustomOp2` with a
@@ -192,7 +192,7 @@ impl Model {
         &self.config
     }
 
-    /// How many keypoints [`Model::describe`] keeps (SPEC §3: 128, configurable); an
+    /// How many keypoints [`Model::describe`] keeps (docs/DESIGN.md, stage 3: 128, configurable); an
     /// inference setting, not part of the weights.
     pub fn set_num_keypoints(&mut self, n: usize) {
         self.config.num_keypoints = n;

@@ -1,4 +1,4 @@
-//! The EgoNN-style network of SPEC §3: a sparse residual backbone of 8 levels, an FPN global
+//! The EgoNN-style network of docs/DESIGN.md, stage 3: a sparse residual backbone of 8 levels, an FPN global
 //! head (GeM-pooled 256-d descriptor) and an FPN local head (one keypoint per stride-8 cell with
 //! a 128-d descriptor and an uncertainty σ). Two branches of this design, separate weights.
 
@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 use solvr_core::{Error, PointCloud, Result, invalid};
 use std::sync::Arc;
 
-/// The network's hyper-parameters. `paper()` is SPEC §3 exactly; `small()` keeps the structure
+/// The network's hyper-parameters. `paper()` is docs/DESIGN.md, stage 3 exactly; `small()` keeps the structure
 /// with fewer channels.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
@@ -23,7 +23,7 @@ pub struct ModelConfig {
     pub channels: Vec<usize>,
     /// Kernel size of the level-0 convolution.
     pub conv0_kernel: u32,
-    /// Kernel size of the stride-2 downsampling convolutions: 2 (SPEC §3) or 3, whose windows
+    /// Kernel size of the stride-2 downsampling convolutions: 2 (docs/DESIGN.md, stage 3) or 3, whose windows
     /// overlap and so alias less when the input's cylindrical grid shifts in phase.
     pub down_kernel: u32,
     /// Backbone levels feeding the global head, lowest first (its output is at the lowest).

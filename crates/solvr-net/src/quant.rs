@@ -1,4 +1,4 @@
-//! Pre-processing and cylindrical quantisation (SPEC §3).
+//! Pre-processing and cylindrical quantisation (docs/DESIGN.md, stage 3).
 
 use rustc_hash::FxHashMap;
 use serde::{Deserialize, Serialize};
@@ -27,7 +27,7 @@ impl Default for Quantisation {
     fn default() -> Self {
         Quantisation {
             ground_z: -1.5,
-            // 94 % of a KITTI scan's points lie within 40 m (SPEC §7), and stereo depth is useful
+            // 94 % of a KITTI scan's points lie within 40 m (docs/DESIGN.md, stage 7), and stereo depth is useful
             // to 30–50 m: the same crop for both branches keeps them comparable.
             radius: 40.0,
             steps: [1.0, 0.3, 0.2],

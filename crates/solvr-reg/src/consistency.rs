@@ -1,4 +1,4 @@
-//! The pairwise length-consistency matrix of spectral matching (SPEC §5),
+//! The pairwise length-consistency matrix of spectral matching (docs/DESIGN.md, stage 5),
 //! m_ij = max(0, 1 − d_ij²/d_thr²), d_ij = | ‖a_i − a_j‖ − ‖b_i − b_j‖ |, m_ii = 0.
 //!
 //! M is symmetric, so only the strict upper triangle is computed, row by row in f32 over

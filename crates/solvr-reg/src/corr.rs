@@ -1,4 +1,4 @@
-//! Correspondences by nearest neighbour in descriptor space (SPEC §5), brute force: for 33-d FPFH
+//! Correspondences by nearest neighbour in descriptor space (docs/DESIGN.md, stage 5), brute force: for 33-d FPFH
 //! and 128-d learned descriptors a kd-tree loses to a well-vectorised scan. The scan is compiled
 //! for AVX-512 or AVX2 + FMA when the CPU has them (picked at run time, plain loops otherwise);
 //! the mutual check reads the distance matrix once for both directions.

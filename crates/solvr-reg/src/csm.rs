@@ -5,7 +5,7 @@
 //! Why it is here: descriptor correspondences between a stereo submap and a LiDAR scan are almost
 //! all wrong (FPFH's mutual matches across the two modalities hold ~0.3 % inliers on the simulated
 //! town, see BENCHMARK.md), so spectral matching and RANSAC have nothing to work with. Both clouds
-//! are gravity-aligned sensor frames (the virtual LiDAR frame of SPEC §0 and the LiDAR frame), so
+//! are gravity-aligned sensor frames (the virtual LiDAR frame of docs/DESIGN.md, Frames and the LiDAR frame), so
 //! the unknown is mostly yaw and an xy shift, which a search covers outright. The ground is removed
 //! first: it matches at every shift and would drown the structure that fixes the pose.
 

@@ -1,4 +1,4 @@
-//! Registration of two point sets (SPEC §5): descriptor correspondences, spectral matching with a
+//! Registration of two point sets (docs/DESIGN.md, stage 5): descriptor correspondences, spectral matching with a
 //! weighted least-squares fit (the paper's method), a RANSAC baseline that behaves like Open3D's,
 //! handcrafted FPFH features so the pipeline runs before a network is trained, correlative scan
 //! matching (a correspondence-free search over yaw and xy, for cross-modal pairs where descriptor

@@ -1,4 +1,4 @@
-//! Registration metrics of SPEC §5, shared by the benchmarks, the evaluation and the CLI.
+//! Registration metrics of docs/DESIGN.md, stage 5, shared by the benchmarks, the evaluation and the CLI.
 
 use solvr_core::Iso3;
 

@@ -1,4 +1,4 @@
-//! A fallback for spectral matching when very few inliers exist (SPEC §5 extension).
+//! A fallback for spectral matching when very few inliers exist (docs/DESIGN.md, stage 5 extension).
 //!
 //! With a handful of inliers (6 of 128 at 95 % outliers) the leading eigenvector of the whole
 //! consistency matrix can be taken by a chance clique of outliers, which is as large as the true

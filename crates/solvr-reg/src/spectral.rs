@@ -1,9 +1,9 @@
 //! Spectral matching (Leordeanu & Hebert 2005, as PointDSC and SOLVR use it) followed by a
-//! weighted least-squares fit (SPEC §5).
+//! weighted least-squares fit (docs/DESIGN.md, stage 5).
 //!
 //! The consistency matrix (`crate::consistency`) is built once; power iteration starts from its
 //! row sums M·1, which is the first step from a vector of ones, so a run of at most `max_iters`
-//! products is the SPEC's iteration from ones.
+//! products is the paper's iteration from ones.
 //!
 //! **Large inputs.** The exact matrix has n(n−1)/2 entries (12.5 M at n = 5,000, tens of ms).
 //! Above [`SpectralConfig::max_matrix_size`] correspondences the leading eigenvector is computed
@@ -37,12 +37,12 @@ pub struct SpectralConfig {
     pub tau: f32,
     /// With K equally consistent inliers e_i ≈ 1/√K, so a fixed τ = 0.05 drops every inlier once
     /// K > 400. The threshold actually used is min(τ, this × max e_i), which equals τ whenever
-    /// K ≤ ~100 and keeps the dominant cluster above that. `None` is the literal SPEC rule.
+    /// K ≤ ~100 and keeps the dominant cluster above that. `None` is the literal rule of the paper.
     pub tau_max_fraction: Option<f32>,
     /// One refit after the weighted fit, on the kept correspondences whose residual is below
     /// min(d_thr, max(1 mm, this × their median residual)), weights e_i. A random outlier that
     /// lands near its true position is consistent with many inliers and biases the plain fit;
-    /// this removes it. `None` is the plain SPEC fit.
+    /// this removes it. `None` is the plain fit of the paper.
     pub refine_factor: Option<f32>,
     /// Above this many correspondences the eigenvector is computed on a strided subset of this
     /// size and every correspondence is scored against the subset's inliers (module docs).
@@ -53,7 +53,7 @@ pub struct SpectralConfig {
     /// When the spectral fit is supported by fewer than this many correspondences (residual
     /// below d_thr) and the input has at most `seed_max_n` of them, also try every
     /// correspondence as a seed of a local spectral clique and keep the best-supported
-    /// hypothesis (`crate::seeds`). `None` is the plain SPEC method.
+    /// hypothesis (`crate::seeds`). `None` is the plain method of the paper.
     pub seed_fallback_below: Option<usize>,
     pub seed_max_n: usize,
 }
@@ -162,7 +162,7 @@ fn exact_likelihood(
         .ok_or_else(|| Error::invalid("spectral: no two correspondences are length-consistent"))
 }
 
-/// The SPEC's threshold on e, with the cap for large clusters.
+/// The paper's threshold on e, with the cap for large clusters.
 fn keep_threshold(e: &[f32], cfg: &SpectralConfig) -> f32 {
     let max_e = e.iter().copied().fold(0.0f32, f32::max);
     cfg.tau_max_fraction
@@ -285,7 +285,7 @@ pub fn spectral(src: &[[f32; 3]], dst: &[[f32; 3]], cfg: &SpectralConfig) -> Res
     })
 }
 
-/// The SPEC's spectral matching and weighted fit (+ the optional residual refit); the caller
+/// The paper's spectral matching and weighted fit (+ the optional residual refit); the caller
 /// times the whole call.
 fn spectral_fit(src: &[[f32; 3]], dst: &[[f32; 3]], cfg: &SpectralConfig) -> Result<RegResult> {
     let e = inlier_weights(src, dst, cfg)?;

@@ -1,4 +1,4 @@
-//! Realism (SPEC §7): the statistics of simulated scans beside the real KITTI raw drive's, and the
+//! Realism (docs/DESIGN.md, stage 7): the statistics of simulated scans beside the real KITTI raw drive's, and the
 //! rendering speed.
 //!
 //! `cargo run --release -p solvr-sim --example realism -- [--seed 7] [--frames 20] [--real DIR]`

@@ -1,4 +1,4 @@
-//! The realism statistics of a LiDAR scan (SPEC §7), computed the same way for simulated and
+//! The realism statistics of a LiDAR scan (docs/DESIGN.md, stage 7), computed the same way for simulated and
 //! real scans so they can be put side by side.
 
 use serde::Serialize;

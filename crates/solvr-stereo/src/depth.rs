@@ -1,4 +1,4 @@
-//! Disparity → depth z = fx·b/d with σ_z = z²·σ_d/(fx·b) (SPEC §1).
+//! Disparity → depth z = fx·b/d with σ_z = z²·σ_d/(fx·b) (docs/DESIGN.md, stage 1).
 
 use crate::Disparity;
 use serde::{Deserialize, Serialize};

@@ -1,6 +1,6 @@
 //! solvr-stereo: semi-global matching (census cost, 3/4/5/8 paths, gradient-adaptive P2,
 //! sub-pixel WTA, left-right + uniqueness checks, speckle filter) and depth with uncertainty
-//! (SPEC §1), behind the [`DepthEstimator`] trait so that a learned matcher can replace it.
+//! (docs/DESIGN.md, stage 1), behind the [`DepthEstimator`] trait so that a learned matcher can replace it.
 
 pub mod census;
 pub mod colormap;
@@ -82,7 +82,7 @@ pub struct SgmConfig {
     pub bands: usize,
     /// Rows of path warm-up before a band that does not start at an image edge.
     pub warmup_rows: usize,
-    /// Depth uncertainty model (SPEC §1).
+    /// Depth uncertainty model (docs/DESIGN.md, stage 1).
     pub sigma: SigmaModel,
     /// Depths beyond this (m) are dropped.
     pub max_depth: f32,

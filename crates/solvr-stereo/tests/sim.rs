@@ -1,4 +1,4 @@
-//! Depth of the simulated town against the renderer's true depth (SPEC §1, issue checks).
+//! Depth of the simulated town against the renderer's true depth (docs/DESIGN.md, stage 1, issue checks).
 
 use solvr_sim::{CameraConfig, RunConfig, Town, TownConfig, kitti_calibration, plan_runs};
 use solvr_stereo::{DepthEstimator, Sgm, SgmConfig};

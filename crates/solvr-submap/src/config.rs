@@ -1,4 +1,4 @@
-//! Configuration of the submap stage (SPEC §2). Defaults are supereight2's outdoor values where
+//! Configuration of the submap stage (docs/DESIGN.md, stage 2). Defaults are supereight2's outdoor values where
 //! the spec names them; the voxel size and crop radius were chosen by measurement
 //! (docs/bench/solvr-submap.md).
 
@@ -49,7 +49,7 @@ pub enum SigmaSource {
     /// σ = clamp(k_σ·z, σ_min, σ_max) (supereight2).
     #[default]
     Linear,
-    /// The stereo σ_z of SPEC §1, clamped to the same bounds.
+    /// The stereo σ_z of docs/DESIGN.md, stage 1, clamped to the same bounds.
     Stereo,
 }
 

@@ -1,4 +1,4 @@
-//! solvr-submap: stereo submaps (SPEC §2).
+//! solvr-submap: stereo submaps (docs/DESIGN.md, stage 2).
 //!
 //! - [`OccupancyMap`]: a sparse Bayesian occupancy map in the style of supereight2 (8³-voxel
 //!   blocks in an `FxHashMap`, log-odds running mean with a capped weight, a depth-dependent
@@ -12,7 +12,7 @@
 //!   once); the fraction of those voxels that are occupied (`occ·w > 0`) in S's occupancy map.
 //!   Complete submaps fuse a sliding window of `window` (7) partials, stride 1, and are
 //!   expressed in the virtual LiDAR frame of the centre partial's middle frame:
-//!   `world_from_vvelo = world_from_cam[ref] * cam_from_velo` (SPEC §0).
+//!   `world_from_vvelo = world_from_cam[ref] * cam_from_velo` (docs/DESIGN.md, Frames).
 //! - Three modes (`single`, `naive`, `bayes`) behind one [`SubmapConfig`]. Bayes fuses the
 //!   partials' maps by adding their log-odds (independent frames) and outputs the surface layer
 //!   of the occupied voxels (occupied voxels with an observed free face neighbour; with

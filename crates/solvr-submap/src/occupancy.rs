@@ -1,5 +1,5 @@
 //! Sparse Bayesian occupancy map: supereight2's MultiresOFusion simplified to one resolution
-//! (SPEC §2). Blocks of 8³ voxels live in an `FxHashMap`; each voxel keeps a running mean of
+//! (docs/DESIGN.md, stage 2). Blocks of 8³ voxels live in an `FxHashMap`; each voxel keeps a running mean of
 //! log-odds samples with a capped weight. A depth image is integrated by projecting the voxel
 //! centres of the frustum's blocks into the image (not by casting one ray per pixel), in
 //! parallel over blocks.

@@ -1,5 +1,5 @@
 //! Partial submaps (the 20 % / 10-frame rule) and complete submaps from a sliding window of
-//! partials, in the three modes of the ablation (SPEC §2).
+//! partials, in the three modes of the ablation (docs/DESIGN.md, stage 2).
 //!
 //! Segmentation is the same in every mode: it always runs the occupancy map (rule (b) needs
 //! "occupied in S"), so `single`, `naive` and `bayes` submaps share reference frames and frame
@@ -17,7 +17,7 @@ use std::time::Instant;
 /// A complete submap.
 #[derive(Clone, Debug)]
 pub struct Submap {
-    /// Points in the virtual LiDAR frame of the reference pose (SPEC §0).
+    /// Points in the virtual LiDAR frame of the reference pose (docs/DESIGN.md, Frames).
     pub cloud: PointCloud,
     pub world_from_vvelo: Iso3,
     /// The frame whose camera pose is the reference (the middle frame of the centre partial).

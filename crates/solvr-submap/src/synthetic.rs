@@ -135,7 +135,7 @@ impl Scene {
     }
 
     /// The depth image seen from `world_from_cam`; with `noise = Some((sigma_d_px, seed))` each
-    /// depth gets the stereo error σ_z = z²·σ_d/(fx·b) (SPEC §1), which is also stored as sigma.
+    /// depth gets the stereo error σ_z = z²·σ_d/(fx·b) (docs/DESIGN.md, stage 1), which is also stored as sigma.
     pub fn depth_image(
         &self,
         world_from_cam: &Iso3,

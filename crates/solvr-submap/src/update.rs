@@ -1,4 +1,4 @@
-//! The per-voxel update of one integration (SPEC §2): each voxel centre of a block is projected
+//! The per-voxel update of one integration (docs/DESIGN.md, stage 2): each voxel centre of a block is projected
 //! into the depth image, compared with the measured depth along its ray, and fused with the
 //! sensor model's log-odds sample. This is where an integration spends its time (several million
 //! voxels per KITTI frame), so a row of 8 voxels is evaluated at once with AVX2 where the CPU
@@ -73,7 +73,7 @@ impl View {
 }
 
 /// The log-odds sample of a voxel `delta` metres behind the measured surface along the ray
-/// (negative = in front), or `None` when it is occluded (SPEC §2).
+/// (negative = in front), or `None` when it is occluded (docs/DESIGN.md, stage 2).
 #[inline]
 pub fn sample(delta: f32, sigma: f32, tau: f32) -> Option<f32> {
     if delta < -3.0 * sigma {

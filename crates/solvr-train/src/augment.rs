@@ -1,4 +1,4 @@
-//! EgoNN-style training augmentation (SPEC §4), seeded and returning the rigid part so that the
+//! EgoNN-style training augmentation (docs/DESIGN.md, learning), seeded and returning the rigid part so that the
 //! ground-truth transform of a pair can be composed with it.
 
 use nalgebra::{Translation3, UnitQuaternion, Vector3};

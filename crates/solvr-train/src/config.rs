@@ -63,7 +63,7 @@ pub struct TrainConfig {
     pub thresholds: Thresholds,
     pub inlier: InlierConfig,
     pub augment: AugmentConfig,
-    /// Weights of the four losses; SPEC §4 sums them unweighted (all 1), the default.
+    /// Weights of the four losses; docs/DESIGN.md, learning sums them unweighted (all 1), the default.
     pub loss_weights: LossWeights,
     pub data: DataConfig,
 }

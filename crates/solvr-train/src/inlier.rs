@@ -1,4 +1,4 @@
-//! The inlier ratio of a (submap, scan) pair under the ground-truth transform (SPEC §4).
+//! The inlier ratio of a (submap, scan) pair under the ground-truth transform (docs/DESIGN.md, learning).
 //!
 //! Definition (this project's; the paper borrows the idea from GeoAdapt without defining it):
 //! 0. drop the ground (z ≤ `ground_z`, −1.5 m as the network does; configurable);
@@ -28,7 +28,7 @@ use std::path::Path;
 #[serde(default, deny_unknown_fields)]
 pub struct InlierConfig {
     /// Points at or below this z (m, the (virtual) LiDAR frame) are dropped first, as the network
-    /// drops them (solvr-net's `ground_z`); `-inf` keeps the ground. SPEC §4 is silent on the
+    /// drops them (solvr-net's `ground_z`); `-inf` keeps the ground. docs/DESIGN.md, learning is silent on the
     /// ground; kept, it dominates the ratio (every pair within ~35 m of flat road scores > 0.3).
     pub ground_z: f32,
     pub radius: f32,

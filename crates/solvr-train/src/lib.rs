@@ -1,5 +1,5 @@
 //! solvr-train: training tuples by inlier ratio (two thresholds), the four losses, and the
-//! deterministic, resumable trainer of SPEC §4.
+//! deterministic, resumable trainer of docs/DESIGN.md, learning.
 //!
 //! - [`inlier`]: the inlier ratio of a (submap, scan) pair and the cached table of a sequence;
 //! - [`tuples`]: place-recognition / registration positives and negatives ([`tuples::Thresholds`],

@@ -1,4 +1,4 @@
-//! The training losses of SPEC §4 as candle functions (differentiable in every tensor input).
+//! The training losses of docs/DESIGN.md, learning as candle functions (differentiable in every tensor input).
 //!
 //! Selections (hardest triplets, nearest keypoints) are made on the values and carry no gradient,
 //! as in EgoNN / USIP. Distances that are differentiated use `sqrt(|Δ|² + EPS)` so that the

@@ -1,4 +1,4 @@
-//! The trainer (SPEC §4): both branches together, Adam + L2 decay with a rate drop, seeded
+//! The trainer (docs/DESIGN.md, learning): both branches together, Adam + L2 decay with a rate drop, seeded
 //! augmentation, batch-hard triplets plus the three local losses, a validation Recall@1 each
 //! epoch, and an atomic checkpoint each epoch from which `resume` continues bit-identically.
 //!

@@ -1,4 +1,4 @@
-//! Training tuples from inlier ratios: the two thresholds of SOLVR and EgoNN's single one (SPEC §4).
+//! Training tuples from inlier ratios: the two thresholds of SOLVR and EgoNN's single one (docs/DESIGN.md, learning).
 
 use crate::inlier::InlierTable;
 use serde::{Deserialize, Serialize};

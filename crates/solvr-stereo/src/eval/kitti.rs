@@ -1,5 +1,5 @@
 //! Stereo depth against LiDAR: the scan projected into the rectified left image is the ground
-//! truth (`cam_from_velo` already includes the rectifying rotation, SPEC §0).
+//! truth (`cam_from_velo` already includes the rectifying rotation, docs/DESIGN.md, Frames).
 
 use crate::Disparity;
 use serde::Serialize;

@@ -1,4 +1,4 @@
-//! `solvr eval`: the paper's protocol (SPEC §6) on any folder the readers accept.
+//! `solvr eval`: the paper's protocol (docs/DESIGN.md, stage 6) on any folder the readers accept.
 
 use crate::progress::bar;
 use anyhow::Context;

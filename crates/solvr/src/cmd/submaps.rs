@@ -1,4 +1,4 @@
-//! `solvr submaps`: stereo depth per frame → partial submaps → complete submaps (SPEC §2),
+//! `solvr submaps`: stereo depth per frame → partial submaps → complete submaps (docs/DESIGN.md, stage 2),
 //! written as KITTI `.bin` + PLY with an index of reference poses and frame ranges.
 
 use anyhow::{Context, bail};
