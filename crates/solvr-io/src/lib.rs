@@ -8,6 +8,7 @@ pub mod kitti;
 pub mod kitti360;
 mod lzf;
 pub mod map;
+pub mod output;
 pub mod pcd;
 pub mod ply;
 pub mod png;
@@ -219,6 +220,9 @@ pub fn read_cloud(path: &Path) -> Result<PointCloud> {
         )),
     }
 }
+
+/// The extensions [`write_cloud`] writes.
+pub const CLOUD_FORMATS: &[&str] = &["ply", "pcd", "bin"];
 
 /// Writes a point cloud in the format its extension names: `.ply` (binary little-endian
 /// PLY), `.pcd` (binary PCD v0.7) or `.bin` (KITTI float32 x y z reflectance, 0 without

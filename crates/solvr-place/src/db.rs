@@ -457,7 +457,8 @@ impl MapDb {
         let sc_rings = num("sc_rings")?;
         let sc_sectors = num("sc_sectors")?;
 
-        let tensor = |name: &str, dt: Dtype, cols: Option<usize>| -> Result<(usize, Vec<u8>)> {
+        // The bytes stay in the map: each tensor is converted once, straight into its rows.
+        let tensor = |name: &str, dt: Dtype, cols: Option<usize>| {
             let t = st
                 .tensor(name)
                 .map_err(|_| bad(format!("map database lacks tensor {name:?}")))?;
@@ -477,7 +478,7 @@ impl MapDb {
                     "tensor {name:?} has shape {shape:?}, expected [_, {cols:?}]"
                 )));
             }
-            Ok((shape[0], t.data().to_vec()))
+            Ok::<(usize, &[u8]), Error>((shape[0], t.data()))
         };
         // Tensors are unaligned in the file; the format is little-endian by definition.
         let f32s = |b: &[u8]| -> Vec<f32> {
@@ -497,7 +498,7 @@ impl MapDb {
         };
 
         let (n, frames) = tensor("frame", Dtype::U64, None)?;
-        let frames: Vec<usize> = u64s(&frames).into_iter().map(|v| v as usize).collect();
+        let frames: Vec<usize> = u64s(frames).into_iter().map(|v| v as usize).collect();
         let check_rows = |name: &str, rows: usize, want: usize| -> Result<()> {
             if rows != want {
                 return Err(bad(format!(
@@ -511,7 +512,7 @@ impl MapDb {
         let (r, poses_raw) = tensor("world_from_velo", Dtype::F64, Some(12))?;
         check_rows("world_from_velo", r, n)?;
         let mut poses = Vec::with_capacity(n);
-        for (i, m) in f64s(&poses_raw).chunks_exact(12).enumerate() {
+        for (i, m) in f64s(poses_raw).chunks_exact(12).enumerate() {
             poses.push(se3::iso_from_3x4(m).map_err(|e| bad(format!("pose of entry {i}: {e}")))?);
         }
         let (r, globals) = tensor("global", Dtype::F32, Some(global_dim))?;
@@ -520,14 +521,14 @@ impl MapDb {
         let ragged = |offset: &str, xyz: &str, what: &str| -> Result<(Vec<usize>, Vec<[f32; 3]>)> {
             let (r, offs) = tensor(offset, Dtype::U64, None)?;
             check_rows(offset, r, n + 1)?;
-            let offs: Vec<usize> = u64s(&offs).into_iter().map(|v| v as usize).collect();
+            let offs: Vec<usize> = u64s(offs).into_iter().map(|v| v as usize).collect();
             let (p, data) = tensor(xyz, Dtype::F32, Some(3))?;
             if offs[0] != 0 || offs[n] != p || offs.windows(2).any(|w| w[0] > w[1]) {
                 return Err(bad(format!(
                     "tensor {offset:?} is not a monotone index into the {what}"
                 )));
             }
-            let pts = f32s(&data)
+            let pts = f32s(data)
                 .chunks_exact(3)
                 .map(|c| [c[0], c[1], c[2]])
                 .collect();
@@ -541,7 +542,7 @@ impl MapDb {
             Ok(_) => {
                 let (r, s) = tensor("kp_sigma", Dtype::F32, None)?;
                 check_rows("kp_sigma", r, k)?;
-                Some(f32s(&s))
+                Some(f32s(s))
             }
             Err(_) => None,
         };
@@ -549,7 +550,7 @@ impl MapDb {
         let sc = if kind == DescriptorKind::ScanContext {
             let (r, s) = tensor("scancontext", Dtype::F32, Some(sc_rings * sc_sectors))?;
             check_rows("scancontext", r, n)?;
-            f32s(&s)
+            f32s(s)
         } else {
             Vec::new()
         };
@@ -561,11 +562,12 @@ impl MapDb {
                 None => Ok(()),
             }
         };
-        finite32("global", &f32s(&globals))?;
-        finite32("kp_desc", &f32s(&desc))?;
+        let (globals, kp_desc) = (f32s(globals), f32s(desc));
+        finite32("global", &globals)?;
+        finite32("kp_desc", &kp_desc)?;
         finite32("kp_xyz", kp_xyz.as_flattened())?;
         finite32("st_xyz", st_xyz.as_flattened())?;
-        let timestamps = f64s(&ts);
+        let timestamps = f64s(ts);
         if let Some(i) = timestamps.iter().position(|t| !t.is_finite()) {
             return Err(bad(format!("timestamp of entry {i} is not finite")));
         }
@@ -591,11 +593,11 @@ impl MapDb {
             frames,
             timestamps,
             poses,
-            globals: f32s(&globals),
+            globals,
             sc,
             kp_offset,
             kp_xyz,
-            kp_desc: f32s(&desc),
+            kp_desc,
             kp_sigma,
             st_offset,
             st_xyz,

@@ -93,10 +93,20 @@ impl RunId {
     }
 }
 
-/// The sensor-noise key of frame `i` of a written dataset's run (the LiDAR's; the stereo pair
-/// uses it `^ 0xC0FFEE`).
-pub(crate) fn dataset_key(seed: u64, id: RunId, i: usize) -> u64 {
-    geom::hash64(seed ^ ((id as u64 + 1) << 56) ^ (i as u64).wrapping_mul(0x9E37_79B9))
+/// The sensor-noise keys of one frame.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct FrameKeys {
+    pub lidar: u64,
+    pub stereo: u64,
+}
+
+/// The keys of frame `i` of a written dataset's run.
+pub(crate) fn dataset_keys(seed: u64, id: RunId, i: usize) -> FrameKeys {
+    let lidar = geom::hash64(seed ^ ((id as u64 + 1) << 56) ^ (i as u64).wrapping_mul(0x9E37_79B9));
+    FrameKeys {
+        lidar,
+        stereo: lidar ^ 0xC0FFEE,
+    }
 }
 
 /// Town + runs + calibration, rendering frames on demand.
@@ -136,8 +146,8 @@ impl Simulation {
         self.world_from_cam(id, i) * self.calib.cam_from_velo
     }
 
-    fn key(&self, id: RunId, i: usize) -> u64 {
-        dataset_key(self.config.seed, id, i)
+    fn keys(&self, id: RunId, i: usize) -> FrameKeys {
+        dataset_keys(self.config.seed, id, i)
     }
 
     /// The LiDAR scan of frame `i` (LiDAR frame, intensity = reflectance).
@@ -145,19 +155,15 @@ impl Simulation {
         self.town.render_lidar(
             &self.run(id).town_from_velo[i],
             &self.config.lidar,
-            self.key(id, i),
+            self.keys(id, i).lidar,
         )
     }
 
     /// The stereo pair of frame `i` and the left camera's true depth.
     pub fn stereo(&self, id: RunId, i: usize) -> StereoFrame {
         let p = &self.run(id).town_from_cam[i];
-        self.town.render_stereo(
-            p,
-            &self.calib,
-            &self.config.camera,
-            self.key(id, i) ^ 0xC0FFEE,
-        )
+        self.town
+            .render_stereo(p, &self.calib, &self.config.camera, self.keys(id, i).stereo)
     }
 
     /// Distance (m) from a world-frame point to the nearest true surface, if within `max_dist`.
@@ -202,37 +208,18 @@ pub struct SimReport {
     pub seconds: f64,
 }
 
-/// Refuses an output folder that cannot be used: not empty (unless `force`), or not writable.
+/// Refuses an output folder that cannot be used (`solvr_io::output::check_folder`: a file, not
+/// empty unless `force`, not writable), then clears what an earlier simulation wrote there.
 pub fn prepare_output(out: &Path, force: bool) -> Result<()> {
-    if out.exists() {
-        if !out.is_dir() {
-            return Err(Error::file(out, "exists and is not a folder"));
-        }
-        let non_empty = std::fs::read_dir(out)
-            .map_err(|e| Error::io(out, e))?
-            .next()
-            .is_some();
-        if non_empty && !force {
-            return Err(Error::file(
-                out,
-                "folder is not empty (use --force to overwrite)",
-            ));
-        }
-        if non_empty {
-            // Only what a previous simulation wrote, so stale frames cannot outlive it.
-            for sub in ["sequences/00", "sequences/01", "poses"] {
-                let p = out.join(sub);
-                if p.exists() {
-                    std::fs::remove_dir_all(&p).map_err(|e| Error::io(&p, e))?;
-                }
-            }
+    solvr_io::output::check_folder(out, force)?;
+    // Only what a previous simulation wrote, so stale frames cannot outlive it.
+    for sub in ["sequences/00", "sequences/01", "poses"] {
+        let p = out.join(sub);
+        if p.exists() {
+            std::fs::remove_dir_all(&p).map_err(|e| Error::io(&p, e))?;
         }
     }
-    std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
-    let probe = out.join(".solvr-write-test");
-    std::fs::write(&probe, b"").map_err(|e| Error::io(out, e))?;
-    let _ = std::fs::remove_file(&probe);
-    Ok(())
+    std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))
 }
 
 /// Simulates and writes both runs (layout in the module docs). `progress(done)` is called after

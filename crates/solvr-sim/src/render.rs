@@ -333,6 +333,18 @@ impl Town {
             .sum()
     }
 
+    /// The left camera's image and exact depth of the stereo pair [`Town::render_stereo`] renders
+    /// with the same `key`.
+    pub fn render_left(
+        &self,
+        town_from_cam: &Iso3,
+        calib: &Calibration,
+        cfg: &CameraConfig,
+        key: u64,
+    ) -> (Gray8, DepthImage) {
+        self.render_camera(town_from_cam, calib, cfg, 1.0, hash64(key ^ 0x1EF7))
+    }
+
     /// A rectified stereo pair from the left camera's pose, with the left camera's true depth.
     pub fn render_stereo(
         &self,
@@ -341,8 +353,7 @@ impl Town {
         cfg: &CameraConfig,
         key: u64,
     ) -> StereoFrame {
-        let (left, depth) =
-            self.render_camera(town_from_cam, calib, cfg, 1.0, hash64(key ^ 0x1EF7));
+        let (left, depth) = self.render_left(town_from_cam, calib, cfg, key);
         // The right camera sits `baseline` along the left camera's +x.
         let town_from_right = town_from_cam * Iso3::translation(calib.baseline, 0.0, 0.0);
         let (right, _) = self.render_camera(

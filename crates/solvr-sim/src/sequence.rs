@@ -2,6 +2,7 @@
 //! frame in memory, so that the demo and training run the exact code paths `solvr eval` runs on
 //! KITTI without writing a dataset to disk.
 
+use crate::dataset::FrameKeys;
 use crate::{CameraConfig, LidarConfig, Run, RunConfig, RunId, Runs, Town, TownConfig};
 use solvr_core::{Calibration, Gray8, Iso3, PointCloud, Result};
 use solvr_io::{Format, Sequence};
@@ -32,17 +33,13 @@ enum Noise {
 }
 
 impl Noise {
-    fn lidar(self, i: usize) -> u64 {
+    fn keys(self, i: usize) -> FrameKeys {
         match self {
-            Noise::PerFrame(k) => k ^ ((i as u64) << 8),
-            Noise::Dataset { seed, run } => crate::dataset::dataset_key(seed, run, i),
-        }
-    }
-
-    fn stereo(self, i: usize) -> u64 {
-        match self {
-            Noise::PerFrame(_) => self.lidar(i),
-            Noise::Dataset { .. } => self.lidar(i) ^ 0xC0FFEE,
+            Noise::PerFrame(k) => FrameKeys {
+                lidar: k ^ ((i as u64) << 8),
+                stereo: k ^ ((i as u64) << 8),
+            },
+            Noise::Dataset { seed, run } => crate::dataset::dataset_keys(seed, run, i),
         }
     }
 }
@@ -71,7 +68,7 @@ impl Sequence for SimSequence {
             &self.town_from_cam[i],
             &self.calib,
             &self.camera,
-            self.noise.stereo(i),
+            self.noise.keys(i).stereo,
         );
         Ok((f.left, f.right))
     }
@@ -79,7 +76,7 @@ impl Sequence for SimSequence {
         Ok(Some(self.town.render_lidar(
             &self.town_from_velo[i],
             &self.lidar,
-            self.noise.lidar(i),
+            self.noise.keys(i).lidar,
         )))
     }
     fn notes(&self) -> &[String] {
@@ -95,12 +92,11 @@ impl SimSequence {
     /// invalid beyond `max_depth_m` as a matcher's would be: submaps fused from it separate what
     /// stereo noise costs from what the rest of the pipeline does.
     pub fn true_depth(&self, i: usize, max_depth_m: f32) -> solvr_core::DepthImage {
-        let (_, mut depth) = self.town.render_camera(
+        let (_, mut depth) = self.town.render_left(
             &self.town_from_cam[i],
             &self.calib,
             &self.camera,
-            1.0,
-            crate::geom::hash64(self.noise.stereo(i) ^ 0x1EF7),
+            self.noise.keys(i).stereo,
         );
         for z in &mut depth.depth {
             if *z > max_depth_m {
@@ -119,6 +115,17 @@ impl SimSequence {
         calib: Calibration,
         key: u64,
     ) -> Self {
+        Self::with_noise(name, town, runs, run, calib, Noise::PerFrame(key))
+    }
+
+    fn with_noise(
+        name: String,
+        town: Arc<Town>,
+        runs: &Runs,
+        run: &Run,
+        calib: Calibration,
+        noise: Noise,
+    ) -> Self {
         Self {
             name,
             town,
@@ -129,7 +136,7 @@ impl SimSequence {
             calib,
             lidar: LidarConfig::default(),
             camera: CameraConfig::default(),
-            noise: Noise::PerFrame(key),
+            noise,
             notes: Vec::new(),
         }
     }
@@ -186,9 +193,7 @@ fn runs_of(
     let runs = crate::plan_runs(&town, &run_cfg, &calib.cam_from_velo)?;
     let seq = |id: RunId, run: &Run| {
         let (name, noise) = label(id);
-        let mut s = SimSequence::new(name, town.clone(), &runs, run, calib.clone(), 0);
-        s.noise = noise;
-        s
+        SimSequence::with_noise(name, town.clone(), &runs, run, calib.clone(), noise)
     };
     let mapping = seq(RunId::Mapping, &runs.mapping);
     let query = seq(RunId::Query, &runs.query);

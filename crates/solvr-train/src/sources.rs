@@ -310,13 +310,18 @@ pub fn code_fingerprint() -> Result<u64> {
     Ok(*FINGERPRINT.get_or_init(|| h))
 }
 
-/// The hash, and how many submaps it covers.
-fn fingerprint_of(seed: u64) -> Result<(u64, usize)> {
-    let town = solvr_sim::TownConfig {
+/// A one-block town: the smallest the simulator makes, for the fingerprint and the tests.
+fn one_block() -> solvr_sim::TownConfig {
+    solvr_sim::TownConfig {
         blocks_x: 1,
         blocks_y: 1,
         ..Default::default()
-    };
+    }
+}
+
+/// The hash, and how many submaps it covers.
+fn fingerprint_of(seed: u64) -> Result<(u64, usize)> {
+    let town = one_block();
     let cfg = SourceConfig {
         sim_frames: 12,
         window: 1,
@@ -427,11 +432,7 @@ mod tests {
 
     #[test]
     fn spacing_keeps_frames_apart_and_cache_round_trips() {
-        let town = solvr_sim::TownConfig {
-            blocks_x: 1,
-            blocks_y: 1,
-            ..Default::default()
-        };
+        let town = one_block();
         let (_, mapping, _) = solvr_sim::town_runs(5, &town, 12).unwrap();
         let kept = solvr_io::spaced_lidar_frames(&mapping, 0..mapping.len(), 2.5);
         assert!(kept.len() >= 3 && kept.len() < 12, "{kept:?}");
@@ -468,11 +469,7 @@ mod tests {
 
     #[test]
     fn anchor_phases_fuse_anchors_between_the_first_ones() {
-        let town = solvr_sim::TownConfig {
-            blocks_x: 1,
-            blocks_y: 1,
-            ..Default::default()
-        };
+        let town = one_block();
         let (_, mapping, _) = solvr_sim::town_runs(5, &town, 20).unwrap();
         let build_with = |phases| {
             let cfg = SourceConfig {
@@ -502,11 +499,7 @@ mod tests {
 
     #[test]
     fn drives_are_labelled_by_their_frames_and_split_for_validation() {
-        let town = solvr_sim::TownConfig {
-            blocks_x: 1,
-            blocks_y: 1,
-            ..Default::default()
-        };
+        let town = one_block();
         let (_, mapping, query) = solvr_sim::town_runs(5, &town, 12).unwrap();
         let at = |run: &dyn Sequence, i: usize| Place {
             cloud: PointCloud::new(vec![[1.0, 0.0, 0.0]]),

@@ -127,9 +127,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 "classical descriptors (ScanContext retrieval, FPFH keypoints for spectral/RANSAC \
                  registration; csm needs no descriptors){}",
                 if args.descriptors.is_some() {
-                    ""
+                    String::new()
                 } else {
-                    ": no trained weights found (SOLVR_WEIGHTS, weights/ here, beside the binary)"
+                    format!(": {}", super::weights::not_found())
                 }
             );
             None

@@ -41,17 +41,9 @@ pub struct Args {
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     // The extension decides the format; a wrong one is refused before any matching.
-    for (path, exts) in [(&args.out, ["png"]), (&args.ply, ["ply"])] {
+    for (path, format) in [(&args.out, "png"), (&args.ply, "ply")] {
         if let Some(p) = path {
-            let ext = p.extension().and_then(|e| e.to_str()).unwrap_or("");
-            if !exts.contains(&ext.to_ascii_lowercase().as_str()) {
-                anyhow::bail!(
-                    "{}: unknown output format {ext:?} (.{})",
-                    p.display(),
-                    exts[0]
-                );
-            }
-            super::output::check_file(p)?;
+            solvr_io::output::check_file(p, &[format])?;
         }
     }
     let seq = solvr_io::open(&args.dataset, args.seq.as_deref(), args.format)?;

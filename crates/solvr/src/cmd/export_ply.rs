@@ -65,14 +65,7 @@ fn parse_range(s: &str) -> anyhow::Result<Range<usize>> {
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     // The format is known from the name: refuse a wrong one before reading any scan.
-    let ext = args.out.extension().and_then(|e| e.to_str()).unwrap_or("");
-    if !matches!(ext.to_ascii_lowercase().as_str(), "ply" | "pcd" | "bin") {
-        bail!(
-            "{}: unknown output format {ext:?} (.ply, .pcd or .bin)",
-            args.out.display()
-        );
-    }
-    super::output::check_file(&args.out)?;
+    solvr_io::output::check_file(&args.out, solvr_io::CLOUD_FORMATS)?;
     let seq = solvr_io::open(&args.dataset, args.seq.as_deref(), args.format)?;
     let range = match (&args.frame, &args.frames) {
         (Some(i), _) => *i..*i + 1,

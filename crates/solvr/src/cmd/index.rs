@@ -35,7 +35,7 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    super::output::check_file(&args.out)?;
+    solvr_io::output::check_file(&args.out, &[])?;
     let seq = solvr_io::open(&args.dataset, args.seq.as_deref(), None)?;
     let describer = solvr_eval::pipeline::make_describer(
         args.descriptors,

@@ -41,7 +41,7 @@ pub struct Args {
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     if let Some(prefix) = &args.out {
-        super::output::check_file(prefix)?;
+        solvr_io::output::check_file(prefix, &[])?;
     }
     let db = MapDb::load(&args.map)?;
     let model = args

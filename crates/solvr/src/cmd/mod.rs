@@ -7,7 +7,6 @@ pub mod export_ply;
 pub mod index;
 pub mod inspect;
 pub mod localize;
-pub mod output;
 pub mod range;
 pub mod register;
 pub mod simulate;

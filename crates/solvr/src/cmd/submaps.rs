@@ -51,7 +51,7 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    super::output::check_folder(&args.out, args.force)?;
+    solvr_io::output::check_folder(&args.out, args.force)?;
     let seq = solvr_io::open(&args.dataset, args.seq.as_deref(), args.format)?;
     let n = seq.len();
     if n == 0 {
