@@ -3,7 +3,7 @@
 //!
 //! ```text
 //! stereo pairs ──depth (solvr-stereo)──fuse (solvr-submap)──▶ Submap
-//! Submap ──describe (Describer)──retrieve (solvr-place)──register (solvr-reg)──▶ Localization
+//! Submap ──describe (Describer)──retrieve (solvr-place)──register, verify (solvr-reg)──▶ Localization
 //! ```
 //!
 //! Descriptors sit behind [`Describer`]: [`Classical`] (ScanContext + FPFH keypoints) before a
@@ -18,7 +18,7 @@ use solvr_place::{
     DescriptorKind, Keypoints, MapDb, MapEntry, Query, ScanContext, ScanContextConfig,
 };
 use solvr_reg::fpfh::FpfhConfig;
-use solvr_reg::{CsmConfig, RansacConfig, RegResult, SpectralConfig};
+use solvr_reg::{CsmConfig, RansacConfig, RegResult, SpectralConfig, Verdict, VerifyConfig};
 use solvr_stereo::DepthEstimator;
 use solvr_submap::{Submap, SubmapConfig};
 use std::time::Instant;
@@ -224,6 +224,8 @@ pub struct RegistrationConfig {
     pub ransac: RansacConfig,
     pub csm: CsmConfig,
     pub seed: u64,
+    /// How a registered pose is judged: the same test whatever the method produced it.
+    pub verify: VerifyConfig,
 }
 
 impl Default for RegistrationConfig {
@@ -235,6 +237,7 @@ impl Default for RegistrationConfig {
             ransac: RansacConfig::default(),
             csm: CsmConfig::default(),
             seed: 0,
+            verify: VerifyConfig::default(),
         }
     }
 }
@@ -274,6 +277,16 @@ impl RegistrationConfig {
         // Correspondence search is part of registration time, as in the paper's figure.
         r.ms = t.elapsed().as_secs_f64() * 1e3;
         Ok(r)
+    }
+
+    /// verify: the fit of the query's structure on the map entry's under a registration.
+    pub fn verdict(&self, source: &Place, target_structure: &[[f32; 3]], r: &RegResult) -> Verdict {
+        solvr_reg::verify(
+            &source.structure,
+            target_structure,
+            &r.target_from_source,
+            &self.verify,
+        )
     }
 }
 
@@ -368,6 +381,8 @@ pub struct Localization {
     pub retrieved: Option<usize>,
     /// `velo_retrieved_from_vvelo`, or the registration error.
     pub registration: Option<std::result::Result<RegResult, String>>,
+    /// Whether the registered pose holds (`None` when nothing was registered).
+    pub verdict: Option<Verdict>,
     /// Estimated `world_from_vvelo` and `world_from_cam` of the submap's reference frame.
     pub world_from_vvelo: Option<Iso3>,
     pub world_from_cam: Option<Iso3>,
@@ -375,7 +390,7 @@ pub struct Localization {
     pub timings: Timings,
 }
 
-/// describe → retrieve → register against one map.
+/// describe → retrieve → register → verify against one map.
 pub struct Localizer<'a> {
     pub db: &'a MapDb,
     pub describer: &'a dyn Describer,
@@ -400,6 +415,12 @@ impl Localizer<'_> {
             timings.add("register", r.as_ref().map_or(0.0, |r| r.ms));
             r.map_err(|e| e.to_string())
         });
+        let verdict = match (retrieved, &registration) {
+            (Some(j), Some(Ok(r))) => Some(timings.time("verify", || {
+                self.registration.verdict(&place, self.db.structure(j), r)
+            })),
+            _ => None,
+        };
         let world_from_vvelo = match (retrieved, &registration) {
             (Some(j), Some(Ok(r))) => Some(self.db.world_from_velo(j) * r.target_from_source),
             _ => None,
@@ -410,6 +431,7 @@ impl Localizer<'_> {
             world_from_cam: world_from_vvelo.map(|p| p * self.cam_from_velo.inverse()),
             world_from_vvelo,
             registration,
+            verdict,
             place,
             timings,
         })

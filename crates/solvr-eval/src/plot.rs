@@ -254,6 +254,10 @@ pub enum Outcome {
     WrongPlace,
     /// No map scan within the radius: not evaluated.
     NoMapNearby,
+    /// `localize`, where the truth may be unknown: verification accepted the pose.
+    Accepted,
+    /// Verification rejected the pose.
+    Rejected,
 }
 
 impl Outcome {
@@ -265,13 +269,20 @@ impl Outcome {
             }
             Outcome::WrongPlace => (RGBColor(214, 39, 40), "wrong place retrieved"),
             Outcome::NoMapNearby => (RGBColor(150, 150, 150), "no map scan within radius"),
+            Outcome::Accepted => (RGBColor(44, 160, 44), "accepted by verification"),
+            Outcome::Rejected => (RGBColor(214, 39, 40), "rejected by verification"),
         }
     }
 }
 
 /// Top view of the map (grey scan positions) with the queries coloured by outcome; coordinates
-/// are ground-plane metres.
-pub fn top_view(path: &Path, map_xy: &[[f64; 2]], queries: &[([f64; 2], Outcome)]) -> Result<()> {
+/// are ground-plane metres. `caption` says what the outcomes come from.
+pub fn top_view(
+    path: &Path,
+    caption: &str,
+    map_xy: &[[f64; 2]],
+    queries: &[([f64; 2], Outcome)],
+) -> Result<()> {
     let all = map_xy.iter().chain(queries.iter().map(|q| &q.0));
     let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
     for p in all {
@@ -294,7 +305,7 @@ pub fn top_view(path: &Path, map_xy: &[[f64; 2]], queries: &[([f64; 2], Outcome)
     let (hx, hy) = (0.5 * span * W as f64, 0.5 * span * H as f64);
     render(path, |root| {
         let mut chart = ChartBuilder::on(&root)
-            .caption("Map (grey) and queries by outcome", ("sans-serif", 24))
+            .caption(caption, ("sans-serif", 20))
             .margin(15)
             .x_label_area_size(40)
             .y_label_area_size(55)
@@ -322,6 +333,8 @@ pub fn top_view(path: &Path, map_xy: &[[f64; 2]], queries: &[([f64; 2], Outcome)
             Outcome::RegistrationFailed,
             Outcome::WrongPlace,
             Outcome::NoMapNearby,
+            Outcome::Accepted,
+            Outcome::Rejected,
         ] {
             let (c, label) = o.style();
             let pts: Vec<(f64, f64)> = queries
@@ -374,6 +387,7 @@ mod tests {
         recall_curve(&dir.join("b.png"), &[("5 m", &r)]).unwrap();
         top_view(
             &dir.join("c.png"),
+            "queries by outcome",
             &[[0.0, 0.0], [10.0, 5.0]],
             &[
                 ([1.0, 1.0], Outcome::Localised),

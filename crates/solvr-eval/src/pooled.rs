@@ -5,7 +5,7 @@
 //! depend on the descriptors, so they are cached: a second evaluation of other weights on the
 //! same towns only describes, retrieves and registers.
 
-use crate::protocol::{self, Geometry, PairResult, RegSummary};
+use crate::protocol::{self, AcceptanceSummary, Geometry, PairResult, RegSummary};
 use crate::report::{EvalReport, RecallReport};
 use nalgebra::Vector3;
 use serde::Serialize;
@@ -128,7 +128,9 @@ pub struct Pooled {
     pub by_revisit: Vec<PooledRevisit>,
     pub top1: RegSummary,
     pub comprehensive: RegSummary,
+    pub localisation: AcceptanceSummary,
     pub per_town: Vec<TownSummary>,
+    pub localisation_pairs: Vec<PairResult>,
 }
 
 /// One line of the per-town breakdown.
@@ -216,6 +218,8 @@ pub fn pool(rows: &[TownRow], query_source: &str) -> Result<Pooled> {
             .collect(),
         top1: protocol::top1_summary(&all(&|e| &e.top1_pairs)),
         comprehensive: protocol::comprehensive_summary(&all(&|e| &e.comprehensive_pairs)),
+        localisation: protocol::acceptance_summary(&all(&|e| &e.localisation_pairs)),
+        localisation_pairs: all(&|e| &e.localisation_pairs),
         per_town: rows
             .iter()
             .map(|t| {

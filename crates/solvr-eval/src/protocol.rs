@@ -97,6 +97,16 @@ pub struct PairResult {
     /// The registration returned an error (too few correspondences, degenerate); it is scored as
     /// the identity estimate, so it counts as a failure with the full ground-truth offset as error.
     pub failed: bool,
+    /// Verification's fit of the registered pose (`None` when registration failed).
+    pub confidence: Option<f64>,
+    /// Verification accepted the pose: it fits, and (for a query's top-1) it agrees with a
+    /// neighbouring query's estimate carried over by the trajectory.
+    pub localized: bool,
+    /// The estimate agrees with a neighbouring query's (set for each query's top-1 only).
+    pub agrees: bool,
+    /// The estimated `velo_db_from_vvelo`.
+    #[serde(skip)]
+    pub estimate: Option<Iso3>,
 }
 
 /// Scores `est` against `gt` (both `velo_j_from_vvelo`).
@@ -124,6 +134,42 @@ pub fn score(
         inliers,
         ms,
         failed: est.is_none(),
+        confidence: None,
+        localized: false,
+        agrees: false,
+        estimate: est.map(|e| *e.0),
+    }
+}
+
+/// Localisation as a robot meets it: each query registered to its top-1 retrieval, near or not,
+/// and judged by verification. A result is correct when it meets the success rule against the
+/// ground truth.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct AcceptanceSummary {
+    /// Queries localised (those with a top-1).
+    pub queries: usize,
+    pub correct: usize,
+    pub accepted: usize,
+    pub accepted_wrong: usize,
+    /// Share of the accepted results that are wrong (the figure that must be 0).
+    pub wrong_acceptance: Option<f64>,
+    /// Share of the correct results that are accepted.
+    pub correct_acceptance: Option<f64>,
+}
+
+pub fn acceptance_summary(pairs: &[PairResult]) -> AcceptanceSummary {
+    let count = |f: &dyn Fn(&PairResult) -> bool| pairs.iter().filter(|p| f(p)).count();
+    let correct = count(&|p| p.success);
+    let accepted = count(&|p| p.localized);
+    let accepted_wrong = count(&|p| p.localized && !p.success);
+    let share = |a: usize, b: usize| (b > 0).then(|| a as f64 / b as f64);
+    AcceptanceSummary {
+        queries: pairs.len(),
+        correct,
+        accepted,
+        accepted_wrong,
+        wrong_acceptance: share(accepted_wrong, accepted),
+        correct_acceptance: share(accepted - accepted_wrong, correct),
     }
 }
 

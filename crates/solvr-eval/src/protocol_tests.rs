@@ -83,6 +83,10 @@ fn pr(rre: f64, rte: f64, success: bool, d: f64) -> PairResult {
         inliers: 10,
         ms: 2.0,
         failed: false,
+        confidence: None,
+        localized: false,
+        agrees: false,
+        estimate: None,
     }
 }
 
@@ -135,4 +139,37 @@ fn summaries_hand_case() {
     assert_eq!(bins[9].pairs, 1);
     assert_eq!(bins[5].acc, None);
     assert_eq!(bins.iter().map(|b| b.pairs).sum::<usize>(), 3);
+}
+
+#[test]
+fn acceptance_counts_wrong_results_among_the_accepted() {
+    // (correct against the truth, accepted by verification)
+    let cases = [
+        (true, true),
+        (true, true),
+        (true, false),
+        (false, true),
+        (false, false),
+    ];
+    let pairs: Vec<PairResult> = cases
+        .iter()
+        .map(|&(success, localized)| PairResult {
+            success,
+            localized,
+            confidence: Some(if localized { 0.8 } else { 0.2 }),
+            ..score(0, 0, 1.0, None, &Iso3::identity())
+        })
+        .collect();
+    let a = acceptance_summary(&pairs);
+    assert_eq!(
+        (a.queries, a.correct, a.accepted, a.accepted_wrong),
+        (5, 3, 3, 1)
+    );
+    assert_eq!(a.wrong_acceptance, Some(1.0 / 3.0));
+    assert_eq!(a.correct_acceptance, Some(2.0 / 3.0));
+    let none = acceptance_summary(&[]);
+    assert_eq!(
+        (none.wrong_acceptance, none.correct_acceptance),
+        (None, None)
+    );
 }

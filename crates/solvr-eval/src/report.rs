@@ -1,7 +1,7 @@
 //! The result of one evaluation, the paper's tables built from it, and the files written.
 
 use crate::plot::{self, Outcome};
-use crate::protocol::{DistanceBin, PairResult, Recall, RegSummary};
+use crate::protocol::{AcceptanceSummary, DistanceBin, PairResult, Recall, RegSummary};
 use crate::table::{Table, num, pct};
 use serde::Serialize;
 use solvr_core::{Error, Result};
@@ -118,6 +118,9 @@ pub struct QueryRow {
     pub top1_db: Option<usize>,
     pub top1_distance_m: Option<f64>,
     pub outcome: Outcome,
+    /// Verification of the query's top-1 registration.
+    pub confidence: Option<f64>,
+    pub localized: bool,
 }
 
 /// Everything one run of the protocol produced. Serialises to the object `solvr eval --json` prints.
@@ -136,6 +139,8 @@ pub struct EvalReport {
     pub recall: RecallReport,
     pub top1: RegSummary,
     pub comprehensive: RegSummary,
+    /// Each query registered to its top-1 and verified: how many wrong results are accepted.
+    pub localisation: AcceptanceSummary,
     pub by_distance: Vec<DistanceBin>,
     pub timing_ms: BTreeMap<String, StageTime>,
     pub notes: Vec<String>,
@@ -147,6 +152,9 @@ pub struct EvalReport {
     pub top1_pairs: Vec<PairResult>,
     #[serde(skip)]
     pub comprehensive_pairs: Vec<PairResult>,
+    /// Each query's top-1 registration with its verification (what the acceptance threshold is
+    /// chosen from).
+    pub localisation_pairs: Vec<PairResult>,
 }
 
 impl EvalReport {
@@ -233,6 +241,42 @@ pub fn comprehensive_table(reports: &[&EvalReport]) -> Table {
     )
 }
 
+pub fn localisation_table(reports: &[&EvalReport]) -> Table {
+    let mut t = Table::new(
+        "Localisation (each query registered to its top-1, near or not, then verified)",
+        &localisation_columns("mode / descriptors / registration"),
+    );
+    for r in reports {
+        t.row(acceptance_cells(r.label(), &r.localisation));
+    }
+    t
+}
+
+fn localisation_columns(label: &str) -> [&str; 7] {
+    [
+        label,
+        "queries",
+        "correct",
+        "accepted",
+        "accepted wrong",
+        "wrong among accepted %",
+        "correct accepted %",
+    ]
+}
+
+/// One row of a localisation table.
+pub fn acceptance_cells(label: String, a: &AcceptanceSummary) -> Vec<String> {
+    vec![
+        label,
+        a.queries.to_string(),
+        a.correct.to_string(),
+        a.accepted.to_string(),
+        a.accepted_wrong.to_string(),
+        pct(a.wrong_acceptance),
+        pct(a.correct_acceptance),
+    ]
+}
+
 pub fn ablation_table(reports: &[&EvalReport]) -> Table {
     let mut t = Table::new(
         "Ablation (submap mode × registration)",
@@ -305,6 +349,7 @@ pub fn tables(reports: &[EvalReport]) -> Vec<(&'static str, Table)> {
         ("place_recognition", place_table(&refs)),
         ("top1", top1_table(&refs)),
         ("comprehensive", comprehensive_table(&refs)),
+        ("localisation", localisation_table(&refs)),
     ];
     if reports.len() > 1 {
         out.push(("ablation", ablation_table(&refs)));
@@ -372,7 +417,8 @@ pub fn write_outputs(dir: &Path, reports: &[EvalReport]) -> Result<Vec<PathBuf>>
             .map(|r| (r.ground_xy, r.outcome))
             .collect();
         let p = dir.join("top_view.png");
-        plot::top_view(&p, &main.map_xy, &q)?;
+        let caption = format!("Map (grey) and queries by outcome: {}", main.label());
+        plot::top_view(&p, &caption, &main.map_xy, &q)?;
         written.push(p);
     }
     Ok(written)
@@ -453,5 +499,19 @@ pub fn pooled_tables(pooled: &[crate::pooled::Pooled]) -> Vec<Table> {
             ]);
         }
     }
-    vec![main, by_kind, towns]
+    vec![main, by_kind, pooled_localisation_table(pooled), towns]
+}
+
+fn pooled_localisation_table(pooled: &[crate::pooled::Pooled]) -> Table {
+    let mut t = Table::new(
+        "Localisation, pooled (each query registered to its top-1, then verified)",
+        &localisation_columns("descriptors / registration"),
+    );
+    for p in pooled {
+        t.row(acceptance_cells(
+            format!("{} / {}", p.descriptors, p.registration),
+            &p.localisation,
+        ));
+    }
+    t
 }

@@ -149,35 +149,110 @@ pub fn score(
             .register(&d.places[q], &db.keypoints(j), db.structure(j))
             .ok();
         progress(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1);
-        protocol::score(
-            q,
-            j,
-            geo.distance(q, j),
-            est.as_ref()
-                .map(|r| (&r.target_from_source, r.inliers, r.ms)),
-            &gt,
-        )
+        let verdict = est
+            .as_ref()
+            .map(|r| reg.verdict(&d.places[q], db.structure(j), r));
+        PairResult {
+            confidence: verdict.map(|v| v.confidence),
+            localized: verdict.is_some_and(|v| v.localized),
+            ..protocol::score(
+                q,
+                j,
+                geo.distance(q, j),
+                est.as_ref()
+                    .map(|r| (&r.target_from_source, r.inliers, r.ms)),
+                &gt,
+            )
+        }
     };
     let comp_res: Vec<PairResult> = comp.par_iter().map(run).collect();
     let lookup: std::collections::HashMap<(usize, usize), &PairResult> =
         comp_res.iter().map(|p| ((p.query, p.db), p)).collect();
-    let top1_res: Vec<PairResult> = top1
+    let registered = |k: &(usize, usize)| {
+        lookup
+            .get(k)
+            .map(|p| (*p).clone())
+            .unwrap_or_else(|| run(k))
+    };
+    let top1_res: Vec<PairResult> = top1.iter().map(registered).collect();
+    // Every query's top-1, however far: what `localize` would have answered.
+    let mut localised: Vec<PairResult> = d
+        .ranked
         .iter()
-        .map(|k| {
-            lookup
-                .get(k)
-                .map(|p| (*p).clone())
-                .unwrap_or_else(|| run(k))
-        })
+        .enumerate()
+        .filter_map(|(q, r)| Some((q, *r.first()?)))
+        .collect::<Vec<_>>()
+        .par_iter()
+        .map(registered)
         .collect();
+    verify_along_the_run(&mut localised, db, submaps);
 
     let mut timings = d.timings.clone();
     for p in comp_res.iter().filter(|p| !p.failed) {
         timings.add(&format!("register ({})", reg.method), p.ms);
     }
+    let query_rows = query_rows(&geo, db, submaps, d, &top1_res, &localised);
+    Ok(EvalReport {
+        map: labels.map.clone(),
+        query: labels.query.clone(),
+        descriptors: labels.descriptors.clone(),
+        registration: reg.method.to_string(),
+        mode: labels.mode.clone(),
+        window: labels.window,
+        queries: submaps.len(),
+        candidates: db.len(),
+        recall: RecallReport {
+            chance_r1_5m: protocol::chance_recall_at_1(&geo, 5.0),
+            chance_r1_20m: protocol::chance_recall_at_1(&geo, RADIUS_M),
+            ..RecallReport::new(&r5, &r20)
+        },
+        top1: protocol::top1_summary(&top1_res),
+        comprehensive: protocol::comprehensive_summary(&comp_res),
+        localisation: protocol::acceptance_summary(&localised),
+        by_distance: protocol::success_by_distance(&comp_res, 2.0, RADIUS_M),
+        timing_ms: timings.summary(),
+        notes: labels.notes.clone(),
+        map_xy: geo.db_xyz.iter().map(|p| geo.ground_xy(p)).collect(),
+        query_rows,
+        top1_pairs: top1_res,
+        comprehensive_pairs: comp_res,
+        localisation_pairs: localised,
+    })
+}
+
+/// verify, across the run: a fitting top-1 result is accepted when a neighbouring query's
+/// estimate, carried over by the query run's trajectory, agrees with it.
+fn verify_along_the_run(localised: &mut [PairResult], db: &MapDb, submaps: &[Submap]) {
+    let mut estimates = vec![None; submaps.len()];
+    for p in localised.iter() {
+        estimates[p.query] = p.estimate.map(|e| db.world_from_velo(p.db) * e);
+    }
+    let trajectory: Vec<Iso3> = submaps.iter().map(|s| s.world_from_vvelo).collect();
+    let agrees = crate::consistency::agreeing_neighbours(
+        &estimates,
+        &trajectory,
+        &crate::consistency::Agreement::default(),
+    );
+    for p in localised.iter_mut() {
+        p.agrees = agrees[p.query];
+        p.localized &= p.agrees;
+    }
+}
+
+/// What happened to each query, for the top view and the per-query report.
+fn query_rows(
+    geo: &Geometry,
+    db: &MapDb,
+    submaps: &[Submap],
+    d: &Described,
+    top1_res: &[PairResult],
+    localised: &[PairResult],
+) -> Vec<QueryRow> {
     let top1_by_q: std::collections::HashMap<usize, &PairResult> =
         top1_res.iter().map(|p| (p.query, p)).collect();
-    let query_rows = (0..submaps.len())
+    let localised_by_q: std::collections::HashMap<usize, &PairResult> =
+        localised.iter().map(|p| (p.query, p)).collect();
+    (0..submaps.len())
         .map(|q| {
             let top = d.ranked[q].first().copied();
             let outcome = if geo.within(q, RADIUS_M).is_empty() {
@@ -196,31 +271,9 @@ pub fn score(
                 top1_db: top.map(|j| db.frame(j)),
                 top1_distance_m: top.map(|j| geo.distance(q, j)),
                 outcome,
+                confidence: localised_by_q.get(&q).and_then(|p| p.confidence),
+                localized: localised_by_q.get(&q).is_some_and(|p| p.localized),
             }
         })
-        .collect();
-    Ok(EvalReport {
-        map: labels.map.clone(),
-        query: labels.query.clone(),
-        descriptors: labels.descriptors.clone(),
-        registration: reg.method.to_string(),
-        mode: labels.mode.clone(),
-        window: labels.window,
-        queries: submaps.len(),
-        candidates: db.len(),
-        recall: RecallReport {
-            chance_r1_5m: protocol::chance_recall_at_1(&geo, 5.0),
-            chance_r1_20m: protocol::chance_recall_at_1(&geo, RADIUS_M),
-            ..RecallReport::new(&r5, &r20)
-        },
-        top1: protocol::top1_summary(&top1_res),
-        comprehensive: protocol::comprehensive_summary(&comp_res),
-        by_distance: protocol::success_by_distance(&comp_res, 2.0, RADIUS_M),
-        timing_ms: timings.summary(),
-        notes: labels.notes.clone(),
-        map_xy: geo.db_xyz.iter().map(|p| geo.ground_xy(p)).collect(),
-        query_rows,
-        top1_pairs: top1_res,
-        comprehensive_pairs: comp_res,
-    })
+        .collect()
 }

@@ -14,6 +14,7 @@ pub mod ply;
 pub mod png;
 mod points;
 pub mod posed;
+pub mod raster;
 pub mod raw;
 mod scalar;
 mod seq;

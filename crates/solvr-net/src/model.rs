@@ -109,6 +109,22 @@ impl ModelConfig {
         }
     }
 
+    /// Half the paper's backbone channels: 4× the `small` network's compute per step.
+    pub fn medium() -> Self {
+        ModelConfig {
+            name: "medium".into(),
+            channels: vec![16, 16, 32, 32, 64, 64, 64, 64],
+            global_channels: 64,
+            global_hidden: 128,
+            local_channels: 48,
+            desc_hidden: 96,
+            keypoint_hidden: 32,
+            sigma_hidden: 32,
+            conv0_kernel: 3,
+            ..ModelConfig::paper()
+        }
+    }
+
     pub fn validate(&self) -> Result<()> {
         let l = self.channels.len();
         let [gl, gh] = self.global_levels;

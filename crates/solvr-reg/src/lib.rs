@@ -21,6 +21,7 @@ mod seeds;
 pub mod spectral;
 mod spfh;
 pub mod synth;
+pub mod verify;
 
 pub use corr::{Keypoints, correspondences, paired_points, top_n_by_saliency};
 pub use csm::{CsmConfig, csm, structure_points};
@@ -28,6 +29,7 @@ pub use kabsch::weighted_kabsch;
 
 pub use ransac::{RansacConfig, ransac};
 pub use spectral::{SpectralConfig, power_iteration, spectral};
+pub use verify::{Verdict, VerifyConfig, verify};
 
 use solvr_core::Iso3;
 

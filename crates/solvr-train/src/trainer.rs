@@ -128,6 +128,12 @@ pub fn model_config(name: &str) -> Result<ModelConfig> {
             shared_branches: true,
             ..ModelConfig::small()
         }),
+        "medium" => Ok(ModelConfig::medium()),
+        "medium-shared" => Ok(ModelConfig {
+            name: name.into(),
+            shared_branches: true,
+            ..ModelConfig::medium()
+        }),
         "small-shared-k3" => Ok(ModelConfig {
             name: name.into(),
             shared_branches: true,
@@ -135,7 +141,7 @@ pub fn model_config(name: &str) -> Result<ModelConfig> {
             ..ModelConfig::small()
         }),
         _ => Err(Error::invalid(format!(
-            "unknown model {name:?} (small, small-shared, small-shared-k3 or paper)"
+            "unknown model {name:?} (small, small-shared, small-shared-k3, medium, medium-shared or paper)"
         ))),
     }
 }

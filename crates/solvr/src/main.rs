@@ -52,6 +52,7 @@ enum Command {
 }
 
 fn main() {
+    solvr_core::atomic::remove_temporaries_on_interrupt();
     solvr_core::alloc::retain_freed_memory();
     let cli = Cli::parse();
     let result = match cli.command {

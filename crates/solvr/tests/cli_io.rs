@@ -177,3 +177,100 @@ fn bad_parameters_and_outputs_are_refused_before_any_work() {
         "a failed run leaves the folder as it was"
     );
 }
+
+/// SIGTERM mid-run: the interrupt handler removes what was being written and exits 143 (128 +
+/// SIGTERM), as a shell reports a terminated job, instead of dying with half-written files.
+#[cfg(target_os = "linux")]
+#[test]
+fn sigterm_exits_cleanly_and_leaves_no_temporaries() {
+    let root = tempfile::tempdir().unwrap();
+    let out = root.path().join("town");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_solvr"))
+        .args(["simulate", "--seed", "3", "--frames", "400", "--out"])
+        .arg(&out)
+        .env("CI", "1")
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(1500));
+    let killed = Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(killed.success());
+    let status = child.wait().unwrap();
+    assert_eq!(status.code(), Some(143), "{status:?}");
+    let mut left = Vec::new();
+    for e in walk(root.path()) {
+        let name = e.file_name().unwrap().to_string_lossy().into_owned();
+        if name.contains(".tmp") || name.contains(".partial") {
+            left.push(e);
+        }
+    }
+    assert!(left.is_empty(), "temporaries left: {left:?}");
+}
+
+#[cfg(target_os = "linux")]
+fn walk(dir: &std::path::Path) -> Vec<PathBuf> {
+    let mut all = Vec::new();
+    for e in std::fs::read_dir(dir).unwrap().flatten() {
+        let p = e.path();
+        if p.is_dir() {
+            all.extend(walk(&p));
+        }
+        all.push(p);
+    }
+    all
+}
+
+/// `depth`'s metric outputs on a real KITTI raw frame: KITTI's 16-bit disparity PNG (× 256, 0 =
+/// none) agrees with the float depth through the calibration, z = f·B / d.
+#[test]
+#[ignore = "needs SOLVR_DATA"]
+fn depth_writes_kitti_disparity_and_float_depth() {
+    let raw = data().join("kitti-raw/2011_09_26");
+    let dir = tempfile::tempdir().unwrap();
+    let (d16, z, s) = (
+        dir.path().join("disp.png"),
+        dir.path().join("depth.npy"),
+        dir.path().join("sigma.pfm"),
+    );
+    let (ok, _, err) = solvr(&[
+        "depth",
+        raw.to_str().unwrap(),
+        "--frame",
+        "3",
+        "--disparity16",
+        d16.to_str().unwrap(),
+        "--depth",
+        z.to_str().unwrap(),
+        "--sigma",
+        s.to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    let (w, h, disp) = solvr_io::png::read_gray16(&d16).unwrap();
+    let bytes = std::fs::read(&z).unwrap();
+    let hl = u16::from_le_bytes([bytes[8], bytes[9]]) as usize;
+    assert_eq!(bytes.len(), 10 + hl + 4 * w * h, "one f32 per pixel");
+    let depth: Vec<f32> = bytes[10 + hl..]
+        .chunks(4)
+        .map(|c| f32::from_le_bytes(c.try_into().unwrap()))
+        .collect();
+    let seq = solvr_io::open(&raw, None, None).unwrap();
+    let fb = seq.calib().fx * seq.calib().baseline;
+    let mut checked = 0;
+    for (d, z) in disp.iter().zip(&depth) {
+        if *d > 0 && z.is_finite() {
+            let from_disp = fb / (*d as f64 / 256.0);
+            assert!(
+                (from_disp - *z as f64).abs() < 0.01 * from_disp,
+                "{from_disp} vs {z}"
+            );
+            checked += 1;
+        }
+    }
+    assert!(checked > w * h / 4, "{checked} of {} pixels", w * h);
+    assert!(std::fs::read(&s).unwrap().starts_with(b"Pf\n"));
+    let (ok, _, err) = solvr(&["depth", raw.to_str().unwrap(), "--depth", "x.tif"]);
+    assert!(!ok && err.contains("x.tif"), "{err}");
+}

@@ -21,8 +21,10 @@ pub enum Size {
 
 #[derive(clap::Args)]
 pub struct Args {
+    /// How big a town to simulate.
     #[arg(long, value_enum, default_value = "small")]
     pub size: Size,
+    /// The town's seed (7 is the town the figures in BENCHMARK.md were measured on).
     #[arg(long, default_value_t = 7)]
     pub seed: u64,
     /// Output folder for tables and plots (default: target/solvr-demo).

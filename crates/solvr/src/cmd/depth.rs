@@ -25,6 +25,16 @@ pub struct Args {
     /// Depth projection in the camera frame as PLY, with σ_z per point.
     #[arg(long)]
     pub ply: Option<PathBuf>,
+    /// Disparity as KITTI's 16-bit PNG (pixels × 256, 0 = no disparity), what the KITTI stereo
+    /// devkit reads.
+    #[arg(long)]
+    pub disparity16: Option<PathBuf>,
+    /// Metric depth (m, z along the optical axis) as float PFM or NumPy `.npy`, NaN = no depth.
+    #[arg(long)]
+    pub depth: Option<PathBuf>,
+    /// σ_z (m) of each depth pixel, in the same formats, NaN = no depth.
+    #[arg(long)]
+    pub sigma: Option<PathBuf>,
     /// Aggregation paths: 3, 4, 5 or 8.
     #[arg(long)]
     pub paths: Option<solvr_stereo::Paths>,
@@ -41,9 +51,15 @@ pub struct Args {
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     // The extension decides the format; a wrong one is refused before any matching.
-    for (path, format) in [(&args.out, "png"), (&args.ply, "ply")] {
+    for (path, formats) in [
+        (&args.out, &["png"][..]),
+        (&args.ply, &["ply"]),
+        (&args.disparity16, &["png"]),
+        (&args.depth, solvr_io::raster::FLOAT_FORMATS),
+        (&args.sigma, solvr_io::raster::FLOAT_FORMATS),
+    ] {
         if let Some(p) = path {
-            solvr_io::output::check_file(p, &[format])?;
+            solvr_io::output::check_file(p, formats)?;
         }
     }
     let seq = solvr_io::open(&args.dataset, args.seq.as_deref(), args.format)?;
@@ -81,17 +97,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         config.max_depth,
         config.max_sigma_z.unwrap_or(f32::INFINITY),
     );
-    if let Some(out) = &args.out {
-        // Scaled to the largest disparity found, so that near objects are red in every scene.
-        let max_d = disp
-            .disp
-            .iter()
-            .copied()
-            .filter(|d| d.is_finite())
-            .fold(1.0, f32::max);
-        let rgb = solvr_stereo::colormap::disparity_rgb(&disp.disp, max_d);
-        solvr_io::png::write_rgb8(out, disp.width, disp.height, &rgb)?;
-    }
+    write_images(&args, &disp, &depth)?;
     if let Some(ply) = &args.ply {
         let proj = depth.project(&calib, Some(&left));
         solvr_io::ply::write_ply(ply, &proj.cloud, &[("sigma_z", &proj.sigma)])?;
@@ -111,6 +117,53 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         for (k, v) in report.as_object().expect("object") {
             println!("{k:<18} {v}");
         }
+    }
+    Ok(())
+}
+
+/// The colour-mapped disparity, and the metric outputs: KITTI's 16-bit disparity, float depth
+/// and σ_z.
+fn write_images(
+    args: &Args,
+    disp: &solvr_stereo::Disparity,
+    depth: &solvr_core::DepthImage,
+) -> anyhow::Result<()> {
+    if let Some(out) = &args.out {
+        // Scaled to the largest disparity found, so that near objects are red in every scene.
+        let max_d = disp
+            .disp
+            .iter()
+            .copied()
+            .filter(|d| d.is_finite())
+            .fold(1.0, f32::max);
+        let rgb = solvr_stereo::colormap::disparity_rgb(&disp.disp, max_d);
+        solvr_io::png::write_rgb8(out, disp.width, disp.height, &rgb)?;
+    }
+    if let Some(p) = &args.disparity16 {
+        let px: Vec<u16> = disp
+            .disp
+            .iter()
+            .map(|&d| {
+                if d.is_finite() && d > 0.0 {
+                    (d * 256.0).round().clamp(1.0, 65535.0) as u16
+                } else {
+                    0
+                }
+            })
+            .collect();
+        solvr_io::png::write_gray16(p, disp.width, disp.height, &px)?;
+    }
+    let masked = |v: &[f32]| -> Vec<f32> {
+        v.iter()
+            .zip(&depth.depth)
+            .map(|(&x, z)| if z.is_finite() { x } else { f32::NAN })
+            .collect()
+    };
+    if let Some(p) = &args.depth {
+        solvr_io::raster::write_f32(p, depth.width, depth.height, &depth.depth)?;
+    }
+    if let Some(p) = &args.sigma {
+        solvr_io::raster::write_f32(p, depth.width, depth.height, &masked(&depth.sigma))?;
     }
     Ok(())
 }

@@ -11,9 +11,10 @@ pub struct Args {
     /// Sequence / drive within the dataset.
     #[arg(long)]
     pub seq: Option<String>,
+    /// scancontext (classical, no weights) or learned (--model, else the committed weights).
     #[arg(long, default_value = "scancontext")]
     pub descriptors: DescriptorKind,
-    /// Trained weights for `--descriptors learned`.
+    /// Trained weights for `--descriptors learned` (default: the committed weights).
     #[arg(long)]
     pub model: Option<PathBuf>,
     /// Learned keypoints kept per scan (1–10000; default: the weights' 128); `localize` uses
@@ -37,11 +38,16 @@ pub struct Args {
 pub fn run(args: Args) -> anyhow::Result<()> {
     solvr_io::output::check_file(&args.out, &[])?;
     let seq = solvr_io::open(&args.dataset, args.seq.as_deref(), None)?;
-    let describer = solvr_eval::pipeline::make_describer(
-        args.descriptors,
-        args.model.as_deref(),
-        args.keypoints,
-    )?;
+    // Learned descriptors without --model: the committed weights.
+    let model = match (&args.model, args.descriptors) {
+        (None, DescriptorKind::Learned) => Some(
+            super::weights::committed()
+                .ok_or_else(|| anyhow::anyhow!("{}", super::weights::not_found()))?,
+        ),
+        (m, _) => m.clone(),
+    };
+    let describer =
+        solvr_eval::pipeline::make_describer(args.descriptors, model.as_deref(), args.keypoints)?;
     eprintln!("descriptors: {}", describer.describe_self());
     for n in seq.notes() {
         eprintln!("note: {n}");
@@ -67,7 +73,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if db.is_empty() {
         anyhow::bail!("{}: no LiDAR scans to index", seq.name());
     }
-    if let Some(m) = &args.model {
+    if let Some(m) = &model {
         db.meta.insert("model".into(), m.display().to_string());
         if let Some(n) = args.keypoints {
             db.meta.insert("keypoints".into(), n.to_string());

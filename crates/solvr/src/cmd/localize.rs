@@ -1,9 +1,16 @@
 //! `solvr localize`: localise the stereo submaps of a query sequence in a map database.
 
 use crate::progress::bar;
-use solvr_eval::pipeline::{Localizer, Method, RegistrationConfig, make_describer, query_submaps};
+use solvr_core::{Iso3, se3};
+use solvr_eval::Outcome;
+use solvr_eval::consistency::{Agreement, agreeing_neighbours};
+use solvr_eval::pipeline::{
+    Describer, Localization, Localizer, Method, RegistrationConfig, make_describer, query_submaps,
+};
+use solvr_io::Sequence;
 use solvr_place::MapDb;
 use solvr_stereo::{Sgm, SgmConfig};
+use solvr_submap::Submap;
 use solvr_submap::{Mode, SubmapConfig};
 use std::path::PathBuf;
 
@@ -30,10 +37,17 @@ pub struct Args {
     /// Partial submaps per complete submap (odd). Default: the learned weights' window, else 7.
     #[arg(long)]
     pub window: Option<usize>,
-    /// Trajectory prefix: writes PREFIX.kitti.txt and PREFIX.tum.txt (estimated world_from_cam of
-    /// each localised submap's reference frame) and PREFIX.gt.kitti.txt / .gt.tum.txt.
+    /// Output prefix: writes PREFIX.kitti.txt and PREFIX.tum.txt (estimated world_from_cam of
+    /// each accepted submap's reference frame), PREFIX.gt.kitti.txt / .gt.tum.txt (the dataset's
+    /// poses of the same frames) and PREFIX.png (top view: map scans and every estimate, accepted
+    /// or rejected by verification).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// The query dataset's poses are in the map's world frame (e.g. the simulator's two drives of
+    /// one town), so each result's error against them is printed. Implied when the map was
+    /// indexed from the query's own sequence.
+    #[arg(long)]
+    pub same_world: bool,
     /// One JSON object per line instead of the table.
     #[arg(long)]
     pub json: bool,
@@ -44,6 +58,73 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         solvr_io::output::check_file(prefix, &[])?;
     }
     let db = MapDb::load(&args.map)?;
+    let describer = describer_of(&db, &args)?;
+    let seq = solvr_io::open(&args.dataset, args.seq.as_deref(), None)?;
+    eprintln!(
+        "map {} ({} scans, {}); descriptors: {}",
+        db.name,
+        db.len(),
+        db.kind,
+        describer.describe_self()
+    );
+    let subs = submaps(seq.as_ref(), describer.as_ref(), &args)?;
+    let reg = RegistrationConfig {
+        method: args.registration,
+        ..RegistrationConfig::default()
+    };
+    let loc = Localizer {
+        db: &db,
+        describer: describer.as_ref(),
+        registration: &reg,
+        top_k: 5,
+        cam_from_velo: seq.calib().cam_from_velo,
+    };
+    let same_world = args.same_world || db.name == seq.name();
+    if !args.json {
+        print_header(same_world);
+    }
+    let pb = bar(subs.len() as u64, "localize");
+    let mut rows = Vec::new();
+    let mut estimates = Vec::new();
+    for s in &subs {
+        let t = std::time::Instant::now();
+        let l = loc.localize(s)?;
+        estimates.push(l.world_from_vvelo);
+        rows.push(Row::new(&l, s, seq.as_ref(), &db, same_world, t.elapsed()));
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    // verify, across the run: a fitting pose is accepted when a neighbour's agrees with it.
+    let trajectory: Vec<Iso3> = subs.iter().map(|s| s.world_from_vvelo).collect();
+    let agrees = agreeing_neighbours(&estimates, &trajectory, &Agreement::default());
+    for (row, agrees) in rows.iter_mut().zip(agrees) {
+        row.agrees = agrees;
+        row.localized &= agrees;
+        if args.json {
+            println!("{}", row.json());
+        } else {
+            row.print(seq.calib().cam_from_velo);
+        }
+    }
+    let accepted = rows.iter().filter(|r| r.localized).count();
+    eprintln!(
+        "{accepted} of {} submaps localised (accepted by verification: fit ≥ {:.2} and a neighbour's estimate agrees)",
+        rows.len(),
+        reg.verify.min_fit
+    );
+    if same_world {
+        let wrong = rows.iter().filter(|r| r.localized && !r.correct()).count();
+        eprintln!(
+            "{wrong} accepted result(s) off by more than 5° or 2 m against the dataset's poses"
+        );
+    }
+    if let Some(prefix) = &args.out {
+        write_outputs(prefix, &rows, &db)?;
+    }
+    Ok(())
+}
+
+fn describer_of(db: &MapDb, args: &Args) -> anyhow::Result<Box<dyn Describer>> {
     let model = args
         .model
         .clone()
@@ -57,20 +138,19 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         })?),
         None => None,
     };
-    let describer = make_describer(db.kind, model.as_deref(), keypoints)?;
-    let seq = solvr_io::open(&args.dataset, args.seq.as_deref(), None)?;
-    eprintln!(
-        "map {} ({} scans, {}); descriptors: {}",
-        db.name,
-        db.len(),
-        db.kind,
-        describer.describe_self()
-    );
+    Ok(make_describer(db.kind, model.as_deref(), keypoints)?)
+}
+
+/// depth → fuse, the submaps made the way the weights' training submaps were unless told otherwise.
+fn submaps(
+    seq: &dyn Sequence,
+    describer: &dyn Describer,
+    args: &Args,
+) -> anyhow::Result<Vec<Submap>> {
     let mut cfg = SubmapConfig {
         mode: args.mode,
         ..SubmapConfig::default()
     };
-    // The submaps are made the way the weights' training submaps were, unless told otherwise.
     if let Some(r) = describer.recipe() {
         cfg.window = r.window;
         cfg.voxel = r.fusion_voxel;
@@ -80,7 +160,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     let pb = bar(seq.len() as u64, "submaps");
     let subs = query_submaps(
-        seq.as_ref(),
+        seq,
         0..seq.len(),
         &Sgm::new(SgmConfig::default()),
         &cfg,
@@ -93,91 +173,178 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         args.mode,
         cfg.window
     );
-    let reg = RegistrationConfig {
-        method: args.registration,
-        ..RegistrationConfig::default()
-    };
-    let loc = Localizer {
-        db: &db,
-        describer: describer.as_ref(),
-        registration: &reg,
-        top_k: 5,
-        cam_from_velo: seq.calib().cam_from_velo,
-    };
-    if !args.json {
-        println!(
-            "{:>6} {:>9} {:>10} {:>9} {:>9} {:>9} {:>8} {:>8} {:>8}  note",
-            "frame", "retrieved", "dist", "x", "y", "z", "yaw°", "inliers", "ms"
-        );
-    }
-    let mut est = Vec::new();
-    let mut gt = Vec::new();
-    for s in &subs {
-        let t = std::time::Instant::now();
-        let l = loc.localize(s)?;
-        let ms = t.elapsed().as_secs_f64() * 1e3;
-        let retrieved = l.retrieved.map(|j| db.frame(j));
-        let score = l.ranked.first().map(|r| r.1);
+    Ok(subs)
+}
+
+/// One submap's answer.
+struct Row {
+    ref_frame: usize,
+    time: f64,
+    retrieved_frame: Option<usize>,
+    descriptor_distance: Option<f32>,
+    world_from_cam: Option<Iso3>,
+    /// The dataset's pose of the reference frame.
+    gt_world_from_cam: Iso3,
+    inliers: usize,
+    confidence: Option<f64>,
+    /// A neighbouring submap's estimate, carried over by the trajectory, agrees with this one.
+    agrees: bool,
+    localized: bool,
+    /// (RTE m, RRE °) against the dataset's pose, when it is in the map's world.
+    error: Option<(f64, f64)>,
+    ms: f64,
+    note: String,
+}
+
+impl Row {
+    fn new(
+        l: &Localization,
+        s: &Submap,
+        seq: &dyn Sequence,
+        db: &MapDb,
+        same_world: bool,
+        took: std::time::Duration,
+    ) -> Row {
         let (inliers, note) = match &l.registration {
             Some(Ok(r)) => (r.inliers, String::new()),
             Some(Err(e)) => (0, e.clone()),
             None => (0, "empty map".into()),
         };
-        let time = seq.timestamp(s.ref_frame);
-        let gt_cam = seq.world_from_cam(s.ref_frame);
-        if let Some(p) = l.world_from_cam {
-            est.push((time, p));
-            gt.push((time, gt_cam));
-        }
-        if args.json {
-            let pose = l
-                .world_from_cam
-                .map(|p| solvr_core::se3::iso_to_3x4(&p).to_vec());
-            println!(
-                "{}",
-                serde_json::json!({"ref_frame": s.ref_frame, "time": time, "retrieved_frame": retrieved,
-                    "descriptor_distance": score, "world_from_cam": pose, "inliers": inliers, "ms": ms, "error": note})
+        let gt = seq.world_from_cam(s.ref_frame);
+        let error = l.world_from_cam.filter(|_| same_world).map(|p| {
+            let rte = se3::rte(&p.translation.vector, &gt.translation.vector);
+            let rre = se3::rre_deg(
+                p.rotation.to_rotation_matrix().matrix(),
+                gt.rotation.to_rotation_matrix().matrix(),
             );
-        } else {
-            let (x, y, z, yaw) =
-                l.world_from_cam
-                    .map_or((f64::NAN, f64::NAN, f64::NAN, f64::NAN), |p| {
-                        let t = p.translation.vector;
-                        // Yaw of the virtual LiDAR (x forward, z up) is meaningful whatever the world.
-                        let v = p * seq.calib().cam_from_velo;
-                        (t.x, t.y, t.z, solvr_core::se3::yaw(&v).to_degrees())
-                    });
-            println!(
-                "{:>6} {:>9} {:>10.4} {:>9.2} {:>9.2} {:>9.2} {:>8.1} {:>8} {:>8.1}  {note}",
-                s.ref_frame,
-                retrieved.map_or("-".into(), |f| f.to_string()),
-                score.unwrap_or(f32::NAN),
-                x,
-                y,
-                z,
-                yaw,
-                inliers,
-                ms
-            );
+            (rte, rre)
+        });
+        Row {
+            ref_frame: s.ref_frame,
+            time: seq.timestamp(s.ref_frame),
+            retrieved_frame: l.retrieved.map(|j| db.frame(j)),
+            descriptor_distance: l.ranked.first().map(|r| r.1),
+            world_from_cam: l.world_from_cam,
+            gt_world_from_cam: gt,
+            inliers,
+            confidence: l.verdict.map(|v| v.confidence),
+            agrees: false,
+            localized: l.verdict.is_some_and(|v| v.localized),
+            error,
+            ms: took.as_secs_f64() * 1e3,
+            note,
         }
     }
-    if let Some(prefix) = &args.out {
-        let with = |suffix: &str| {
-            let mut p = prefix.clone().into_os_string();
-            p.push(suffix);
-            PathBuf::from(p)
-        };
-        let poses: Vec<_> = est.iter().map(|e| e.1).collect();
-        let gt_poses: Vec<_> = gt.iter().map(|e| e.1).collect();
-        solvr_io::trajectory::write_kitti(&with(".kitti.txt"), &poses)?;
-        solvr_io::trajectory::write_tum(&with(".tum.txt"), &est)?;
-        solvr_io::trajectory::write_kitti(&with(".gt.kitti.txt"), &gt_poses)?;
-        solvr_io::trajectory::write_tum(&with(".gt.tum.txt"), &gt)?;
-        eprintln!(
-            "trajectories: {}.{{kitti,tum,gt.kitti,gt.tum}}.txt ({} poses)",
-            prefix.display(),
-            est.len()
+
+    /// Within the success rule (5°, 2 m) of the dataset's pose.
+    fn correct(&self) -> bool {
+        self.error.is_some_and(|(t, r)| {
+            t <= solvr_eval::protocol::SUCCESS_RTE_M && r <= solvr_eval::protocol::SUCCESS_RRE_DEG
+        })
+    }
+
+    fn json(&self) -> serde_json::Value {
+        let pose = self
+            .world_from_cam
+            .map(|p| solvr_core::se3::iso_to_3x4(&p).to_vec());
+        serde_json::json!({"ref_frame": self.ref_frame, "time": self.time,
+            "retrieved_frame": self.retrieved_frame, "descriptor_distance": self.descriptor_distance,
+            "world_from_cam": pose, "inliers": self.inliers, "confidence": self.confidence,
+            "agrees": self.agrees, "localized": self.localized, "error_m": self.error.map(|e| e.0),
+            "error_deg": self.error.map(|e| e.1), "ms": self.ms, "error": self.note})
+    }
+
+    fn print(&self, cam_from_velo: Iso3) {
+        let (x, y, z, yaw) =
+            self.world_from_cam
+                .map_or((f64::NAN, f64::NAN, f64::NAN, f64::NAN), |p| {
+                    let t = p.translation.vector;
+                    // Yaw of the virtual LiDAR (x forward, z up) is meaningful whatever the world.
+                    (t.x, t.y, t.z, se3::yaw(&(p * cam_from_velo)).to_degrees())
+                });
+        let error = self
+            .error
+            .map_or(String::new(), |(t, r)| format!(" {t:>8.2} {r:>7.1}"));
+        println!(
+            "{:>6} {:>9} {:>10.4} {:>9.2} {:>9.2} {:>9.2} {:>8.1} {:>8} {:>5.2} {:>3}{error} {:>8.1}  {}",
+            self.ref_frame,
+            self.retrieved_frame.map_or("-".into(), |f| f.to_string()),
+            self.descriptor_distance.unwrap_or(f32::NAN),
+            x,
+            y,
+            z,
+            yaw,
+            self.inliers,
+            self.confidence.unwrap_or(0.0),
+            if self.localized { "yes" } else { "no" },
+            self.ms,
+            self.note
         );
     }
+}
+
+fn print_header(same_world: bool) {
+    let error = if same_world {
+        format!(" {:>8} {:>7}", "err m", "err°")
+    } else {
+        String::new()
+    };
+    println!(
+        "{:>6} {:>9} {:>10} {:>9} {:>9} {:>9} {:>8} {:>8} {:>5} {:>3}{error} {:>8}  note",
+        "frame", "retrieved", "dist", "x", "y", "z", "yaw°", "inliers", "conf", "ok", "ms"
+    );
+}
+
+/// The accepted trajectory, the dataset's poses of the same frames, and the top view.
+fn write_outputs(prefix: &std::path::Path, rows: &[Row], db: &MapDb) -> anyhow::Result<()> {
+    let with = |suffix: &str| {
+        let mut p = prefix.to_path_buf().into_os_string();
+        p.push(suffix);
+        PathBuf::from(p)
+    };
+    let accepted: Vec<&Row> = rows.iter().filter(|r| r.localized).collect();
+    let est: Vec<(f64, Iso3)> = accepted
+        .iter()
+        .filter_map(|r| Some((r.time, r.world_from_cam?)))
+        .collect();
+    let gt: Vec<(f64, Iso3)> = accepted
+        .iter()
+        .map(|r| (r.time, r.gt_world_from_cam))
+        .collect();
+    let poses: Vec<Iso3> = est.iter().map(|e| e.1).collect();
+    let gt_poses: Vec<Iso3> = gt.iter().map(|e| e.1).collect();
+    solvr_io::trajectory::write_kitti(&with(".kitti.txt"), &poses)?;
+    solvr_io::trajectory::write_tum(&with(".tum.txt"), &est)?;
+    solvr_io::trajectory::write_kitti(&with(".gt.kitti.txt"), &gt_poses)?;
+    solvr_io::trajectory::write_tum(&with(".gt.tum.txt"), &gt)?;
+    let geo = solvr_core::ground::Geometry::new(&[], db.poses());
+    let map_xy: Vec<[f64; 2]> = geo.db_xyz.iter().map(|p| geo.ground_xy(p)).collect();
+    let estimates: Vec<([f64; 2], Outcome)> = rows
+        .iter()
+        .filter_map(|r| {
+            let p = r.world_from_cam?.translation.vector;
+            let outcome = if r.localized {
+                Outcome::Accepted
+            } else {
+                Outcome::Rejected
+            };
+            Some((geo.ground_xy(&p), outcome))
+        })
+        .collect();
+    solvr_eval::plot::top_view(
+        &with(".png"),
+        &format!(
+            "Map scans (grey) and the localised submaps ({} accepted)",
+            accepted.len()
+        ),
+        &map_xy,
+        &estimates,
+    )?;
+    eprintln!(
+        "written: {}.{{kitti,tum,gt.kitti,gt.tum}}.txt ({} accepted poses) and {}.png",
+        prefix.display(),
+        est.len(),
+        prefix.display()
+    );
     Ok(())
 }
