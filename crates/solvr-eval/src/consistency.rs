@@ -5,7 +5,7 @@
 //! fused along the same trajectory, so their estimates, moved by the trajectory's own motion
 //! between them, must land on this one's.
 
-use solvr_core::{Iso3, se3};
+use solvr_core::Iso3;
 
 /// How far two estimates of one pose, one carried over from a neighbour by the trajectory's
 /// motion, may differ and still agree: 1.5× the success rule (5°, 2 m), as each may be off by
@@ -48,10 +48,7 @@ pub fn agreeing_neighbours(
                         let carried = other * trajectory[m].inverse() * trajectory[k];
                         let d = carried.inverse() * est;
                         d.translation.vector.norm() <= tol.max_m
-                            && se3::rre_deg(
-                                d.rotation.to_rotation_matrix().matrix(),
-                                &nalgebra::Matrix3::identity(),
-                            ) <= tol.max_deg
+                            && d.rotation.angle().to_degrees() <= tol.max_deg
                     })
                 })
         })

@@ -279,12 +279,18 @@ impl RegistrationConfig {
         Ok(r)
     }
 
-    /// verify: the fit of the query's structure on the map entry's under a registration.
-    pub fn verdict(&self, source: &Place, target_structure: &[[f32; 3]], r: &RegResult) -> Verdict {
+    /// verify: the fit of the query's structure on the map entry's under an estimated
+    /// `target_from_source`.
+    pub fn verdict(
+        &self,
+        source: &Place,
+        target_structure: &[[f32; 3]],
+        target_from_source: &Iso3,
+    ) -> Verdict {
         solvr_reg::verify(
             &source.structure,
             target_structure,
-            &r.target_from_source,
+            target_from_source,
             &self.verify,
         )
     }
@@ -415,15 +421,18 @@ impl Localizer<'_> {
             timings.add("register", r.as_ref().map_or(0.0, |r| r.ms));
             r.map_err(|e| e.to_string())
         });
-        let verdict = match (retrieved, &registration) {
-            (Some(j), Some(Ok(r))) => Some(timings.time("verify", || {
-                self.registration.verdict(&place, self.db.structure(j), r)
-            })),
-            _ => None,
-        };
-        let world_from_vvelo = match (retrieved, &registration) {
-            (Some(j), Some(Ok(r))) => Some(self.db.world_from_velo(j) * r.target_from_source),
-            _ => None,
+        let (verdict, world_from_vvelo) = match (retrieved, &registration) {
+            (Some(j), Some(Ok(r))) => {
+                let v = timings.time("verify", || {
+                    let t = &r.target_from_source;
+                    self.registration.verdict(&place, self.db.structure(j), t)
+                });
+                (
+                    Some(v),
+                    Some(self.db.world_from_velo(j) * r.target_from_source),
+                )
+            }
+            _ => (None, None),
         };
         Ok(Localization {
             ranked,

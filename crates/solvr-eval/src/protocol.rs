@@ -97,7 +97,8 @@ pub struct PairResult {
     /// The registration returned an error (too few correspondences, degenerate); it is scored as
     /// the identity estimate, so it counts as a failure with the full ground-truth offset as error.
     pub failed: bool,
-    /// Verification's fit of the registered pose (`None` when registration failed).
+    /// Verification's fit of the registered pose (`None` when registration failed; set for
+    /// each query's top-1 only).
     pub confidence: Option<f64>,
     /// Verification accepted the pose: it fits, and (for a query's top-1) it agrees with a
     /// neighbouring query's estimate carried over by the trajectory.
@@ -107,6 +108,23 @@ pub struct PairResult {
     /// The estimated `velo_db_from_vvelo`.
     #[serde(skip)]
     pub estimate: Option<Iso3>,
+}
+
+/// RRE (°) and RTE (m) of an estimated pose against the truth.
+pub fn pose_error(est: &Iso3, gt: &Iso3) -> (f64, f64) {
+    let rre_deg = se3::rre_deg(
+        est.rotation.to_rotation_matrix().matrix(),
+        gt.rotation.to_rotation_matrix().matrix(),
+    );
+    (
+        rre_deg,
+        se3::rte(&est.translation.vector, &gt.translation.vector),
+    )
+}
+
+/// The success rule: RRE ≤ 5° and RTE ≤ 2 m.
+pub fn is_success(rre_deg: f64, rte_m: f64) -> bool {
+    rre_deg <= SUCCESS_RRE_DEG && rte_m <= SUCCESS_RTE_M
 }
 
 /// Scores `est` against `gt` (both `velo_j_from_vvelo`).
@@ -119,18 +137,14 @@ pub fn score(
 ) -> PairResult {
     let id = Iso3::identity();
     let (e, inliers, ms) = est.unwrap_or((&id, 0, 0.0));
-    let rre_deg = se3::rre_deg(
-        e.rotation.to_rotation_matrix().matrix(),
-        gt.rotation.to_rotation_matrix().matrix(),
-    );
-    let rte_m = se3::rte(&e.translation.vector, &gt.translation.vector);
+    let (rre_deg, rte_m) = pose_error(e, gt);
     PairResult {
         query,
         db,
         distance_m,
         rre_deg,
         rte_m,
-        success: est.is_some() && rre_deg <= SUCCESS_RRE_DEG && rte_m <= SUCCESS_RTE_M,
+        success: est.is_some() && is_success(rre_deg, rte_m),
         inliers,
         ms,
         failed: est.is_none(),

@@ -149,21 +149,14 @@ pub fn score(
             .register(&d.places[q], &db.keypoints(j), db.structure(j))
             .ok();
         progress(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1);
-        let verdict = est
-            .as_ref()
-            .map(|r| reg.verdict(&d.places[q], db.structure(j), r));
-        PairResult {
-            confidence: verdict.map(|v| v.confidence),
-            localized: verdict.is_some_and(|v| v.localized),
-            ..protocol::score(
-                q,
-                j,
-                geo.distance(q, j),
-                est.as_ref()
-                    .map(|r| (&r.target_from_source, r.inliers, r.ms)),
-                &gt,
-            )
-        }
+        protocol::score(
+            q,
+            j,
+            geo.distance(q, j),
+            est.as_ref()
+                .map(|r| (&r.target_from_source, r.inliers, r.ms)),
+            &gt,
+        )
     };
     let comp_res: Vec<PairResult> = comp.par_iter().map(run).collect();
     let lookup: std::collections::HashMap<(usize, usize), &PairResult> =
@@ -183,7 +176,18 @@ pub fn score(
         .filter_map(|(q, r)| Some((q, *r.first()?)))
         .collect::<Vec<_>>()
         .par_iter()
-        .map(registered)
+        .map(|k| {
+            // Only these are verified: the Comprehensive pairs' verdicts would go unread.
+            let p = registered(k);
+            let verdict = p
+                .estimate
+                .map(|t| reg.verdict(&d.places[p.query], db.structure(p.db), &t));
+            PairResult {
+                confidence: verdict.map(|v| v.confidence),
+                localized: verdict.is_some_and(|v| v.localized),
+                ..p
+            }
+        })
         .collect();
     verify_along_the_run(&mut localised, db, submaps);
 

@@ -5,6 +5,7 @@
 //! `solvr eval` runs on KITTI.
 
 use super::eval::{Plan, execute, print_tables};
+use anyhow::Context;
 use solvr_io::Sequence;
 use solvr_place::DescriptorKind;
 use solvr_sim::TownConfig;
@@ -112,11 +113,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     );
     let weights = match descriptors {
         DescriptorKind::Learned => {
-            let w = (args.model.clone())
-                .or_else(super::weights::committed)
-                .ok_or_else(|| {
-                    anyhow::anyhow!("--descriptors learned: {}", super::weights::not_found())
-                })?;
+            let w = match &args.model {
+                Some(m) => m.clone(),
+                None => super::weights::required().context("--descriptors learned")?,
+            };
             eprintln!(
                 "learned descriptors ({}); `--descriptors scancontext` runs the classical \
                  baseline (BENCHMARK.md compares them)",

@@ -27,10 +27,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let branch: Branch = args.branch.parse()?;
     let name = match &args.model {
         Some(m) => m.clone(),
-        None => super::weights::committed()
-            .ok_or_else(|| anyhow::anyhow!("{}", super::weights::not_found()))?
-            .display()
-            .to_string(),
+        None => super::weights::required()?.display().to_string(),
     };
     let model = match name.as_str() {
         "small" | "paper" => {

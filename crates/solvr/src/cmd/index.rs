@@ -40,10 +40,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let seq = solvr_io::open(&args.dataset, args.seq.as_deref(), None)?;
     // Learned descriptors without --model: the committed weights.
     let model = match (&args.model, args.descriptors) {
-        (None, DescriptorKind::Learned) => Some(
-            super::weights::committed()
-                .ok_or_else(|| anyhow::anyhow!("{}", super::weights::not_found()))?,
-        ),
+        (None, DescriptorKind::Learned) => Some(super::weights::required()?),
         (m, _) => m.clone(),
     };
     let describer =

@@ -190,7 +190,7 @@ struct Row {
     /// A neighbouring submap's estimate, carried over by the trajectory, agrees with this one.
     agrees: bool,
     localized: bool,
-    /// (RTE m, RRE °) against the dataset's pose, when it is in the map's world.
+    /// (RRE °, RTE m) against the dataset's pose, when it is in the map's world.
     error: Option<(f64, f64)>,
     ms: f64,
     note: String,
@@ -211,14 +211,10 @@ impl Row {
             None => (0, "empty map".into()),
         };
         let gt = seq.world_from_cam(s.ref_frame);
-        let error = l.world_from_cam.filter(|_| same_world).map(|p| {
-            let rte = se3::rte(&p.translation.vector, &gt.translation.vector);
-            let rre = se3::rre_deg(
-                p.rotation.to_rotation_matrix().matrix(),
-                gt.rotation.to_rotation_matrix().matrix(),
-            );
-            (rte, rre)
-        });
+        let error = l
+            .world_from_cam
+            .filter(|_| same_world)
+            .map(|p| solvr_eval::protocol::pose_error(&p, &gt));
         Row {
             ref_frame: s.ref_frame,
             time: seq.timestamp(s.ref_frame),
@@ -238,9 +234,8 @@ impl Row {
 
     /// Within the success rule (5°, 2 m) of the dataset's pose.
     fn correct(&self) -> bool {
-        self.error.is_some_and(|(t, r)| {
-            t <= solvr_eval::protocol::SUCCESS_RTE_M && r <= solvr_eval::protocol::SUCCESS_RRE_DEG
-        })
+        self.error
+            .is_some_and(|(rre, rte)| solvr_eval::protocol::is_success(rre, rte))
     }
 
     fn json(&self) -> serde_json::Value {
@@ -250,8 +245,8 @@ impl Row {
         serde_json::json!({"ref_frame": self.ref_frame, "time": self.time,
             "retrieved_frame": self.retrieved_frame, "descriptor_distance": self.descriptor_distance,
             "world_from_cam": pose, "inliers": self.inliers, "confidence": self.confidence,
-            "agrees": self.agrees, "localized": self.localized, "error_m": self.error.map(|e| e.0),
-            "error_deg": self.error.map(|e| e.1), "ms": self.ms, "error": self.note})
+            "agrees": self.agrees, "localized": self.localized, "error_m": self.error.map(|e| e.1),
+            "error_deg": self.error.map(|e| e.0), "ms": self.ms, "error": self.note})
     }
 
     fn print(&self, cam_from_velo: Iso3) {

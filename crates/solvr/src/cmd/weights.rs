@@ -13,6 +13,11 @@ pub fn committed() -> Option<PathBuf> {
     candidates().into_iter().find(|p| p.is_file())
 }
 
+/// The committed weights, or the error naming every place they were looked for.
+pub fn required() -> anyhow::Result<PathBuf> {
+    committed().ok_or_else(|| anyhow::anyhow!("{}", not_found()))
+}
+
 /// Every place [`committed`] looks, for the message when none has them.
 pub fn candidates() -> Vec<PathBuf> {
     let mut out: Vec<PathBuf> = std::env::var_os("SOLVR_WEIGHTS")
