@@ -17,3 +17,28 @@ pub fn retain_freed_memory() {
         libc::mallopt(libc::M_TRIM_THRESHOLD, 1 << 30);
     }
 }
+
+/// Memory (bytes) the kernel says a new allocation can get without swapping (`MemAvailable`
+/// of `/proc/meminfo`); `None` where that is not known.
+pub fn available_memory_bytes() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    parse_mem_available(&text)
+}
+
+fn parse_mem_available(meminfo: &str) -> Option<u64> {
+    let line = meminfo.lines().find(|l| l.starts_with("MemAvailable:"))?;
+    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    kb.checked_mul(1024)
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn reads_mem_available() {
+        let text = "MemTotal:       24576000 kB\nMemFree:  100 kB\nMemAvailable:   20000000 kB\n";
+        assert_eq!(super::parse_mem_available(text), Some(20_000_000 * 1024));
+        assert_eq!(super::parse_mem_available("MemTotal: 5 kB\n"), None);
+        #[cfg(target_os = "linux")]
+        assert!(super::available_memory_bytes().is_some_and(|b| b > 0));
+    }
+}

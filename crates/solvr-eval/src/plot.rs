@@ -59,25 +59,95 @@ fn render(
     path: &Path,
     draw: impl FnOnce(DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>) -> Result<()>,
 ) -> Result<()> {
+    render_sized(path, (W, H), |_| {}, draw)
+}
+
+/// [`render`] on a `size` canvas whose white RGB buffer `paint` fills first (an image drawn
+/// pixel by pixel through plotters would cost a call per pixel).
+fn render_sized(
+    path: &Path,
+    (w, h): (u32, u32),
+    paint: impl FnOnce(&mut [u8]),
+    draw: impl FnOnce(DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>) -> Result<()>,
+) -> Result<()> {
     register();
-    let mut buf = vec![0u8; (W * H * 3) as usize];
+    let mut buf = vec![255u8; (w * h * 3) as usize];
+    paint(&mut buf);
     {
-        let root = BitMapBackend::with_buffer(&mut buf, (W, H)).into_drawing_area();
-        root.fill(&WHITE).map_err(|e| err(path, e))?;
+        let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
         draw(root.clone())?;
         root.present().map_err(|e| err(path, e))?;
     }
-    let img = image_png(path, &buf)?;
+    let img = image_png(path, &buf, (w, h))?;
     solvr_core::atomic::write_atomic(path, &img)
 }
 
-fn image_png(path: &Path, rgb: &[u8]) -> Result<Vec<u8>> {
+fn image_png(path: &Path, rgb: &[u8], (w, h): (u32, u32)) -> Result<Vec<u8>> {
     use image::ImageEncoder;
     let mut out = Vec::new();
     image::codecs::png::PngEncoder::new(&mut out)
-        .write_image(rgb, W, H, image::ExtendedColorType::Rgb8)
+        .write_image(rgb, w, h, image::ExtendedColorType::Rgb8)
         .map_err(|e| err(path, e))?;
     Ok(out)
+}
+
+/// Width (px) of the colour bar and its labels beside an image.
+const BAR_W: u32 = 110;
+
+/// An RGB image (`width` × `height`) with a colour bar on its right: `ramp(t)` is the colour
+/// at `t` ∈ [0, 1] (bottom to top) and `ticks` label positions along it, e.g. depths in metres.
+pub fn image_with_colour_bar(
+    path: &Path,
+    (width, height): (u32, u32),
+    rgb: &[u8],
+    ramp: impl Fn(f32) -> [u8; 3],
+    title: &str,
+    ticks: &[(f32, String)],
+) -> Result<()> {
+    if rgb.len() != (width * height * 3) as usize || width == 0 || height < 40 {
+        return Err(err(
+            path,
+            format!("image of {width}×{height} has {} bytes", rgb.len()),
+        ));
+    }
+    let canvas = (width + BAR_W, height);
+    let (bar_x, bar_w, top, bottom) = (width + 12, 18u32, 24u32, height - 12);
+    render_sized(
+        path,
+        canvas,
+        |buf| {
+            let stride = (canvas.0 * 3) as usize;
+            for y in 0..height as usize {
+                let src = &rgb[y * width as usize * 3..(y + 1) * width as usize * 3];
+                buf[y * stride..y * stride + src.len()].copy_from_slice(src);
+            }
+            for y in top..bottom {
+                let t = (bottom - 1 - y) as f32 / (bottom - top - 1).max(1) as f32;
+                let c = ramp(t);
+                for x in bar_x..bar_x + bar_w {
+                    let i = y as usize * stride + x as usize * 3;
+                    buf[i..i + 3].copy_from_slice(&c);
+                }
+            }
+        },
+        |root| {
+            let style = ("sans-serif", 13).into_font().color(&BLACK);
+            let text = |s: &str, at: (i32, i32)| {
+                root.draw(&Text::new(s.to_string(), at, style.clone()))
+                    .map_err(|e| err(path, e))
+            };
+            text(title, (width as i32 + 6, 4))?;
+            let span = (bottom - top - 1) as f32;
+            for (t, label) in ticks.iter().filter(|(t, _)| (0.0..=1.0).contains(t)) {
+                let y = (bottom - 1) as i32 - (t * span).round() as i32;
+                let x0 = (bar_x + bar_w) as i32;
+                root.draw(&PathElement::new(vec![(x0, y), (x0 + 5, y)], BLACK))
+                    .map_err(|e| err(path, e))?;
+                text(label, (x0 + 8, y - 6))?;
+            }
+            Ok(())
+        },
+    )
 }
 
 /// Comprehensive-setup success rate per distance bin, one line per labelled series.
@@ -412,5 +482,32 @@ mod tests {
             assert!(inked > 2000, "{f}: {inked} inked pixels");
         }
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn colour_bar_sits_beside_the_untouched_image() {
+        let dir = tempfile::tempdir().unwrap();
+        let (w, h) = (64u32, 50u32);
+        let rgb: Vec<u8> = (0..w * h * 3).map(|i| (i % 251) as u8).collect();
+        let path = dir.path().join("bar.png");
+        let ramp = |t: f32| [(255.0 * t) as u8, 0, (255.0 * (1.0 - t)) as u8];
+        let ticks = [(0.1, "50".to_string()), (0.9, "5".to_string())];
+        image_with_colour_bar(&path, (w, h), &rgb, ramp, "depth (m)", &ticks).unwrap();
+        let img = image::open(&path).unwrap().to_rgb8();
+        assert_eq!(img.dimensions(), (w + BAR_W, h));
+        for (x, y) in [(0, 0), (63, 49), (17, 33)] {
+            let i = ((y * w + x) * 3) as usize;
+            assert_eq!(img.get_pixel(x, y).0, [rgb[i], rgb[i + 1], rgb[i + 2]]);
+        }
+        // The bar runs from the ramp's 0 (blue) at the bottom to 1 (red) at the top.
+        let (bottom, top) = (img.get_pixel(w + 20, h - 13).0, img.get_pixel(w + 20, 24).0);
+        assert!(bottom[2] > 240 && bottom[0] < 15, "{bottom:?}");
+        assert!(top[0] > 240 && top[2] < 15, "{top:?}");
+        let labels = (w + 30..w + BAR_W)
+            .flat_map(|x| (0..h).map(move |y| (x, y)))
+            .filter(|&(x, y)| img.get_pixel(x, y).0 != [255, 255, 255])
+            .count();
+        assert!(labels > 20, "tick labels drawn: {labels} inked pixels");
+        assert!(image_with_colour_bar(&path, (w, h), &rgb[3..], ramp, "", &[]).is_err());
     }
 }

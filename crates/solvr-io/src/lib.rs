@@ -202,7 +202,8 @@ pub fn detect(path: &Path) -> Result<Format> {
     ))
 }
 
-fn extension(path: &Path) -> String {
+/// The lower-cased extension of `path` ("" without one): what decides a file's format.
+pub fn extension(path: &Path) -> String {
     path.extension()
         .map(|e| e.to_string_lossy().to_ascii_lowercase())
         .unwrap_or_default()

@@ -382,3 +382,44 @@ fn every_reader_drops_the_same_points() {
     .unwrap();
     assert_eq!(read_cloud(&p).unwrap(), expect);
 }
+
+/// `bench/pcd_interop.py`'s reference cloud, rebuilt from its formula.
+fn interop_reference() -> PointCloud {
+    let (pts, intensity) = (0..1500)
+        .map(|k| {
+            let i = k as f64;
+            let p = [
+                ((i * 0.37).sin() * 20.0 + i * 0.01) as f32,
+                ((i * 0.11).cos() * 15.0) as f32,
+                ((k % 17) as f64 * 0.25 - 1.0) as f32,
+            ];
+            (p, ((k % 101) as f64 / 100.0) as f32)
+        })
+        .unzip();
+    PointCloud::with_intensity(pts, intensity)
+}
+
+/// A `binary_compressed` PCD written by Open3D 0.20 (`bench/pcd_interop.py write`): PCL's
+/// layout as a real build writes it, not as this crate's writer understands it.
+#[test]
+fn reads_binary_compressed_pcd_written_by_open3d() {
+    let fixture =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/open3d-binary-compressed.pcd");
+    let got = read_cloud(&fixture).unwrap();
+    let want = interop_reference();
+    assert_eq!(got.len(), want.len());
+    let worst = got
+        .points
+        .iter()
+        .zip(&want.points)
+        .flat_map(|(a, b)| (0..3).map(move |k| (a[k] - b[k]).abs()))
+        .fold(0.0f32, f32::max);
+    assert!(worst < 1e-5, "worst coordinate error {worst}");
+    let gi = got.intensity.as_ref().expect("intensity field read");
+    let wi = want.intensity.as_ref().unwrap();
+    assert!(gi.iter().zip(wi).all(|(a, b)| (a - b).abs() < 1e-6));
+    // Round trip through this crate's writer gives the same cloud back.
+    let again = tmpdir("open3d-pcd").join("again.pcd");
+    solvr_io::pcd::write_pcd_compressed(&again, &got).unwrap();
+    assert_eq!(read_cloud(&again).unwrap().points, got.points);
+}

@@ -13,8 +13,8 @@ pub fn disparity_rgb(disp: &[f32], max_d: f32) -> Vec<u8> {
     out
 }
 
-/// The classic "jet" ramp: blue → cyan → yellow → red.
-fn jet(t: f32) -> [u8; 3] {
+/// The classic "jet" ramp, `t` ∈ [0, 1]: blue → cyan → yellow → red.
+pub fn jet(t: f32) -> [u8; 3] {
     let f = |o: f32| ((1.5 - (4.0 * t - o).abs()).clamp(0.0, 1.0) * 255.0) as u8;
     [f(3.0), f(2.0), f(1.0)]
 }

@@ -141,7 +141,43 @@ impl Default for SubmapConfig {
     }
 }
 
+/// Peak occupancy-map memory of a two-map run (window 1) at 0.1 m on KITTI's 1242 × 375
+/// images, and how it grows as the voxel shrinks: `solvr submaps` on the raw drive at window 1
+/// peaked at 20, 100, 457 and 1,353 MB at 0.2, 0.1, 0.05 and 0.03 m (surfaces and the free space
+/// in front of them, so between the 2 of a surface and the 3 of a volume).
+const PEAK_BYTES_AT_10CM: f64 = 100e6;
+const VOXEL_EXPONENT: f64 = 2.2;
+const KITTI_PIXELS: f64 = 1242.0 * 375.0;
+
 impl SubmapConfig {
+    /// The occupancy maps' peak memory (bytes) for images of `pixels`: the window's partial
+    /// maps plus the one being fused are alive together. Measured at the default 40 m depth cut.
+    pub fn estimated_peak_bytes(&self, pixels: usize) -> f64 {
+        let per_two_maps = PEAK_BYTES_AT_10CM * (0.1 / self.voxel as f64).powf(VOXEL_EXPONENT);
+        per_two_maps * (self.window + 1) as f64 / 2.0 * pixels as f64 / KITTI_PIXELS
+    }
+
+    /// Refuses a run whose estimated peak exceeds 90 % of `available` bytes, before any work:
+    /// an allocation that fails halfway aborts the process, and one that swaps never ends.
+    pub fn check_memory(&self, pixels: usize, available: Option<u64>) -> Result<()> {
+        let Some(available) = available else {
+            return Ok(());
+        };
+        let need = self.estimated_peak_bytes(pixels);
+        if need > 0.9 * available as f64 {
+            invalid!(
+                "voxel {} m with window {} needs about {:.1} GB for its occupancy maps, {:.1} GB \
+                 is available: use a larger --voxel (memory grows as voxel^-{VOXEL_EXPONENT}) \
+                 or a smaller --window",
+                self.voxel,
+                self.window,
+                need / 1e9,
+                available as f64 / 1e9
+            );
+        }
+        Ok(())
+    }
+
     pub fn validate(&self) -> Result<()> {
         if !(self.voxel.is_finite() && self.voxel > 0.0) {
             invalid!("voxel size must be positive, got {}", self.voxel);
@@ -196,6 +232,32 @@ mod tests {
         };
         assert!(c.validate().unwrap_err().to_string().contains("odd"));
         assert!(SubmapConfig::default().validate().is_ok());
+    }
+
+    #[test]
+    fn memory_estimate_follows_the_measurements_and_refuses_what_does_not_fit() {
+        let kitti = 1242 * 375;
+        let at = |voxel: f32, window: usize| SubmapConfig {
+            voxel,
+            window,
+            ..Default::default()
+        };
+        // Within 15 % of the measured window-1 peaks.
+        for (voxel, mb) in [(0.2, 20.3), (0.1, 99.9), (0.05, 456.5), (0.03, 1352.7)] {
+            let est = at(voxel, 1).estimated_peak_bytes(kitti) / 1e6;
+            assert!(
+                (est / mb - 1.0).abs() < 0.15,
+                "{voxel} m: {est:.0} MB vs {mb} MB"
+            );
+        }
+        let gb = 1u64 << 30;
+        assert!(at(0.1, 7).check_memory(kitti, Some(2 * gb)).is_ok());
+        let e = at(0.02, 7)
+            .check_memory(kitti, Some(8 * gb))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("GB") && e.contains("--voxel"), "{e}");
+        assert!(at(0.02, 7).check_memory(kitti, None).is_ok());
     }
 
     #[test]

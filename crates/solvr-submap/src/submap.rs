@@ -237,6 +237,10 @@ pub fn build_submaps_report(
 ) -> Result<BuildReport> {
     config.validate()?;
     calib.validate()?;
+    config.check_memory(
+        calib.width * calib.height,
+        solvr_core::alloc::available_memory_bytes(),
+    )?;
     if n_frames == 0 {
         invalid!("no frames to build submaps from");
     }

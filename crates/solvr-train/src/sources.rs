@@ -27,8 +27,12 @@ use std::path::Path;
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SourceConfig {
-    /// Blocks per side of each simulated town (the demo's default town has 3).
+    /// Blocks along x of each simulated town (the demo's default town has 3).
     pub sim_blocks: usize,
+    /// Blocks along y; unset, the town is square. `solvr simulate`'s towns are 4 × 3. Left
+    /// out of the cache key when unset, so square towns keep their caches.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub sim_blocks_y: Option<usize>,
     /// Frames of each simulated run (mapping and query).
     pub sim_frames: usize,
     /// Partial submaps per complete submap (odd); `solvr demo` uses 3.
@@ -55,6 +59,7 @@ impl Default for SourceConfig {
     fn default() -> Self {
         Self {
             sim_blocks: 3,
+            sim_blocks_y: None,
             sim_frames: 240,
             window: 3,
             mode: Mode::Bayes,
@@ -123,7 +128,7 @@ pub fn sim_set(
 ) -> Result<TrainSet> {
     let town = solvr_sim::TownConfig {
         blocks_x: cfg.sim_blocks,
-        blocks_y: cfg.sim_blocks,
+        blocks_y: cfg.sim_blocks_y.unwrap_or(cfg.sim_blocks),
         ..Default::default()
     };
     let key = format!(

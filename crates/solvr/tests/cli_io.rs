@@ -99,7 +99,41 @@ fn export_ply_and_config_dump() {
         (j["scans"].as_u64(), j["frames_without_lidar"].as_u64()),
         (Some(5), Some(5))
     );
-    assert_eq!(solvr_io::read_cloud(&out_pcd).unwrap().len(), map.len());
+    let binary = solvr_io::read_cloud(&out_pcd).unwrap();
+    assert_eq!(binary.len(), map.len());
+    let packed = dir.join("packed.pcd");
+    let (ok, _, err) = solvr(&[
+        "export-ply",
+        raw.to_str().unwrap(),
+        "--frames",
+        "0..10",
+        "--voxel",
+        "0.2",
+        "--out",
+        packed.to_str().unwrap(),
+        "--compress",
+    ]);
+    assert!(ok, "{err}");
+    let head = std::fs::read(&packed).unwrap();
+    assert!(head.windows(22).any(|w| w == b"DATA binary_compressed"));
+    let unpacked = solvr_io::read_cloud(&packed).unwrap();
+    assert_eq!(
+        (unpacked.points, unpacked.intensity),
+        (binary.points, binary.intensity)
+    );
+    let (ok, _, err) = solvr(&[
+        "export-ply",
+        raw.to_str().unwrap(),
+        "--frame",
+        "0",
+        "--out",
+        out_ply.to_str().unwrap(),
+        "--compress",
+    ]);
+    assert!(
+        !ok && err.contains("map.ply") && err.contains("not .pcd"),
+        "{err}"
+    );
     let (ok, _, err) = solvr(&[
         "export-ply",
         raw.to_str().unwrap(),
@@ -271,6 +305,22 @@ fn depth_writes_kitti_disparity_and_float_depth() {
     }
     assert!(checked > w * h / 4, "{checked} of {} pixels", w * h);
     assert!(std::fs::read(&s).unwrap().starts_with(b"Pf\n"));
+    let bar = dir.path().join("disp-bar.png");
+    let (ok, _, err) = solvr(&[
+        "depth",
+        raw.to_str().unwrap(),
+        "--frame",
+        "3",
+        "--out",
+        bar.to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    let (bw, bh) = solvr_io::png::image_size(&bar).unwrap();
+    assert_eq!(bh, h);
+    assert!(
+        bw > w + 50,
+        "a colour bar beside the image: {bw} px wide, image {w}"
+    );
     let (ok, _, err) = solvr(&["depth", raw.to_str().unwrap(), "--depth", "x.tif"]);
     assert!(!ok && err.contains("x.tif"), "{err}");
 }

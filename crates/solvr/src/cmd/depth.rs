@@ -97,7 +97,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         config.max_depth,
         config.max_sigma_z.unwrap_or(f32::INFINITY),
     );
-    write_images(&args, &disp, &depth)?;
+    write_images(&args, &calib, &disp, &depth)?;
     if let Some(ply) = &args.ply {
         let proj = depth.project(&calib, Some(&left));
         solvr_io::ply::write_ply(ply, &proj.cloud, &[("sigma_z", &proj.sigma)])?;
@@ -125,6 +125,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 /// and σ_z.
 fn write_images(
     args: &Args,
+    calib: &solvr_core::Calibration,
     disp: &solvr_stereo::Disparity,
     depth: &solvr_core::DepthImage,
 ) -> anyhow::Result<()> {
@@ -137,7 +138,15 @@ fn write_images(
             .filter(|d| d.is_finite())
             .fold(1.0, f32::max);
         let rgb = solvr_stereo::colormap::disparity_rgb(&disp.disp, max_d);
-        solvr_io::png::write_rgb8(out, disp.width, disp.height, &rgb)?;
+        let fb = calib.fx * calib.baseline;
+        solvr_eval::plot::image_with_colour_bar(
+            out,
+            (disp.width as u32, disp.height as u32),
+            &rgb,
+            solvr_stereo::colormap::jet,
+            "depth (m)",
+            &depth_ticks(fb as f32, max_d),
+        )?;
     }
     if let Some(p) = &args.disparity16 {
         let px: Vec<u16> = disp
@@ -166,4 +175,41 @@ fn write_images(
         solvr_io::raster::write_f32(p, depth.width, depth.height, &masked(&depth.sigma))?;
     }
     Ok(())
+}
+
+/// Round depths (m) along the disparity ramp, at `t = fx·B / z / max_d`: the colour bar reads
+/// in metres though the image is coloured by disparity (so near objects get the resolution).
+fn depth_ticks(fb: f32, max_d: f32) -> Vec<(f32, String)> {
+    const DEPTHS_M: [f32; 14] = [
+        1.0, 2.0, 3.0, 5.0, 7.0, 10.0, 15.0, 20.0, 30.0, 50.0, 80.0, 120.0, 200.0, 500.0,
+    ];
+    let mut ticks: Vec<(f32, String)> = Vec::new();
+    for z in DEPTHS_M {
+        let t = fb / z / max_d;
+        // Far depths crowd towards t = 0: a label at least 5 % of the bar from the last one.
+        if (0.0..=1.0).contains(&t) && ticks.last().is_none_or(|(last, _)| last - t >= 0.05) {
+            ticks.push((t, format!("{z:.0}")));
+        }
+    }
+    ticks
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn depth_ticks_follow_the_disparity_and_do_not_crowd() {
+        // KITTI: fx·B ≈ 387 m·px; 120 px largest disparity puts 5 m at t ≈ 0.64.
+        let ticks = super::depth_ticks(387.0, 120.0);
+        let at = |z: &str| ticks.iter().find(|(_, l)| l == z).map(|t| t.0);
+        assert!((at("5").unwrap() - 387.0 / 5.0 / 120.0).abs() < 1e-6);
+        assert!(
+            at("1").is_none() && at("2").is_none(),
+            "beyond the largest disparity"
+        );
+        assert!(
+            ticks.windows(2).all(|p| p[0].0 - p[1].0 >= 0.05),
+            "{ticks:?}"
+        );
+        assert!(ticks.len() >= 5, "{ticks:?}");
+    }
 }

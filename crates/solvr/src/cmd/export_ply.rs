@@ -10,7 +10,7 @@ use std::path::PathBuf;
 #[command(
     long_about = "Write the LiDAR scan of one frame (--frame I) or the scans of a range of \
     frames (--frames A..B, end exclusive; A..=B inclusive) moved into the world frame by the dataset's \
-    poses and calibration, as a binary PLY with an intensity property. Frame indices count the frames \
+    poses and calibration, as a binary PLY, PCD or KITTI .bin with intensity. Frame indices count the frames \
     that have a pose. --voxel V downsamples to one point per V-metre voxel."
 )]
 #[command(group(clap::ArgGroup::new("which").required(true).args(["frame", "frames"])))]
@@ -35,9 +35,13 @@ pub struct Args {
     /// Print one JSON object instead of text.
     #[arg(long)]
     pub json: bool,
-    /// Voxel size (m) for downsampling.
-    #[arg(long)]
+    /// Voxel size (m, 0.001–100) for downsampling.
+    #[arg(long, value_parser = super::range::within(0.001f32, 100.0))]
     pub voxel: Option<f32>,
+    /// With a .pcd output: `DATA binary_compressed` (LZF, what PCL writes for large maps)
+    /// instead of `binary`.
+    #[arg(long)]
+    pub compress: bool,
 }
 
 fn parse_range(s: &str) -> anyhow::Result<Range<usize>> {
@@ -66,6 +70,13 @@ fn parse_range(s: &str) -> anyhow::Result<Range<usize>> {
 pub fn run(args: Args) -> anyhow::Result<()> {
     // The format is known from the name: refuse a wrong one before reading any scan.
     solvr_io::output::check_file(&args.out, solvr_io::CLOUD_FORMATS)?;
+    let pcd = solvr_io::extension(&args.out) == "pcd";
+    if args.compress && !pcd {
+        bail!(
+            "{}: --compress writes binary_compressed PCD; the output is not .pcd",
+            args.out.display()
+        );
+    }
     let seq = solvr_io::open(&args.dataset, args.seq.as_deref(), args.format)?;
     let range = match (&args.frame, &args.frames) {
         (Some(i), _) => *i..*i + 1,
@@ -91,7 +102,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         pb.set_position((i + 1 - start) as u64)
     })?;
     pb.finish_and_clear();
-    solvr_io::write_cloud(&args.out, &map)?;
+    if args.compress {
+        solvr_io::pcd::write_pcd_compressed(&args.out, &map)?;
+    } else {
+        solvr_io::write_cloud(&args.out, &map)?;
+    }
     let skipped = range.len() - used;
     if args.json {
         let v = serde_json::json!({
