@@ -162,16 +162,69 @@ impl Default for TrainConfig {
     }
 }
 
+/// Sets `KEY=VALUE` (dotted key into the tables) in a parsed config.
+fn apply_override(table: &mut toml::Table, o: &str) -> Result<()> {
+    let Some((key, raw)) = o.split_once('=') else {
+        solvr_core::invalid!("--set {o}: expected KEY=VALUE, e.g. epochs=5");
+    };
+    let value = toml::from_str::<toml::Table>(&format!("v = {raw}"))
+        .ok()
+        .and_then(|mut t| t.remove("v"))
+        .unwrap_or_else(|| toml::Value::String(raw.to_string()));
+    let mut parts: Vec<&str> = key.trim().split('.').collect();
+    let last = parts.pop().filter(|l| !l.is_empty());
+    let Some(last) = last else {
+        solvr_core::invalid!("--set {o}: empty key");
+    };
+    let mut at = table;
+    for p in parts {
+        let next = at
+            .entry(p.to_string())
+            .or_insert_with(|| toml::Value::Table(Default::default()));
+        let Some(t) = next.as_table_mut() else {
+            solvr_core::invalid!("--set {o}: `{p}` is not a table");
+        };
+        at = t;
+    }
+    at.insert(last.to_string(), value);
+    Ok(())
+}
+
 impl TrainConfig {
     /// Reads a TOML file; relative `out` / `cache` are resolved against the file's folder.
     pub fn load(path: &Path) -> Result<Self> {
+        Self::load_with(path, &[])
+    }
+
+    /// [`load`](Self::load) with `KEY=VALUE` overrides applied to the file's TOML first:
+    /// `epochs=5`, `augment.enabled=false`, `data.sim_seeds=[101, 102]`. A value that is not
+    /// TOML is taken as a string (`model=small`).
+    pub fn load_with(path: &Path, overrides: &[String]) -> Result<Self> {
         let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-        let mut cfg: TrainConfig = toml::from_str(&text).map_err(|e| {
-            let line = e
-                .span()
-                .map_or(0, |s| text[..s.start].lines().count().max(1));
-            Error::parse(path, line, e.message().to_string())
-        })?;
+        let mut cfg: TrainConfig = if overrides.is_empty() {
+            toml::from_str(&text).map_err(|e| {
+                let line = e
+                    .span()
+                    .map_or(0, |s| text[..s.start].lines().count().max(1));
+                Error::parse(path, line, e.message().to_string())
+            })?
+        } else {
+            let mut table: toml::Table = toml::from_str(&text)
+                .map_err(|e| Error::parse(path, 0, e.message().to_string()))?;
+            for o in overrides {
+                apply_override(&mut table, o)?;
+            }
+            toml::Value::Table(table)
+                .try_into()
+                .map_err(|e: toml::de::Error| {
+                    Error::invalid(format!(
+                        "{} with --set {}: {}",
+                        path.display(),
+                        overrides.join(" --set "),
+                        e.message()
+                    ))
+                })?
+        };
         let base = path.parent().unwrap_or(Path::new("."));
         for p in [&mut cfg.out, &mut cfg.cache] {
             if p.is_relative() {
@@ -255,6 +308,44 @@ mod tests {
         let bad: TrainConfig = toml::from_str("[loss_weights]\nchamfer = -1.0").unwrap();
         assert!(bad.validate().is_err());
         assert!(toml::from_str::<TrainConfig>("[loss_weights]\ntriplets = 1.0").is_err());
+    }
+
+    #[test]
+    fn set_overrides_any_key_of_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("c.toml");
+        std::fs::write(
+            &path,
+            "epochs = 9\nmodel = \"small\"\n[data]\ntoy_seeds = [1]\n",
+        )
+        .unwrap();
+        let set = |o: &[&str]| {
+            let o: Vec<String> = o.iter().map(|s| s.to_string()).collect();
+            TrainConfig::load_with(&path, &o)
+        };
+        let cfg = set(&[
+            "epochs=3",
+            "model=medium",
+            "augment.enabled=false",
+            "data.sim_seeds=[101, 102]",
+            "thresholds.alpha_pr=0.25",
+        ])
+        .unwrap();
+        assert_eq!((cfg.epochs, cfg.model.as_str()), (3, "medium"));
+        assert!(!cfg.augment.enabled);
+        assert_eq!(cfg.data.sim_seeds, vec![101, 102]);
+        assert_eq!(cfg.data.toy_seeds, vec![1], "the file's other keys stay");
+        assert_eq!(cfg.thresholds.alpha_pr, 0.25);
+        assert_eq!(set(&[]).unwrap().epochs, 9);
+        for (bad, says) in [
+            (&["epochz=3"][..], "epochz"),
+            (&["epochs"], "KEY=VALUE"),
+            (&["epochs=many"], "epochs"),
+            (&["model.x=1"], "not a table"),
+        ] {
+            let e = set(bad).unwrap_err().to_string();
+            assert!(e.contains(says), "{bad:?}: {e}");
+        }
     }
 
     /// Every config the repository ships (the committed weights' and the experiments') still

@@ -17,6 +17,10 @@ pub struct Args {
     /// Override the number of epochs.
     #[arg(long)]
     epochs: Option<usize>,
+    /// Override any setting of the config, `KEY=VALUE` with a dotted key into its tables
+    /// (`--set lr=5e-4 --set augment.enabled=false --set data.sim_seeds=[101,102]`); repeatable.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
     /// Override the output folder.
     #[arg(long)]
     out: Option<PathBuf>,
@@ -30,7 +34,7 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let mut cfg = solvr_train::TrainConfig::load(&args.config)?;
+    let mut cfg = solvr_train::TrainConfig::load_with(&args.config, &args.set)?;
     if let Some(e) = args.epochs {
         cfg.epochs = e;
     }
