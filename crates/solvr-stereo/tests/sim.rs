@@ -4,7 +4,8 @@ use solvr_sim::{CameraConfig, RunConfig, Town, TownConfig, kitti_calibration, pl
 use solvr_stereo::{DepthEstimator, Sgm, SgmConfig};
 
 // Measured with the defaults (P1 20, P2 70, equiangular sub-pixel): median 1.77 %
-// within 30 m at 34 % coverage, median signed +0.1 %. The session-2 defaults gave 2.23 % at 36 %.
+// within 30 m at 34 % coverage, median signed +0.1 %. Earlier defaults (P1 6, P2 80, parabolic
+// sub-pixel) gave 2.23 % at 36 %.
 // Coverage is low because the town's untextured facades and the road far ahead fail the
 // uniqueness and left-right checks; the bound only guards against a matcher that buys accuracy by
 // dropping almost everything.
