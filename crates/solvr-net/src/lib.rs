@@ -14,12 +14,14 @@ pub mod conv;
 mod kernels;
 pub mod layers;
 pub mod model;
+mod preset;
 pub mod quant;
 pub mod sparse;
 #[cfg(test)]
 mod test_util;
 
 pub use model::ModelConfig;
+pub use preset::Preset;
 pub use quant::Quantisation;
 
 use candle_core::{DType, Device, Tensor, Var};

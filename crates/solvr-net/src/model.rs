@@ -64,7 +64,6 @@ impl Default for ModelConfig {
         ModelConfig::paper()
     }
 }
-
 impl ModelConfig {
     pub fn paper() -> Self {
         ModelConfig {

@@ -13,8 +13,8 @@ use std::path::{Path, PathBuf};
 #[serde(default, deny_unknown_fields)]
 pub struct TrainConfig {
     pub seed: u64,
-    /// `small` or `paper` (solvr-net's `ModelConfig`).
-    pub model: String,
+    /// The network's size (solvr-net's presets: `small-shared`, `paper`, ...).
+    pub model: solvr_net::Preset,
     pub epochs: usize,
     /// Anchors (submaps) per batch; each brings one registration-positive scan.
     pub batch_size: usize,
@@ -129,7 +129,7 @@ impl Default for TrainConfig {
     fn default() -> Self {
         Self {
             seed: 1,
-            model: "small".into(),
+            model: solvr_net::Preset::Small,
             epochs: 80,
             batch_size: 8,
             lr: 1e-3,
@@ -331,7 +331,7 @@ mod tests {
             "thresholds.alpha_pr=0.25",
         ])
         .unwrap();
-        assert_eq!((cfg.epochs, cfg.model.as_str()), (3, "medium"));
+        assert_eq!((cfg.epochs, cfg.model), (3, solvr_net::Preset::Medium));
         assert!(!cfg.augment.enabled);
         assert_eq!(cfg.data.sim_seeds, vec![101, 102]);
         assert_eq!(cfg.data.toy_seeds, vec![1], "the file's other keys stay");

@@ -119,40 +119,13 @@ pub struct Summary {
     pub weights: std::path::PathBuf,
 }
 
-pub fn model_config(name: &str) -> Result<ModelConfig> {
-    match name {
-        "small" => Ok(ModelConfig::small()),
-        "paper" => Ok(ModelConfig::paper()),
-        "small-shared" => Ok(ModelConfig {
-            name: name.into(),
-            shared_branches: true,
-            ..ModelConfig::small()
-        }),
-        "medium" => Ok(ModelConfig::medium()),
-        "medium-shared" => Ok(ModelConfig {
-            name: name.into(),
-            shared_branches: true,
-            ..ModelConfig::medium()
-        }),
-        "small-shared-k3" => Ok(ModelConfig {
-            name: name.into(),
-            shared_branches: true,
-            down_kernel: 3,
-            ..ModelConfig::small()
-        }),
-        _ => Err(Error::invalid(format!(
-            "unknown model {name:?} (small, small-shared, small-shared-k3, medium, medium-shared or paper)"
-        ))),
-    }
-}
-
 /// The model configuration a run trains: the preset, with the run's input recipe (how its
 /// submaps and scans were made) recorded so that the weights carry it.
-pub fn recorded_model_config(cfg: &TrainConfig) -> Result<ModelConfig> {
-    Ok(ModelConfig {
+pub fn recorded_model_config(cfg: &TrainConfig) -> ModelConfig {
+    ModelConfig {
         recipe: cfg.data.source.recipe(),
-        ..model_config(&cfg.model)?
-    })
+        ..cfg.model.config()
+    }
 }
 
 /// Mixes the seed and the epoch into the epoch's RNG seed (SplitMix64's finaliser).
@@ -793,7 +766,7 @@ pub fn train(
             (model, opt, state)
         }
         None => {
-            let model = Model::new(recorded_model_config(cfg)?, cfg.seed)?;
+            let model = Model::new(recorded_model_config(cfg), cfg.seed)?;
             let opt = Adam::new(named_trainable(&model), params).map_err(ce)?;
             let untrained = validate_config(&model, &val, cfg)?;
             let state = State {

@@ -98,11 +98,7 @@ fn recall_rises_above_untrained() {
     let trained = s.history.last().unwrap().recall_at_1.unwrap();
     let val = vec![toy_town(1001, &small_toy())];
     let model = solvr_net::Model::load(&s.weights).unwrap();
-    let fresh = solvr_net::Model::new(
-        solvr_train::trainer::model_config("small").unwrap(),
-        cfg.seed,
-    )
-    .unwrap();
+    let fresh = solvr_net::Model::new(solvr_net::Preset::Small.config(), cfg.seed).unwrap();
     let at20 = |m: &solvr_net::Model| {
         solvr_train::trainer::validate(m, &val, 20.0, 8)
             .unwrap()
@@ -150,7 +146,7 @@ fn memorises_its_training_anchors_in_deployed_mode() {
     let root = std::env::temp_dir().join(format!("solvr-train-mem-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&root);
     let mut cfg = config(&root.join("mem"), 30);
-    cfg.model = "small-shared".into();
+    cfg.model = solvr_net::Preset::SmallShared;
     cfg.batch_size = 8;
     cfg.max_batches_per_epoch = 0;
     cfg.lr_drop_epoch = 26;

@@ -1,7 +1,7 @@
 //! `solvr describe`: run one branch of the network on a point cloud.
 
 use anyhow::Context;
-use solvr_net::{Branch, Model, ModelConfig};
+use solvr_net::{Branch, Model};
 use std::path::PathBuf;
 
 #[derive(clap::Args)]
@@ -11,7 +11,8 @@ pub struct Args {
     /// Which branch: `lidar` (scans) or `submap` (stereo submaps).
     #[arg(long, default_value = "lidar")]
     branch: String,
-    /// A weight file written by `solvr train`, or `small` / `paper` (seeded random weights).
+    /// A weight file written by `solvr train`, or a preset (`small`, `small-shared`, `medium`,
+    /// `paper`, ...: seeded random weights).
     /// Default: the committed weights, found as `solvr demo` finds them.
     #[arg(long)]
     model: Option<String>,
@@ -29,13 +30,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         Some(m) => m.clone(),
         None => super::weights::required()?.display().to_string(),
     };
-    let model = match name.as_str() {
-        "small" | "paper" => {
-            let config = if name == "small" {
-                ModelConfig::small()
-            } else {
-                ModelConfig::paper()
-            };
+    let model = match name.parse::<solvr_net::Preset>() {
+        Ok(preset) => {
+            let config = preset.config();
             eprintln!(
                 "note: no weights given: `{}` model with a random initialisation (seed {}); \
                  its descriptors are not meaningful",
@@ -43,7 +40,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             );
             Model::new(config, args.seed)?
         }
-        path => Model::load(std::path::Path::new(path))?,
+        Err(_) => Model::load(std::path::Path::new(&name))?,
     };
     let cloud = solvr_io::read_cloud(&args.cloud)
         .with_context(|| format!("reading {}", args.cloud.display()))?;

@@ -1,0 +1,109 @@
+//! The named network sizes, as a training config and `solvr describe` name them.
+
+use crate::ModelConfig;
+use serde::{Deserialize, Serialize};
+use solvr_core::{Error, Result};
+
+/// The named network sizes a training config chooses from (`model = "small-shared"`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Preset {
+    /// EgoNN's channels.
+    Paper,
+    /// A quarter of the paper's backbone channels.
+    Small,
+    /// `small` with the convolutions shared by both branches (batch norm stays per branch).
+    SmallShared,
+    /// `small-shared` with 3³ strided convolutions instead of 2³.
+    SmallSharedK3,
+    /// Half the paper's backbone channels.
+    Medium,
+    MediumShared,
+}
+
+impl Preset {
+    pub const ALL: [Preset; 6] = [
+        Preset::Paper,
+        Preset::Small,
+        Preset::SmallShared,
+        Preset::SmallSharedK3,
+        Preset::Medium,
+        Preset::MediumShared,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Preset::Paper => "paper",
+            Preset::Small => "small",
+            Preset::SmallShared => "small-shared",
+            Preset::SmallSharedK3 => "small-shared-k3",
+            Preset::Medium => "medium",
+            Preset::MediumShared => "medium-shared",
+        }
+    }
+
+    pub fn config(self) -> ModelConfig {
+        let named = |c: ModelConfig| ModelConfig {
+            name: self.name().into(),
+            ..c
+        };
+        match self {
+            Preset::Paper => ModelConfig::paper(),
+            Preset::Small => ModelConfig::small(),
+            Preset::SmallShared => named(ModelConfig {
+                shared_branches: true,
+                ..ModelConfig::small()
+            }),
+            Preset::SmallSharedK3 => named(ModelConfig {
+                shared_branches: true,
+                down_kernel: 3,
+                ..ModelConfig::small()
+            }),
+            Preset::Medium => ModelConfig::medium(),
+            Preset::MediumShared => named(ModelConfig {
+                shared_branches: true,
+                ..ModelConfig::medium()
+            }),
+        }
+    }
+}
+
+impl std::fmt::Display for Preset {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for Preset {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        Preset::ALL
+            .into_iter()
+            .find(|p| p.name() == s)
+            .ok_or_else(|| {
+                let names: Vec<&str> = Preset::ALL.iter().map(|p| p.name()).collect();
+                Error::invalid(format!("unknown model {s:?} ({})", names.join(", ")))
+            })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn presets_parse_by_name_and_configure_their_network() {
+        for p in Preset::ALL {
+            assert_eq!(p.name().parse::<Preset>().unwrap(), p);
+            let c = p.config();
+            assert_eq!(c.name, p.name());
+            assert!(c.validate().is_ok(), "{p}");
+            let toml = serde_json::to_string(&p).unwrap();
+            assert_eq!(toml, format!("\"{}\"", p.name()));
+        }
+        assert!(Preset::SmallShared.config().shared_branches);
+        assert!(!Preset::Small.config().shared_branches);
+        let e = "huge".parse::<Preset>().unwrap_err().to_string();
+        assert!(e.contains("huge") && e.contains("small-shared"), "{e}");
+    }
+}
