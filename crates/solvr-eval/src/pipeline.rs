@@ -181,37 +181,8 @@ impl Describer for Learned {
     }
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Method {
-    Spectral,
-    Ransac,
-    /// Correlative scan matching on the keypoints' positions (no descriptors): see
-    /// `solvr_reg::csm`.
-    Csm,
-}
-
-impl std::fmt::Display for Method {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(match self {
-            Method::Spectral => "spectral",
-            Method::Ransac => "ransac",
-            Method::Csm => "csm",
-        })
-    }
-}
-
-impl std::str::FromStr for Method {
-    type Err = String;
-    fn from_str(s: &str) -> std::result::Result<Self, String> {
-        match s.to_ascii_lowercase().as_str() {
-            "spectral" => Ok(Method::Spectral),
-            "ransac" => Ok(Method::Ransac),
-            "csm" => Ok(Method::Csm),
-            o => Err(format!("unknown registration {o:?} (spectral|ransac|csm)")),
-        }
-    }
-}
+/// The registration a localiser runs: solvr-reg's methods on the map's stored keypoints.
+pub use solvr_reg::Method;
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(default)]

@@ -16,19 +16,24 @@ use std::time::Instant;
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Method {
+    /// Spectral matching of descriptor correspondences + weighted least squares.
     Spectral,
+    /// RANSAC over the same correspondences (the baseline).
     Ransac,
+    /// Correlative scan matching on the points' positions (no descriptors): see [`crate::csm`].
     Csm,
 }
 
 impl FromStr for Method {
     type Err = String;
     fn from_str(s: &str) -> std::result::Result<Self, String> {
-        match s {
+        match s.to_ascii_lowercase().as_str() {
             "spectral" => Ok(Method::Spectral),
             "ransac" => Ok(Method::Ransac),
             "csm" => Ok(Method::Csm),
-            _ => Err(format!("unknown method {s:?} (spectral, ransac or csm)")),
+            _ => Err(format!(
+                "unknown registration {s:?} (spectral, ransac or csm)"
+            )),
         }
     }
 }
