@@ -46,19 +46,8 @@ fn main() -> anyhow::Result<()> {
         let gt = scan.world_from_frame.inverse() * s.world_from_frame;
         let ps = describer.place(&s.cloud, Source::Submap)?;
         let pt = describer.place(&scan.cloud, Source::Lidar)?;
-        let rs = solvr_reg::Keypoints {
-            xyz: ps.keypoints.xyz.clone(),
-            desc: ps.keypoints.desc.clone(),
-            dim: ps.keypoints.dim,
-            sigma: ps.keypoints.sigma.clone(),
-        };
-        let rt = solvr_reg::Keypoints {
-            xyz: pt.keypoints.xyz.clone(),
-            desc: pt.keypoints.desc.clone(),
-            dim: pt.keypoints.dim,
-            sigma: pt.keypoints.sigma.clone(),
-        };
-        let pairs = solvr_reg::correspondences(&rs, &rt, true);
+        let (rs, rt) = (&ps.keypoints, &pt.keypoints);
+        let pairs = solvr_reg::correspondences(rs, rt, true);
         let m = gt.to_homogeneous().cast::<f32>();
         let gt_in = pairs
             .iter()
@@ -89,14 +78,17 @@ fn main() -> anyhow::Result<()> {
             Err(_) => "   fail        ".into(),
         };
         let a = fmt(
-            &spectral.register(&ps, &pt.keypoints, &pt.structure),
+            &spectral.register(&ps, pt.keypoints.view(), &pt.structure),
             &mut ok_s,
         );
         let b = fmt(
-            &ransac.register(&ps, &pt.keypoints, &pt.structure),
+            &ransac.register(&ps, pt.keypoints.view(), &pt.structure),
             &mut ok_r,
         );
-        let c = fmt(&csm.register(&ps, &pt.keypoints, &pt.structure), &mut ok_c);
+        let c = fmt(
+            &csm.register(&ps, pt.keypoints.view(), &pt.structure),
+            &mut ok_c,
+        );
         n += 1;
         println!(
             "{k:3} {j:4} {d:5.1} {:5} {:4} {:5} {gt_in:5}  rep {repeat:4}  {a}  {b}  {c}",

@@ -15,7 +15,7 @@ use serde::{Deserialize, Serialize};
 use solvr_core::{Calibration, Iso3, PointCloud, Result};
 use solvr_io::Sequence;
 use solvr_place::{
-    DescriptorKind, Keypoints, MapDb, MapEntry, Query, ScanContext, ScanContextConfig,
+    DescriptorKind, Keypoints, KeypointsRef, MapDb, MapEntry, Query, ScanContext, ScanContextConfig,
 };
 use solvr_reg::fpfh::FpfhConfig;
 use solvr_reg::{CsmConfig, RansacConfig, RegResult, SpectralConfig, Verdict, VerifyConfig};
@@ -213,31 +213,22 @@ impl Default for RegistrationConfig {
     }
 }
 
-fn to_reg(k: &Keypoints) -> solvr_reg::Keypoints {
-    solvr_reg::Keypoints {
-        xyz: k.xyz.clone(),
-        desc: k.desc.clone(),
-        dim: k.dim,
-        sigma: k.sigma.clone(),
-    }
-}
-
 impl RegistrationConfig {
     /// `target_from_source` of a query place and a map entry (its keypoints and structure
     /// points): from descriptor correspondences (docs/DESIGN.md, stage 5), or by correlative matching.
     pub fn register(
         &self,
         source: &Place,
-        target: &Keypoints,
+        target: KeypointsRef<'_>,
         target_structure: &[[f32; 3]],
     ) -> Result<RegResult> {
         let t = Instant::now();
         let (a, b) = match self.method {
             Method::Csm => return solvr_reg::csm(&source.structure, target_structure, &self.csm),
             Method::Spectral | Method::Ransac => {
-                let (s, d) = (to_reg(&source.keypoints), to_reg(target));
-                let pairs = solvr_reg::correspondences(&s, &d, self.mutual);
-                solvr_reg::paired_points(&s, &d, &pairs)
+                let s = source.keypoints.view();
+                let pairs = solvr_reg::correspondences(s, target, self.mutual);
+                solvr_reg::paired_points(s, target, &pairs)
             }
         };
         let mut r = if self.method == Method::Ransac {
@@ -388,7 +379,7 @@ impl Localizer<'_> {
         let registration = retrieved.map(|j| {
             let r = self
                 .registration
-                .register(&place, &self.db.keypoints(j), self.db.structure(j));
+                .register(&place, self.db.keypoints(j), self.db.structure(j));
             timings.add("register", r.as_ref().map_or(0.0, |r| r.ms));
             r.map_err(|e| e.to_string())
         });

@@ -146,7 +146,7 @@ pub fn score(
     let run = |&(q, j): &(usize, usize)| -> PairResult {
         let gt = db.world_from_velo(j).inverse() * submaps[q].world_from_vvelo;
         let est = reg
-            .register(&d.places[q], &db.keypoints(j), db.structure(j))
+            .register(&d.places[q], db.keypoints(j), db.structure(j))
             .ok();
         progress(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1);
         protocol::score(

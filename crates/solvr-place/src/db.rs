@@ -70,15 +70,7 @@ impl std::str::FromStr for DescriptorKind {
     }
 }
 
-/// Local keypoints of one scan or submap (same fields as `solvr_reg::Keypoints`).
-#[derive(Clone, Debug, Default, PartialEq)]
-pub struct Keypoints {
-    pub xyz: Vec<[f32; 3]>,
-    /// Row-major N × dim.
-    pub desc: Vec<f32>,
-    pub dim: usize,
-    pub sigma: Option<Vec<f32>>,
-}
+pub use solvr_core::{Keypoints, KeypointsRef};
 
 /// Everything stored for one map scan.
 #[derive(Clone, Debug)]
@@ -255,14 +247,14 @@ impl MapDb {
             data: self.sc[i * n..(i + 1) * n].to_vec(),
         })
     }
-    /// The keypoints of entry `i` (copied: registration wants owned arrays anyway).
-    pub fn keypoints(&self, i: usize) -> Keypoints {
+    /// The keypoints of entry `i`, borrowed from the database's arrays.
+    pub fn keypoints(&self, i: usize) -> KeypointsRef<'_> {
         let (a, b) = (self.kp_offset[i], self.kp_offset[i + 1]);
-        Keypoints {
-            xyz: self.kp_xyz[a..b].to_vec(),
-            desc: self.kp_desc[a * self.kp_dim..b * self.kp_dim].to_vec(),
+        KeypointsRef {
+            xyz: &self.kp_xyz[a..b],
+            desc: &self.kp_desc[a * self.kp_dim..b * self.kp_dim],
             dim: self.kp_dim,
-            sigma: self.kp_sigma.as_ref().map(|s| s[a..b].to_vec()),
+            sigma: self.kp_sigma.as_ref().map(|s| &s[a..b]),
         }
     }
 

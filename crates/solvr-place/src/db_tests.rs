@@ -74,7 +74,7 @@ fn round_trip_both_kinds() {
             let d = back.world_from_velo(i).to_homogeneous() - e.world_from_velo.to_homogeneous();
             assert!(d.abs().max() < 1e-12);
             assert_eq!(back.global(i), &e.global[..]);
-            assert_eq!(back.keypoints(i), e.keypoints);
+            assert_eq!(back.keypoints(i), e.keypoints.view());
             assert_eq!(back.structure(i), &e.structure[..]);
             assert_eq!(back.scancontext(i), e.scancontext);
         }

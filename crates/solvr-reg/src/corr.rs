@@ -5,57 +5,7 @@
 
 use crate::consistency::Isa;
 use rayon::prelude::*;
-
-/// Keypoints of one cloud with their descriptors.
-#[derive(Clone, Debug, Default, PartialEq)]
-pub struct Keypoints {
-    pub xyz: Vec<[f32; 3]>,
-    /// Row-major N × `dim`.
-    pub desc: Vec<f32>,
-    pub dim: usize,
-    /// Per-keypoint uncertainty (small = salient), when the extractor gives one.
-    pub sigma: Option<Vec<f32>>,
-}
-
-impl Keypoints {
-    pub fn len(&self) -> usize {
-        self.xyz.len()
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.xyz.is_empty()
-    }
-
-    /// True when the arrays agree in length and every number is finite.
-    pub fn is_consistent(&self) -> bool {
-        self.dim > 0
-            && self.desc.len() == self.xyz.len() * self.dim
-            && self
-                .sigma
-                .as_ref()
-                .is_none_or(|s| s.len() == self.xyz.len())
-    }
-
-    fn row(&self, i: usize) -> &[f32] {
-        &self.desc[i * self.dim..(i + 1) * self.dim]
-    }
-
-    /// The subset `idx`, in that order.
-    pub fn select(&self, idx: &[usize]) -> Keypoints {
-        Keypoints {
-            xyz: idx.iter().map(|&i| self.xyz[i]).collect(),
-            desc: idx
-                .iter()
-                .flat_map(|&i| self.row(i).iter().copied())
-                .collect(),
-            dim: self.dim,
-            sigma: self
-                .sigma
-                .as_ref()
-                .map(|s| idx.iter().map(|&i| s[i]).collect()),
-        }
-    }
-}
+use solvr_core::{Keypoints, KeypointsRef};
 
 /// The `n` keypoints with the smallest σ (all of them, in order, without σ or when fewer).
 pub fn top_n_by_saliency(kp: &Keypoints, n: usize) -> Keypoints {
@@ -339,7 +289,12 @@ fn mutual_pairs(src: &[f32], dst: &[f32], dim: usize) -> Vec<(usize, usize)> {
 /// (source index, target index) pairs: each source keypoint with its nearest target keypoint in
 /// descriptor space; with `mutual`, only pairs that are each other's nearest. Empty when either
 /// side is empty or the descriptors disagree in dimension.
-pub fn correspondences(src: &Keypoints, dst: &Keypoints, mutual: bool) -> Vec<(usize, usize)> {
+pub fn correspondences<'a, 'b>(
+    src: impl Into<KeypointsRef<'a>>,
+    dst: impl Into<KeypointsRef<'b>>,
+    mutual: bool,
+) -> Vec<(usize, usize)> {
+    let (src, dst) = (src.into(), dst.into());
     if src.is_empty()
         || dst.is_empty()
         || src.dim != dst.dim
@@ -349,18 +304,19 @@ pub fn correspondences(src: &Keypoints, dst: &Keypoints, mutual: bool) -> Vec<(u
         return Vec::new();
     }
     if !mutual {
-        let fwd = nearest_rows(&src.desc, &dst.desc, src.dim);
+        let fwd = nearest_rows(src.desc, dst.desc, src.dim);
         return fwd.into_iter().enumerate().collect();
     }
-    mutual_pairs(&src.desc, &dst.desc, src.dim)
+    mutual_pairs(src.desc, dst.desc, src.dim)
 }
 
 /// The paired coordinate arrays the solvers take.
-pub fn paired_points(
-    src: &Keypoints,
-    dst: &Keypoints,
+pub fn paired_points<'a, 'b>(
+    src: impl Into<KeypointsRef<'a>>,
+    dst: impl Into<KeypointsRef<'b>>,
     pairs: &[(usize, usize)],
 ) -> (Vec<[f32; 3]>, Vec<[f32; 3]>) {
+    let (src, dst) = (src.into(), dst.into());
     pairs.iter().map(|&(i, j)| (src.xyz[i], dst.xyz[j])).unzip()
 }
 

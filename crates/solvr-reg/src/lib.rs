@@ -23,9 +23,10 @@ mod spfh;
 pub mod synth;
 pub mod verify;
 
-pub use corr::{Keypoints, correspondences, paired_points, top_n_by_saliency};
+pub use corr::{correspondences, paired_points, top_n_by_saliency};
 pub use csm::{CsmConfig, csm, structure_points};
 pub use kabsch::weighted_kabsch;
+pub use solvr_core::{Keypoints, KeypointsRef};
 
 pub use ransac::{RansacConfig, ransac};
 pub use spectral::{SpectralConfig, power_iteration, spectral};
