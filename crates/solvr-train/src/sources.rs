@@ -423,6 +423,20 @@ mod tests {
     use solvr_core::PointCloud;
 
     #[test]
+    fn an_unset_town_height_keeps_the_square_towns_cache_key() {
+        let square = serde_json::to_value(SourceConfig::default()).unwrap();
+        assert!(square.get("sim_blocks_y").is_none(), "{square}");
+        let wide = SourceConfig {
+            sim_blocks: 4,
+            sim_blocks_y: Some(3),
+            ..SourceConfig::default()
+        };
+        assert_eq!(serde_json::to_value(&wide).unwrap()["sim_blocks_y"], 3);
+        let back: SourceConfig = toml::from_str("sim_blocks = 4\nsim_blocks_y = 3").unwrap();
+        assert_eq!(back, wide);
+    }
+
+    #[test]
     fn code_fingerprint_is_deterministic_and_sees_the_data() {
         let t = std::time::Instant::now();
         let (a, submaps) = fingerprint_of(1).unwrap();
