@@ -46,9 +46,8 @@ pub fn agreeing_neighbours(
                 .any(|m| {
                     estimates[m].is_some_and(|other| {
                         let carried = other * trajectory[m].inverse() * trajectory[k];
-                        let d = carried.inverse() * est;
-                        d.translation.vector.norm() <= tol.max_m
-                            && d.rotation.angle().to_degrees() <= tol.max_deg
+                        let (rre_deg, rte_m) = crate::protocol::pose_error(&est, &carried);
+                        rte_m <= tol.max_m && rre_deg <= tol.max_deg
                     })
                 })
         })

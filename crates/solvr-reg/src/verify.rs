@@ -10,8 +10,8 @@
 //! is registered to, and what the scan cannot see says nothing either way).
 
 use serde::{Deserialize, Serialize};
+use solvr_core::Iso3;
 use solvr_core::kdtree::KdTree3;
-use solvr_core::{Iso3, PointCloud};
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
@@ -88,15 +88,14 @@ pub fn fit(
     cfg: &VerifyConfig,
 ) -> f64 {
     let view = View::of(target);
-    let finite: Vec<[f32; 3]> = source
+    let m = target_from_source.to_homogeneous().cast::<f32>();
+    let moved: Vec<[f32; 3]> = source
         .iter()
-        .copied()
         .filter(|p| p.iter().all(|v| v.is_finite()))
-        .collect();
-    let moved: Vec<[f32; 3]> = PointCloud::new(finite)
-        .transformed(target_from_source)
-        .points
-        .into_iter()
+        .map(|p| {
+            let q = m.transform_point(&nalgebra::Point3::new(p[0], p[1], p[2]));
+            [q.x, q.y, q.z]
+        })
         .filter(|q| view.sees(q))
         .collect();
     if moved.len() < cfg.min_points.max(1) {
@@ -129,6 +128,7 @@ pub fn verify(
 mod tests {
     use super::*;
     use nalgebra::{Translation3, UnitQuaternion};
+    use solvr_core::PointCloud;
 
     /// A street: two facades and a few posts, 1 m apart, as structure points are.
     fn street() -> Vec<[f32; 3]> {

@@ -80,18 +80,14 @@ fn export_ply_and_config_dump() {
     );
     let map = solvr_io::ply::read_ply(&out_ply).unwrap();
     assert!(map.len() > 10_000 && map.intensity.is_some());
+    // Frames 0..10 at 0.2 m into `out`, with `extra` flags.
+    let export_map = |out: &std::path::Path, extra: &[&str]| {
+        let head = ["export-ply", raw.to_str().unwrap(), "--frames", "0..10"];
+        let tail = ["--voxel", "0.2", "--out", out.to_str().unwrap()];
+        solvr(&[&head[..], &tail, extra].concat())
+    };
     let out_pcd = dir.join("map.pcd");
-    let (ok, out, err) = solvr(&[
-        "export-ply",
-        raw.to_str().unwrap(),
-        "--frames",
-        "0..10",
-        "--voxel",
-        "0.2",
-        "--out",
-        out_pcd.to_str().unwrap(),
-        "--json",
-    ]);
+    let (ok, out, err) = export_map(&out_pcd, &["--json"]);
     assert!(ok, "{err}");
     let j: serde_json::Value = serde_json::from_str(&out).unwrap();
     assert_eq!(j["points"].as_u64().unwrap() as usize, map.len());
@@ -102,17 +98,7 @@ fn export_ply_and_config_dump() {
     let binary = solvr_io::read_cloud(&out_pcd).unwrap();
     assert_eq!(binary.len(), map.len());
     let packed = dir.join("packed.pcd");
-    let (ok, _, err) = solvr(&[
-        "export-ply",
-        raw.to_str().unwrap(),
-        "--frames",
-        "0..10",
-        "--voxel",
-        "0.2",
-        "--out",
-        packed.to_str().unwrap(),
-        "--compress",
-    ]);
+    let (ok, _, err) = export_map(&packed, &["--compress"]);
     assert!(ok, "{err}");
     let head = std::fs::read(&packed).unwrap();
     assert!(head.windows(22).any(|w| w == b"DATA binary_compressed"));
