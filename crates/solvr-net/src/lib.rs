@@ -194,6 +194,11 @@ impl Model {
         &self.config
     }
 
+    /// Records how the clouds it is (further) trained on are made; the weights are untouched.
+    pub fn set_recipe(&mut self, recipe: InputRecipe) {
+        self.config.recipe = recipe;
+    }
+
     /// How many keypoints [`Model::describe`] keeps (docs/DESIGN.md, stage 3: 128, configurable); an
     /// inference setting, not part of the weights.
     pub fn set_num_keypoints(&mut self, n: usize) {

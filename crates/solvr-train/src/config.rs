@@ -66,6 +66,11 @@ pub struct TrainConfig {
     /// Weights of the four losses; docs/DESIGN.md, learning sums them unweighted (all 1), the default.
     pub loss_weights: LossWeights,
     pub data: DataConfig,
+    /// Start from these weights instead of a random initialisation (relative to the config
+    /// file): a curriculum's second stage. Their network must be the one `model` names; the
+    /// run's input recipe replaces theirs.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub init: Option<PathBuf>,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -123,6 +128,27 @@ pub struct DataConfig {
     pub val_sequences: Vec<String>,
     /// How simulated towns and sequences become submaps and scans.
     pub source: SourceConfig,
+    /// What the anchors are: the stereo `submaps` (the product's task) or the query drive's
+    /// LiDAR `scans` (EgoNN's own task, to tell the network's limits from the modality gap).
+    #[serde(skip_serializing_if = "Anchors::is_submaps")]
+    pub anchors: Anchors,
+}
+
+/// The anchors of a training set ([`DataConfig::anchors`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Anchors {
+    #[default]
+    Submaps,
+    /// Each set's query-drive scans stand as anchors against all its scans
+    /// ([`crate::dataset::TrainSet::with_scans_as_anchors`]); needs sets with two drives.
+    Scans,
+}
+
+impl Anchors {
+    fn is_submaps(&self) -> bool {
+        *self == Anchors::Submaps
+    }
 }
 
 impl Default for TrainConfig {
@@ -158,6 +184,7 @@ impl Default for TrainConfig {
             augment: AugmentConfig::default(),
             loss_weights: LossWeights::default(),
             data: DataConfig::default(),
+            init: None,
         }
     }
 }
@@ -226,7 +253,10 @@ impl TrainConfig {
                 })?
         };
         let base = path.parent().unwrap_or(Path::new("."));
-        for p in [&mut cfg.out, &mut cfg.cache] {
+        for p in [&mut cfg.out, &mut cfg.cache]
+            .into_iter()
+            .chain(cfg.init.as_mut())
+        {
             if p.is_relative() {
                 *p = base.join(&*p);
             }

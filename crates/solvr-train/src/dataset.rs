@@ -79,6 +79,42 @@ impl TrainSet {
             .map(|p| (&p.cloud, p.world_from_frame))
             .collect()
     }
+    /// LiDAR to LiDAR: the query drive's scans become the anchors and the mapping drive's
+    /// scans the candidates, as `solvr eval --query-source lidar` pairs them. An anchor is
+    /// then never its own candidate. Refused for a set without two labelled drives.
+    pub fn with_scans_as_anchors(self) -> Result<TrainSet> {
+        let Some(d) = &self.drives else {
+            solvr_core::invalid!(
+                "{}: data.anchors = \"scans\" needs a set with two drives (a simulated town)",
+                self.name
+            );
+        };
+        let of = |drive: u8| -> Vec<Place> {
+            self.scans
+                .iter()
+                .zip(&d.scans)
+                .filter(|(_, x)| **x == drive)
+                .map(|(p, _)| p.clone())
+                .collect()
+        };
+        let (queries, map) = (of(1), of(0));
+        if queries.is_empty() || map.is_empty() {
+            solvr_core::invalid!(
+                "{}: data.anchors = \"scans\" needs scans of both drives",
+                self.name
+            );
+        }
+        Ok(TrainSet {
+            drives: Some(Drives {
+                submaps: vec![1; queries.len()],
+                scans: vec![0; map.len()],
+            }),
+            name: self.name,
+            submaps: queries,
+            scans: map,
+        })
+    }
+
     pub fn scan_pairs(&self) -> Vec<(&PointCloud, Iso3)> {
         self.scans
             .iter()
@@ -113,8 +149,52 @@ pub fn from_config(
         }
         Ok(sets)
     };
+    let anchored = |sets: Vec<TrainSet>| -> Result<Vec<TrainSet>> {
+        match d.anchors {
+            crate::config::Anchors::Submaps => Ok(sets),
+            crate::config::Anchors::Scans => sets
+                .into_iter()
+                .map(TrainSet::with_scans_as_anchors)
+                .collect(),
+        }
+    };
     Ok((
-        build(&d.toy_seeds, &d.sim_seeds, &d.sequences)?,
-        build(&d.toy_val_seeds, &d.sim_val_seeds, &d.val_sequences)?,
+        anchored(build(&d.toy_seeds, &d.sim_seeds, &d.sequences)?)?,
+        anchored(build(&d.toy_val_seeds, &d.sim_val_seeds, &d.val_sequences)?)?,
     ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn place(x: f64) -> Place {
+        Place {
+            cloud: PointCloud::default(),
+            world_from_frame: Iso3::translation(x, 0.0, 0.0),
+        }
+    }
+
+    #[test]
+    fn scans_as_anchors_pair_the_query_drive_with_the_map_drive() {
+        let mut set = TrainSet::new(
+            "t",
+            vec![place(0.0)],
+            (0..5).map(|i| place(i as f64)).collect(),
+        );
+        assert!(
+            set.clone().with_scans_as_anchors().is_err(),
+            "no drives: refused"
+        );
+        set.drives = Some(Drives {
+            submaps: vec![1],
+            scans: vec![0, 1, 0, 1, 1],
+        });
+        let l2l = set.with_scans_as_anchors().unwrap();
+        let xs = |p: &[Place]| p.iter().map(|p| p.position()[0]).collect::<Vec<_>>();
+        assert_eq!(xs(&l2l.submaps), [1.0, 3.0, 4.0]);
+        assert_eq!(xs(&l2l.scans), [0.0, 2.0]);
+        let d = l2l.drives.unwrap();
+        assert_eq!((d.submaps, d.scans), (vec![1; 3], vec![0; 2]));
+    }
 }

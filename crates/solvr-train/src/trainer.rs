@@ -128,6 +128,29 @@ pub fn recorded_model_config(cfg: &TrainConfig) -> ModelConfig {
     }
 }
 
+/// The model a run starts from: `cfg.init`'s weights with the run's input recipe, or a seeded
+/// random initialisation.
+pub fn initial_model(cfg: &TrainConfig) -> Result<Model> {
+    let wanted = recorded_model_config(cfg);
+    let Some(path) = &cfg.init else {
+        return Model::new(wanted, cfg.seed);
+    };
+    let mut model = Model::load(path)?;
+    let mut theirs = model.config().clone();
+    theirs.recipe = wanted.recipe.clone();
+    if theirs != wanted {
+        return Err(Error::file(
+            path,
+            format!(
+                "init: these weights are the `{}` network, the config trains `{}`",
+                theirs.name, wanted.name
+            ),
+        ));
+    }
+    model.set_recipe(wanted.recipe);
+    Ok(model)
+}
+
 /// Mixes the seed and the epoch into the epoch's RNG seed (SplitMix64's finaliser).
 pub fn epoch_seed(seed: u64, epoch: usize) -> u64 {
     let mut z = seed
@@ -766,7 +789,7 @@ pub fn train(
             (model, opt, state)
         }
         None => {
-            let model = Model::new(recorded_model_config(cfg), cfg.seed)?;
+            let model = initial_model(cfg)?;
             let opt = Adam::new(named_trainable(&model), params).map_err(ce)?;
             let untrained = validate_config(&model, &val, cfg)?;
             let state = State {

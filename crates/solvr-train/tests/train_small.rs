@@ -231,3 +231,33 @@ fn weights_carry_their_input_recipe() {
     assert_eq!(recipe.scan_radius, cfg.data.source.scan_radius);
     let _ = std::fs::remove_dir_all(&root);
 }
+
+/// A curriculum's second stage starts from the first stage's weights (`init`), takes the new
+/// run's input recipe, and refuses weights of another network.
+#[test]
+fn init_starts_from_given_weights_of_the_same_network() {
+    let root = std::env::temp_dir().join(format!("solvr-train-init-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    let mut first = config(&root.join("first"), 1);
+    first.max_batches_per_epoch = 1;
+    let s1 = run(&first, false);
+    let mut second = first.clone();
+    second.data.source.window = 5;
+    second.init = Some(s1.weights.clone());
+    let trained = solvr_net::Model::load(&s1.weights).unwrap();
+    let started = solvr_train::trainer::initial_model(&second).unwrap();
+    let fresh = solvr_train::trainer::initial_model(&first).unwrap();
+    let cloud = toy_town(1, &small_toy()).scans[0].cloud.clone();
+    let global =
+        |m: &solvr_net::Model| m.describe(&cloud, solvr_net::Branch::Lidar).unwrap().global;
+    assert_eq!(global(&started), global(&trained));
+    assert_ne!(global(&fresh), global(&trained));
+    assert_eq!(started.config().recipe.window, 5);
+    second.model = solvr_net::Preset::Paper;
+    let err = solvr_train::trainer::initial_model(&second)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(err.contains("init"), "{err}");
+    let _ = std::fs::remove_dir_all(&root);
+}
