@@ -1,5 +1,6 @@
 use super::*;
 use nalgebra::Vector3;
+use safetensors::{Dtype, tensor::TensorView};
 use solvr_core::PointCloud;
 
 fn entry(i: usize, kind: DescriptorKind) -> MapEntry {
