@@ -755,64 +755,9 @@ pub fn train(
     cfg.validate()?;
     std::fs::create_dir_all(&cfg.out).map_err(|e| Error::io(&cfg.out, e))?;
     let (sets, tuple_stats) = mine_sets(cfg, train)?;
-    let anchors: Vec<(usize, usize)> = sets
-        .iter()
-        .enumerate()
-        .flat_map(|(si, m)| {
-            m.tuples
-                .iter()
-                .filter(|t| match cfg.global_loss {
-                    GlobalLoss::InfoNce => !t.pr_positives.is_empty(),
-                    GlobalLoss::Triplet => !t.reg_positives.is_empty(),
-                })
-                .map(move |t| (si, t.anchor))
-        })
-        .collect();
-    if anchors.len() < cfg.batch_size {
-        return Err(Error::invalid(format!(
-            "training: only {} anchors have a positive (batch_size {})",
-            anchors.len(),
-            cfg.batch_size
-        )));
-    }
-    let params = AdamParams {
-        lr: cfg.lr,
-        weight_decay: cfg.weight_decay,
-        ..Default::default()
-    };
-    let (model, mut opt, mut state) = match resume.then(|| checkpoint::latest(&cfg.out)).flatten() {
-        Some(dir) => {
-            let (model, moments, state) = checkpoint::read(&dir, cfg)?;
-            let mut opt = Adam::new(named_trainable(&model), params).map_err(ce)?;
-            opt.load_state(&moments, state.step_t)
-                .map_err(|e| Error::file(&dir, e.to_string()))?;
-            (model, opt, state)
-        }
-        None => {
-            let model = initial_model(cfg)?;
-            let opt = Adam::new(named_trainable(&model), params).map_err(ce)?;
-            let untrained = validate_config(&model, &val, cfg)?;
-            let state = State {
-                config: cfg.clone(),
-                epochs_done: 0,
-                step_t: 0,
-                untrained_recall_at_1: untrained,
-                history: Vec::new(),
-            };
-            (model, opt, state)
-        }
-    };
-    let mut per_epoch = if cfg.batch_per_set {
-        let n_sets = anchors.iter().map(|a| a.0 + 1).max().unwrap_or(0);
-        (0..n_sets)
-            .map(|set| anchors.iter().filter(|a| a.0 == set).count() / cfg.batch_size)
-            .sum()
-    } else {
-        anchors.len() / cfg.batch_size
-    };
-    if cfg.max_batches_per_epoch > 0 {
-        per_epoch = per_epoch.min(cfg.max_batches_per_epoch);
-    }
+    let anchors = trained_anchors(cfg, &sets)?;
+    let (model, mut opt, mut state) = start(cfg, &val, resume)?;
+    let per_epoch = batches_per_epoch(cfg, &anchors);
     progress(Event::Start {
         start_epoch: state.epochs_done,
         epochs: cfg.epochs,
@@ -840,13 +785,12 @@ pub fn train(
                 losses: &l,
             });
         }
-        let recall = validate_config(&model, &val, cfg)?;
         let rec = EpochRecord {
             epoch,
             lr,
             batches: per_epoch,
             losses: sum.scaled(1.0 / per_epoch.max(1) as f64),
-            recall_at_1: recall,
+            recall_at_1: validate_config(&model, &val, cfg)?,
             seconds: t0.elapsed().as_secs_f64(),
         };
         state.history.push(rec.clone());
@@ -855,9 +799,90 @@ pub fn train(
         checkpoint::write(&cfg.out, &model, &opt, &state)?;
         progress(Event::Epoch(&rec));
     }
+    finish(cfg, &model, &sets, tuple_stats, state)
+}
+
+/// The anchors the global loss can train on: those with a positive of the loss's kind, as
+/// (set, anchor) pairs; refused when they do not fill one batch.
+fn trained_anchors(cfg: &TrainConfig, sets: &[Mined]) -> Result<Vec<(usize, usize)>> {
+    let anchors: Vec<(usize, usize)> = sets
+        .iter()
+        .enumerate()
+        .flat_map(|(si, m)| {
+            m.tuples
+                .iter()
+                .filter(|t| match cfg.global_loss {
+                    GlobalLoss::InfoNce => !t.pr_positives.is_empty(),
+                    GlobalLoss::Triplet => !t.reg_positives.is_empty(),
+                })
+                .map(move |t| (si, t.anchor))
+        })
+        .collect();
+    if anchors.len() < cfg.batch_size {
+        return Err(Error::invalid(format!(
+            "training: only {} anchors have a positive (batch_size {})",
+            anchors.len(),
+            cfg.batch_size
+        )));
+    }
+    Ok(anchors)
+}
+
+/// The model, optimiser and run state to start from: the latest checkpoint when resuming,
+/// else [`initial_model`] with its validation before any step.
+fn start(cfg: &TrainConfig, val: &[TrainSet], resume: bool) -> Result<(Model, Adam, State)> {
+    let params = AdamParams {
+        lr: cfg.lr,
+        weight_decay: cfg.weight_decay,
+        ..Default::default()
+    };
+    if let Some(dir) = resume.then(|| checkpoint::latest(&cfg.out)).flatten() {
+        let (model, moments, state) = checkpoint::read(&dir, cfg)?;
+        let mut opt = Adam::new(named_trainable(&model), params).map_err(ce)?;
+        opt.load_state(&moments, state.step_t)
+            .map_err(|e| Error::file(&dir, e.to_string()))?;
+        return Ok((model, opt, state));
+    }
+    let model = initial_model(cfg)?;
+    let opt = Adam::new(named_trainable(&model), params).map_err(ce)?;
+    let state = State {
+        config: cfg.clone(),
+        epochs_done: 0,
+        step_t: 0,
+        untrained_recall_at_1: validate_config(&model, val, cfg)?,
+        history: Vec::new(),
+    };
+    Ok((model, opt, state))
+}
+
+/// Full batches per epoch (per set when batches are drawn from one set), capped by
+/// `max_batches_per_epoch`.
+fn batches_per_epoch(cfg: &TrainConfig, anchors: &[(usize, usize)]) -> usize {
+    let per_epoch = if cfg.batch_per_set {
+        let n_sets = anchors.iter().map(|a| a.0 + 1).max().unwrap_or(0);
+        (0..n_sets)
+            .map(|set| anchors.iter().filter(|a| a.0 == set).count() / cfg.batch_size)
+            .sum()
+    } else {
+        anchors.len() / cfg.batch_size
+    };
+    match cfg.max_batches_per_epoch {
+        0 => per_epoch,
+        cap => per_epoch.min(cap),
+    }
+}
+
+/// Saves the final weights, scores memorisation and writes `summary.json`.
+fn finish(
+    cfg: &TrainConfig,
+    model: &Model,
+    sets: &[Mined],
+    tuple_stats: Vec<TupleStats>,
+    state: State,
+) -> Result<Summary> {
     let weights = cfg.out.join("model.safetensors");
     model.save(&weights)?;
-    let (hits, n) = mined_anchor_recall(&model, cfg, &sets)?;
+    let (hits, n) = mined_anchor_recall(model, cfg, sets)?;
     let summary = Summary {
         anchor_recall_at_1: (n > 0).then(|| hits as f64 / n as f64),
         config: cfg.clone(),
