@@ -5,7 +5,8 @@
 //!
 //! cargo run --release -p solvr-eval --example reg_probe -- [seed] [weights.safetensors] [max_submaps]
 
-use solvr_eval::pipeline::{Classical, Describer, Learned, Method, RegistrationConfig, Source};
+use solvr_localize::{Classical, Describer, Learned, Method, RegistrationConfig};
+use solvr_net::Branch;
 use solvr_reg::metrics::{rre_deg, rte, success};
 use solvr_train::sources::default_sim_set;
 
@@ -44,8 +45,8 @@ fn main() -> anyhow::Result<()> {
                 .unwrap();
         let scan = &set.scans[j];
         let gt = scan.world_from_frame.inverse() * s.world_from_frame;
-        let ps = describer.place(&s.cloud, Source::Submap)?;
-        let pt = describer.place(&scan.cloud, Source::Lidar)?;
+        let ps = describer.place(&s.cloud, Branch::Submap)?;
+        let pt = describer.place(&scan.cloud, Branch::Lidar)?;
         let (rs, rt) = (&ps.keypoints, &pt.keypoints);
         let pairs = solvr_reg::correspondences(rs, rt, true);
         let m = gt.to_homogeneous().cast::<f32>();

@@ -1,12 +1,11 @@
 //! solvr-eval: the evaluation protocol of docs/DESIGN.md, stage 6 (Recall@N at 5/20 m, Top-1 and Comprehensive
-//! registration, success vs distance, ablation, timing), the tables and plots, and the
-//! localisation pipeline that the protocol drives.
+//! registration, success vs distance, ablation, timing) and the tables and plots, driving the
+//! localisation pipeline of solvr-localize.
 //!
 //! - [`protocol`]: the rules as pure functions (hand-checked in tests).
 //! - [`table`], [`report`], [`plot`]: what a user reads — aligned text, Markdown, CSV, JSON, PNG.
 
 pub mod consistency;
-pub mod pipeline;
 pub mod plot;
 pub mod pooled;
 pub mod protocol;
@@ -16,5 +15,5 @@ pub mod table;
 
 pub use plot::Outcome;
 pub use protocol::{Geometry, PairResult, Recall, RegSummary};
-pub use report::{EvalReport, Timings, write_outputs};
+pub use report::{EvalReport, write_outputs};
 pub use table::Table;

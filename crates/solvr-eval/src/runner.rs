@@ -1,13 +1,14 @@
 //! Runs the docs/DESIGN.md, stage 6 protocol: map and queries from datasets, descriptions, retrieval, Top-1 and
 //! Comprehensive registration, and the report.
 
-use crate::pipeline::{Describer, Place, RegistrationConfig, Source};
 use crate::plot::Outcome;
 use crate::protocol::{self, Geometry, PairResult};
-use crate::report::{EvalReport, QueryRow, RecallReport, Timings};
+use crate::report::{EvalReport, QueryRow, RecallReport};
 use rayon::prelude::*;
 use solvr_core::{Iso3, Result};
 use solvr_io::Sequence;
+use solvr_localize::{Describer, Place, RegistrationConfig, Timings};
+use solvr_net::Branch;
 use solvr_place::MapDb;
 use solvr_submap::Submap;
 
@@ -88,20 +89,20 @@ pub struct Described {
     pub timings: Timings,
 }
 
-/// Describes and retrieves every query; `source` says which branch sees them (stereo submaps,
+/// Describes and retrieves every query; `branch` says which branch sees them (stereo submaps,
 /// or LiDAR scans for the LiDAR-to-LiDAR rung).
 pub fn describe_queries(
     db: &MapDb,
     submaps: &[Submap],
     describer: &dyn Describer,
-    source: Source,
+    branch: Branch,
     progress: &(dyn Fn(usize) + Sync),
 ) -> Result<Described> {
     let mut timings = Timings::default();
     let mut places = Vec::with_capacity(submaps.len());
     let mut ranked = Vec::with_capacity(submaps.len());
     for (k, s) in submaps.iter().enumerate() {
-        let place = timings.time("describe query", || describer.place(&s.cloud, source))?;
+        let place = timings.time("describe query", || describer.place(&s.cloud, branch))?;
         let r = timings.time("retrieve", || db.retrieve(&place.query, MAX_N));
         ranked.push(r.into_iter().map(|x| x.0).collect());
         places.push(place);

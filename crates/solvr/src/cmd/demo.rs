@@ -49,7 +49,7 @@ pub struct Args {
     /// correspondences) and csm (correlative scan matching, no descriptors). Default:
     /// spectral,csm, and with --ablation spectral,ransac,csm.
     #[arg(long, value_delimiter = ',')]
-    pub registration: Vec<solvr_eval::pipeline::Method>,
+    pub registration: Vec<solvr_localize::Method>,
     /// Learned keypoints kept per cloud, the most salient first (1–10000; default: the
     /// weights' 128).
     #[arg(long, value_parser = super::range::within(1usize, 10_000))]
@@ -142,7 +142,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     } else {
         vec![Mode::Bayes]
     };
-    use solvr_eval::pipeline::Method;
+    use solvr_localize::Method;
     // Spectral is the paper's registration; csm is the one that works across modalities with
     // classical features (BENCHMARK.md), so the demo shows both.
     let regs = if !args.registration.is_empty() {

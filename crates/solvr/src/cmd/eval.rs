@@ -3,13 +3,13 @@
 use crate::progress::bar;
 use anyhow::Context;
 use solvr_core::Iso3;
-use solvr_eval::pipeline::{
-    Classical, Describer, Method, RegistrationConfig, Source, make_describer, query_submaps,
-    submaps_from_depth,
-};
 use solvr_eval::runner::{self, Labels};
 use solvr_eval::{EvalReport, pooled, report};
 use solvr_io::Sequence;
+use solvr_localize::{
+    Classical, Describer, Method, RegistrationConfig, SubmapStream, make_describer,
+};
+use solvr_net::Branch;
 use solvr_place::DescriptorKind;
 use solvr_place::MapDb;
 use solvr_stereo::{Sgm, SgmConfig};
@@ -175,10 +175,9 @@ fn submap_config(p: &Plan, mode: Mode, describer: &dyn Describer) -> SubmapConfi
 fn build_db(p: &Plan, frames: &[usize], describer: &dyn Describer) -> anyhow::Result<(MapDb, f64)> {
     let t = std::time::Instant::now();
     let pb = bar(frames.len() as u64, "index");
-    let db =
-        solvr_eval::pipeline::build_map(p.map, frames.iter().copied(), describer, 0.1, &|k| {
-            pb.set_position(k as u64 + 1)
-        })?;
+    let db = solvr_localize::build_map(p.map, frames.iter().copied(), describer, 0.1, &|k| {
+        pb.set_position(k as u64 + 1)
+    })?;
     pb.finish_and_clear();
     if db.is_empty() {
         anyhow::bail!("{}: no LiDAR scans in the map frames", p.map.name());
@@ -199,7 +198,7 @@ fn queries(p: &Plan, q: std::ops::Range<usize>, cfg: &SubmapConfig) -> anyhow::R
             }
             None => {
                 let sgm = Sgm::new(SgmConfig::default());
-                query_submaps(p.query, q.clone(), &sgm, cfg, &|k| {
+                SubmapStream::from_sequence(p.query, q.clone(), &sgm, cfg, &|k| {
                     pb.set_position(k as u64 + 1)
                 })
             }
@@ -233,7 +232,7 @@ fn true_depth_submaps(
     progress: &dyn Fn(usize),
 ) -> solvr_core::Result<Vec<Submap>> {
     let (first, max) = (q.start, SgmConfig::default().max_depth);
-    submaps_from_depth(
+    SubmapStream::from_depth(
         sim,
         q,
         |i| Ok(sim.true_depth(first + i, max)),
@@ -269,9 +268,9 @@ pub fn execute(p: &Plan) -> anyhow::Result<Vec<Evaluated>> {
     if let Some(n) = p.max_query_frames {
         q.end = q.end.min(q.start + n);
     }
-    let source = match p.query_source {
-        QuerySource::Stereo => Source::Submap,
-        QuerySource::Lidar => Source::Lidar,
+    let branch = match p.query_source {
+        QuerySource::Stereo => Branch::Submap,
+        QuerySource::Lidar => Branch::Lidar,
     };
     let mut out = Vec::new();
     for &mode in p.modes {
@@ -296,7 +295,7 @@ pub fn execute(p: &Plan) -> anyhow::Result<Vec<Evaluated>> {
         }
         let pb = bar(subs.len() as u64, "describe");
         let mut described =
-            runner::describe_queries(&db, &subs, describer.as_ref(), source, &|k| {
+            runner::describe_queries(&db, &subs, describer.as_ref(), branch, &|k| {
                 pb.set_position(k as u64)
             })?;
         pb.finish_and_clear();

@@ -44,7 +44,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         (m, _) => m.clone(),
     };
     let describer =
-        solvr_eval::pipeline::make_describer(args.descriptors, model.as_deref(), args.keypoints)?;
+        solvr_localize::make_describer(args.descriptors, model.as_deref(), args.keypoints)?;
     eprintln!("descriptors: {}", describer.describe_self());
     for n in seq.notes() {
         eprintln!("note: {n}");
@@ -59,7 +59,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .collect();
     let t = std::time::Instant::now();
     let pb = bar(frames.len() as u64, "index");
-    let mut db = solvr_eval::pipeline::build_map(
+    let mut db = solvr_localize::build_map(
         seq.as_ref(),
         frames,
         describer.as_ref(),

@@ -4,10 +4,10 @@ use crate::progress::bar;
 use solvr_core::{Iso3, se3};
 use solvr_eval::Outcome;
 use solvr_eval::consistency::{Agreement, agreeing_neighbours};
-use solvr_eval::pipeline::{
-    Describer, Localization, Localizer, Method, RegistrationConfig, make_describer, query_submaps,
-};
 use solvr_io::Sequence;
+use solvr_localize::{
+    Describer, Localization, Localizer, Method, RegistrationConfig, SubmapStream, make_describer,
+};
 use solvr_place::MapDb;
 use solvr_stereo::{Sgm, SgmConfig};
 use solvr_submap::Submap;
@@ -159,7 +159,7 @@ fn submaps(
         cfg.window = w;
     }
     let pb = bar(seq.len() as u64, "submaps");
-    let subs = query_submaps(
+    let subs = SubmapStream::from_sequence(
         seq,
         0..seq.len(),
         &Sgm::new(SgmConfig::default()),

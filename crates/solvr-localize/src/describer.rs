@@ -1,0 +1,211 @@
+//! The descriptors behind one trait: whatever describes a cloud, retrieval and registration see
+//! the same [`Place`].
+
+use serde::{Deserialize, Serialize};
+use solvr_core::{PointCloud, Result};
+use solvr_net::Branch;
+use solvr_place::{DescriptorKind, Keypoints, Query, ScanContext, ScanContextConfig};
+use solvr_reg::CsmConfig;
+use solvr_reg::fpfh::FpfhConfig;
+
+/// What retrieval and registration need of one cloud.
+#[derive(Clone, Debug)]
+pub struct Place {
+    pub query: Query,
+    pub keypoints: Keypoints,
+    /// Non-ground points on a coarse grid, for correspondence-free registration (csm); the same
+    /// whatever the descriptors.
+    pub structure: Vec<[f32; 3]>,
+}
+
+/// One cloud's descriptors, whichever backend makes them: the map and its queries must be
+/// described by the same one, so the kind is stored with the map.
+pub trait Describer: Send + Sync {
+    fn kind(&self) -> DescriptorKind;
+    /// How the clouds this describer was trained on were made (learned weights carry it):
+    /// the submaps it is given should be made the same way.
+    fn recipe(&self) -> Option<&solvr_net::InputRecipe> {
+        None
+    }
+    /// One line for the user: which descriptors these are.
+    fn describe_self(&self) -> String;
+    /// The global descriptor and keypoints of one cloud.
+    fn describe(&self, cloud: &PointCloud, branch: Branch) -> Result<(Query, Keypoints)>;
+    /// Everything retrieval and registration need of one cloud: the description, plus the
+    /// structure points csm registers, which are the same whatever the descriptors.
+    fn place(&self, cloud: &PointCloud, branch: Branch) -> Result<Place> {
+        let (query, keypoints) = self.describe(cloud, branch)?;
+        Ok(Place {
+            query,
+            keypoints,
+            structure: solvr_reg::structure_points(cloud, &CsmConfig::default()),
+        })
+    }
+}
+
+/// ScanContext for retrieval, FPFH keypoints for registration: no training needed.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(default)]
+pub struct Classical {
+    pub scancontext: ScanContextConfig,
+    pub fpfh: FpfhConfig,
+    /// A submap is cropped to the map LiDAR's vertical field of view (degrees) first, as the
+    /// network crops it: the baseline sees what the network sees. `None`: the whole submap.
+    pub submap_elevation_deg: Option<[f32; 2]>,
+}
+
+impl Default for Classical {
+    fn default() -> Self {
+        Self {
+            scancontext: ScanContextConfig::default(),
+            fpfh: FpfhConfig::default(),
+            submap_elevation_deg: Some(solvr_core::elevation::HDL64_ELEVATION_DEG),
+        }
+    }
+}
+
+impl Describer for Classical {
+    fn kind(&self) -> DescriptorKind {
+        DescriptorKind::ScanContext
+    }
+    fn describe_self(&self) -> String {
+        let crop = match self.submap_elevation_deg {
+            Some([lo, hi]) => format!(", submaps cropped to {lo}°..{hi}° elevation"),
+            None => ", whole submaps".into(),
+        };
+        format!("classical: ScanContext (20 rings × 60 sectors, 80 m) + FPFH keypoints{crop}")
+    }
+    fn describe(&self, cloud: &PointCloud, branch: Branch) -> Result<(Query, Keypoints)> {
+        let cropped;
+        let cloud = match (branch, self.submap_elevation_deg) {
+            (Branch::Submap, Some(fov)) => {
+                let fov = solvr_core::elevation::ElevationWindow::from_deg(fov);
+                cropped = cloud.filtered(|p| fov.contains(p));
+                &cropped
+            }
+            _ => cloud,
+        };
+        let sc = ScanContext::new(cloud, &self.scancontext);
+        let kp = solvr_reg::fpfh::fpfh_keypoints(cloud, &self.fpfh);
+        Ok((
+            Query {
+                global: sc.ring_key(),
+                scancontext: Some(sc),
+            },
+            Keypoints {
+                xyz: kp.xyz,
+                desc: kp.desc,
+                dim: kp.dim,
+                sigma: kp.sigma,
+            },
+        ))
+    }
+}
+
+/// The trained network (both branches).
+pub struct Learned {
+    pub model: solvr_net::Model,
+    pub weights: std::path::PathBuf,
+}
+
+impl Learned {
+    pub fn load(weights: &std::path::Path) -> Result<Self> {
+        Ok(Self {
+            model: solvr_net::Model::load(weights)?,
+            weights: weights.to_path_buf(),
+        })
+    }
+
+    /// Keep `n` keypoints per cloud (the most salient) instead of the weights' own count.
+    pub fn with_keypoints(mut self, n: usize) -> Self {
+        self.model.set_num_keypoints(n);
+        self
+    }
+}
+
+impl Describer for Learned {
+    fn kind(&self) -> DescriptorKind {
+        DescriptorKind::Learned
+    }
+    fn describe_self(&self) -> String {
+        let r = &self.model.config().recipe;
+        format!(
+            "learned: {} (trained on window-{} {} submaps)",
+            self.weights.display(),
+            r.window,
+            r.mode
+        )
+    }
+    fn recipe(&self) -> Option<&solvr_net::InputRecipe> {
+        Some(&self.model.config().recipe)
+    }
+    fn describe(&self, cloud: &PointCloud, branch: Branch) -> Result<(Query, Keypoints)> {
+        let d = self.model.describe(cloud, branch)?;
+        let dim = d.descriptor_dim();
+        Ok((
+            Query {
+                global: d.global,
+                scancontext: None,
+            },
+            Keypoints {
+                xyz: d.keypoints,
+                desc: d.descriptors,
+                dim,
+                sigma: Some(d.sigma),
+            },
+        ))
+    }
+}
+
+/// The backend for a descriptor kind: classical needs nothing, learned needs weights.
+/// `keypoints` overrides the learned model's keypoint count (docs/DESIGN.md, stage 3: 128 by default).
+pub fn make_describer(
+    kind: DescriptorKind,
+    model: Option<&std::path::Path>,
+    keypoints: Option<usize>,
+) -> Result<Box<dyn Describer>> {
+    match (kind, model) {
+        (DescriptorKind::ScanContext, _) => Ok(Box::new(Classical::default())),
+        (DescriptorKind::Learned, Some(m)) => {
+            let learned = Learned::load(m)?;
+            Ok(Box::new(match keypoints {
+                Some(n) => learned.with_keypoints(n),
+                None => learned,
+            }))
+        }
+        (DescriptorKind::Learned, None) => {
+            solvr_core::invalid!("learned descriptors need --model WEIGHTS.safetensors")
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn keypoints_override_caps_the_learned_keypoints() {
+        let weights = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../../weights/solvr-small.safetensors");
+        // Walls on a 40 m square around the sensor: hundreds of stride-8 cells.
+        let mut pts = Vec::new();
+        for i in 0..400 {
+            for k in 0..10 {
+                let (s, z) = (-20.0 + 0.1 * i as f32, -1.0 + 0.3 * k as f32);
+                pts.extend([[s, 20.0, z], [s, -20.0, z], [20.0, s, z], [-20.0, s, z]]);
+            }
+        }
+        let cloud = PointCloud::new(pts);
+        let count = |n: Option<usize>| {
+            let d = make_describer(DescriptorKind::Learned, Some(&weights), n).unwrap();
+            d.describe(&cloud, Branch::Lidar).unwrap().1.xyz.len()
+        };
+        let (default, few) = (count(None), count(Some(5)));
+        assert_eq!(few, 5);
+        assert!(default > 5 && default <= 128, "{default}");
+        assert!(
+            make_describer(DescriptorKind::Learned, None, Some(5)).is_err(),
+            "learned descriptors need weights"
+        );
+    }
+}

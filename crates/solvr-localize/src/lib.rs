@@ -1,0 +1,27 @@
+//! solvr-localize: where a stereo camera is in a LiDAR map, one call into a crate per stage, in
+//! the spirit of KISS-ICP's `RegisterFrame`:
+//!
+//! ```text
+//! stereo pairs ──depth (solvr-stereo)──fuse (solvr-submap)──▶ Submap          (SubmapStream)
+//! LiDAR scans ──describe (Describer)──▶ MapDb                                 (build_map)
+//! Submap ──describe (Describer)──retrieve (solvr-place)──register, verify (solvr-reg)──▶ Localization
+//!                                                                             (Localizer::localize)
+//! ```
+//!
+//! Descriptors sit behind [`Describer`]: [`Classical`] (ScanContext + FPFH keypoints) before a
+//! trained model exists, [`Learned`] (`solvr_net::Model::describe`) afterwards. Nothing
+//! downstream knows which one it got.
+
+pub mod describer;
+pub mod localizer;
+pub mod map;
+pub mod registration;
+pub mod stream;
+pub mod timings;
+
+pub use describer::{Classical, Describer, Learned, Place, make_describer};
+pub use localizer::{Localization, Localizer};
+pub use map::build_map;
+pub use registration::{Method, RegistrationConfig};
+pub use stream::SubmapStream;
+pub use timings::{StageTime, Timings};

@@ -1,0 +1,86 @@
+//! register and verify: a query place against a map entry, by the method the localiser was
+//! configured with, and the one test of a registered pose whatever the method.
+
+use crate::describer::Place;
+use serde::{Deserialize, Serialize};
+use solvr_core::{Iso3, Result};
+use solvr_place::KeypointsRef;
+use solvr_reg::{CsmConfig, RansacConfig, RegResult, SpectralConfig, Verdict, VerifyConfig};
+use std::time::Instant;
+
+/// The registration a localiser runs: solvr-reg's methods on the map's stored keypoints.
+pub use solvr_reg::Method;
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(default)]
+pub struct RegistrationConfig {
+    pub method: Method,
+    /// Mutual nearest neighbours in descriptor space (docs/DESIGN.md, stage 5: optional). On by default: FPFH's
+    /// one-way matches are mostly outliers across modalities.
+    pub mutual: bool,
+    pub spectral: SpectralConfig,
+    pub ransac: RansacConfig,
+    pub csm: CsmConfig,
+    pub seed: u64,
+    /// How a registered pose is judged: the same test whatever the method produced it.
+    pub verify: VerifyConfig,
+}
+
+impl Default for RegistrationConfig {
+    fn default() -> Self {
+        Self {
+            method: Method::Spectral,
+            mutual: true,
+            spectral: SpectralConfig::default(),
+            ransac: RansacConfig::default(),
+            csm: CsmConfig::default(),
+            seed: 0,
+            verify: VerifyConfig::default(),
+        }
+    }
+}
+
+impl RegistrationConfig {
+    /// `target_from_source` of a query place and a map entry (its keypoints and structure
+    /// points): from descriptor correspondences (docs/DESIGN.md, stage 5), or by correlative matching.
+    pub fn register(
+        &self,
+        source: &Place,
+        target: KeypointsRef<'_>,
+        target_structure: &[[f32; 3]],
+    ) -> Result<RegResult> {
+        let t = Instant::now();
+        let (a, b) = match self.method {
+            Method::Csm => return solvr_reg::csm(&source.structure, target_structure, &self.csm),
+            Method::Spectral | Method::Ransac => {
+                let s = source.keypoints.view();
+                let pairs = solvr_reg::correspondences(s, target, self.mutual);
+                solvr_reg::paired_points(s, target, &pairs)
+            }
+        };
+        let mut r = if self.method == Method::Ransac {
+            solvr_reg::ransac(&a, &b, &self.ransac, self.seed)?
+        } else {
+            solvr_reg::spectral(&a, &b, &self.spectral)?
+        };
+        // Correspondence search is part of registration time, as in the paper's figure.
+        r.ms = t.elapsed().as_secs_f64() * 1e3;
+        Ok(r)
+    }
+
+    /// verify: the fit of the query's structure on the map entry's under an estimated
+    /// `target_from_source`.
+    pub fn verdict(
+        &self,
+        source: &Place,
+        target_structure: &[[f32; 3]],
+        target_from_source: &Iso3,
+    ) -> Verdict {
+        solvr_reg::verify(
+            &source.structure,
+            target_structure,
+            target_from_source,
+            &self.verify,
+        )
+    }
+}
