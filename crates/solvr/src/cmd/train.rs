@@ -1,6 +1,7 @@
 //! `solvr train --config FILE [--resume] [--json]`: trains both branches (solvr-train).
 
 use anyhow::Context;
+use solvr_train::dataset::TrainSet;
 use std::path::PathBuf;
 
 #[derive(clap::Args)]
@@ -34,39 +35,8 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let mut cfg = solvr_train::TrainConfig::load_with(&args.config, &args.set)?;
-    if let Some(e) = args.epochs {
-        cfg.epochs = e;
-    }
-    if let Some(o) = args.out {
-        cfg.out = o;
-    }
-    if let Some(a) = args.single_threshold {
-        cfg.thresholds = solvr_train::tuples::Thresholds {
-            alpha_pr: a,
-            alpha_reg: a,
-            ..cfg.thresholds.clone()
-        };
-    }
-    cfg.validate()?;
-    let current: std::sync::Mutex<Option<(String, indicatif::ProgressBar)>> = Default::default();
-    let on_build = |what: &str, done: usize, total: usize| {
-        let mut c = current.lock().unwrap_or_else(|e| e.into_inner());
-        if c.as_ref().is_none_or(|(w, _)| w != what) {
-            if let Some((_, b)) = c.take() {
-                b.finish_and_clear();
-            }
-            *c = Some((what.to_string(), crate::progress::bar(total as u64, what)));
-        }
-        if let Some((_, b)) = c.as_ref() {
-            b.set_position(done as u64);
-        }
-    };
-    let (train, val) = solvr_train::dataset::from_config(&cfg, &on_build)
-        .with_context(|| format!("building the training data of {}", args.config.display()))?;
-    if let Some((_, b)) = current.lock().unwrap_or_else(|e| e.into_inner()).take() {
-        b.finish_and_clear();
-    }
+    let cfg = config(&args)?;
+    let (train, val) = training_data(&cfg, &args.config)?;
     if args.prepare_only {
         for (role, sets) in [("train", &train), ("val", &val)] {
             for s in sets {
@@ -81,16 +51,86 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         return Ok(());
     }
     let mut bar: Option<indicatif::ProgressBar> = None;
-    let json = args.json;
     let pair_on = cfg.loss_weights.lidar_pair > 0.0;
-    let pair = move |l: &solvr_train::trainer::Losses| {
-        if pair_on {
-            format!(" pair {:.3}", l.lidar_pair)
-        } else {
-            String::new()
+    let summary = solvr_train::train(&cfg, train, val, args.resume, &mut |ev| {
+        on_event(ev, &mut bar, args.json, pair_on)
+    })
+    .with_context(|| format!("training with {}", args.config.display()))?;
+    if let Some(b) = bar {
+        b.finish_and_clear();
+    }
+    let curves = cfg.out.join("training.png");
+    plot_curves(&curves, &summary, pair_on)?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&summary)?);
+    } else {
+        print_summary(&summary, &cfg, &curves);
+    }
+    Ok(())
+}
+
+/// The config file with the command line's overrides applied.
+fn config(args: &Args) -> anyhow::Result<solvr_train::TrainConfig> {
+    let mut cfg = solvr_train::TrainConfig::load_with(&args.config, &args.set)?;
+    if let Some(e) = args.epochs {
+        cfg.epochs = e;
+    }
+    if let Some(o) = &args.out {
+        cfg.out = o.clone();
+    }
+    if let Some(a) = args.single_threshold {
+        cfg.thresholds = solvr_train::tuples::Thresholds {
+            alpha_pr: a,
+            alpha_reg: a,
+            ..cfg.thresholds.clone()
+        };
+    }
+    cfg.validate()?;
+    Ok(cfg)
+}
+
+/// The training and validation sets, built (one progress bar per stage) or read from the cache.
+fn training_data(
+    cfg: &solvr_train::TrainConfig,
+    path: &std::path::Path,
+) -> anyhow::Result<(Vec<TrainSet>, Vec<TrainSet>)> {
+    let current: std::sync::Mutex<Option<(String, indicatif::ProgressBar)>> = Default::default();
+    let on_build = |what: &str, done: usize, total: usize| {
+        let mut c = current.lock().unwrap_or_else(|e| e.into_inner());
+        if c.as_ref().is_none_or(|(w, _)| w != what) {
+            if let Some((_, b)) = c.take() {
+                b.finish_and_clear();
+            }
+            *c = Some((what.to_string(), crate::progress::bar(total as u64, what)));
+        }
+        if let Some((_, b)) = c.as_ref() {
+            b.set_position(done as u64);
         }
     };
-    let mut on_event = |ev: solvr_train::Event| match ev {
+    let sets = solvr_train::dataset::from_config(cfg, &on_build)
+        .with_context(|| format!("building the training data of {}", path.display()))?;
+    if let Some((_, b)) = current.lock().unwrap_or_else(|e| e.into_inner()).take() {
+        b.finish_and_clear();
+    }
+    Ok(sets)
+}
+
+fn pair_loss(l: &solvr_train::trainer::Losses, on: bool) -> String {
+    if on {
+        format!(" pair {:.3}", l.lidar_pair)
+    } else {
+        String::new()
+    }
+}
+
+/// A progress bar over all batches, and a line per epoch (on stderr unless `json`).
+fn on_event(
+    ev: solvr_train::Event,
+    bar: &mut Option<indicatif::ProgressBar>,
+    json: bool,
+    pair_on: bool,
+) {
+    match ev {
         solvr_train::Event::Start {
             start_epoch,
             epochs,
@@ -98,7 +138,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             untrained_recall,
         } => {
             let total = ((epochs - start_epoch.min(epochs)) * batches_per_epoch) as u64;
-            bar = Some(crate::progress::bar(total, "train"));
+            *bar = Some(crate::progress::bar(total, "train"));
             if !json {
                 eprintln!(
                     "epochs {start_epoch}..{epochs}, {batches_per_epoch} batches each; untrained R@1 {}",
@@ -107,7 +147,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             }
         }
         solvr_train::Event::Batch { epoch, losses, .. } => {
-            if let Some(b) = &bar {
+            if let Some(b) = bar {
                 b.inc(1);
                 b.set_message(format!(
                     "ep {epoch} L {:.3} (global {:.3} desc {:.3} pc {:.3} p2p {:.3}{})",
@@ -116,7 +156,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     losses.descriptor,
                     losses.chamfer,
                     losses.point_to_point,
-                    pair(losses)
+                    pair_loss(losses, pair_on)
                 ));
             }
         }
@@ -130,24 +170,26 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 r.losses.descriptor,
                 r.losses.chamfer,
                 r.losses.point_to_point,
-                pair(&r.losses),
+                pair_loss(&r.losses, pair_on),
                 fmt_recall(r.recall_at_1),
                 r.seconds
             );
-            match &bar {
+            match bar {
                 // A hidden bar (not a terminal, or CI) swallows println: say it on stderr instead.
                 Some(b) if !json && !b.is_hidden() => b.println(line),
                 _ if !json => eprintln!("{line}"),
                 _ => {}
             }
         }
-    };
-    let summary = solvr_train::train(&cfg, train, val, args.resume, &mut on_event)
-        .with_context(|| format!("training with {}", args.config.display()))?;
-    if let Some(b) = bar {
-        b.finish_and_clear();
     }
-    let curves = cfg.out.join("training.png");
+}
+
+/// The loss and validation curves of the run, as a PNG.
+fn plot_curves(
+    path: &std::path::Path,
+    summary: &solvr_train::Summary,
+    pair_on: bool,
+) -> anyhow::Result<()> {
     let h = &summary.history;
     let series = |f: fn(&solvr_train::trainer::Losses) -> f64| -> Vec<f64> {
         h.iter().map(|r| f(&r.losses)).collect()
@@ -163,33 +205,36 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         curve_set.push(("scan pair", series(|l| l.lidar_pair)));
     }
     solvr_eval::plot::training_curves(
-        &curves,
+        path,
         &curve_set,
         &h.iter().map(|r| r.recall_at_1).collect::<Vec<_>>(),
     )?;
-    if json {
-        println!("{}", serde_json::to_string_pretty(&summary)?);
-    } else {
-        println!("weights   {}", summary.weights.display());
-        println!("summary   {}", cfg.out.join("summary.json").display());
-        println!("curves    {}", curves.display());
+    Ok(())
+}
+
+fn print_summary(
+    summary: &solvr_train::Summary,
+    cfg: &solvr_train::TrainConfig,
+    curves: &std::path::Path,
+) {
+    println!("weights   {}", summary.weights.display());
+    println!("summary   {}", cfg.out.join("summary.json").display());
+    println!("curves    {}", curves.display());
+    println!(
+        "untrained R@1 {}",
+        fmt_recall(summary.untrained_recall_at_1)
+    );
+    if let Some(last) = summary.history.last() {
         println!(
-            "untrained R@1 {}",
-            fmt_recall(summary.untrained_recall_at_1)
-        );
-        if let Some(last) = summary.history.last() {
-            println!(
-                "final     loss {:.4}  validation R@1 {}",
-                last.losses.total,
-                fmt_recall(last.recall_at_1)
-            );
-        }
-        println!(
-            "training anchors R@1 {} (memorisation, deployed mode)",
-            fmt_recall(summary.anchor_recall_at_1)
+            "final     loss {:.4}  validation R@1 {}",
+            last.losses.total,
+            fmt_recall(last.recall_at_1)
         );
     }
-    Ok(())
+    println!(
+        "training anchors R@1 {} (memorisation, deployed mode)",
+        fmt_recall(summary.anchor_recall_at_1)
+    );
 }
 
 fn fmt_recall(r: Option<f64>) -> String {
