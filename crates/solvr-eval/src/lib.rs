@@ -5,6 +5,7 @@
 //! - [`protocol`]: the rules as pure functions (hand-checked in tests).
 //! - [`table`], [`report`], [`plot`]: what a user reads — aligned text, Markdown, CSV, JSON, PNG.
 
+pub mod cleanliness;
 pub mod consistency;
 pub mod plot;
 pub mod pooled;

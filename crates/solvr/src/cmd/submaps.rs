@@ -3,6 +3,7 @@
 
 use anyhow::{Context, bail};
 use solvr_core::Iso3;
+use solvr_eval::cleanliness;
 use solvr_io::Sequence;
 use solvr_stereo::{DepthEstimator, Sgm, SgmConfig};
 use solvr_submap::{Mode, SubmapConfig, metrics};
@@ -57,6 +58,46 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if n == 0 {
         bail!("{}: no frames with a pose", args.dataset.display());
     }
+    let config = submap_config(&args)?;
+    let poses = load_poses(seq.as_ref(), args.poses.as_ref())?;
+    let mut notes: Vec<String> = seq.notes().to_vec();
+    if config.window < 7 {
+        notes.push(format!(
+            "window {} (the paper fuses 7 partial submaps): {} is too short for 7",
+            config.window,
+            seq.name()
+        ));
+    }
+    let built = build(seq.as_ref(), &poses, &config, args.sequential)?;
+    let report = &built.report;
+    if report.submaps.iter().all(|s| s.cloud.is_empty()) {
+        bail!(
+            "{}: no submap has a point ({} submaps from {n} frames); nothing written to {}",
+            seq.name(),
+            report.submaps.len(),
+            args.out.display()
+        );
+    }
+    solvr_io::posed::replace_dir(&args.out, |dir| write_submaps(dir, &report.submaps))
+        .with_context(|| format!("writing {}", args.out.display()))?;
+    let evals = cleanliness::against_lidar(seq.as_ref(), &report.submaps, &poses, &config)?;
+    if evals.len() < report.submaps.len() && !evals.is_empty() {
+        notes.push(format!(
+            "precision/completeness over the {} of {} submaps whose frames have LiDAR scans",
+            evals.len(),
+            report.submaps.len()
+        ));
+    }
+    let summary = Summary::new(seq.name(), &config, &built, &evals, &args, notes);
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&summary.json())?);
+    } else {
+        summary.print(report);
+    }
+    Ok(())
+}
+
+fn submap_config(args: &Args) -> anyhow::Result<SubmapConfig> {
     let defaults = SubmapConfig::default();
     let config = SubmapConfig {
         mode: args.mode,
@@ -66,17 +107,26 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         ..defaults
     };
     config.validate()?;
-    let poses = load_poses(seq.as_ref(), args.poses.as_ref())?;
-    let calib = seq.calib().clone();
-    let mut notes: Vec<String> = seq.notes().to_vec();
-    if config.window < 7 {
-        notes.push(format!(
-            "window {} (the paper fuses 7 partial submaps): {} is too short for 7",
-            config.window,
-            seq.name()
-        ));
-    }
+    Ok(config)
+}
 
+/// The submaps of a run and what building them cost.
+struct Built {
+    report: solvr_submap::BuildReport,
+    frames: usize,
+    depth_ms: f64,
+    total_ms: f64,
+}
+
+/// depth → fuse over the whole run, timing the depth of each frame; with `sequential` the
+/// next frame's depth is not computed while this one is fused (to time each stage alone).
+fn build(
+    seq: &dyn Sequence,
+    poses: &[Iso3],
+    config: &SubmapConfig,
+    sequential: bool,
+) -> anyhow::Result<Built> {
+    let (n, calib) = (seq.len(), seq.calib().clone());
     let sgm = Sgm::new(SgmConfig {
         max_depth: config.sensor.max_depth,
         ..SgmConfig::default()
@@ -92,119 +142,126 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         d
     };
     let progress = |k: usize| pb.set_position(k as u64);
-    let report = if args.sequential {
-        solvr_submap::build_submaps_report(&mut |i| depth(i), n, &poses, &calib, &config, &progress)
+    let report = if sequential {
+        solvr_submap::build_submaps_report(&mut |i| depth(i), n, poses, &calib, config, &progress)
     } else {
-        // Depth of the next frame is computed while this one is fused (same output, less wall
-        // time).
         solvr_core::pipeline::prefetch(n, depth, |next| {
-            solvr_submap::build_submaps_report(next, n, &poses, &calib, &config, &progress)
+            solvr_submap::build_submaps_report(next, n, poses, &calib, config, &progress)
         })
     }
     .with_context(|| format!("building submaps of {}", seq.name()))?;
-    let depth_ms = depth_ms.into_inner().unwrap_or_else(|e| e.into_inner());
     pb.finish_and_clear();
-    let total_ms = started.elapsed().as_secs_f64() * 1e3;
+    Ok(Built {
+        report,
+        frames: n,
+        depth_ms: depth_ms.into_inner().unwrap_or_else(|e| e.into_inner()),
+        total_ms: started.elapsed().as_secs_f64() * 1e3,
+    })
+}
 
-    if report.submaps.iter().all(|s| s.cloud.is_empty()) {
-        bail!(
-            "{}: no submap has a point ({} submaps from {n} frames); nothing written to {}",
-            seq.name(),
-            report.submaps.len(),
-            args.out.display()
-        );
-    }
-    solvr_io::posed::replace_dir(&args.out, |dir| write_submaps(dir, &report.submaps))
-        .with_context(|| format!("writing {}", args.out.display()))?;
+/// What the command reports, per frame where it is a time.
+struct Summary {
+    dataset: String,
+    config: SubmapConfig,
+    frames: usize,
+    partials: usize,
+    submaps: usize,
+    points_mean: f64,
+    ms_per_frame: f64,
+    ms_depth_per_frame: f64,
+    ms_fusion_per_frame: f64,
+    ms_integrate_per_frame: f64,
+    overlapped: bool,
+    submap_mb_mean: f64,
+    peak_map_mb: f64,
+    /// Precision and completeness (0.3 m) and the number of submaps scored.
+    clean: Option<(f64, f64, usize)>,
+    out: PathBuf,
+    notes: Vec<String>,
+}
 
-    // Cleanliness against the LiDAR scans of each submap's frames, where there are any.
-    let mut evals = Vec::new();
-    for s in &report.submaps {
-        let mut scans = Vec::new();
-        for j in s.frames.clone().filter(|&j| seq.has_lidar(j)) {
-            if let Some(scan) = seq.lidar(j)? {
-                scans.push((seq.world_from_velo(j), scan));
-            }
+impl Summary {
+    fn new(
+        dataset: &str,
+        config: &SubmapConfig,
+        built: &Built,
+        evals: &[metrics::Cleanliness],
+        args: &Args,
+        notes: Vec<String>,
+    ) -> Self {
+        let r = &built.report;
+        let n = built.frames.max(1) as f64;
+        let per_frame = |v: &[f64]| v.iter().sum::<f64>() / n;
+        let precision = cleanliness::mean(evals, |c| c.precision);
+        let completeness = cleanliness::mean(evals, |c| c.completeness);
+        Summary {
+            dataset: dataset.to_string(),
+            config: config.clone(),
+            frames: built.frames,
+            partials: r.partials.len(),
+            submaps: r.submaps.len(),
+            points_mean: r.submaps.iter().map(|s| s.cloud.len()).sum::<usize>() as f64
+                / r.submaps.len().max(1) as f64,
+            ms_per_frame: built.total_ms / n,
+            ms_depth_per_frame: built.depth_ms / n,
+            ms_fusion_per_frame: per_frame(&r.frame_ms),
+            ms_integrate_per_frame: per_frame(&r.integrate_ms),
+            overlapped: !args.sequential,
+            submap_mb_mean: r.submap_bytes.iter().sum::<usize>() as f64
+                / r.submap_bytes.len().max(1) as f64
+                / 1e6,
+            peak_map_mb: r.peak_bytes as f64 / 1e6,
+            clean: precision
+                .zip(completeness)
+                .map(|(p, c)| (p, c, evals.len())),
+            out: args.out.clone(),
+            notes,
         }
-        if scans.is_empty() {
-            continue;
-        }
-        evals.push(metrics::against_scans(
-            &s.cloud,
-            &s.world_from_vvelo,
-            &scans,
-            &poses[s.frames.clone()],
-            &calib,
-            config.sensor.near,
-            config.sensor.max_depth,
-            config.radius,
-            0.3,
-        ));
     }
-    if !report.submaps.is_empty() && evals.len() < report.submaps.len() && !evals.is_empty() {
-        notes.push(format!(
-            "precision/completeness over the {} of {} submaps whose frames have LiDAR scans",
-            evals.len(),
-            report.submaps.len()
-        ));
-    }
-    let mean = |f: &dyn Fn(&metrics::Cleanliness) -> f64| {
-        (!evals.is_empty()).then(|| evals.iter().map(f).sum::<f64>() / evals.len() as f64)
-    };
-    let precision = mean(&|c| c.precision);
-    let completeness = mean(&|c| c.completeness);
-    let points_mean = if report.submaps.is_empty() {
-        0.0
-    } else {
-        report.submaps.iter().map(|s| s.cloud.len()).sum::<usize>() as f64
-            / report.submaps.len() as f64
-    };
-    let fusion_ms = report.frame_ms.iter().sum::<f64>() / n as f64;
-    let integrate_ms = report.integrate_ms.iter().sum::<f64>() / n as f64;
-    let mb_mean = report.submap_bytes.iter().sum::<usize>() as f64
-        / report.submap_bytes.len().max(1) as f64
-        / 1e6;
 
-    if args.json {
+    fn json(&self) -> serde_json::Value {
+        let c = &self.config;
         let mut v = serde_json::json!({
-            "dataset": seq.name(),
-            "mode": config.mode.to_string(),
-            "window": config.window,
-            "voxel": config.voxel,
-            "radius": config.radius,
-            "frames": n,
-            "partials": report.partials.len(),
-            "submaps": report.submaps.len(),
-            "points_mean": points_mean,
-            "ms_per_frame": total_ms / n as f64,
-            "ms_depth_per_frame": depth_ms / n as f64,
-            "ms_fusion_per_frame": fusion_ms,
-            "ms_integrate_per_frame": integrate_ms,
-            "overlapped": !args.sequential,
-            "submap_mb_mean": mb_mean,
-            "peak_map_mb": report.peak_bytes as f64 / 1e6,
-            "out": args.out.display().to_string(),
-            "notes": notes,
+            "dataset": self.dataset,
+            "mode": c.mode.to_string(),
+            "window": c.window,
+            "voxel": c.voxel,
+            "radius": c.radius,
+            "frames": self.frames,
+            "partials": self.partials,
+            "submaps": self.submaps,
+            "points_mean": self.points_mean,
+            "ms_per_frame": self.ms_per_frame,
+            "ms_depth_per_frame": self.ms_depth_per_frame,
+            "ms_fusion_per_frame": self.ms_fusion_per_frame,
+            "ms_integrate_per_frame": self.ms_integrate_per_frame,
+            "overlapped": self.overlapped,
+            "submap_mb_mean": self.submap_mb_mean,
+            "peak_map_mb": self.peak_map_mb,
+            "out": self.out.display().to_string(),
+            "notes": self.notes,
         });
-        if let (Some(p), Some(c)) = (precision, completeness) {
+        if let Some((p, c, k)) = self.clean {
             v["precision_0_3m"] = p.into();
             v["completeness_0_3m"] = c.into();
-            v["submaps_evaluated"] = evals.len().into();
+            v["submaps_evaluated"] = k.into();
         }
-        println!("{}", serde_json::to_string_pretty(&v)?);
-    } else {
-        for note in &notes {
+        v
+    }
+
+    fn print(&self, report: &solvr_submap::BuildReport) {
+        let c = &self.config;
+        for note in &self.notes {
             println!("note: {note}");
         }
-        println!("{:<22}{}", "dataset", seq.name());
+        println!("{:<22}{}", "dataset", self.dataset);
         println!(
             "{:<22}{} (window {}, voxel {} m, radius {} m)",
-            "mode", config.mode, config.window, config.voxel, config.radius
+            "mode", c.mode, c.window, c.voxel, c.radius
         );
         println!(
-            "{:<22}{} from {n} frames",
-            "partial submaps",
-            report.partials.len()
+            "{:<22}{} from {} frames",
+            "partial submaps", self.partials, self.frames
         );
         for p in &report.partials {
             println!(
@@ -212,33 +269,30 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 "", p.frames.start, p.frames.end, p.ref_frame
             );
         }
-        println!("{:<22}{}", "complete submaps", report.submaps.len());
-        println!("{:<22}{points_mean:.0}", "points (mean)");
+        println!("{:<22}{}", "complete submaps", self.submaps);
+        println!("{:<22}{:.0}", "points (mean)", self.points_mean);
         println!(
             "{:<22}{:.1} ms wall (depth {:.1} and fusion {:.1}{})",
             "per frame",
-            total_ms / n as f64,
-            depth_ms / n as f64,
-            fusion_ms,
-            if args.sequential { "" } else { ", overlapped" }
+            self.ms_per_frame,
+            self.ms_depth_per_frame,
+            self.ms_fusion_per_frame,
+            if self.overlapped { ", overlapped" } else { "" }
         );
         println!(
-            "{:<22}{mb_mean:.1} MB per submap, peak {:.1} MB live",
-            "memory",
-            report.peak_bytes as f64 / 1e6
+            "{:<22}{:.1} MB per submap, peak {:.1} MB live",
+            "memory", self.submap_mb_mean, self.peak_map_mb
         );
-        if let (Some(p), Some(c)) = (precision, completeness) {
+        if let Some((p, c, k)) = self.clean {
             println!(
-                "{:<22}{:.1} % / {:.1} % (vs LiDAR, {} submaps)",
+                "{:<22}{:.1} % / {:.1} % (vs LiDAR, {k} submaps)",
                 "precision / compl.",
                 100.0 * p,
                 100.0 * c,
-                evals.len()
             );
         }
-        println!("{:<22}{}", "written to", args.out.display());
+        println!("{:<22}{}", "written to", self.out.display());
     }
-    Ok(())
 }
 
 /// The folder's files: each submap as `.bin` and `.ply`, `index.txt`, and `poses.txt`.
