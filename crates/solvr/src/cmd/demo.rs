@@ -73,24 +73,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .map_err(|e| anyhow::anyhow!("--window: {e}"))?;
     }
     let (town_cfg, frames, window) = match args.size {
-        Size::Tiny => (
-            TownConfig {
-                blocks_x: 2,
-                blocks_y: 2,
-                ..TownConfig::default()
-            },
-            80,
-            3,
-        ),
-        Size::Small => (
-            TownConfig {
-                blocks_x: 3,
-                blocks_y: 3,
-                ..TownConfig::default()
-            },
-            240,
-            3,
-        ),
+        Size::Tiny => (town(2), 80, 3),
+        Size::Small => (town(3), 240, 3),
     };
     eprintln!("simulating a {:?} town (seed {}) ...", args.size, args.seed);
     let (town, mapping, query) = solvr_sim::town_runs(args.seed, &town_cfg, frames)?;
@@ -102,8 +86,61 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         mapping.len(),
         query.len()
     );
-    // The project's own trained weights are the default once they exist; without them the
-    // classical descriptors stand in.
+    let (descriptors, weights) = descriptors(&args)?;
+    let modes: Vec<Mode> = if args.ablation {
+        vec![Mode::Single, Mode::Naive, Mode::Bayes]
+    } else {
+        vec![Mode::Bayes]
+    };
+    let mut reports: Vec<solvr_eval::EvalReport> = execute(&Plan {
+        map: &mapping,
+        query: &query,
+        same: false,
+        descriptors,
+        model: weights.as_deref(),
+        keypoints: args.keypoints,
+        modes: &modes,
+        registrations: &registrations(&args),
+        window: Some(args.window.unwrap_or(window)),
+        split_seconds: None,
+        max_query_frames: None,
+        query_source: super::eval::QuerySource::Stereo,
+        fov_crop: true,
+        cache: None,
+        true_depth: None,
+        quiet: false,
+    })?
+    .into_iter()
+    .map(|e| e.report)
+    .collect();
+    // The main table row is the paper's configuration (bayes, spectral) whatever the order.
+    if let Some(k) = reports
+        .iter()
+        .position(|r| r.mode == "bayes" && r.registration == "spectral")
+    {
+        let main = reports.remove(k);
+        reports.insert(0, main);
+    }
+    write_and_print(&args, &reports)?;
+    println!("demo finished in {:.0} s", t0.elapsed().as_secs_f64());
+    if args.json {
+        println!("{}", serde_json::to_string(&reports[0])?);
+    }
+    Ok(())
+}
+
+fn town(blocks: usize) -> TownConfig {
+    TownConfig {
+        blocks_x: blocks,
+        blocks_y: blocks,
+        ..TownConfig::default()
+    }
+}
+
+/// The descriptors the demo runs and, for the learned ones, their weights. The project's own
+/// trained weights are the default once they exist; without them the classical descriptors
+/// stand in.
+fn descriptors(args: &Args) -> anyhow::Result<(DescriptorKind, Option<PathBuf>)> {
     let descriptors = args.descriptors.unwrap_or(
         if args.model.is_some() || super::weights::committed().is_some() {
             DescriptorKind::Learned
@@ -137,52 +174,26 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             None
         }
     };
-    let modes: Vec<Mode> = if args.ablation {
-        vec![Mode::Single, Mode::Naive, Mode::Bayes]
-    } else {
-        vec![Mode::Bayes]
-    };
+    Ok((descriptors, weights))
+}
+
+/// Spectral is the paper's registration; csm is the one that works across modalities with
+/// classical features (BENCHMARK.md), so the demo shows both.
+fn registrations(args: &Args) -> Vec<solvr_localize::Method> {
     use solvr_localize::Method;
-    // Spectral is the paper's registration; csm is the one that works across modalities with
-    // classical features (BENCHMARK.md), so the demo shows both.
-    let regs = if !args.registration.is_empty() {
+    if !args.registration.is_empty() {
         args.registration.clone()
     } else if args.ablation {
         vec![Method::Spectral, Method::Ransac, Method::Csm]
     } else {
         vec![Method::Spectral, Method::Csm]
-    };
-    let mut reports: Vec<solvr_eval::EvalReport> = execute(&Plan {
-        map: &mapping,
-        query: &query,
-        same: false,
-        descriptors,
-        model: weights.as_deref(),
-        keypoints: args.keypoints,
-        modes: &modes,
-        registrations: &regs,
-        window: Some(args.window.unwrap_or(window)),
-        split_seconds: None,
-        max_query_frames: None,
-        query_source: super::eval::QuerySource::Stereo,
-        fov_crop: true,
-        cache: None,
-        true_depth: None,
-        quiet: false,
-    })?
-    .into_iter()
-    .map(|e| e.report)
-    .collect();
-    // The main table row is the paper's configuration (bayes, spectral) whatever the order.
-    if let Some(k) = reports
-        .iter()
-        .position(|r| r.mode == "bayes" && r.registration == "spectral")
-    {
-        let main = reports.remove(k);
-        reports.insert(0, main);
     }
-    // In the repository's target/ when the binary runs from its build tree, else here.
-    let out = args.out.unwrap_or_else(|| {
+}
+
+/// Tables and plots into `--out` (the repository's target/ when the binary runs from its
+/// build tree, else ./solvr-demo), and the tables on stdout.
+fn write_and_print(args: &Args, reports: &[solvr_eval::EvalReport]) -> anyhow::Result<()> {
+    let out = args.out.clone().unwrap_or_else(|| {
         let repo = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../target");
         if repo.is_dir() {
             repo.join("solvr-demo")
@@ -190,19 +201,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             PathBuf::from("solvr-demo")
         }
     });
-    let files = solvr_eval::write_outputs(&out, &reports)?;
+    let files = solvr_eval::write_outputs(&out, reports)?;
     println!();
-    print_tables(&reports);
+    print_tables(reports);
     println!("plots and tables:");
     for f in files
         .iter()
         .filter(|f| f.extension().is_some_and(|e| e == "png" || e == "md"))
     {
         println!("  {}", f.display());
-    }
-    println!("demo finished in {:.0} s", t0.elapsed().as_secs_f64());
-    if args.json {
-        println!("{}", serde_json::to_string(&reports[0])?);
     }
     Ok(())
 }
