@@ -275,8 +275,38 @@ pub fn execute(p: &Plan) -> anyhow::Result<Vec<Evaluated>> {
     let mut out = Vec::new();
     for &mode in p.modes {
         let cfg = submap_config(p, mode, describer.as_ref());
+        let run = ModeRun {
+            db: &db,
+            describer: describer.as_ref(),
+            branch,
+            index_s,
+            notes: &notes,
+        };
+        out.extend(run.evaluate(p, q.clone(), &cfg, &say)?);
+    }
+    Ok(out)
+}
+
+/// One submap mode of a plan: its queries against the indexed map, scored per registration.
+struct ModeRun<'a> {
+    db: &'a MapDb,
+    describer: &'a dyn Describer,
+    branch: Branch,
+    index_s: f64,
+    notes: &'a [String],
+}
+
+impl ModeRun<'_> {
+    fn evaluate(
+        &self,
+        p: &Plan,
+        q: std::ops::Range<usize>,
+        cfg: &SubmapConfig,
+        say: &dyn Fn(&str),
+    ) -> anyhow::Result<Vec<Evaluated>> {
+        let (db, mode) = (self.db, cfg.mode);
         let t = std::time::Instant::now();
-        let subs = queries(p, q.clone(), &cfg)?;
+        let subs = queries(p, q.clone(), cfg)?;
         let submap_s = t.elapsed().as_secs_f64();
         say(&format!(
             "{} {} queries ({mode}, window {}) from {} frames in {submap_s:.1} s",
@@ -295,11 +325,13 @@ pub fn execute(p: &Plan) -> anyhow::Result<Vec<Evaluated>> {
         }
         let pb = bar(subs.len() as u64, "describe");
         let mut described =
-            runner::describe_queries(&db, &subs, describer.as_ref(), branch, &|k| {
+            runner::describe_queries(db, &subs, self.describer, self.branch, &|k| {
                 pb.set_position(k as u64)
             })?;
         pb.finish_and_clear();
-        described.timings.add("index map (total)", index_s * 1e3);
+        described
+            .timings
+            .add("index map (total)", self.index_s * 1e3);
         described
             .timings
             .add("depth + fuse submaps (total)", submap_s * 1e3);
@@ -309,17 +341,18 @@ pub fn execute(p: &Plan) -> anyhow::Result<Vec<Evaluated>> {
             descriptors: p.descriptors.to_string(),
             mode: mode.to_string(),
             window: cfg.window,
-            notes: notes.clone(),
+            notes: self.notes.to_vec(),
         };
         let world_from_q: Vec<Iso3> = subs.iter().map(|s| s.world_from_vvelo).collect();
         let hits = pooled::hits_at_5m(&world_from_q, db.poses(), &described.ranked);
+        let mut out = Vec::new();
         for &method in p.registrations {
             let reg = RegistrationConfig {
                 method,
                 ..RegistrationConfig::default()
             };
             let pb = bar(0, &format!("{method}"));
-            let report = runner::score(&db, &subs, &described, &reg, &labels, &|k| {
+            let report = runner::score(db, &subs, &described, &reg, &labels, &|k| {
                 pb.set_position(k as u64)
             })?;
             pb.finish_and_clear();
@@ -328,8 +361,8 @@ pub fn execute(p: &Plan) -> anyhow::Result<Vec<Evaluated>> {
                 hits: hits.clone(),
             });
         }
+        Ok(out)
     }
-    Ok(out)
 }
 
 pub fn print_tables(reports: &[EvalReport]) {
