@@ -7,6 +7,7 @@
 
 pub mod cleanliness;
 pub mod consistency;
+pub mod plan;
 pub mod plot;
 pub mod pooled;
 pub mod protocol;
@@ -14,6 +15,7 @@ pub mod report;
 pub mod runner;
 pub mod table;
 
+pub use plan::{Evaluated, Observer, Plan, QuerySource, Quiet, run};
 pub use plot::Outcome;
 pub use protocol::{Geometry, PairResult, Recall, RegSummary};
 pub use report::{EvalReport, write_outputs};

@@ -4,8 +4,9 @@
 //! same `Sequence` interface the dataset readers give, so the demo exercises exactly the code
 //! `solvr eval` runs on KITTI.
 
-use super::eval::{Plan, execute, print_tables};
+use super::eval::{Bars, print_tables};
 use anyhow::Context;
+use solvr_eval::{Plan, QuerySource};
 use solvr_io::Sequence;
 use solvr_place::DescriptorKind;
 use solvr_sim::TownConfig;
@@ -92,24 +93,26 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     } else {
         vec![Mode::Bayes]
     };
-    let mut reports: Vec<solvr_eval::EvalReport> = execute(&Plan {
-        map: &mapping,
-        query: &query,
-        same: false,
-        descriptors,
-        model: weights.as_deref(),
-        keypoints: args.keypoints,
-        modes: &modes,
-        registrations: &registrations(&args),
-        window: Some(args.window.unwrap_or(window)),
-        split_seconds: None,
-        max_query_frames: None,
-        query_source: super::eval::QuerySource::Stereo,
-        fov_crop: true,
-        cache: None,
-        true_depth: None,
-        quiet: false,
-    })?
+    let mut reports: Vec<solvr_eval::EvalReport> = solvr_eval::run(
+        &Plan {
+            map: &mapping,
+            query: &query,
+            same: false,
+            descriptors,
+            model: weights.as_deref(),
+            keypoints: args.keypoints,
+            modes: &modes,
+            registrations: &registrations(&args),
+            window: Some(args.window.unwrap_or(window)),
+            split_seconds: None,
+            max_query_frames: None,
+            query_source: QuerySource::Stereo,
+            fov_crop: true,
+            cache: None,
+            true_depth: None,
+        },
+        &Bars::new(false),
+    )?
     .into_iter()
     .map(|e| e.report)
     .collect();

@@ -2,38 +2,12 @@
 
 use crate::progress::bar;
 use anyhow::Context;
-use solvr_core::Iso3;
-use solvr_eval::runner::{self, Labels};
-use solvr_eval::{EvalReport, pooled, report};
+use solvr_eval::{EvalReport, Observer, Plan, QuerySource, pooled, report};
 use solvr_io::Sequence;
-use solvr_localize::{
-    Classical, Describer, Method, RegistrationConfig, SubmapStream, make_describer,
-};
-use solvr_net::Branch;
+use solvr_localize::Method;
 use solvr_place::DescriptorKind;
-use solvr_place::MapDb;
-use solvr_stereo::{Sgm, SgmConfig};
-use solvr_submap::Submap;
-use solvr_submap::{Mode, SubmapConfig};
-use std::path::{Path, PathBuf};
-
-/// What the queries are.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
-pub enum QuerySource {
-    /// Stereo submaps of the query run (cross-modal: the paper's task).
-    Stereo,
-    /// The query run's own LiDAR scans, one per 2 m of travel (LiDAR to LiDAR: EgoNN's task).
-    Lidar,
-}
-
-impl std::fmt::Display for QuerySource {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(match self {
-            QuerySource::Stereo => "stereo",
-            QuerySource::Lidar => "lidar",
-        })
-    }
-}
+use solvr_submap::Mode;
+use std::path::PathBuf;
 
 /// Where the query submaps' depth comes from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
@@ -65,7 +39,7 @@ pub struct Args {
     #[arg(long)]
     pub cache: Option<PathBuf>,
     /// The queries: `stereo` submaps (cross-modal) or the query run's `lidar` scans.
-    #[arg(long, value_enum, default_value_t = QuerySource::Stereo)]
+    #[arg(long, default_value = "stereo")]
     pub query_source: QuerySource,
     /// Depth of the --sim-seeds query submaps: `sgm` (stereo matching, what a robot has) or
     /// `true` (the simulator's exact depth: separates stereo noise from the rest).
@@ -115,253 +89,46 @@ pub fn open(s: &str) -> anyhow::Result<Box<dyn Sequence>> {
     solvr_io::open(&p, seq.as_deref(), None).with_context(|| format!("opening dataset {s}"))
 }
 
-/// Everything `eval` and `demo` share: build the map, then per mode the queries, then per
-/// registration method the protocol.
-pub struct Plan<'a> {
-    pub map: &'a dyn Sequence,
-    pub query: &'a dyn Sequence,
-    pub same: bool,
-    pub descriptors: DescriptorKind,
-    pub model: Option<&'a Path>,
-    pub keypoints: Option<usize>,
-    pub modes: &'a [Mode],
-    pub registrations: &'a [Method],
-    pub window: Option<usize>,
-    pub split_seconds: Option<f64>,
-    pub max_query_frames: Option<usize>,
-    pub query_source: QuerySource,
-    pub fov_crop: bool,
-    /// Keep the query submaps here (a folder per configuration).
-    pub cache: Option<PathBuf>,
-    /// Fuse the query submaps from this simulated run's exact depth instead of stereo.
-    pub true_depth: Option<&'a solvr_sim::SimSequence>,
+/// Progress bars and lines on stderr; nothing with `quiet` (`--json`) but the bars, which
+/// hide themselves when stderr is not a terminal.
+pub struct Bars {
     pub quiet: bool,
+    bar: std::sync::Mutex<Option<indicatif::ProgressBar>>,
 }
 
-/// One report and the per-query hits at 5 m it was scored from.
-pub struct Evaluated {
-    pub report: EvalReport,
-    pub hits: Vec<pooled::QueryHit>,
-}
-
-fn describer_for(p: &Plan) -> anyhow::Result<Box<dyn Describer>> {
-    if p.descriptors == DescriptorKind::ScanContext {
-        return Ok(Box::new(Classical {
-            submap_elevation_deg: p
-                .fov_crop
-                .then_some(solvr_core::elevation::HDL64_ELEVATION_DEG),
-            ..Classical::default()
-        }));
-    }
-    Ok(make_describer(p.descriptors, p.model, p.keypoints)?)
-}
-
-/// The submaps' configuration: the weights' recipe unless the command says otherwise.
-fn submap_config(p: &Plan, mode: Mode, describer: &dyn Describer) -> SubmapConfig {
-    let mut cfg = SubmapConfig {
-        mode,
-        ..SubmapConfig::default()
-    };
-    if let Some(r) = describer.recipe() {
-        cfg.window = r.window;
-        cfg.voxel = r.fusion_voxel;
-    }
-    if let Some(w) = p.window {
-        cfg.window = w;
-    }
-    cfg
-}
-
-fn build_db(p: &Plan, frames: &[usize], describer: &dyn Describer) -> anyhow::Result<(MapDb, f64)> {
-    let t = std::time::Instant::now();
-    let pb = bar(frames.len() as u64, "index");
-    let db = solvr_localize::build_map(p.map, frames.iter().copied(), describer, 0.1, &|k| {
-        pb.set_position(k as u64 + 1)
-    })?;
-    pb.finish_and_clear();
-    if db.is_empty() {
-        anyhow::bail!("{}: no LiDAR scans in the map frames", p.map.name());
-    }
-    Ok((db, t.elapsed().as_secs_f64()))
-}
-
-/// The queries of one mode: stereo submaps (from the cache when it has them) or LiDAR scans.
-fn queries(p: &Plan, q: std::ops::Range<usize>, cfg: &SubmapConfig) -> anyhow::Result<Vec<Submap>> {
-    if p.query_source == QuerySource::Lidar {
-        return Ok(pooled::lidar_queries(p.query, q, 2.0)?);
-    }
-    let make = || {
-        let pb = bar(q.len() as u64, &format!("{} submaps", cfg.mode));
-        let subs = match p.true_depth {
-            Some(sim) => {
-                true_depth_submaps(sim, q.clone(), cfg, &|k| pb.set_position(k as u64 + 1))
-            }
-            None => {
-                let sgm = Sgm::new(SgmConfig::default());
-                SubmapStream::from_sequence(p.query, q.clone(), &sgm, cfg, &|k| {
-                    pb.set_position(k as u64 + 1)
-                })
-            }
-        };
-        pb.finish_and_clear();
-        subs
-    };
-    let Some(cache) = &p.cache else {
-        return Ok(make()?);
-    };
-    let mut key = serde_json::json!({
-        "query": p.query.name(), "frames": [q.start, q.end], "submap": cfg, "sgm": SgmConfig::default(),
-        "layout": "posed",
-    });
-    if p.true_depth.is_some() {
-        key["true_depth"] = true.into();
-    }
-    let key = key.to_string();
-    let dir = cache.join(format!(
-        "{:016x}",
-        solvr_core::hash::fnv1a(key.as_bytes(), solvr_core::hash::FNV_OFFSET)
-    ));
-    Ok(pooled::cached_submaps(&dir, &key, cfg, make)?)
-}
-
-/// Query submaps fused from a simulated run's exact depth (cut at the matcher's range).
-fn true_depth_submaps(
-    sim: &solvr_sim::SimSequence,
-    q: std::ops::Range<usize>,
-    cfg: &SubmapConfig,
-    progress: &dyn Fn(usize),
-) -> solvr_core::Result<Vec<Submap>> {
-    let (first, max) = (q.start, SgmConfig::default().max_depth);
-    SubmapStream::from_depth(
-        sim,
-        q,
-        |i| Ok(sim.true_depth(first + i, max)),
-        cfg,
-        progress,
-    )
-}
-
-pub fn execute(p: &Plan) -> anyhow::Result<Vec<Evaluated>> {
-    let describer = describer_for(p)?;
-    let say = |s: &str| {
-        if !p.quiet {
-            eprintln!("{s}");
+impl Bars {
+    pub fn new(quiet: bool) -> Self {
+        Bars {
+            quiet,
+            bar: Default::default(),
         }
-    };
-    say(&format!("descriptors: {}", describer.describe_self()));
-    if p.query_source == QuerySource::Lidar && p.same {
-        anyhow::bail!("--query-source lidar needs a query run other than the map run");
     }
-    let split = runner::split(p.map, p.query, p.same, p.split_seconds)?;
-    say(&split.note);
-    let mut notes: Vec<String> = vec![split.note.clone()];
-    notes.extend(p.map.notes().iter().cloned());
-    if !p.same {
-        notes.extend(p.query.notes().iter().cloned());
-    }
-    let (db, index_s) = build_db(p, &split.map_frames, describer.as_ref())?;
-    say(&format!(
-        "map: {} LiDAR scans indexed in {index_s:.1} s",
-        db.len()
-    ));
-    let mut q = split.query_frames.clone();
-    if let Some(n) = p.max_query_frames {
-        q.end = q.end.min(q.start + n);
-    }
-    let branch = match p.query_source {
-        QuerySource::Stereo => Branch::Submap,
-        QuerySource::Lidar => Branch::Lidar,
-    };
-    let mut out = Vec::new();
-    for &mode in p.modes {
-        let cfg = submap_config(p, mode, describer.as_ref());
-        let run = ModeRun {
-            db: &db,
-            describer: describer.as_ref(),
-            branch,
-            index_s,
-            notes: &notes,
-        };
-        out.extend(run.evaluate(p, q.clone(), &cfg, &say)?);
-    }
-    Ok(out)
 }
 
-/// One submap mode of a plan: its queries against the indexed map, scored per registration.
-struct ModeRun<'a> {
-    db: &'a MapDb,
-    describer: &'a dyn Describer,
-    branch: Branch,
-    index_s: f64,
-    notes: &'a [String],
+impl Bars {
+    fn current(&self) -> std::sync::MutexGuard<'_, Option<indicatif::ProgressBar>> {
+        self.bar.lock().unwrap_or_else(|e| e.into_inner())
+    }
 }
 
-impl ModeRun<'_> {
-    fn evaluate(
-        &self,
-        p: &Plan,
-        q: std::ops::Range<usize>,
-        cfg: &SubmapConfig,
-        say: &dyn Fn(&str),
-    ) -> anyhow::Result<Vec<Evaluated>> {
-        let (db, mode) = (self.db, cfg.mode);
-        let t = std::time::Instant::now();
-        let subs = queries(p, q.clone(), cfg)?;
-        let submap_s = t.elapsed().as_secs_f64();
-        say(&format!(
-            "{} {} queries ({mode}, window {}) from {} frames in {submap_s:.1} s",
-            subs.len(),
-            p.query_source,
-            cfg.window,
-            q.len()
-        ));
-        if subs.is_empty() {
-            anyhow::bail!(
-                "{}: no query in frames {:?} (window {})",
-                p.query.name(),
-                q,
-                cfg.window
-            );
+impl Observer for Bars {
+    fn say(&self, line: &str) {
+        if !self.quiet {
+            eprintln!("{line}");
         }
-        let pb = bar(subs.len() as u64, "describe");
-        let mut described =
-            runner::describe_queries(db, &subs, self.describer, self.branch, &|k| {
-                pb.set_position(k as u64)
-            })?;
-        pb.finish_and_clear();
-        described
-            .timings
-            .add("index map (total)", self.index_s * 1e3);
-        described
-            .timings
-            .add("depth + fuse submaps (total)", submap_s * 1e3);
-        let labels = Labels {
-            map: p.map.name().to_string(),
-            query: p.query.name().to_string(),
-            descriptors: p.descriptors.to_string(),
-            mode: mode.to_string(),
-            window: cfg.window,
-            notes: self.notes.to_vec(),
-        };
-        let world_from_q: Vec<Iso3> = subs.iter().map(|s| s.world_from_vvelo).collect();
-        let hits = pooled::hits_at_5m(&world_from_q, db.poses(), &described.ranked);
-        let mut out = Vec::new();
-        for &method in p.registrations {
-            let reg = RegistrationConfig {
-                method,
-                ..RegistrationConfig::default()
-            };
-            let pb = bar(0, &format!("{method}"));
-            let report = runner::score(db, &subs, &described, &reg, &labels, &|k| {
-                pb.set_position(k as u64)
-            })?;
-            pb.finish_and_clear();
-            out.push(Evaluated {
-                report,
-                hits: hits.clone(),
-            });
+    }
+    fn start(&self, stage: &str, total: usize) {
+        *self.current() = Some(bar(total as u64, stage));
+    }
+    fn progress(&self, done: usize) {
+        if let Some(b) = self.current().as_ref() {
+            b.set_position(done as u64);
         }
-        Ok(out)
+    }
+    fn finish(&self) {
+        if let Some(b) = self.current().take() {
+            b.finish_and_clear();
+        }
     }
 }
 
@@ -404,7 +171,6 @@ fn plan<'a>(
         fov_crop: !args.no_fov_crop,
         cache: None,
         true_depth: None,
-        quiet: args.json,
     }
 }
 
@@ -427,7 +193,10 @@ fn run_towns(args: &Args) -> anyhow::Result<()> {
         if args.depth == DepthSource::True {
             p.true_depth = Some(&query);
         }
-        for (k, e) in execute(&p)?.into_iter().enumerate() {
+        for (k, e) in solvr_eval::run(&p, &Bars::new(args.json))?
+            .into_iter()
+            .enumerate()
+        {
             rows[k].push(pooled::TownRow {
                 seed,
                 report: e.report,
@@ -472,7 +241,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let same = map_spec == query_spec;
     let query = if same { None } else { Some(open(query_spec)?) };
     let query_ref: &dyn Sequence = query.as_deref().unwrap_or(map.as_ref());
-    let reports: Vec<EvalReport> = execute(&plan(&args, map.as_ref(), query_ref, same))?
+    let plan = plan(&args, map.as_ref(), query_ref, same);
+    let reports: Vec<EvalReport> = solvr_eval::run(&plan, &Bars::new(args.json))?
         .into_iter()
         .map(|e| e.report)
         .collect();
