@@ -1,7 +1,7 @@
 //! The map database: one safetensors file (a documented, self-describing layout), written atomically
 //! and read through a memory map.
 //!
-//! Layout, format version 3 (N entries, K keypoints and P structure points in total):
+//! Layout, format version 4 (N entries, K keypoints and P structure points in total):
 //!
 //! | tensor            | dtype | shape              | content                                        |
 //! |-------------------|-------|--------------------|------------------------------------------------|
@@ -20,8 +20,10 @@
 //! Structure points serve correspondence-free registration (`solvr_reg::csm`), whatever the
 //! descriptors. Older versions are refused with a request to re-index.
 //!
-//! Metadata: `format = "solvr-map"`, `version = "3"`, `checksum`, `kind`, `name`, `global_dim`, `kp_dim`,
-//! `sc_rings`, `sc_sectors`, plus any caller-supplied `meta.*` strings (e.g. the model file).
+//! Metadata: `format = "solvr-map"`, `version = "4"`, `checksum`, `kind`, `describer` (the
+//! [`DescriberSpec`] as JSON: kind, weights, keypoint count, so that `solvr localize` describes
+//! its queries as the map was described), `name`, `global_dim`, `kp_dim`, `sc_rings`,
+//! `sc_sectors`, plus any caller-supplied `meta.*` strings.
 //! `checksum` is the CRC-32 of every other metadata pair and every tensor's name, dtype, shape
 //! and bytes, in name order: a flipped byte anywhere is refused on load, not used (a flipped
 //! pose byte used to move an entry by metres with exit 0). Values are checked too: finite, poses
@@ -35,7 +37,7 @@ use solvr_core::{Iso3, Result};
 use std::collections::BTreeMap;
 
 pub const FORMAT: &str = "solvr-map";
-pub const VERSION: u32 = 3;
+pub const VERSION: u32 = 4;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -44,6 +46,28 @@ pub enum DescriptorKind {
     ScanContext,
     /// The network's 256-d global descriptor (L2) and its keypoints.
     Learned,
+}
+
+/// What describes a map's scans, and so must describe the queries localised against it: the
+/// descriptor kind and, for learned descriptors, the weights and the keypoint count (`None`:
+/// the weights' own).
+#[derive(Clone, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct DescriberSpec {
+    pub kind: DescriptorKind,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub keypoints: Option<usize>,
+}
+
+impl DescriberSpec {
+    pub fn of_kind(kind: DescriptorKind) -> Self {
+        Self {
+            kind,
+            model: None,
+            keypoints: None,
+        }
+    }
 }
 
 impl std::fmt::Display for DescriptorKind {
@@ -93,7 +117,7 @@ pub struct Query {
 
 #[derive(Clone, Debug)]
 pub struct MapDb {
-    pub kind: DescriptorKind,
+    pub describer: DescriberSpec,
     pub name: String,
     pub global_dim: usize,
     pub kp_dim: usize,
@@ -119,7 +143,7 @@ pub struct MapDb {
 impl MapDb {
     pub fn new(kind: DescriptorKind, name: impl Into<String>, sc: &ScanContextConfig) -> Self {
         Self {
-            kind,
+            describer: DescriberSpec::of_kind(kind),
             name: name.into(),
             global_dim: 0,
             kp_dim: 0,
@@ -186,7 +210,7 @@ impl MapDb {
         {
             solvr_core::invalid!("map entry frame {}: saliency missing or mis-sized", e.frame);
         }
-        match (self.kind, &e.scancontext) {
+        match (self.describer.kind, &e.scancontext) {
             (DescriptorKind::ScanContext, Some(sc))
                 if sc.rings == self.sc_rings && sc.sectors == self.sc_sectors =>
             {
@@ -239,7 +263,7 @@ impl MapDb {
     }
     pub fn scancontext(&self, i: usize) -> Option<ScanContext> {
         let n = self.sc_rings * self.sc_sectors;
-        (self.kind == DescriptorKind::ScanContext).then(|| ScanContext {
+        (self.describer.kind == DescriptorKind::ScanContext).then(|| ScanContext {
             rings: self.sc_rings,
             sectors: self.sc_sectors,
             data: self.sc[i * n..(i + 1) * n].to_vec(),
@@ -260,7 +284,7 @@ impl MapDb {
     /// global descriptors, or for ScanContext the column-shift distance after ring-key
     /// pre-selection of max(k, `sc_candidates`) entries (`sc_candidates` = 0: all entries).
     pub fn retrieve(&self, q: &Query, k: usize) -> Vec<(usize, f32)> {
-        match (self.kind, &q.scancontext) {
+        match (self.describer.kind, &q.scancontext) {
             (DescriptorKind::ScanContext, Some(qsc)) => {
                 let c = if self.sc_candidates == 0 {
                     self.len()

@@ -1,7 +1,7 @@
 //! The map database's file: reading and writing the layout documented in `db.rs`, the
 //! checksum, and every check a file must pass before its values are used.
 
-use super::{DescriptorKind, FORMAT, MapDb, VERSION};
+use super::{DescriberSpec, DescriptorKind, FORMAT, MapDb, VERSION};
 use crate::scancontext::ScanContextConfig;
 use safetensors::{Dtype, SafeTensors, tensor::TensorView};
 use solvr_core::{Error, Result, se3};
@@ -53,7 +53,7 @@ impl MapDb {
         if let Some(s) = &self.kp_sigma {
             t.push(("kp_sigma", view(Dtype::F32, vec![k], cast(s))?));
         }
-        if self.kind == DescriptorKind::ScanContext {
+        if self.describer.kind == DescriptorKind::ScanContext {
             let shape = vec![n, self.sc_rings * self.sc_sectors];
             t.push(("scancontext", view(Dtype::F32, shape, cast(&self.sc))?));
         }
@@ -76,7 +76,11 @@ impl MapDb {
         let mut meta: HashMap<String, String> = HashMap::new();
         meta.insert("format".into(), FORMAT.into());
         meta.insert("version".into(), VERSION.to_string());
-        meta.insert("kind".into(), self.kind.to_string());
+        meta.insert("kind".into(), self.describer.kind.to_string());
+        meta.insert(
+            "describer".into(),
+            serde_json::to_string(&self.describer).expect("a describer spec serialises"),
+        );
         meta.insert("name".into(), self.name.clone());
         meta.insert("global_dim".into(), self.global_dim.to_string());
         meta.insert("kp_dim".into(), self.kp_dim.to_string());
@@ -276,6 +280,14 @@ impl<'a> File<'a> {
 
     fn read(&self) -> Result<MapDb> {
         let kind: DescriptorKind = self.get("kind")?.parse().map_err(|e| self.bad(e))?;
+        let describer: DescriberSpec = serde_json::from_str(&self.get("describer")?)
+            .map_err(|e| self.bad(format!("map database metadata \"describer\": {e}")))?;
+        if describer.kind != kind {
+            return Err(self.bad(format!(
+                "map database metadata disagree: kind {kind}, describer {}",
+                describer.kind
+            )));
+        }
         let global_dim = self.num("global_dim")?;
         let kp_dim = self.num("kp_dim")?;
         let (sc_rings, sc_sectors) = (self.num("sc_rings")?, self.num("sc_sectors")?);
@@ -301,7 +313,7 @@ impl<'a> File<'a> {
             .filter_map(|(k, v)| k.strip_prefix("meta.").map(|k| (k.to_string(), v.clone())))
             .collect();
         Ok(MapDb {
-            kind,
+            describer,
             name: self.get("name")?,
             global_dim,
             kp_dim,

@@ -58,10 +58,14 @@ fn round_trip_both_kinds() {
     for kind in [DescriptorKind::ScanContext, DescriptorKind::Learned] {
         let mut db = build(kind, 4);
         db.meta.insert("model".into(), "w.safetensors".into());
+        if kind == DescriptorKind::Learned {
+            db.describer.model = Some("weights/w.safetensors".into());
+            db.describer.keypoints = Some(64);
+        }
         let p = tmp("map.db");
         db.save(&p).unwrap();
         let back = MapDb::load(&p).unwrap();
-        assert_eq!(back.kind, kind);
+        assert_eq!(back.describer, db.describer);
         assert_eq!(back.name, "test/seq");
         assert_eq!(back.len(), 4);
         assert_eq!(
@@ -115,7 +119,8 @@ fn truncated_and_corrupt_refused() {
     let e = MapDb::load(&p).unwrap_err().to_string();
     assert!(e.contains("lacks \"format\""), "{e}");
     // A future version.
-    let needle = b"\"version\":\"3\"";
+    let needle = format!("\"version\":\"{VERSION}\"");
+    let needle = needle.as_bytes();
     let at = bytes
         .windows(needle.len())
         .position(|w| w == needle)

@@ -9,6 +9,6 @@ pub mod db;
 pub mod knn;
 pub mod scancontext;
 
-pub use db::{DescriptorKind, Keypoints, KeypointsRef, MapDb, MapEntry, Query};
+pub use db::{DescriberSpec, DescriptorKind, Keypoints, KeypointsRef, MapDb, MapEntry, Query};
 pub use knn::{top_k_l2, top_k_l2_batch};
 pub use scancontext::{ScanContext, ScanContextConfig};

@@ -71,17 +71,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         anyhow::bail!("{}: no LiDAR scans to index", seq.name());
     }
     if let Some(m) = &model {
-        db.meta.insert("model".into(), m.display().to_string());
-        if let Some(n) = args.keypoints {
-            db.meta.insert("keypoints".into(), n.to_string());
-        }
+        db.describer.model = Some(m.display().to_string());
+        db.describer.keypoints = args.keypoints;
     }
     db.save(&args.out)?;
     if args.json {
         let v = serde_json::json!({
             "dataset": seq.name(),
             "scans": db.len(),
-            "descriptors": db.kind.to_string(),
+            "descriptors": db.describer.kind.to_string(),
             "global_dim": db.global_dim,
             "keypoint_dim": db.kp_dim,
             "seconds": t.elapsed().as_secs_f64(),
@@ -94,7 +92,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "{}: {} scans, {} descriptors (global dim {}, keypoint dim {}), {:.1} s → {}",
         seq.name(),
         db.len(),
-        db.kind,
+        db.describer.kind,
         db.global_dim,
         db.kp_dim,
         t.elapsed().as_secs_f64(),

@@ -64,7 +64,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "map {} ({} scans, {}); descriptors: {}",
         db.name,
         db.len(),
-        db.kind,
+        db.describer.kind,
         describer.describe_self()
     );
     let subs = submaps(seq.as_ref(), describer.as_ref(), &args)?;
@@ -125,20 +125,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 }
 
 fn describer_of(db: &MapDb, args: &Args) -> anyhow::Result<Box<dyn Describer>> {
+    let spec = &db.describer;
     let model = args
         .model
         .clone()
-        .or_else(|| db.meta.get("model").map(PathBuf::from));
-    let keypoints = match db.meta.get("keypoints") {
-        Some(n) => Some(n.parse::<usize>().map_err(|_| {
-            anyhow::anyhow!(
-                "{}: meta \"keypoints\" = {n:?} is not a count",
-                args.map.display()
-            )
-        })?),
-        None => None,
-    };
-    Ok(make_describer(db.kind, model.as_deref(), keypoints)?)
+        .or_else(|| spec.model.as_ref().map(PathBuf::from));
+    Ok(make_describer(spec.kind, model.as_deref(), spec.keypoints)?)
 }
 
 /// depth → fuse, the submaps made the way the weights' training submaps were unless told otherwise.
