@@ -106,6 +106,16 @@ pub fn rte(t_est: &Vector3<f64>, t_gt: &Vector3<f64>) -> f64 {
     (t_est - t_gt).norm()
 }
 
+/// RRE (degrees) and RTE (m) of an estimated pose against another (the ground truth, or a
+/// second estimate of the same pose).
+pub fn pose_error(est: &Iso3, gt: &Iso3) -> (f64, f64) {
+    let rre = rre_deg(
+        est.rotation.to_rotation_matrix().matrix(),
+        gt.rotation.to_rotation_matrix().matrix(),
+    );
+    (rre, rte(&est.translation.vector, &gt.translation.vector))
+}
+
 /// Yaw (rotation about z) of an isometry, in radians.
 pub fn yaw(iso: &Iso3) -> f64 {
     let r = iso.rotation.to_rotation_matrix();

@@ -6,7 +6,6 @@
 //! - [`table`], [`report`], [`plot`]: what a user reads — aligned text, Markdown, CSV, JSON, PNG.
 
 pub mod cleanliness;
-pub mod consistency;
 pub mod plan;
 pub mod plot;
 pub mod pooled;

@@ -2,7 +2,7 @@
 //! results, so that each rule can be checked on hand-computed cases.
 
 use serde::Serialize;
-use solvr_core::{Iso3, se3};
+use solvr_core::Iso3;
 
 /// docs/DESIGN.md, stage 5: a registration succeeds with RRE ≤ 5° and RTE ≤ 2 m.
 pub const SUCCESS_RRE_DEG: f64 = 5.0;
@@ -110,17 +110,8 @@ pub struct PairResult {
     pub estimate: Option<Iso3>,
 }
 
-/// RRE (°) and RTE (m) of an estimated pose against the truth.
-pub fn pose_error(est: &Iso3, gt: &Iso3) -> (f64, f64) {
-    let rre_deg = se3::rre_deg(
-        est.rotation.to_rotation_matrix().matrix(),
-        gt.rotation.to_rotation_matrix().matrix(),
-    );
-    (
-        rre_deg,
-        se3::rte(&est.translation.vector, &gt.translation.vector),
-    )
-}
+/// RRE and RTE of an estimate against the ground truth (solvr-core's, one definition).
+pub use solvr_core::se3::pose_error;
 
 /// The success rule: RRE ≤ 5° and RTE ≤ 2 m.
 pub fn is_success(rre_deg: f64, rte_m: f64) -> bool {

@@ -233,10 +233,10 @@ fn verify_along_the_run(localised: &mut [PairResult], db: &MapDb, submaps: &[Sub
         estimates[p.query] = p.estimate.map(|e| db.world_from_velo(p.db) * e);
     }
     let trajectory: Vec<Iso3> = submaps.iter().map(|s| s.world_from_vvelo).collect();
-    let agrees = crate::consistency::agreeing_neighbours(
+    let agrees = solvr_localize::agreeing_neighbours(
         &estimates,
         &trajectory,
-        &crate::consistency::Agreement::default(),
+        &solvr_localize::Agreement::default(),
     );
     for p in localised.iter_mut() {
         p.agrees = agrees[p.query];

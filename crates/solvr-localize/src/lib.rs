@@ -6,12 +6,14 @@
 //! LiDAR scans ──describe (Describer)──▶ MapDb                                 (build_map)
 //! Submap ──describe (Describer)──retrieve (solvr-place)──register, verify (solvr-reg)──▶ Localization
 //!                                                                             (Localizer::localize)
+//! Localizations along a run ──agree with their neighbours──▶ accepted         (agreement)
 //! ```
 //!
 //! Descriptors sit behind [`Describer`]: [`Classical`] (ScanContext + FPFH keypoints) before a
 //! trained model exists, [`Learned`] (`solvr_net::Model::describe`) afterwards. Nothing
 //! downstream knows which one it got.
 
+pub mod agreement;
 pub mod describer;
 pub mod localizer;
 pub mod map;
@@ -19,6 +21,7 @@ pub mod registration;
 pub mod stream;
 pub mod timings;
 
+pub use agreement::{Agreement, agreeing_neighbours};
 pub use describer::{Classical, Describer, Learned, Place, make_describer};
 pub use localizer::{Localization, Localizer};
 pub use map::build_map;

@@ -3,8 +3,8 @@
 use crate::progress::bar;
 use solvr_core::{Iso3, se3};
 use solvr_eval::Outcome;
-use solvr_eval::consistency::{Agreement, agreeing_neighbours};
 use solvr_io::Sequence;
+use solvr_localize::{Agreement, agreeing_neighbours};
 use solvr_localize::{
     Describer, Localization, Localizer, Method, RegistrationConfig, SubmapStream, make_describer,
 };

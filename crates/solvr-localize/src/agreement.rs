@@ -46,7 +46,7 @@ pub fn agreeing_neighbours(
                 .any(|m| {
                     estimates[m].is_some_and(|other| {
                         let carried = other * trajectory[m].inverse() * trajectory[k];
-                        let (rre_deg, rte_m) = crate::protocol::pose_error(&est, &carried);
+                        let (rre_deg, rte_m) = solvr_core::se3::pose_error(&est, &carried);
                         rte_m <= tol.max_m && rre_deg <= tol.max_deg
                     })
                 })
