@@ -1,21 +1,14 @@
 //! `solvr depth`: stereo depth of one frame as a colour-mapped disparity PNG and/or a PLY.
 
 use anyhow::Context;
-use solvr_io::Format;
 use solvr_stereo::{Sgm, SgmConfig, disparity_to_depth};
 use std::path::PathBuf;
 use std::time::Instant;
 
 #[derive(clap::Args)]
 pub struct Args {
-    /// Dataset folder (KITTI odometry, KITTI raw, KITTI-360).
-    pub dataset: PathBuf,
-    /// Sequence (KITTI odometry `06`) or drive (KITTI raw `0005`).
-    #[arg(long)]
-    pub seq: Option<String>,
-    /// Dataset format instead of detection: kitti, kitti360, kitti-raw.
-    #[arg(long)]
-    pub format: Option<Format>,
+    #[command(flatten)]
+    pub data: super::dataset::DatasetArgs,
     /// Frame index.
     #[arg(long, default_value_t = 0)]
     pub frame: usize,
@@ -62,7 +55,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             solvr_io::output::check_file(p, formats)?;
         }
     }
-    let seq = solvr_io::open(&args.dataset, args.seq.as_deref(), args.format)?;
+    let seq = args.data.open()?;
     if args.frame >= seq.len() {
         anyhow::bail!(
             "{}: frame {} out of range (0..{})",

@@ -2,7 +2,6 @@
 
 use crate::progress;
 use anyhow::{Context, bail};
-use solvr_io::Format;
 use std::ops::Range;
 use std::path::PathBuf;
 
@@ -15,14 +14,8 @@ use std::path::PathBuf;
 )]
 #[command(group(clap::ArgGroup::new("which").required(true).args(["frame", "frames"])))]
 pub struct Args {
-    /// Dataset folder.
-    pub dataset: PathBuf,
-    /// Sequence or drive.
-    #[arg(long)]
-    pub seq: Option<String>,
-    /// Dataset format instead of detection: kitti, kitti360, kitti-raw.
-    #[arg(long)]
-    pub format: Option<Format>,
+    #[command(flatten)]
+    pub data: super::dataset::DatasetArgs,
     /// One frame.
     #[arg(long)]
     pub frame: Option<usize>,
@@ -77,7 +70,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             args.out.display()
         );
     }
-    let seq = solvr_io::open(&args.dataset, args.seq.as_deref(), args.format)?;
+    let seq = args.data.open()?;
     let range = match (&args.frame, &args.frames) {
         (Some(i), _) => *i..*i + 1,
         (None, Some(r)) => parse_range(r)?,

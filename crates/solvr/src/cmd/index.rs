@@ -6,11 +6,8 @@ use std::path::PathBuf;
 
 #[derive(clap::Args)]
 pub struct Args {
-    /// Dataset folder (KITTI odometry, KITTI-360, KITTI raw; detected).
-    pub dataset: PathBuf,
-    /// Sequence / drive within the dataset.
-    #[arg(long)]
-    pub seq: Option<String>,
+    #[command(flatten)]
+    pub data: super::dataset::DatasetArgs,
     /// scancontext (classical, no weights) or learned (--model, else the committed weights).
     #[arg(long, default_value = "scancontext")]
     pub descriptors: DescriptorKind,
@@ -37,7 +34,7 @@ pub struct Args {
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     solvr_io::output::check_file(&args.out, &[])?;
-    let seq = solvr_io::open(&args.dataset, args.seq.as_deref(), None)?;
+    let seq = args.data.open()?;
     // Learned descriptors without --model: the committed weights.
     let model = match (&args.model, args.descriptors) {
         (None, DescriptorKind::Learned) => Some(super::weights::required()?),

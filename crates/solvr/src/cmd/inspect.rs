@@ -1,8 +1,6 @@
 //! `solvr inspect`: what a dataset folder holds, without reading its images.
 
 use anyhow::Context;
-use solvr_io::Format;
-use std::path::PathBuf;
 
 #[derive(clap::Args)]
 #[command(
@@ -12,21 +10,15 @@ use std::path::PathBuf;
     drive folder, KITTI-360 root); --format overrides."
 )]
 pub struct Args {
-    /// Dataset folder.
-    pub dataset: PathBuf,
-    /// Sequence (KITTI odometry `06`) or drive (KITTI raw `0005` or the full drive folder name).
-    #[arg(long)]
-    pub seq: Option<String>,
-    /// Dataset format instead of detection: kitti, kitti360, kitti-raw.
-    #[arg(long)]
-    pub format: Option<Format>,
+    #[command(flatten)]
+    pub data: super::dataset::DatasetArgs,
     /// Print JSON instead of text.
     #[arg(long)]
     pub json: bool,
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let seq = solvr_io::open(&args.dataset, args.seq.as_deref(), args.format)?;
+    let seq = args.data.open()?;
     let s =
         solvr_io::summarize(seq.as_ref()).with_context(|| format!("inspecting {}", seq.name()))?;
     if args.json {

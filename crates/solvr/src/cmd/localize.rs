@@ -18,11 +18,8 @@ use std::path::PathBuf;
 pub struct Args {
     /// Map database written by `solvr index`.
     pub map: PathBuf,
-    /// Query dataset folder.
-    pub dataset: PathBuf,
-    /// Sequence within the dataset (KITTI odometry: 06; KITTI raw: the drive number).
-    #[arg(long)]
-    pub seq: Option<String>,
+    #[command(flatten)]
+    pub data: super::dataset::DatasetArgs,
     /// Weights for a learned map (default: the `model` recorded in the database).
     #[arg(long)]
     pub model: Option<PathBuf>,
@@ -59,7 +56,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     let db = MapDb::load(&args.map)?;
     let describer = describer_of(&db, &args)?;
-    let seq = solvr_io::open(&args.dataset, args.seq.as_deref(), None)?;
+    let seq = args.data.open()?;
     eprintln!(
         "map {} ({} scans, {}); descriptors: {}",
         db.name,

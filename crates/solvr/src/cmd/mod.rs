@@ -1,4 +1,5 @@
 pub mod config;
+pub mod dataset;
 pub mod demo;
 pub mod depth;
 pub mod describe;

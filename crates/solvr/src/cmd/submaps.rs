@@ -12,14 +12,8 @@ use std::time::Instant;
 
 #[derive(clap::Args)]
 pub struct Args {
-    /// Dataset folder (KITTI odometry, KITTI raw, KITTI-360; detected).
-    pub dataset: PathBuf,
-    /// Sequence or drive (e.g. 06, 0005).
-    #[arg(long)]
-    pub seq: Option<String>,
-    /// Dataset format, when detection is not wanted: kitti, kitti360, kitti-raw.
-    #[arg(long)]
-    pub format: Option<solvr_io::Format>,
+    #[command(flatten)]
+    pub data: super::dataset::DatasetArgs,
     /// single | naive | bayes.
     #[arg(long, default_value = "bayes")]
     pub mode: Mode,
@@ -53,10 +47,10 @@ pub struct Args {
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     solvr_io::output::check_folder(&args.out, args.force)?;
-    let seq = solvr_io::open(&args.dataset, args.seq.as_deref(), args.format)?;
+    let seq = args.data.open()?;
     let n = seq.len();
     if n == 0 {
-        bail!("{}: no frames with a pose", args.dataset.display());
+        bail!("{}: no frames with a pose", args.data.dataset.display());
     }
     let config = submap_config(&args)?;
     let poses = load_poses(seq.as_ref(), args.poses.as_ref())?;
