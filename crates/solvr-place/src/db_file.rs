@@ -235,11 +235,9 @@ impl<'a> File<'a> {
                 "tensor {offset:?} is not a monotone index into the {what}"
             )));
         }
-        let pts = f32s(data)
-            .chunks_exact(3)
-            .map(|c| [c[0], c[1], c[2]])
-            .collect();
-        self.finite(xyz, &f32s(data))?;
+        let flat = f32s(data);
+        self.finite(xyz, &flat)?;
+        let pts = flat.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
         Ok((offs, pts))
     }
 
