@@ -109,22 +109,6 @@ fn describer_for(p: &Plan) -> Result<Box<dyn Describer>> {
     make_describer(p.descriptors, p.model, p.keypoints)
 }
 
-/// The submaps' configuration: the weights' recipe unless the command says otherwise.
-fn submap_config(p: &Plan, mode: Mode, describer: &dyn Describer) -> SubmapConfig {
-    let mut cfg = SubmapConfig {
-        mode,
-        ..SubmapConfig::default()
-    };
-    if let Some(r) = describer.recipe() {
-        cfg.window = r.window;
-        cfg.voxel = r.fusion_voxel;
-    }
-    if let Some(w) = p.window {
-        cfg.window = w;
-    }
-    cfg
-}
-
 fn build_db(
     p: &Plan,
     frames: &[usize],
@@ -231,7 +215,7 @@ pub fn run(p: &Plan, obs: &dyn Observer) -> Result<Vec<Evaluated>> {
     };
     let mut out = Vec::new();
     for &mode in p.modes {
-        let cfg = submap_config(p, mode, describer.as_ref());
+        let cfg = describer.submap_config(mode, p.window);
         let run = ModeRun {
             db: &db,
             describer: describer.as_ref(),

@@ -7,6 +7,7 @@ use solvr_net::Branch;
 use solvr_place::{DescriptorKind, Keypoints, Query, ScanContext, ScanContextConfig};
 use solvr_reg::CsmConfig;
 use solvr_reg::fpfh::FpfhConfig;
+use solvr_submap::SubmapConfig;
 
 /// What retrieval and registration need of one cloud.
 #[derive(Clone, Debug)]
@@ -26,6 +27,22 @@ pub trait Describer: Send + Sync {
     /// the submaps it is given should be made the same way.
     fn recipe(&self) -> Option<&solvr_net::InputRecipe> {
         None
+    }
+    /// The submaps to give this describer in `mode`: made by its recipe (window, fusion voxel)
+    /// when it has one, else by the defaults; `window` overrides either.
+    fn submap_config(&self, mode: solvr_submap::Mode, window: Option<usize>) -> SubmapConfig {
+        let mut cfg = SubmapConfig {
+            mode,
+            ..SubmapConfig::default()
+        };
+        if let Some(r) = self.recipe() {
+            cfg.window = r.window;
+            cfg.voxel = r.fusion_voxel;
+        }
+        if let Some(w) = window {
+            cfg.window = w;
+        }
+        cfg
     }
     /// One line for the user: which descriptors these are.
     fn describe_self(&self) -> String;

@@ -10,8 +10,8 @@ use solvr_localize::{
 };
 use solvr_place::MapDb;
 use solvr_stereo::{Sgm, SgmConfig};
+use solvr_submap::Mode;
 use solvr_submap::Submap;
-use solvr_submap::{Mode, SubmapConfig};
 use std::path::PathBuf;
 
 #[derive(clap::Args)]
@@ -136,17 +136,7 @@ fn submaps(
     describer: &dyn Describer,
     args: &Args,
 ) -> anyhow::Result<Vec<Submap>> {
-    let mut cfg = SubmapConfig {
-        mode: args.mode,
-        ..SubmapConfig::default()
-    };
-    if let Some(r) = describer.recipe() {
-        cfg.window = r.window;
-        cfg.voxel = r.fusion_voxel;
-    }
-    if let Some(w) = args.window {
-        cfg.window = w;
-    }
+    let cfg = describer.submap_config(args.mode, args.window);
     let pb = bar(seq.len() as u64, "submaps");
     let subs = SubmapStream::from_sequence(
         seq,
