@@ -22,14 +22,8 @@ fn main() -> anyhow::Result<()> {
     };
     println!("{}", describer.describe_self());
     let spectral = RegistrationConfig::default();
-    let ransac = RegistrationConfig {
-        method: Method::Ransac,
-        ..RegistrationConfig::default()
-    };
-    let csm = RegistrationConfig {
-        method: Method::Csm,
-        ..RegistrationConfig::default()
-    };
+    let ransac = RegistrationConfig::with_method(Method::Ransac);
+    let csm = RegistrationConfig::with_method(Method::Csm);
     let (mut ok_s, mut ok_r, mut ok_c, mut n) = (0, 0, 0, 0);
     println!(
         "sub  scan  dist  kp_s kp_t  corr  gt_in  spectral(rre,rte)  ransac(rre,rte)  csm(rre,rte)"

@@ -287,10 +287,7 @@ impl ModeRun<'_> {
         let hits = pooled::hits_at_5m(&world_from_q, db.poses(), &described.ranked);
         let mut out = Vec::new();
         for &method in p.registrations {
-            let reg = RegistrationConfig {
-                method,
-                ..RegistrationConfig::default()
-            };
+            let reg = RegistrationConfig::with_method(method);
             obs.start(&format!("{method}"), 0);
             let report = runner::score(db, &subs, &described, &reg, &labels, &|k| obs.progress(k))?;
             obs.finish();

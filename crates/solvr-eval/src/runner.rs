@@ -194,14 +194,14 @@ pub fn score(
 
     let mut timings = d.timings.clone();
     for p in comp_res.iter().filter(|p| !p.failed) {
-        timings.add(&format!("register ({})", reg.method), p.ms);
+        timings.add(&format!("register ({})", reg.solver.method), p.ms);
     }
     let query_rows = query_rows(&geo, db, submaps, d, &top1_res, &localised);
     Ok(EvalReport {
         map: labels.map.clone(),
         query: labels.query.clone(),
         descriptors: labels.descriptors.clone(),
-        registration: reg.method.to_string(),
+        registration: reg.solver.method.to_string(),
         mode: labels.mode.clone(),
         window: labels.window,
         queries: submaps.len(),

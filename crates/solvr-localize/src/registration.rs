@@ -5,37 +5,32 @@ use crate::describer::Place;
 use serde::{Deserialize, Serialize};
 use solvr_core::{Iso3, Result};
 use solvr_place::KeypointsRef;
-use solvr_reg::{CsmConfig, RansacConfig, RegResult, SpectralConfig, Verdict, VerifyConfig};
+use solvr_reg::{RegResult, Solver, Verdict, VerifyConfig};
 use std::time::Instant;
 
 /// The registration a localiser runs: solvr-reg's methods on the map's stored keypoints.
 pub use solvr_reg::Method;
 
-#[derive(Clone, Debug, Serialize, Deserialize)]
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
 #[serde(default)]
 pub struct RegistrationConfig {
-    pub method: Method,
-    /// Mutual nearest neighbours in descriptor space (docs/DESIGN.md, stage 5: optional). On by default: FPFH's
-    /// one-way matches are mostly outliers across modalities.
-    pub mutual: bool,
-    pub spectral: SpectralConfig,
-    pub ransac: RansacConfig,
-    pub csm: CsmConfig,
-    pub seed: u64,
+    /// The method and its settings; mutual matching is on by default, as FPFH's one-way
+    /// matches are mostly outliers across modalities.
+    #[serde(flatten)]
+    pub solver: Solver,
     /// How a registered pose is judged: the same test whatever the method produced it.
     pub verify: VerifyConfig,
 }
 
-impl Default for RegistrationConfig {
-    fn default() -> Self {
+impl RegistrationConfig {
+    /// The default settings with `method`.
+    pub fn with_method(method: Method) -> Self {
         Self {
-            method: Method::Spectral,
-            mutual: true,
-            spectral: SpectralConfig::default(),
-            ransac: RansacConfig::default(),
-            csm: CsmConfig::default(),
-            seed: 0,
-            verify: VerifyConfig::default(),
+            solver: Solver {
+                method,
+                ..Solver::default()
+            },
+            ..Self::default()
         }
     }
 }
@@ -50,19 +45,14 @@ impl RegistrationConfig {
         target_structure: &[[f32; 3]],
     ) -> Result<RegResult> {
         let t = Instant::now();
-        let (a, b) = match self.method {
-            Method::Csm => return solvr_reg::csm(&source.structure, target_structure, &self.csm),
-            Method::Spectral | Method::Ransac => {
-                let s = source.keypoints.view();
-                let pairs = solvr_reg::correspondences(s, target, self.mutual);
-                solvr_reg::paired_points(s, target, &pairs)
-            }
-        };
-        let mut r = if self.method == Method::Ransac {
-            solvr_reg::ransac(&a, &b, &self.ransac, self.seed)?
-        } else {
-            solvr_reg::spectral(&a, &b, &self.spectral)?
-        };
+        let solver = &self.solver;
+        if solver.method == Method::Csm {
+            return solvr_reg::csm(&source.structure, target_structure, &solver.csm);
+        }
+        let s = source.keypoints.view();
+        let pairs = solvr_reg::correspondences(s, target, solver.mutual);
+        let (a, b) = solvr_reg::paired_points(s, target, &pairs);
+        let mut r = solver.solve_pairs(&a, &b)?;
         // Correspondence search is part of registration time, as in the paper's figure.
         r.ms = t.elapsed().as_secs_f64() * 1e3;
         Ok(r)

@@ -111,11 +111,9 @@ fn main() -> anyhow::Result<()> {
                     solvr_core::se3::iso_to_4x4(&gt)
                 )?;
                 for (k, method) in [Method::Spectral, Method::Ransac].into_iter().enumerate() {
-                    let cfg = PipelineConfig {
-                        method,
-                        seed: d as u64,
-                        ..base.clone()
-                    };
+                    let mut cfg = base.clone();
+                    cfg.solver.method = method;
+                    cfg.solver.seed = d as u64;
                     let t = &mut tallies[k];
                     t.runs += 1;
                     match register_clouds(&source, &scans[b], &cfg) {

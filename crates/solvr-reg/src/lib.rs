@@ -65,4 +65,4 @@ pub(crate) fn check_pairs(src: &[[f32; 3]], dst: &[[f32; 3]]) -> solvr_core::Res
     }
     Ok(())
 }
-pub use pipeline::{Method, PipelineConfig, PipelineStats, register_clouds};
+pub use pipeline::{Method, PipelineConfig, PipelineStats, Solver, register_clouds};

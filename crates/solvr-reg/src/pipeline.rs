@@ -48,34 +48,53 @@ impl std::fmt::Display for Method {
     }
 }
 
+/// The solver a registration runs and its settings, whatever the keypoints come from: the
+/// cloud-to-cloud pipeline ([`PipelineConfig`]) and a localiser's map entries share it.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
-pub struct PipelineConfig {
-    pub fpfh: FpfhConfig,
+pub struct Solver {
     pub method: Method,
-    /// Keep only mutual nearest neighbours.
+    /// Keep only mutual nearest neighbours in descriptor space.
     pub mutual: bool,
     pub spectral: SpectralConfig,
     pub ransac: RansacConfig,
     pub csm: CsmConfig,
     pub seed: u64,
-    /// Refine against the full clouds.
-    pub icp: Option<IcpConfig>,
 }
 
-impl Default for PipelineConfig {
+impl Default for Solver {
     fn default() -> Self {
         Self {
-            fpfh: FpfhConfig::default(),
             method: Method::Spectral,
             mutual: true,
             spectral: SpectralConfig::default(),
             ransac: RansacConfig::default(),
             csm: CsmConfig::default(),
             seed: 0,
-            icp: None,
         }
     }
+}
+
+impl Solver {
+    /// `target_from_source` from paired points (`a[i]` ↔ `b[i]`): RANSAC or spectral matching,
+    /// by the method (csm registers without correspondences and is not solved here).
+    pub fn solve_pairs(&self, a: &[[f32; 3]], b: &[[f32; 3]]) -> Result<RegResult> {
+        if self.method == Method::Ransac {
+            ransac(a, b, &self.ransac, self.seed)
+        } else {
+            spectral(a, b, &self.spectral)
+        }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Default, Serialize, Deserialize)]
+#[serde(default)]
+pub struct PipelineConfig {
+    pub fpfh: FpfhConfig,
+    #[serde(flatten)]
+    pub solver: Solver,
+    /// Refine against the full clouds.
+    pub icp: Option<IcpConfig>,
 }
 
 /// Timings and counts of one pipeline run, for reports.
@@ -97,7 +116,7 @@ pub fn register_clouds(
     cfg: &PipelineConfig,
 ) -> Result<(RegResult, PipelineStats)> {
     let t0 = Instant::now();
-    let (mut res, mut stats) = match cfg.method {
+    let (mut res, mut stats) = match cfg.solver.method {
         Method::Csm => solve_csm(source, target, cfg)?,
         Method::Spectral | Method::Ransac => solve_fpfh(source, target, cfg)?,
     };
@@ -128,15 +147,11 @@ fn solve_fpfh(
     );
     let features_ms = ms_since(t0);
     let t1 = Instant::now();
-    let pairs = correspondences(&ks, &kt, cfg.mutual);
+    let pairs = correspondences(&ks, &kt, cfg.solver.mutual);
     let (a, b) = paired_points(&ks, &kt, &pairs);
     let matching_ms = ms_since(t1);
     let t2 = Instant::now();
-    let res = if cfg.method == Method::Ransac {
-        ransac(&a, &b, &cfg.ransac, cfg.seed)?
-    } else {
-        spectral(&a, &b, &cfg.spectral)?
-    };
+    let res = cfg.solver.solve_pairs(&a, &b)?;
     let stats = PipelineStats {
         source_keypoints: ks.len(),
         target_keypoints: kt.len(),
@@ -157,11 +172,11 @@ fn solve_csm(
     cfg: &PipelineConfig,
 ) -> Result<(RegResult, PipelineStats)> {
     let t0 = Instant::now();
-    let down = |c: &PointCloud| voxel_downsample(&c.finite(), 0.5 * cfg.csm.cell).points;
+    let down = |c: &PointCloud| voxel_downsample(&c.finite(), 0.5 * cfg.solver.csm.cell).points;
     let (s, t) = rayon::join(|| down(source), || down(target));
     let features_ms = ms_since(t0);
     let t1 = Instant::now();
-    let res = csm(&s, &t, &cfg.csm)?;
+    let res = csm(&s, &t, &cfg.solver.csm)?;
     let stats = PipelineStats {
         source_keypoints: s.len(),
         target_keypoints: t.len(),

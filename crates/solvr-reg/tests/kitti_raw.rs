@@ -25,7 +25,10 @@ fn fpfh_registers_scan_0_to_4_after_a_large_move() {
     let gt = gt_raw * moved_from_velo0.inverse();
     for method in [Method::Spectral, Method::Ransac] {
         let cfg = PipelineConfig {
-            method,
+            solver: solvr_reg::Solver {
+                method,
+                ..Default::default()
+            },
             ..Default::default()
         };
         let (r, stats) = register_clouds(&source, &s4, &cfg).unwrap();

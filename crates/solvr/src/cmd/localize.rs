@@ -65,10 +65,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         describer.describe_self()
     );
     let subs = submaps(seq.as_ref(), describer.as_ref(), &args)?;
-    let reg = RegistrationConfig {
-        method: args.registration,
-        ..RegistrationConfig::default()
-    };
+    let reg = RegistrationConfig::with_method(args.registration);
     let loc = Localizer {
         db: &db,
         describer: describer.as_ref(),

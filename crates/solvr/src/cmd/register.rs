@@ -66,14 +66,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             },
             ..Default::default()
         },
-        method: args.method,
-        seed: args.seed,
+        solver: solvr_reg::Solver {
+            method: args.method,
+            seed: args.seed,
+            ..Default::default()
+        },
         icp: args.icp.then(|| IcpConfig {
             method: IcpMethod::PointToPlane,
             voxel: args.voxel,
             ..Default::default()
         }),
-        ..Default::default()
     };
     let (res, stats) = register_clouds(&source, &target, &cfg).with_context(|| {
         format!(
