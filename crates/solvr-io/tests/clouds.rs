@@ -383,7 +383,7 @@ fn every_reader_drops_the_same_points() {
     assert_eq!(read_cloud(&p).unwrap(), expect);
 }
 
-/// `bench/pcd_interop.py`'s reference cloud, rebuilt from its formula.
+/// `crates/solvr-lab/bench/io/pcd_interop.py`'s reference cloud, rebuilt from its formula.
 fn interop_reference() -> PointCloud {
     let (pts, intensity) = (0..1500)
         .map(|k| {
@@ -399,8 +399,9 @@ fn interop_reference() -> PointCloud {
     PointCloud::with_intensity(pts, intensity)
 }
 
-/// A `binary_compressed` PCD written by Open3D 0.20 (`bench/pcd_interop.py write`): PCL's
-/// layout as a real build writes it, not as this crate's writer understands it.
+/// A `binary_compressed` PCD written by Open3D 0.20
+/// (`crates/solvr-lab/bench/io/pcd_interop.py write`): PCL's layout as a real build writes it, not
+/// as this crate's writer understands it.
 #[test]
 fn reads_binary_compressed_pcd_written_by_open3d() {
     let fixture =
