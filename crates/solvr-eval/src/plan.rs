@@ -8,12 +8,10 @@ use crate::report::EvalReport;
 use crate::runner::{self, Labels};
 use solvr_core::{Iso3, Result};
 use solvr_io::Sequence;
-use solvr_localize::{
-    Classical, Describer, Method, RegistrationConfig, SubmapStream, make_describer,
-};
+use solvr_localize::{Describer, Method, Settings, SubmapStream, make_describer};
 use solvr_net::Branch;
 use solvr_place::{DescriptorKind, MapDb};
-use solvr_stereo::{Sgm, SgmConfig};
+use solvr_stereo::Sgm;
 use solvr_submap::{Mode, Submap, SubmapConfig};
 use std::path::{Path, PathBuf};
 
@@ -80,6 +78,8 @@ pub struct Plan<'a> {
     pub keypoints: Option<usize>,
     pub modes: &'a [Mode],
     pub registrations: &'a [Method],
+    /// Every stage's settings (the settings file's, or the defaults).
+    pub settings: &'a Settings,
     pub window: Option<usize>,
     pub split_seconds: Option<f64>,
     pub max_query_frames: Option<usize>,
@@ -98,15 +98,11 @@ pub struct Evaluated {
 }
 
 fn describer_for(p: &Plan) -> Result<Box<dyn Describer>> {
-    if p.descriptors == DescriptorKind::ScanContext {
-        return Ok(Box::new(Classical {
-            submap_elevation_deg: p
-                .fov_crop
-                .then_some(solvr_core::elevation::HDL64_ELEVATION_DEG),
-            ..Classical::default()
-        }));
+    let mut classical = p.settings.classical.clone();
+    if !p.fov_crop {
+        classical.submap_elevation_deg = None;
     }
-    make_describer(p.descriptors, p.model, p.keypoints)
+    make_describer(p.descriptors, p.model, p.keypoints, &classical)
 }
 
 fn build_db(
@@ -140,9 +136,12 @@ fn queries(
     let make = || {
         obs.start(&format!("{} submaps", cfg.mode), q.len());
         let subs = match p.true_depth {
-            Some(sim) => true_depth_submaps(sim, q.clone(), cfg, &|k| obs.progress(k + 1)),
+            Some(sim) => {
+                let max = p.settings.stereo.max_depth;
+                true_depth_submaps(sim, q.clone(), max, cfg, &|k| obs.progress(k + 1))
+            }
             None => {
-                let sgm = Sgm::new(SgmConfig::default());
+                let sgm = Sgm::new(p.settings.stereo.clone());
                 SubmapStream::from_sequence(p.query, q.clone(), &sgm, cfg, &|k| obs.progress(k + 1))
             }
         };
@@ -153,7 +152,7 @@ fn queries(
         return make();
     };
     let mut key = serde_json::json!({
-        "query": p.query.name(), "frames": [q.start, q.end], "submap": cfg, "sgm": SgmConfig::default(),
+        "query": p.query.name(), "frames": [q.start, q.end], "submap": cfg, "sgm": p.settings.stereo,
         "layout": "posed",
     });
     if p.true_depth.is_some() {
@@ -171,10 +170,11 @@ fn queries(
 fn true_depth_submaps(
     sim: &solvr_sim::SimSequence,
     q: std::ops::Range<usize>,
+    max_depth: f32,
     cfg: &SubmapConfig,
     progress: &dyn Fn(usize),
 ) -> solvr_core::Result<Vec<Submap>> {
-    let (first, max) = (q.start, SgmConfig::default().max_depth);
+    let (first, max) = (q.start, max_depth);
     SubmapStream::from_depth(
         sim,
         q,
@@ -215,7 +215,7 @@ pub fn run(p: &Plan, obs: &dyn Observer) -> Result<Vec<Evaluated>> {
     };
     let mut out = Vec::new();
     for &mode in p.modes {
-        let cfg = describer.submap_config(mode, p.window);
+        let cfg = describer.submap_config(&p.settings.submap, mode, p.window);
         let run = ModeRun {
             db: &db,
             describer: describer.as_ref(),
@@ -287,7 +287,8 @@ impl ModeRun<'_> {
         let hits = pooled::hits_at_5m(&world_from_q, db.poses(), &described.ranked);
         let mut out = Vec::new();
         for &method in p.registrations {
-            let reg = RegistrationConfig::with_method(method);
+            let mut reg = p.settings.registration.clone();
+            reg.solver.method = method;
             obs.start(&format!("{method}"), 0);
             let report = runner::score(db, &subs, &described, &reg, &labels, &|k| obs.progress(k))?;
             obs.finish();

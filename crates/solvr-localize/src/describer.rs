@@ -28,12 +28,17 @@ pub trait Describer: Send + Sync {
     fn recipe(&self) -> Option<&solvr_net::InputRecipe> {
         None
     }
-    /// The submaps to give this describer in `mode`: made by its recipe (window, fusion voxel)
-    /// when it has one, else by the defaults; `window` overrides either.
-    fn submap_config(&self, mode: solvr_submap::Mode, window: Option<usize>) -> SubmapConfig {
+    /// The submaps to give this describer in `mode`: `base` with the window and fusion voxel
+    /// of its recipe when it has one; `window` overrides either.
+    fn submap_config(
+        &self,
+        base: &SubmapConfig,
+        mode: solvr_submap::Mode,
+        window: Option<usize>,
+    ) -> SubmapConfig {
         let mut cfg = SubmapConfig {
             mode,
-            ..SubmapConfig::default()
+            ..base.clone()
         };
         if let Some(r) = self.recipe() {
             cfg.window = r.window;
@@ -43,6 +48,11 @@ pub trait Describer: Send + Sync {
             cfg.window = w;
         }
         cfg
+    }
+    /// The ScanContext layout of the descriptions, when they are ScanContexts (the map database
+    /// stores it).
+    fn scancontext(&self) -> Option<&ScanContextConfig> {
+        None
     }
     /// One line for the user: which descriptors these are.
     fn describe_self(&self) -> String;
@@ -85,12 +95,19 @@ impl Describer for Classical {
     fn kind(&self) -> DescriptorKind {
         DescriptorKind::ScanContext
     }
+    fn scancontext(&self) -> Option<&ScanContextConfig> {
+        Some(&self.scancontext)
+    }
     fn describe_self(&self) -> String {
         let crop = match self.submap_elevation_deg {
             Some([lo, hi]) => format!(", submaps cropped to {lo}°..{hi}° elevation"),
             None => ", whole submaps".into(),
         };
-        format!("classical: ScanContext (20 rings × 60 sectors, 80 m) + FPFH keypoints{crop}")
+        let sc = &self.scancontext;
+        format!(
+            "classical: ScanContext ({} rings × {} sectors, {} m) + FPFH keypoints{crop}",
+            sc.rings, sc.sectors, sc.max_range
+        )
     }
     fn describe(&self, cloud: &PointCloud, branch: Branch) -> Result<(Query, Keypoints)> {
         let cropped;
@@ -174,15 +191,17 @@ impl Describer for Learned {
     }
 }
 
-/// The backend for a descriptor kind: classical needs nothing, learned needs weights.
-/// `keypoints` overrides the learned model's keypoint count (docs/DESIGN.md, stage 3: 128 by default).
+/// The backend for a descriptor kind: classical (with `classical`'s settings) needs nothing,
+/// learned needs weights. `keypoints` overrides the learned model's keypoint count
+/// (docs/DESIGN.md, stage 3: 128 by default).
 pub fn make_describer(
     kind: DescriptorKind,
     model: Option<&std::path::Path>,
     keypoints: Option<usize>,
+    classical: &Classical,
 ) -> Result<Box<dyn Describer>> {
     match (kind, model) {
-        (DescriptorKind::ScanContext, _) => Ok(Box::new(Classical::default())),
+        (DescriptorKind::ScanContext, _) => Ok(Box::new(classical.clone())),
         (DescriptorKind::Learned, Some(m)) => {
             let learned = Learned::load(m)?;
             Ok(Box::new(match keypoints {
@@ -214,14 +233,26 @@ mod tests {
         }
         let cloud = PointCloud::new(pts);
         let count = |n: Option<usize>| {
-            let d = make_describer(DescriptorKind::Learned, Some(&weights), n).unwrap();
+            let d = make_describer(
+                DescriptorKind::Learned,
+                Some(&weights),
+                n,
+                &Classical::default(),
+            )
+            .unwrap();
             d.describe(&cloud, Branch::Lidar).unwrap().1.xyz.len()
         };
         let (default, few) = (count(None), count(Some(5)));
         assert_eq!(few, 5);
         assert!(default > 5 && default <= 128, "{default}");
         assert!(
-            make_describer(DescriptorKind::Learned, None, Some(5)).is_err(),
+            make_describer(
+                DescriptorKind::Learned,
+                None,
+                Some(5),
+                &Classical::default()
+            )
+            .is_err(),
             "learned descriptors need weights"
         );
     }

@@ -18,6 +18,7 @@ pub mod describer;
 pub mod localizer;
 pub mod map;
 pub mod registration;
+pub mod settings;
 pub mod stream;
 pub mod timings;
 
@@ -26,5 +27,6 @@ pub use describer::{Classical, Describer, Learned, Place, make_describer};
 pub use localizer::{Localization, Localizer};
 pub use map::build_map;
 pub use registration::{Method, RegistrationConfig};
-pub use stream::SubmapStream;
+pub use settings::Settings;
+pub use stream::{Fusion, SubmapStream};
 pub use timings::{StageTime, Timings};

@@ -4,7 +4,7 @@ use crate::describer::Describer;
 use solvr_core::Result;
 use solvr_io::Sequence;
 use solvr_net::Branch;
-use solvr_place::{MapDb, MapEntry, ScanContextConfig};
+use solvr_place::{MapDb, MapEntry};
 use std::collections::HashSet;
 
 /// Builds the map database from the LiDAR scans of `frames`, skipping scans closer than
@@ -16,7 +16,8 @@ pub fn build_map(
     min_spacing_m: f64,
     progress: &dyn Fn(usize),
 ) -> Result<MapDb> {
-    let mut db = MapDb::new(describer.kind(), seq.name(), &ScanContextConfig::default());
+    let sc = describer.scancontext().cloned().unwrap_or_default();
+    let mut db = MapDb::new(describer.kind(), seq.name(), &sc);
     let frames: Vec<usize> = frames.into_iter().collect();
     let kept: HashSet<usize> =
         solvr_io::spaced_lidar_frames(seq, frames.iter().copied(), min_spacing_m)

@@ -17,8 +17,9 @@
 use crate::dataset::{Drives, Place, TrainSet};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
-use solvr_core::{Error, Iso3, Result};
+use solvr_core::{Error, Result};
 use solvr_io::Sequence;
+use solvr_localize::SubmapStream;
 use solvr_net::{Branch, InputRecipe};
 use solvr_stereo::{DepthEstimator, Sgm, SgmConfig};
 use solvr_submap::{Mode, SubmapConfig};
@@ -238,7 +239,9 @@ fn build(
     Ok(set)
 }
 
-/// The SGM submaps of one run, in every phase of [`SourceConfig::anchor_phases`].
+/// The SGM submaps of one run, in every phase of [`SourceConfig::anchor_phases`]: the
+/// localiser's own depth → fuse ([`SubmapStream`]), so training submaps are made as the
+/// product makes them.
 fn run_submaps(
     run: &dyn Sequence,
     sgm: &Sgm,
@@ -246,27 +249,20 @@ fn run_submaps(
     progress: Progress,
 ) -> Result<Vec<solvr_submap::Submap>> {
     let sub_cfg = cfg.submap_config();
-    let calib = run.calib().clone();
-    let poses: Vec<Iso3> = (0..run.len()).map(|i| run.world_from_cam(i)).collect();
     let what = format!("{} submaps", run.name());
     let n = run.len();
-    let depth = |i: usize| {
-        let (l, r) = run.stereo(i)?;
-        sgm.estimate(&l, &r, &calib)
-    };
     let phases = cfg.anchor_phases.max(1);
     if phases == 1 {
-        // The next frame's depth is computed while this one is fused.
-        return solvr_core::pipeline::prefetch(n, depth, |next| {
-            solvr_submap::build_submaps(next, n, &poses, &calib, &sub_cfg, &|k| {
-                progress(&what, k + 1, n)
-            })
+        return SubmapStream::from_sequence(run, 0..n, sgm, &sub_cfg, &|k| {
+            progress(&what, k + 1, n)
         });
     }
+    let calib = run.calib().clone();
     let depths: Vec<_> = (0..n)
         .map(|i| {
             progress(&format!("{} depth", run.name()), i + 1, n);
-            depth(i)
+            let (l, r) = run.stereo(i)?;
+            sgm.estimate(&l, &r, &calib)
         })
         .collect::<Result<_>>()?;
     let mut subs = Vec::new();
@@ -277,12 +273,10 @@ fn run_submaps(
         if m.div_ceil(sub_cfg.min_partial_frames) < sub_cfg.window {
             continue;
         }
-        let mut next = |i: usize| Ok(depths[offset + i].clone());
-        subs.extend(solvr_submap::build_submaps(
-            &mut next,
-            m,
-            &poses[offset..],
-            &calib,
+        subs.extend(SubmapStream::from_depth(
+            run,
+            offset..n,
+            |i| Ok(depths[offset + i].clone()),
             &sub_cfg,
             &|j| progress(&what, k * n + j + 1, phases * n),
         )?);
@@ -420,7 +414,7 @@ fn read_set(dir: &Path, name: &str) -> Result<TrainSet> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use solvr_core::PointCloud;
+    use solvr_core::{Iso3, PointCloud};
 
     #[test]
     fn an_unset_town_height_keeps_the_square_towns_cache_key() {

@@ -233,6 +233,7 @@ fn eval_with_a_model_uses_the_learned_descriptors() {
 /// the submap 30 m off is rejected and the accepted poses hold; a run from another place
 /// (odometry 06) is accepted nowhere. Measured: 5 of 6 accepted (fits 0.51–0.57, errors 0.3–2.6
 /// m), the rejected one 30.7 m off with fit 0.41; odometry 06: fits 0.33–0.46, none accepted.
+/// A settings file with an unreachable fit threshold accepts none.
 #[test]
 #[ignore = "needs SOLVR_DATA"]
 fn localize_rejects_wrong_places() {
@@ -308,4 +309,16 @@ fn localize_rejects_wrong_places() {
         elsewhere.iter().all(|r| r["localized"] == false),
         "another place accepted: {elsewhere:?}"
     );
+    // The settings file reaches verification: a fit no pose can reach accepts nothing.
+    let settings = dir.path().join("strict.toml");
+    std::fs::write(&settings, "[registration.verify]\nmin_fit = 1.01\n").unwrap();
+    let strict = lines(&[
+        map.as_os_str(),
+        raw.as_os_str(),
+        "--json".as_ref(),
+        "--config".as_ref(),
+        settings.as_os_str(),
+    ]);
+    assert_eq!(strict.len(), own.len());
+    assert!(strict.iter().all(|r| r["localized"] == false), "{strict:?}");
 }

@@ -1,4 +1,5 @@
-//! The binary's dataset commands on the real data: `inspect --json`, `export-ply`, `config dump`.
+//! The binary's dataset commands on the real data: `inspect --json`, `export-ply`, the settings
+//! file (`config dump`, `--config`).
 
 use std::path::PathBuf;
 use std::process::Command;
@@ -52,10 +53,7 @@ fn inspect_json_on_real_data() {
 
 #[test]
 #[ignore = "needs SOLVR_DATA"]
-fn export_ply_and_config_dump() {
-    let (ok, out, err) = solvr(&["config", "dump"]);
-    assert!(ok, "{err}");
-    assert!(out.contains("[dataset]"), "{out}");
+fn export_ply() {
     let d = data();
     let raw = d.join("kitti-raw/2011_09_26");
     let dir = std::env::temp_dir().join(format!("solvr-cli-io-{}", std::process::id()));
@@ -309,4 +307,62 @@ fn depth_writes_kitti_disparity_and_float_depth() {
     );
     let (ok, _, err) = solvr(&["depth", raw.to_str().unwrap(), "--depth", "x.tif"]);
     assert!(!ok && err.contains("x.tif"), "{err}");
+}
+
+/// `config dump` writes the settings file `index` reads: a changed ScanContext ring count
+/// changes the map's global descriptor; an unknown key is refused with its file and line and no
+/// map is written.
+#[test]
+#[ignore = "needs SOLVR_DATA"]
+fn settings_file_is_honoured_and_checked() {
+    let (ok, dump, err) = solvr(&["config", "dump"]);
+    assert!(ok, "{err}");
+    for table in [
+        "[stereo]",
+        "[submap]",
+        "[classical.scancontext]",
+        "[registration.verify]",
+    ] {
+        assert!(dump.contains(table), "{table} missing: {dump}");
+    }
+    let raw = data().join("kitti-raw/2011_09_26");
+    let dir = tempfile::tempdir().unwrap();
+    let index = |settings: &str| {
+        let file = dir.path().join("settings.toml");
+        std::fs::write(&file, settings).unwrap();
+        let db = dir.path().join("map.db");
+        let _ = std::fs::remove_file(&db);
+        let r = solvr(&[
+            "index",
+            raw.to_str().unwrap(),
+            "--config",
+            file.to_str().unwrap(),
+            "--json",
+            "--out",
+            db.to_str().unwrap(),
+        ]);
+        (r, db.exists())
+    };
+    let global_dim = |r: &(bool, String, String)| {
+        assert!(r.0, "{}", r.2);
+        let v: serde_json::Value = serde_json::from_str(&r.1).unwrap();
+        v["global_dim"].as_u64().unwrap()
+    };
+    let (r, _) = index(&dump);
+    assert_eq!(global_dim(&r), 20, "the default ring key");
+    let fewer = dump.replacen("rings = 20", "rings = 10", 1);
+    assert_ne!(fewer, dump);
+    let (r, _) = index(&fewer);
+    assert_eq!(global_dim(&r), 10, "the file's ring count");
+    assert!(r.2.contains("10 rings"), "{}", r.2);
+    let typo = dump.replacen("[submap]\n", "[submap]\nwindw = 3\n", 1);
+    let ((ok, _, err), written) = index(&typo);
+    assert!(!ok && !written, "{err}");
+    let line = 2 + typo.lines().position(|l| l == "[submap]").unwrap();
+    assert!(
+        err.contains("settings.toml")
+            && err.contains(&format!("line {line}"))
+            && err.contains("windw"),
+        "{err}"
+    );
 }

@@ -103,6 +103,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             keypoints: args.keypoints,
             modes: &modes,
             registrations: &registrations(&args),
+            settings: &solvr_localize::Settings::default(),
             window: Some(args.window.unwrap_or(window)),
             split_seconds: None,
             max_query_frames: None,

@@ -54,7 +54,8 @@ pub struct Args {
     #[arg(long)]
     pub descriptors: Option<DescriptorKind>,
     /// Registration method(s), comma-separated for an ablation: spectral, ransac, csm.
-    #[arg(long, default_value = "spectral", value_delimiter = ',')]
+    /// Default: the settings file's method, else spectral.
+    #[arg(long, value_delimiter = ',')]
     pub registration: Vec<Method>,
     /// Trained weights (safetensors) for `--descriptors learned`.
     #[arg(long)]
@@ -63,8 +64,9 @@ pub struct Args {
     /// weights' 128).
     #[arg(long, value_parser = super::range::within(1usize, 10_000))]
     pub keypoints: Option<usize>,
-    /// Submap mode(s), comma-separated for an ablation: bayes, naive, single.
-    #[arg(long, default_value = "bayes", value_delimiter = ',')]
+    /// Submap mode(s), comma-separated for an ablation: bayes, naive, single. Default: the
+    /// settings file's mode, else bayes.
+    #[arg(long, value_delimiter = ',')]
     pub mode: Vec<Mode>,
     /// Partial submaps per complete submap (odd). Default: the window the learned weights were
     /// trained on, else 7.
@@ -79,6 +81,10 @@ pub struct Args {
     /// Write tables (Markdown, CSV), report.json and plots here.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Settings file (TOML, one table per stage; `solvr config dump` prints the defaults).
+    /// Flags win over it, it wins over the defaults.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
     /// Print one JSON object (an array for an ablation) instead of tables.
     #[arg(long)]
     pub json: bool,
@@ -146,8 +152,40 @@ fn default_cache() -> Option<PathBuf> {
     Some(base.join("solvr").join("eval"))
 }
 
+/// The settings file over the defaults, and the modes and methods the flags or it choose.
+struct Chosen {
+    settings: solvr_localize::Settings,
+    modes: Vec<Mode>,
+    registrations: Vec<Method>,
+}
+
+impl Chosen {
+    fn of(args: &Args) -> anyhow::Result<Self> {
+        let settings = solvr_localize::Settings::load_or_default(args.config.as_deref())?;
+        let or = |given: &[Mode], v: Mode| {
+            if given.is_empty() {
+                vec![v]
+            } else {
+                given.to_vec()
+            }
+        };
+        let modes = or(&args.mode, settings.submap.mode);
+        let registrations = if args.registration.is_empty() {
+            vec![settings.registration.solver.method]
+        } else {
+            args.registration.clone()
+        };
+        Ok(Chosen {
+            settings,
+            modes,
+            registrations,
+        })
+    }
+}
+
 fn plan<'a>(
     args: &'a Args,
+    chosen: &'a Chosen,
     map: &'a dyn Sequence,
     query: &'a dyn Sequence,
     same: bool,
@@ -162,8 +200,9 @@ fn plan<'a>(
         }),
         model: args.model.as_deref(),
         keypoints: args.keypoints,
-        modes: &args.mode,
-        registrations: &args.registration,
+        modes: &chosen.modes,
+        registrations: &chosen.registrations,
+        settings: &chosen.settings,
         window: args.window,
         split_seconds: args.split_seconds,
         max_query_frames: args.max_query_frames,
@@ -180,15 +219,16 @@ fn run_towns(args: &Args) -> anyhow::Result<()> {
         anyhow::bail!("--sim-frames must be at least 20, got {}", args.sim_frames);
     }
     let cache = args.cache.clone().or_else(default_cache);
-    let mut rows: Vec<Vec<pooled::TownRow>> = vec![Vec::new(); args.registration.len()];
+    let chosen = Chosen::of(args)?;
+    let mut rows: Vec<Vec<pooled::TownRow>> = vec![Vec::new(); chosen.registrations.len()];
     for &seed in &args.sim_seeds {
         let (_, mapping, query) =
             solvr_sim::simulated_runs(seed, &solvr_sim::TownConfig::default(), args.sim_frames)?;
         if !args.json {
             eprintln!("town {seed}: {} + {} frames", mapping.len(), query.len());
         }
-        let mut p = plan(args, &mapping, &query, false);
-        p.modes = &args.mode[..1];
+        let mut p = plan(args, &chosen, &mapping, &query, false);
+        p.modes = &chosen.modes[..1];
         p.cache = cache.clone();
         if args.depth == DepthSource::True {
             p.true_depth = Some(&query);
@@ -241,7 +281,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let same = map_spec == query_spec;
     let query = if same { None } else { Some(open(query_spec)?) };
     let query_ref: &dyn Sequence = query.as_deref().unwrap_or(map.as_ref());
-    let plan = plan(&args, map.as_ref(), query_ref, same);
+    let chosen = Chosen::of(&args)?;
+    let plan = plan(&args, &chosen, map.as_ref(), query_ref, same);
     let reports: Vec<EvalReport> = solvr_eval::run(&plan, &Bars::new(args.json))?
         .into_iter()
         .map(|e| e.report)

@@ -24,6 +24,10 @@ pub struct Args {
     /// Skip scans closer than this to the previously kept one (m, 0–1000).
     #[arg(long, default_value_t = 0.1, value_parser = super::range::within(0.0f64, 1000.0))]
     pub min_spacing: f64,
+    /// Settings file (TOML, one table per stage; `solvr config dump` prints the defaults).
+    /// Flags win over it, it wins over the defaults.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
     /// The map database to write (one safetensors file).
     #[arg(long)]
     pub out: PathBuf,
@@ -34,14 +38,19 @@ pub struct Args {
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     solvr_io::output::check_file(&args.out, &[])?;
+    let settings = solvr_localize::Settings::load_or_default(args.config.as_deref())?;
     let seq = args.data.open()?;
     // Learned descriptors without --model: the committed weights.
     let model = match (&args.model, args.descriptors) {
         (None, DescriptorKind::Learned) => Some(super::weights::required()?),
         (m, _) => m.clone(),
     };
-    let describer =
-        solvr_localize::make_describer(args.descriptors, model.as_deref(), args.keypoints)?;
+    let describer = solvr_localize::make_describer(
+        args.descriptors,
+        model.as_deref(),
+        args.keypoints,
+        &settings.classical,
+    )?;
     eprintln!("descriptors: {}", describer.describe_self());
     for n in seq.notes() {
         eprintln!("note: {n}");

@@ -6,10 +6,11 @@ use solvr_eval::Outcome;
 use solvr_io::Sequence;
 use solvr_localize::{Agreement, agreeing_neighbours};
 use solvr_localize::{
-    Describer, Localization, Localizer, Method, RegistrationConfig, SubmapStream, make_describer,
+    Describer, Localization, Localizer, Method, RegistrationConfig, Settings, SubmapStream,
+    make_describer,
 };
-use solvr_place::MapDb;
-use solvr_stereo::{Sgm, SgmConfig};
+use solvr_place::{DescriptorKind, MapDb};
+use solvr_stereo::Sgm;
 use solvr_submap::Mode;
 use solvr_submap::Submap;
 use std::path::PathBuf;
@@ -24,13 +25,14 @@ pub struct Args {
     #[arg(long)]
     pub model: Option<PathBuf>,
     /// spectral (the paper's, on descriptor correspondences), ransac, or csm (correlative scan
-    /// matching, no descriptors: the default, because it is the one that registers a stereo
-    /// submap to a LiDAR scan here; see BENCHMARK.md).
-    #[arg(long, default_value = "csm")]
-    pub registration: Method,
-    /// Submap mode: bayes (occupancy fusion), naive (concatenation) or single (one frame).
-    #[arg(long, default_value = "bayes")]
-    pub mode: Mode,
+    /// matching, no descriptors: the default unless the settings file chooses, because it is
+    /// the one that registers a stereo submap to a LiDAR scan here; see BENCHMARK.md).
+    #[arg(long)]
+    pub registration: Option<Method>,
+    /// Submap mode: bayes (occupancy fusion, the default), naive (concatenation) or single
+    /// (one frame).
+    #[arg(long)]
+    pub mode: Option<Mode>,
     /// Partial submaps per complete submap (odd). Default: the learned weights' window, else 7.
     #[arg(long)]
     pub window: Option<usize>,
@@ -45,6 +47,10 @@ pub struct Args {
     /// indexed from the query's own sequence.
     #[arg(long)]
     pub same_world: bool,
+    /// Settings file (TOML, one table per stage; `solvr config dump` prints the defaults).
+    /// Flags win over it, it wins over the defaults.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
     /// One JSON object per line instead of the table.
     #[arg(long)]
     pub json: bool,
@@ -54,8 +60,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if let Some(prefix) = &args.out {
         solvr_io::output::check_file(prefix, &[])?;
     }
+    let settings = Settings::load_or_default(args.config.as_deref())?;
     let db = MapDb::load(&args.map)?;
-    let describer = describer_of(&db, &args)?;
+    let describer = describer_of(&db, &args, &settings)?;
     let seq = args.data.open()?;
     eprintln!(
         "map {} ({} scans, {}); descriptors: {}",
@@ -64,8 +71,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         db.describer.kind,
         describer.describe_self()
     );
-    let subs = submaps(seq.as_ref(), describer.as_ref(), &args)?;
-    let reg = RegistrationConfig::with_method(args.registration);
+    let subs = submaps(seq.as_ref(), describer.as_ref(), &args, &settings)?;
+    let reg = registration(&args, &settings);
     let loc = Localizer {
         db: &db,
         describer: describer.as_ref(),
@@ -118,13 +125,46 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn describer_of(db: &MapDb, args: &Args) -> anyhow::Result<Box<dyn Describer>> {
+/// The file's registration settings, with the method of `--registration`, else the file's,
+/// else csm.
+fn registration(args: &Args, settings: &Settings) -> RegistrationConfig {
+    let mut reg = settings.registration.clone();
+    let from_file = settings
+        .gives("registration.method")
+        .then_some(reg.solver.method);
+    reg.solver.method = args.registration.or(from_file).unwrap_or(Method::Csm);
+    reg
+}
+
+fn describer_of(
+    db: &MapDb,
+    args: &Args,
+    settings: &Settings,
+) -> anyhow::Result<Box<dyn Describer>> {
     let spec = &db.describer;
     let model = args
         .model
         .clone()
         .or_else(|| spec.model.as_ref().map(PathBuf::from));
-    Ok(make_describer(spec.kind, model.as_deref(), spec.keypoints)?)
+    let sc = &settings.classical.scancontext;
+    if spec.kind == DescriptorKind::ScanContext
+        && (sc.rings, sc.sectors) != (db.sc_rings, db.sc_sectors)
+    {
+        anyhow::bail!(
+            "{}: indexed with ScanContext {}×{}, the settings give {}×{}: give localize the settings file index was given",
+            args.map.display(),
+            db.sc_rings,
+            db.sc_sectors,
+            sc.rings,
+            sc.sectors
+        );
+    }
+    Ok(make_describer(
+        spec.kind,
+        model.as_deref(),
+        spec.keypoints,
+        &settings.classical,
+    )?)
 }
 
 /// depth → fuse, the submaps made the way the weights' training submaps were unless told otherwise.
@@ -132,13 +172,15 @@ fn submaps(
     seq: &dyn Sequence,
     describer: &dyn Describer,
     args: &Args,
+    settings: &Settings,
 ) -> anyhow::Result<Vec<Submap>> {
-    let cfg = describer.submap_config(args.mode, args.window);
+    let mode = args.mode.unwrap_or(settings.submap.mode);
+    let cfg = describer.submap_config(&settings.submap, mode, args.window);
     let pb = bar(seq.len() as u64, "submaps");
     let subs = SubmapStream::from_sequence(
         seq,
         0..seq.len(),
-        &Sgm::new(SgmConfig::default()),
+        &Sgm::new(settings.stereo.clone()),
         &cfg,
         &|k| pb.set_position(k as u64 + 1),
     )?;
@@ -146,7 +188,7 @@ fn submaps(
     eprintln!(
         "{} {} submaps (window {})",
         subs.len(),
-        args.mode,
+        cfg.mode,
         cfg.window
     );
     Ok(subs)

@@ -5,6 +5,7 @@ use anyhow::{Context, bail};
 use solvr_core::Iso3;
 use solvr_eval::cleanliness;
 use solvr_io::Sequence;
+use solvr_localize::{Fusion, SubmapStream};
 use solvr_stereo::{DepthEstimator, Sgm, SgmConfig};
 use solvr_submap::{Mode, SubmapConfig, metrics};
 use std::path::PathBuf;
@@ -136,14 +137,12 @@ fn build(
         d
     };
     let progress = |k: usize| pb.set_position(k as u64);
-    let report = if sequential {
-        solvr_submap::build_submaps_report(&mut |i| depth(i), n, poses, &calib, config, &progress)
-    } else {
-        solvr_core::pipeline::prefetch(n, depth, |next| {
-            solvr_submap::build_submaps_report(next, n, poses, &calib, config, &progress)
-        })
-    }
-    .with_context(|| format!("building submaps of {}", seq.name()))?;
+    let fusion = Fusion {
+        world_from_cam: Some(poses),
+        sequential,
+    };
+    let report = SubmapStream::measured(seq, 0..n, depth, config, &fusion, &progress)
+        .with_context(|| format!("building submaps of {}", seq.name()))?;
     pb.finish_and_clear();
     Ok(Built {
         report,
