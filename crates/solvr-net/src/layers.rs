@@ -204,6 +204,33 @@ pub fn gem(x: &Tensor, p: &Tensor, eps: f64, coords: &CoordSet) -> candle_core::
     segment_mean(&xp, coords)?.log()?.broadcast_div(p)?.exp()
 }
 
+/// GeM over arbitrary segments of the sites (`segment[i]` < `n`): N×C → n×C. An empty
+/// segment pools to ~0 rather than to a NaN gradient.
+pub fn gem_segments(
+    x: &Tensor,
+    p: &Tensor,
+    eps: f64,
+    segment: &[u32],
+    n: usize,
+) -> candle_core::Result<Tensor> {
+    let (_, c) = x.dims2()?;
+    let mut counts = vec![0.0f64; n];
+    for &s in segment {
+        counts[s as usize] += 1.0;
+    }
+    let inv: Vec<f64> = counts.iter().map(|&k| 1.0 / k.max(1.0)).collect();
+    let inv = Tensor::from_vec(inv, (n, 1), x.device())?.to_dtype(x.dtype())?;
+    let idx = Tensor::new(segment, x.device())?;
+    let xp = x.maximum(eps)?.log()?.broadcast_mul(p)?.exp()?;
+    let sums = Tensor::zeros((n, c), x.dtype(), x.device())?.index_add(&idx, &xp, 0)?;
+    let floor = eps.powf(4.0).max(1e-30);
+    sums.broadcast_mul(&inv)?
+        .maximum(floor)?
+        .log()?
+        .broadcast_div(p)?
+        .exp()
+}
+
 /// A fully connected layer with bias.
 pub struct Linear {
     w: Tensor,
@@ -528,6 +555,35 @@ mod tests {
         let g: Vec<Vec<f64>> = gem(&x, &p, 1e-6, &set).unwrap().to_vec2().unwrap();
         assert_eq!(g.len(), 2);
         assert!(g.iter().flatten().all(|v| (v - 2.5).abs() < 1e-12));
+    }
+
+    /// Per-cloud segments reproduce `gem`; an empty segment pools to ~0 and the gradient stays
+    /// finite and exact for the others.
+    #[test]
+    fn gem_over_segments_matches_gem_and_survives_empty_segments() {
+        let set = two_clouds();
+        let p = Tensor::new(&[3.0f64], &Device::Cpu).unwrap();
+        let x = Tensor::from_vec(rand_vec(20, 11), (5, 4), &Device::Cpu)
+            .unwrap()
+            .abs()
+            .unwrap();
+        let per_cloud: Vec<u32> = set.batch_index();
+        let a: Vec<Vec<f64>> = gem(&x, &p, 1e-6, &set).unwrap().to_vec2().unwrap();
+        let b: Vec<Vec<f64>> = gem_segments(&x, &p, 1e-6, &per_cloud, 2)
+            .unwrap()
+            .to_vec2()
+            .unwrap();
+        for (u, v) in a.iter().flatten().zip(b.iter().flatten()) {
+            assert!((u - v).abs() < 1e-9, "{u} vs {v}");
+        }
+        // Segments 1 and 3 are empty.
+        let seg = [0u32, 0, 2, 2, 2];
+        let e: Vec<Vec<f64>> = gem_segments(&x, &p, 1e-6, &seg, 4)
+            .unwrap()
+            .to_vec2()
+            .unwrap();
+        assert!(e[1].iter().chain(&e[3]).all(|v| v.abs() < 1e-6), "{e:?}");
+        check_grad(&[5, 4], 12, 1.5, &|x| gem_segments(x, &p, 1e-6, &seg, 4));
     }
 
     #[test]

@@ -3,7 +3,8 @@
 //! a 128-d descriptor and an uncertainty σ). Two branches of this design, separate weights.
 
 use crate::layers::{
-    BatchNorm, ConvKind, Mlp, ParamBuilder, ResBlock, SparseConv, ce, gem, l2_normalise, softplus,
+    BatchNorm, ConvKind, Linear, Mlp, ParamBuilder, ResBlock, SparseConv, ce, gem, gem_segments,
+    l2_normalise, softplus,
 };
 use crate::quant::Quantisation;
 use crate::sparse::{Coord, CoordSet, SparseTensor};
@@ -33,6 +34,12 @@ pub struct ModelConfig {
     pub global_dim: usize,
     pub gem_p: f64,
     pub gem_eps: f64,
+    /// Pool the global head per ring of the scene (equal-width bands of horizontal range out
+    /// to the quantisation radius) instead of over the whole cloud, then project the rings'
+    /// concatenated features to `global_dim`. The descriptor stays invariant to yaw (a ring
+    /// pools over azimuth) but keeps how far from the sensor each kind of structure is, as
+    /// ScanContext's ring key does. 0: one GeM over the cloud, EgoNN's head.
+    pub global_rings: usize,
     /// Batch-normalise the pooled global descriptor. Off: it makes a cloud's descriptor depend
     /// on the rest of its batch in training (and so breaks a descriptor memory), and on the
     /// other modality's statistics at inference. Kept only so that old configurations parse.
@@ -77,6 +84,7 @@ impl ModelConfig {
             global_dim: 256,
             gem_p: 3.0,
             gem_eps: 1e-6,
+            global_rings: 0,
             global_bn: false,
             global_l2: true,
             shared_branches: false,
@@ -142,6 +150,12 @@ impl ModelConfig {
         }
         if self.conv0_kernel.is_multiple_of(2) {
             invalid!("model config {}: conv0_kernel must be odd", self.name);
+        }
+        if self.global_rings > 64 {
+            invalid!(
+                "model config {}: global_rings must be at most 64",
+                self.name
+            );
         }
         if self.channels.contains(&0) || self.global_dim == 0 || self.desc_dim == 0 {
             invalid!("model config {}: zero channels", self.name);
@@ -209,6 +223,8 @@ struct Net {
     global: Fpn,
     global_mlp: Mlp,
     gem_p: Tensor,
+    /// With `global_rings`: the rings' concatenated pooled features → `global_dim`.
+    ring_proj: Option<Linear>,
     global_bn: Option<BatchNorm>,
     local: Fpn,
     desc: Mlp,
@@ -243,12 +259,23 @@ impl Net {
             cfg.global_levels,
             cfg.global_channels,
         )?;
+        let pooled_dim = if cfg.global_rings > 0 {
+            cfg.global_channels
+        } else {
+            cfg.global_dim
+        };
         let global_mlp = Mlp::new(
             pb,
             "global_mlp",
-            [cfg.global_channels, cfg.global_hidden, cfg.global_dim],
+            [cfg.global_channels, cfg.global_hidden, pooled_dim],
         )?;
         let gem_p = pb.var("gem_p", &[1], crate::layers::Init::Const(cfg.gem_p))?;
+        let ring_proj = if cfg.global_rings > 0 {
+            let cin = cfg.global_rings * pooled_dim;
+            Some(Linear::new(pb, "ring_proj", cin, cfg.global_dim)?)
+        } else {
+            None
+        };
         let global_bn = if cfg.global_bn {
             Some(BatchNorm::new(pb, "global_bn", cfg.global_dim)?)
         } else {
@@ -263,6 +290,7 @@ impl Net {
             global,
             global_mlp,
             gem_p,
+            ring_proj,
             global_bn,
             local,
             desc: Mlp::new(pb, "desc_mlp", [lc, cfg.desc_hidden, cfg.desc_dim])?,
@@ -336,6 +364,22 @@ fn keypoint_positions(
     Tensor::cat(&[(&r * theta.cos()?)?, (&r * theta.sin()?)?, z], 1)
 }
 
+/// Each site's segment b·rings + ring, the ring of its cell centre's horizontal range (equal
+/// bands out to the quantisation radius; sites beyond it fall in the last).
+fn ring_index(cells: &CoordSet, quant: &Quantisation, rings: usize) -> Vec<u32> {
+    let band = quant.radius as f64 / rings as f64;
+    let half = cells.stride as f64 / 2.0;
+    cells
+        .coords
+        .iter()
+        .map(|c| {
+            let r = (c[2] as f64 + half) * quant.steps[1] as f64;
+            let ring = ((r / band).floor().max(0.0) as usize).min(rings - 1);
+            (c[0] as usize * rings + ring) as u32
+        })
+        .collect()
+}
+
 pub(crate) struct Branches {
     submap: Net,
     lidar: Net,
@@ -383,7 +427,18 @@ impl Branches {
 
         let g = net.global.forward(&feats)?;
         let gf = net.global_mlp.forward(&g.feats)?;
-        let global = gem(&gf, &net.gem_p, cfg.gem_eps, &g.coords).map_err(ce)?;
+        let global = match &net.ring_proj {
+            Some(proj) => {
+                let rings = ring_index(&g.coords, &cfg.quant, cfg.global_rings);
+                let b = g.coords.batch_size();
+                let pooled =
+                    gem_segments(&gf, &net.gem_p, cfg.gem_eps, &rings, b * cfg.global_rings)
+                        .and_then(|t| t.reshape((b, ())))
+                        .map_err(ce)?;
+                proj.forward(&pooled).map_err(ce)?
+            }
+            None => gem(&gf, &net.gem_p, cfg.gem_eps, &g.coords).map_err(ce)?,
+        };
         let global = match &net.global_bn {
             Some(bn) => bn.forward(&global, train)?,
             None => global,

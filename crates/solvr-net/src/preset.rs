@@ -16,17 +16,21 @@ pub enum Preset {
     SmallShared,
     /// `small-shared` with 3³ strided convolutions instead of 2³.
     SmallSharedK3,
+    /// `small-shared` with the global head pooled per ring (8 bands of 5 m) from the stride-16
+    /// level instead of over the whole cloud from stride 32.
+    SmallSharedRings,
     /// Half the paper's backbone channels.
     Medium,
     MediumShared,
 }
 
 impl Preset {
-    pub const ALL: [Preset; 6] = [
+    pub const ALL: [Preset; 7] = [
         Preset::Paper,
         Preset::Small,
         Preset::SmallShared,
         Preset::SmallSharedK3,
+        Preset::SmallSharedRings,
         Preset::Medium,
         Preset::MediumShared,
     ];
@@ -37,6 +41,7 @@ impl Preset {
             Preset::Small => "small",
             Preset::SmallShared => "small-shared",
             Preset::SmallSharedK3 => "small-shared-k3",
+            Preset::SmallSharedRings => "small-shared-rings",
             Preset::Medium => "medium",
             Preset::MediumShared => "medium-shared",
         }
@@ -57,6 +62,12 @@ impl Preset {
             Preset::SmallSharedK3 => named(ModelConfig {
                 shared_branches: true,
                 down_kernel: 3,
+                ..ModelConfig::small()
+            }),
+            Preset::SmallSharedRings => named(ModelConfig {
+                shared_branches: true,
+                global_levels: [4, 7],
+                global_rings: 8,
                 ..ModelConfig::small()
             }),
             Preset::Medium => ModelConfig::medium(),

@@ -303,3 +303,56 @@ fn global_descriptor_is_unit_and_independent_of_its_batch() {
         assert!((x - y).abs() < 1e-5, "{x} vs {y}");
     }
 }
+
+/// The ring-pooled global head: unit length, independent of its batch, and it tells apart two
+/// scenes made of the same structures at different ranges, which one GeM over the cloud
+/// barely does.
+#[test]
+fn ring_pooled_global_head_keeps_range_layout() {
+    let model = Model::new(solvr_net::Preset::SmallSharedRings.config(), 2).unwrap();
+    let (a, b) = (scene(1, 3000), scene(2, 2000));
+    let alone: Vec<f32> = model
+        .forward(std::slice::from_ref(&a), Branch::Lidar, false)
+        .unwrap()
+        .global
+        .to_vec2::<f32>()
+        .unwrap()
+        .remove(0);
+    let pair: Vec<Vec<f32>> = model
+        .forward(&[a.clone(), b], Branch::Lidar, false)
+        .unwrap()
+        .global
+        .to_vec2()
+        .unwrap();
+    let norm: f32 = alone.iter().map(|v| v * v).sum::<f32>().sqrt();
+    assert!((norm - 1.0).abs() < 1e-5, "{norm}");
+    for (x, y) in alone.iter().zip(&pair[0]) {
+        assert!((x - y).abs() < 1e-5, "{x} vs {y}");
+    }
+    // The same cloud pushed out by 12 m (radially, as seen from the sensor): same structures,
+    // other rings.
+    let far = PointCloud::new(
+        a.points
+            .iter()
+            .map(|p| {
+                let r = (p[0] * p[0] + p[1] * p[1]).sqrt().max(1e-3);
+                let k = (r + 12.0) / r;
+                [p[0] * k, p[1] * k, p[2]]
+            })
+            .collect(),
+    );
+    let dist = |m: &Model| {
+        let (u, v) = (
+            m.describe(&a, Branch::Lidar).unwrap().global,
+            m.describe(&far, Branch::Lidar).unwrap().global,
+        );
+        u.iter()
+            .zip(&v)
+            .map(|(x, y)| (x - y).powi(2))
+            .sum::<f32>()
+            .sqrt()
+    };
+    let gem_model = Model::new(solvr_net::Preset::SmallShared.config(), 2).unwrap();
+    let (rings, gem) = (dist(&model), dist(&gem_model));
+    assert!(rings > 2.0 * gem, "rings {rings} vs gem {gem}");
+}
