@@ -15,7 +15,7 @@ pub mod hash;
 pub mod image;
 pub mod kdtree;
 pub mod keypoints;
-pub mod pipeline;
+mod prefetch;
 pub mod se3;
 pub mod voxel;
 
@@ -26,4 +26,5 @@ pub use error::{Error, Result};
 pub use image::Gray8;
 pub use kdtree::KdTree3;
 pub use keypoints::{Keypoints, KeypointsRef};
+pub use prefetch::prefetch;
 pub use se3::Iso3;

@@ -118,20 +118,6 @@ pub trait Sequence: Send + Sync {
     }
 }
 
-/// Splits a `PATH[:SEQ]` dataset argument; a colon that is part of an existing path is not a
-/// separator.
-pub fn split_dataset_spec(s: &str) -> (PathBuf, Option<String>) {
-    if Path::new(s).exists() {
-        return (PathBuf::from(s), None);
-    }
-    match s.rsplit_once(':') {
-        Some((p, q)) if !q.contains('/') && !q.is_empty() => {
-            (PathBuf::from(p), Some(q.to_string()))
-        }
-        _ => (PathBuf::from(s), None),
-    }
-}
-
 /// Frames of `frames` that have a scan, each at least `spacing_m` from the previously kept one
 /// (EgoNN's rule for map scans).
 pub fn spaced_lidar_frames(
@@ -245,36 +231,77 @@ pub fn write_cloud(path: &Path, cloud: &PointCloud) -> Result<()> {
     }
 }
 
-/// Which dataset a pipeline run reads (the `[dataset]` section of the configuration).
-#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct DatasetConfig {
-    /// Dataset folder; empty = none chosen.
-    pub path: String,
-    /// Sequence or drive (`06`, `0005`); empty = the only one present.
-    pub seq: String,
-    /// `auto` (detect from the folder), `kitti`, `kitti360` or `kitti-raw`.
-    pub format: String,
+/// Which dataset a command reads: a folder, the sequence in it, and its format when detection
+/// is not wanted. Every command names its datasets with it: the CLI's dataset arguments
+/// (`FOLDER --seq S --format F`) and its `PATH[:SEQ]` options are two spellings of one value.
+#[derive(Clone, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct DatasetSpec {
+    pub path: PathBuf,
+    /// Sequence or drive (`06`, `0005`); `None`: the only one present.
+    pub seq: Option<String>,
+    /// `None`: detected from the folder.
+    pub format: Option<Format>,
 }
 
-impl Default for DatasetConfig {
-    fn default() -> Self {
+impl DatasetSpec {
+    pub fn new(path: impl Into<PathBuf>, seq: Option<String>, format: Option<Format>) -> Self {
         Self {
-            path: String::new(),
-            seq: String::new(),
-            format: "auto".into(),
+            path: path.into(),
+            seq,
+            format,
         }
+    }
+
+    pub fn open(&self) -> Result<Box<dyn Sequence>> {
+        open(&self.path, self.seq.as_deref(), self.format)
     }
 }
 
-impl DatasetConfig {
-    /// Opens the configured dataset.
-    pub fn open(&self) -> Result<Box<dyn Sequence>> {
-        let format = match self.format.as_str() {
-            "" | "auto" => None,
-            f => Some(f.parse()?),
-        };
-        let seq = (!self.seq.is_empty()).then_some(self.seq.as_str());
-        open(Path::new(&self.path), seq, format)
+/// `PATH[:SEQ]`; a colon that is part of an existing path is not a separator.
+impl std::str::FromStr for DatasetSpec {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        if s.is_empty() {
+            return Err(Error::invalid("empty dataset path"));
+        }
+        if Path::new(s).exists() {
+            return Ok(Self::new(s, None, None));
+        }
+        Ok(match s.rsplit_once(':') {
+            Some((p, q)) if !q.contains('/') && !q.is_empty() => {
+                Self::new(p, Some(q.to_string()), None)
+            }
+            _ => Self::new(s, None, None),
+        })
+    }
+}
+
+impl fmt::Display for DatasetSpec {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}", self.path.display())?;
+        if let Some(s) = &self.seq {
+            write!(f, ":{s}")?;
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn dataset_specs_split_at_the_last_colon_unless_the_path_exists() {
+        let s: DatasetSpec = "/data/kitti:06".parse().unwrap();
+        assert_eq!(s, DatasetSpec::new("/data/kitti", Some("06".into()), None));
+        assert_eq!(s.to_string(), "/data/kitti:06");
+        let plain: DatasetSpec = "/data/kitti".parse().unwrap();
+        assert_eq!(plain.seq, None);
+        let dir = tempfile::tempdir().unwrap();
+        let odd = dir.path().join("a:b");
+        std::fs::create_dir(&odd).unwrap();
+        let whole: DatasetSpec = odd.to_str().unwrap().parse().unwrap();
+        assert_eq!((whole.path, whole.seq), (odd, None));
+        assert!("".parse::<DatasetSpec>().is_err());
     }
 }

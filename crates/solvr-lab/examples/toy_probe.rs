@@ -20,8 +20,9 @@ fn main() {
     let Args { seed } = Args::parse();
     let t = Instant::now();
     let set = toy_town(seed, &ToyConfig::default());
-    let pts =
-        |v: &[solvr_train::Place]| v.iter().map(|p| p.cloud.len()).sum::<usize>() / v.len().max(1);
+    let pts = |v: &[solvr_train::PosedCloud]| {
+        v.iter().map(|p| p.cloud.len()).sum::<usize>() / v.len().max(1)
+    };
     println!(
         "toy/{seed}: {} submaps (mean {} pts), {} scans (mean {} pts), built in {:.2} s",
         set.submaps.len(),

@@ -34,7 +34,7 @@ fn main() -> anyhow::Result<()> {
             use rayon::prelude::*;
             use solvr_place::scancontext::{ScanContext, ScanContextConfig};
             let sc_cfg = ScanContextConfig::default();
-            let sc = |ps: &[solvr_train::Place]| -> Vec<ScanContext> {
+            let sc = |ps: &[solvr_train::PosedCloud]| -> Vec<ScanContext> {
                 ps.par_iter()
                     .map(|p| ScanContext::new(&p.cloud, &sc_cfg))
                     .collect()

@@ -12,7 +12,7 @@ use clap::Parser;
 use nalgebra::{UnitQuaternion, Vector3};
 use solvr_core::{Iso3, PointCloud, se3};
 use solvr_net::{Branch, Model};
-use solvr_train::Place;
+use solvr_train::PosedCloud;
 use solvr_train::recall::{l2_sq, recall_at_1, recall_of};
 use solvr_train::sources::default_sim_set;
 use solvr_train::trainer::{globals, set_globals};
@@ -52,7 +52,7 @@ fn main() -> anyhow::Result<()> {
     for seed in seeds {
         let set = default_sim_set(seed)?;
         let (qp, dp) = set.positions();
-        let world_yawed = |ps: &[Place]| -> Vec<PointCloud> {
+        let world_yawed = |ps: &[PosedCloud]| -> Vec<PointCloud> {
             ps.iter()
                 .map(|p| p.cloud.transformed(&yaw(se3::yaw(&p.world_from_frame))))
                 .collect()

@@ -78,7 +78,7 @@ impl SubmapStream {
             build(&mut |i| depth_of(i))?
         } else {
             // The next frame's depth is computed while this one is fused.
-            solvr_core::pipeline::prefetch(n, depth_of, build)?
+            solvr_core::prefetch(n, depth_of, build)?
         };
         for s in &mut report.submaps {
             s.ref_frame += first;

@@ -5,12 +5,12 @@ use solvr_core::{Iso3, PointCloud, Result};
 
 /// A cloud in its own (virtual) LiDAR frame and that frame's world pose.
 #[derive(Clone, Debug)]
-pub struct Place {
+pub struct PosedCloud {
     pub cloud: PointCloud,
     pub world_from_frame: Iso3,
 }
 
-impl Place {
+impl PosedCloud {
     /// The frame's origin in the world.
     pub fn position(&self) -> [f64; 3] {
         let t = self.world_from_frame.translation.vector;
@@ -22,8 +22,8 @@ impl Place {
 #[derive(Clone, Debug)]
 pub struct TrainSet {
     pub name: String,
-    pub submaps: Vec<Place>,
-    pub scans: Vec<Place>,
+    pub submaps: Vec<PosedCloud>,
+    pub scans: Vec<PosedCloud>,
     /// The drive each submap and scan comes from, when the set holds several (a simulated
     /// town's mapping and query runs); `None` for one drive or when unknown.
     pub drives: Option<Drives>,
@@ -37,7 +37,7 @@ pub struct Drives {
 }
 
 /// The place of `places` nearest to the position `t` (world frame), and its distance (m).
-pub fn nearest(places: &[Place], t: &nalgebra::Vector3<f64>) -> Option<(usize, f64)> {
+pub fn nearest(places: &[PosedCloud], t: &nalgebra::Vector3<f64>) -> Option<(usize, f64)> {
     places
         .iter()
         .enumerate()
@@ -47,7 +47,7 @@ pub fn nearest(places: &[Place], t: &nalgebra::Vector3<f64>) -> Option<(usize, f
 
 impl TrainSet {
     /// A set without drive labels.
-    pub fn new(name: impl Into<String>, submaps: Vec<Place>, scans: Vec<Place>) -> Self {
+    pub fn new(name: impl Into<String>, submaps: Vec<PosedCloud>, scans: Vec<PosedCloud>) -> Self {
         Self {
             name: name.into(),
             submaps,
@@ -60,7 +60,7 @@ impl TrainSet {
     /// to the scans' mean vertical), so that distances between them are the evaluation's
     /// ground-plane distances ([`solvr_core::ground::Geometry`]).
     pub fn positions(&self) -> (Vec<[f64; 3]>, Vec<[f64; 3]>) {
-        let poses = |ps: &[Place]| ps.iter().map(|p| p.world_from_frame).collect::<Vec<_>>();
+        let poses = |ps: &[PosedCloud]| ps.iter().map(|p| p.world_from_frame).collect::<Vec<_>>();
         let g = solvr_core::ground::Geometry::new(&poses(&self.submaps), &poses(&self.scans));
         let flat = |v: &[nalgebra::Vector3<f64>]| -> Vec<[f64; 3]> {
             v.iter()
@@ -89,7 +89,7 @@ impl TrainSet {
                 self.name
             );
         };
-        let of = |drive: u8| -> Vec<Place> {
+        let of = |drive: u8| -> Vec<PosedCloud> {
             self.scans
                 .iter()
                 .zip(&d.scans)
@@ -168,8 +168,8 @@ pub fn from_config(
 mod tests {
     use super::*;
 
-    fn place(x: f64) -> Place {
-        Place {
+    fn place(x: f64) -> PosedCloud {
+        PosedCloud {
             cloud: PointCloud::default(),
             world_from_frame: Iso3::translation(x, 0.0, 0.0),
         }
@@ -191,7 +191,7 @@ mod tests {
             scans: vec![0, 1, 0, 1, 1],
         });
         let l2l = set.with_scans_as_anchors().unwrap();
-        let xs = |p: &[Place]| p.iter().map(|p| p.position()[0]).collect::<Vec<_>>();
+        let xs = |p: &[PosedCloud]| p.iter().map(|p| p.position()[0]).collect::<Vec<_>>();
         assert_eq!(xs(&l2l.submaps), [1.0, 3.0, 4.0]);
         assert_eq!(xs(&l2l.scans), [0.0, 2.0]);
         let d = l2l.drives.unwrap();

@@ -26,5 +26,5 @@ pub mod trainer;
 pub mod tuples;
 
 pub use config::TrainConfig;
-pub use dataset::{Place, TrainSet};
+pub use dataset::{PosedCloud, TrainSet};
 pub use trainer::{Event, Summary, train};

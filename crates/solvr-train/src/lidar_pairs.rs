@@ -67,11 +67,11 @@ pub fn draw(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::dataset::{Drives, Place};
+    use crate::dataset::{Drives, PosedCloud};
     use rand::SeedableRng;
 
-    fn place(x: f64) -> Place {
-        Place {
+    fn place(x: f64) -> PosedCloud {
+        PosedCloud {
             cloud: PointCloud::new(vec![[0.0, 0.0, 0.0]]),
             world_from_frame: Iso3::translation(x, 0.0, 0.0),
         }
@@ -113,7 +113,7 @@ mod tests {
             vec![],
             world_from
                 .iter()
-                .map(|w| Place {
+                .map(|w| PosedCloud {
                     cloud: PointCloud::new(vec![]),
                     world_from_frame: *w,
                 })

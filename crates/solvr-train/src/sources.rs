@@ -14,7 +14,7 @@
 //! changed default or a changed algorithm rebuilds. A folder is written under a temporary name
 //! and renamed when complete.
 
-use crate::dataset::{Drives, Place, TrainSet};
+use crate::dataset::{Drives, PosedCloud, TrainSet};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use solvr_core::{Error, Result};
@@ -159,7 +159,7 @@ pub fn label_drives(set: &TrainSet, runs: &[&dyn Sequence]) -> Option<Drives> {
                 .collect()
         })
         .collect();
-    let label = |places: &[Place]| -> Option<Vec<u8>> {
+    let label = |places: &[PosedCloud]| -> Option<Vec<u8>> {
         places
             .iter()
             .map(|p| {
@@ -186,9 +186,9 @@ pub fn sequence_set(
     cache: &Path,
     progress: Progress,
 ) -> Result<TrainSet> {
-    let (path, seq) = solvr_io::split_dataset_spec(spec);
-    let seq = seq.as_deref();
-    let path = path.as_path();
+    let spec: solvr_io::DatasetSpec = spec.parse()?;
+    let seq = spec.seq.as_deref();
+    let path = spec.path.as_path();
     let canon = path.canonicalize().map_err(|e| Error::io(path, e))?;
     let key = format!("seq-{}-{seq:?}", canon.display());
     let name = format!(
@@ -216,10 +216,10 @@ fn build(
         let what = format!("{} scans", run.name());
         let done = std::sync::atomic::AtomicUsize::new(0);
         let recipe = cfg.recipe();
-        let scans: Vec<Option<Place>> = kept
+        let scans: Vec<Option<PosedCloud>> = kept
             .par_iter()
             .map(|&i| {
-                let p = run.lidar(i)?.map(|c| Place {
+                let p = run.lidar(i)?.map(|c| PosedCloud {
                     cloud: recipe.prepare(&c, Branch::Lidar),
                     world_from_frame: run.world_from_velo(i),
                 });
@@ -231,7 +231,7 @@ fn build(
         set.scans.extend(scans.into_iter().flatten());
 
         let subs = run_submaps(*run, &sgm, cfg, progress)?;
-        set.submaps.extend(subs.into_iter().map(|s| Place {
+        set.submaps.extend(subs.into_iter().map(|s| PosedCloud {
             cloud: s.cloud,
             world_from_frame: s.world_from_vvelo,
         }));
@@ -393,10 +393,10 @@ fn write_set(dir: &Path, set: &TrainSet) -> Result<()> {
     })
 }
 
-fn read_places(dir: &Path, sub: &str) -> Result<Vec<Place>> {
+fn read_places(dir: &Path, sub: &str) -> Result<Vec<PosedCloud>> {
     Ok(solvr_io::posed::read_posed(dir, sub)?
         .into_iter()
-        .map(|(cloud, world_from_frame)| Place {
+        .map(|(cloud, world_from_frame)| PosedCloud {
             cloud,
             world_from_frame,
         })
@@ -459,7 +459,7 @@ mod tests {
         let pose = mapping.world_from_velo(kept[1]);
         let set = TrainSet {
             name: "t".into(),
-            submaps: vec![Place {
+            submaps: vec![PosedCloud {
                 cloud: cloud.clone(),
                 world_from_frame: pose,
             }],
@@ -500,7 +500,7 @@ mod tests {
         for (a, b) in one.iter().zip(&two) {
             assert_eq!(a.cloud.points, b.cloud.points);
         }
-        let centre = |p: &Place| p.world_from_frame.translation.vector;
+        let centre = |p: &PosedCloud| p.world_from_frame.translation.vector;
         let late = centre(&two[one.len()]);
         let nearest = one
             .iter()
@@ -514,7 +514,7 @@ mod tests {
     fn drives_are_labelled_by_their_frames_and_split_for_validation() {
         let town = one_block();
         let (_, mapping, query) = solvr_sim::town_runs(5, &town, 12).unwrap();
-        let at = |run: &dyn Sequence, i: usize| Place {
+        let at = |run: &dyn Sequence, i: usize| PosedCloud {
             cloud: PointCloud::new(vec![[1.0, 0.0, 0.0]]),
             // The cache's text precision moves a pose by far less than the tolerance.
             world_from_frame: Iso3::from_parts(
@@ -542,7 +542,7 @@ mod tests {
             vec![(vec![0, 1, 2], vec![0, 1, 2])]
         );
         // A place on neither run's trajectory leaves the set unlabelled.
-        set.scans.push(Place {
+        set.scans.push(PosedCloud {
             cloud: PointCloud::new(vec![[1.0, 0.0, 0.0]]),
             world_from_frame: Iso3::translation(1e4, 0.0, 0.0),
         });

@@ -6,7 +6,7 @@
 //! window's middle pose — the geometry the real pipeline produces, not its noise.
 
 use crate::augment::normal;
-use crate::dataset::{Place, TrainSet};
+use crate::dataset::{PosedCloud, TrainSet};
 use nalgebra::{Translation3, UnitQuaternion, Vector3};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -236,7 +236,7 @@ pub fn toy_town(seed: u64, cfg: &ToyConfig) -> TrainSet {
             &mut rng,
         );
         let cloud = voxel_downsample(&PointCloud::new(pts), cfg.voxel);
-        scans.push(Place {
+        scans.push(PosedCloud {
             cloud,
             world_from_frame: world_from_velo,
         });
@@ -265,7 +265,7 @@ pub fn toy_town(seed: u64, cfg: &ToyConfig) -> TrainSet {
             pts.extend(PointCloud::new(cam_pts).transformed(&vvelo_from_cam).points);
         }
         let cloud = voxel_downsample(&PointCloud::new(pts).cropped_xy(cfg.radius), cfg.voxel);
-        submaps.push(Place {
+        submaps.push(PosedCloud {
             cloud,
             world_from_frame: world_from_vvelo,
         });

@@ -13,7 +13,7 @@ use crate::augment::{augment, pair_motion};
 use crate::checkpoint::{self, State};
 use crate::config::GlobalLoss;
 use crate::config::TrainConfig;
-use crate::dataset::{Place, TrainSet};
+use crate::dataset::{PosedCloud, TrainSet};
 use crate::inlier::cached_table;
 use crate::lidar_pairs;
 use crate::losses::{
@@ -237,7 +237,7 @@ pub fn set_globals(
     chunk: usize,
     train: bool,
 ) -> Result<(Vec<Vec<f32>>, Vec<Vec<f32>>)> {
-    let clouds = |ps: &[Place]| ps.iter().map(|p| p.cloud.clone()).collect::<Vec<_>>();
+    let clouds = |ps: &[PosedCloud]| ps.iter().map(|p| p.cloud.clone()).collect::<Vec<_>>();
     Ok((
         globals(model, &clouds(&set.submaps), Branch::Submap, chunk, train)?,
         globals(model, &clouds(&set.scans), Branch::Lidar, chunk, train)?,

@@ -20,7 +20,7 @@ pub struct Thresholds {
     pub alpha_pr: f32,
     pub alpha_reg: f32,
     pub negative_dist: f64,
-    /// Place-recognition positives lie within this distance (m); at most `negative_dist`.
+    /// PosedCloud-recognition positives lie within this distance (m); at most `negative_dist`.
     pub positive_max_dist: f64,
 }
 

@@ -1,7 +1,8 @@
 //! The dataset every reading command takes: a folder, the sequence in it, and its format when
-//! detection is not wanted. One definition, so the commands name and check it alike.
+//! detection is not wanted — `solvr_io::DatasetSpec` as positional arguments (`eval`'s
+//! `--map PATH:SEQ` is the same value in one word).
 
-use solvr_io::{Format, Sequence};
+use solvr_io::{DatasetSpec, Format, Sequence};
 use std::path::PathBuf;
 
 #[derive(clap::Args, Clone, Debug)]
@@ -17,7 +18,11 @@ pub struct DatasetArgs {
 }
 
 impl DatasetArgs {
+    pub fn spec(&self) -> DatasetSpec {
+        DatasetSpec::new(&self.dataset, self.seq.clone(), self.format)
+    }
+
     pub fn open(&self) -> solvr_core::Result<Box<dyn Sequence>> {
-        solvr_io::open(&self.dataset, self.seq.as_deref(), self.format)
+        self.spec().open()
     }
 }

@@ -3,7 +3,7 @@
 use crate::progress::bar;
 use anyhow::Context;
 use solvr_eval::{EvalReport, Observer, Plan, QuerySource, pooled, report};
-use solvr_io::Sequence;
+use solvr_io::{DatasetSpec, Sequence};
 use solvr_localize::Method;
 use solvr_place::DescriptorKind;
 use solvr_submap::Mode;
@@ -21,10 +21,10 @@ pub enum DepthSource {
 pub struct Args {
     /// Map dataset, `PATH[:SEQ]` (its LiDAR scans form the database).
     #[arg(long, required_unless_present = "sim_seeds")]
-    pub map: Option<String>,
+    pub map: Option<DatasetSpec>,
     /// Query dataset, `PATH[:SEQ]` (its stereo submaps are the queries); may equal --map.
     #[arg(long, required_unless_present = "sim_seeds")]
-    pub query: Option<String>,
+    pub query: Option<DatasetSpec>,
     /// Evaluate on freshly simulated towns instead: for each seed, the two runs
     /// `solvr simulate --seed S` writes, rendered in memory with the same sensor noise (map =
     /// sequence 00's LiDAR, queries = sequence 01), pooled over the towns with a per-town
@@ -90,9 +90,8 @@ pub struct Args {
     pub json: bool,
 }
 
-pub fn open(s: &str) -> anyhow::Result<Box<dyn Sequence>> {
-    let (p, seq) = solvr_io::split_dataset_spec(s);
-    solvr_io::open(&p, seq.as_deref(), None).with_context(|| format!("opening dataset {s}"))
+fn open(s: &DatasetSpec) -> anyhow::Result<Box<dyn Sequence>> {
+    s.open().with_context(|| format!("opening dataset {s}"))
 }
 
 /// Progress bars and lines on stderr; nothing with `quiet` (`--json`) but the bars, which
