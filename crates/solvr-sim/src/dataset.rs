@@ -247,7 +247,34 @@ pub fn write_dataset(
         town: sim.town.stats.clone(),
         ..SimReport::default()
     };
-    for (d, dh) in revisit_distances(&sim.runs) {
+    count_revisits(&sim.runs, &mut report);
+    std::fs::create_dir_all(out.join("poses")).map_err(|e| Error::io(out.join("poses"), e))?;
+    let mut tally = RenderTally::default();
+    for id in [RunId::Mapping, RunId::Query] {
+        if !sim.run(id).is_empty() {
+            write_run(out, &sim, id, &mut tally, progress)?;
+        }
+    }
+    let frames = (report.frames_mapping + report.frames_query) as f64;
+    if cfg.write_lidar {
+        report.lidar_fps = frames / tally.lidar_s.max(1e-9);
+        report.lidar_points_mean = tally.points as f64 / frames;
+    }
+    if cfg.write_stereo {
+        report.stereo_fps = frames / tally.stereo_s.max(1e-9);
+    }
+    if cfg.surface_spacing > 0.0 {
+        let surface = sim.surface_samples(cfg.surface_spacing, cfg.surface_radius);
+        report.surface_points = surface.len();
+        solvr_io::ply::write_ply(&out.join("gt_surface.ply"), &surface, &[])?;
+    }
+    report.seconds = t0.elapsed().as_secs_f64();
+    write_metadata(out, &sim, &report)?;
+    Ok(report)
+}
+
+fn count_revisits(runs: &Runs, report: &mut SimReport) {
+    for (d, dh) in revisit_distances(runs) {
         match d {
             d if d <= 5.0 => report.revisits_0_5m += 1,
             d if d <= 20.0 => report.revisits_5_20m += 1,
@@ -257,78 +284,102 @@ pub fn write_dataset(
             report.reverse_within_20m += 1;
         }
     }
-    std::fs::create_dir_all(out.join("poses")).map_err(|e| Error::io(out.join("poses"), e))?;
-    let (mut lidar_s, mut stereo_s, mut points) = (0.0, 0.0, 0usize);
-    let mut done = 0;
-    for id in [RunId::Mapping, RunId::Query] {
-        let run = sim.run(id);
-        if run.is_empty() {
-            continue;
-        }
-        let seq = out.join("sequences").join(id.sequence());
-        let mut dirs = vec![];
-        if cfg.write_lidar {
-            dirs.push("velodyne");
-        }
-        if cfg.write_stereo {
-            dirs.extend(["image_0", "image_1"]);
-            if cfg.write_depth {
-                dirs.push("depth_0");
-            }
-        }
-        for d in dirs.iter().map(|d| seq.join(d)).chain([seq.clone()]) {
-            std::fs::create_dir_all(&d).map_err(|e| Error::io(&d, e))?;
-        }
-        solvr_io::kitti::write_calib(&seq.join("calib.txt"), &sim.calib)?;
-        solvr_io::kitti::write_times(&seq.join("times.txt"), &run.times)?;
-        let poses: Vec<Iso3> = (0..run.len()).map(|i| sim.world_from_cam(id, i)).collect();
-        solvr_io::trajectory::write_kitti(
-            &out.join("poses").join(format!("{}.txt", id.sequence())),
-            &poses,
-        )?;
-        for i in 0..run.len() {
-            let name = format!("{i:06}");
-            if cfg.write_lidar {
-                let t = Instant::now();
-                let scan = sim.lidar(id, i);
-                lidar_s += t.elapsed().as_secs_f64();
-                points += scan.len();
-                solvr_io::bin::write_bin(&seq.join("velodyne").join(format!("{name}.bin")), &scan)?;
-            }
-            if cfg.write_stereo {
-                let t = Instant::now();
-                let st = sim.stereo(id, i);
-                stereo_s += t.elapsed().as_secs_f64();
-                write_stereo(&seq, &name, &st, cfg.write_depth)?;
-            }
-            done += 1;
-            progress(done);
-        }
+}
+
+/// Rendering time, LiDAR points and frames so far, over both runs.
+#[derive(Default)]
+struct RenderTally {
+    lidar_s: f64,
+    stereo_s: f64,
+    points: usize,
+    done: usize,
+}
+
+/// One run's sequence folder (calibration, times, frames) and its poses file.
+fn write_run(
+    out: &Path,
+    sim: &Simulation,
+    id: RunId,
+    tally: &mut RenderTally,
+    progress: &(dyn Fn(usize) + Sync),
+) -> Result<()> {
+    let cfg = &sim.config;
+    let run = sim.run(id);
+    let seq = out.join("sequences").join(id.sequence());
+    for d in sequence_dirs(cfg)
+        .iter()
+        .map(|d| seq.join(d))
+        .chain([seq.clone()])
+    {
+        std::fs::create_dir_all(&d).map_err(|e| Error::io(&d, e))?;
     }
-    let frames = (report.frames_mapping + report.frames_query) as f64;
+    solvr_io::kitti::write_calib(&seq.join("calib.txt"), &sim.calib)?;
+    solvr_io::kitti::write_times(&seq.join("times.txt"), &run.times)?;
+    let poses: Vec<Iso3> = (0..run.len()).map(|i| sim.world_from_cam(id, i)).collect();
+    solvr_io::trajectory::write_kitti(
+        &out.join("poses").join(format!("{}.txt", id.sequence())),
+        &poses,
+    )?;
+    for i in 0..run.len() {
+        write_frame(&seq, sim, id, i, tally)?;
+        tally.done += 1;
+        progress(tally.done);
+    }
+    Ok(())
+}
+
+/// The frame folders of a sequence for the sensors `cfg` writes.
+fn sequence_dirs(cfg: &SimConfig) -> Vec<&'static str> {
+    let mut dirs = vec![];
     if cfg.write_lidar {
-        report.lidar_fps = frames / lidar_s.max(1e-9);
-        report.lidar_points_mean = points as f64 / frames;
+        dirs.push("velodyne");
     }
     if cfg.write_stereo {
-        report.stereo_fps = frames / stereo_s.max(1e-9);
+        dirs.extend(["image_0", "image_1"]);
+        if cfg.write_depth {
+            dirs.push("depth_0");
+        }
     }
-    if cfg.surface_spacing > 0.0 {
-        let surface = sim.surface_samples(cfg.surface_spacing, cfg.surface_radius);
-        report.surface_points = surface.len();
-        solvr_io::ply::write_ply(&out.join("gt_surface.ply"), &surface, &[])?;
+    dirs
+}
+
+/// Renders and writes frame `i` of run `id`, timing the rendering alone.
+fn write_frame(
+    seq: &Path,
+    sim: &Simulation,
+    id: RunId,
+    i: usize,
+    tally: &mut RenderTally,
+) -> Result<()> {
+    let cfg = &sim.config;
+    let name = format!("{i:06}");
+    if cfg.write_lidar {
+        let t = Instant::now();
+        let scan = sim.lidar(id, i);
+        tally.lidar_s += t.elapsed().as_secs_f64();
+        tally.points += scan.len();
+        solvr_io::bin::write_bin(&seq.join("velodyne").join(format!("{name}.bin")), &scan)?;
     }
-    report.seconds = t0.elapsed().as_secs_f64();
+    if cfg.write_stereo {
+        let t = Instant::now();
+        let st = sim.stereo(id, i);
+        tally.stereo_s += t.elapsed().as_secs_f64();
+        write_stereo(seq, &name, &st, cfg.write_depth)?;
+    }
+    Ok(())
+}
+
+/// `sim.json`: the configuration, the report and the world frame.
+fn write_metadata(out: &Path, sim: &Simulation, report: &SimReport) -> Result<()> {
     let meta = serde_json::json!({
-        "config": cfg,
+        "config": &sim.config,
         "report": report,
         "depth_png": "uint16 millimetres, 0 = no surface or beyond 65.535 m",
         "world_frame": "cam0 of frame 0 of sequence 00 (both runs share it)",
         "town_from_world": solvr_core::se3::iso_to_4x4(&sim.runs.town_from_world),
     });
     let text = serde_json::to_string_pretty(&meta).map_err(|e| Error::invalid(e.to_string()))?;
-    solvr_core::atomic::write_atomic(out.join("sim.json"), text.as_bytes())?;
-    Ok(report)
+    solvr_core::atomic::write_atomic(out.join("sim.json"), text.as_bytes())
 }
 
 fn write_stereo(seq: &Path, name: &str, st: &StereoFrame, depth: bool) -> Result<()> {

@@ -145,153 +145,24 @@ pub struct Layout {
 impl Layout {
     pub fn generate(rng: &mut ChaCha8Rng, cfg: &TownConfig) -> Layout {
         let (nx, ny) = (cfg.blocks_x.max(1), cfg.blocks_y.max(1));
-        // Grid lines 0..=nx+2: streets on 1..=nx+1, outskirts blocks in the first and last cells.
-        let lines = |n: usize, rng: &mut ChaCha8Rng| {
-            let mut v = vec![0.0];
-            for _ in 0..n + 2 {
-                let last = *v.last().unwrap();
-                v.push(last + rng.random_range(cfg.block_min..=cfg.block_max.max(cfg.block_min)));
-            }
-            let mid = 0.5 * (v[0] + v[v.len() - 1]);
-            v.iter().map(|x| x - mid).collect::<Vec<f64>>()
+        let xs = grid_lines(nx, cfg, rng);
+        let ys = grid_lines(ny, cfg, rng);
+        let grid = Grid {
+            nx,
+            ny,
+            gx: xs.len(),
+            gy: ys.len(),
         };
-        let xs = lines(nx, rng);
-        let ys = lines(ny, rng);
-        let (gx, gy) = (xs.len(), ys.len());
-        let id = |i: usize, j: usize| j * gx + i;
-        let mut nodes = vec![[0.0; 2]; gx * gy];
-        for j in 0..gy {
-            for i in 0..gx {
-                let jit = cfg.jitter.max(0.0);
-                let (dx, dy) = if jit > 0.0 {
-                    (rng.random_range(-jit..=jit), rng.random_range(-jit..=jit))
-                } else {
-                    (0.0, 0.0)
-                };
-                nodes[id(i, j)] = [xs[i] + dx, ys[j] + dy];
-            }
-        }
-        let cross_section = |rng: &mut ChaCha8Rng| {
-            let lanes = if rng.random_bool(0.25) { 2 } else { 1 };
-            let lane_width = rng.random_range(2.9..3.5);
-            let parking = if rng.random_bool(0.8) { 2.2 } else { 0.0 };
-            (
-                lanes,
-                lane_width,
-                parking,
-                rng.random_bool(0.5),
-                rng.random_bool(0.6),
-            )
-        };
-        let hline: Vec<_> = (0..gy).map(|_| cross_section(rng)).collect();
-        let vline: Vec<_> = (0..gx).map(|_| cross_section(rng)).collect();
-        let make = |a, b, cs: (usize, f64, f64, bool, bool)| Edge {
-            a,
-            b,
-            half_width: cs.0 as f64 * cs.1 + cs.2,
-            lanes: cs.0,
-            lane_width: cs.1,
-            parking: cs.2,
-            street_trees: cs.3,
-            lamps: cs.4,
-        };
-        // Candidate edges keyed by grid position, so blocks can find the street along each side.
-        let mut hedge = vec![None; gx * gy];
-        let mut vedge = vec![None; gx * gy];
-        let mut edges = Vec::new();
-        for j in 1..=ny + 1 {
-            for i in 1..=nx {
-                hedge[id(i, j)] = Some(edges.len());
-                edges.push(make(id(i, j), id(i + 1, j), hline[j]));
-            }
-        }
-        for i in 1..=nx + 1 {
-            for j in 1..=ny {
-                vedge[id(i, j)] = Some(edges.len());
-                edges.push(make(id(i, j), id(i, j + 1), vline[i]));
-            }
-        }
-        // Remove some inner edges, keeping every node at degree ≥ 3 (or 2 on the ring) and the
-        // network connected.
-        let mut alive = vec![true; edges.len()];
-        let ring = |e: &Edge| {
-            let on = |n: usize| {
-                let (i, j) = (n % gx, n / gx);
-                i == 1 || i == nx + 1 || j == 1 || j == ny + 1
-            };
-            on(e.a) && on(e.b)
-        };
-        let mut order: Vec<usize> = (0..edges.len()).collect();
-        for k in (1..order.len()).rev() {
-            order.swap(k, rng.random_range(0..=k));
-        }
-        for &e in &order {
-            if ring(&edges[e]) || !rng.random_bool(cfg.remove_edge_prob.clamp(0.0, 1.0)) {
-                continue;
-            }
-            let degree = |n: usize, alive: &[bool]| {
-                edges
-                    .iter()
-                    .enumerate()
-                    .filter(|(k, x)| alive[*k] && (x.a == n || x.b == n))
-                    .count()
-            };
-            alive[e] = false;
-            if degree(edges[e].a, &alive) < 3
-                || degree(edges[e].b, &alive) < 3
-                || !connected(&edges, &alive, nodes.len())
-            {
-                alive[e] = true;
-            }
-        }
-        // Compact the edge list.
-        let mut remap = vec![None; edges.len()];
-        let mut kept = Vec::new();
-        for (k, e) in edges.into_iter().enumerate() {
-            if alive[k] {
-                remap[k] = Some(kept.len());
-                kept.push(e);
-            }
-        }
-        let edges = kept;
-        let mut adjacency = vec![Vec::new(); nodes.len()];
-        for (k, e) in edges.iter().enumerate() {
-            adjacency[e.a].push(k);
-            adjacency[e.b].push(k);
-        }
-        let look = |v: &[Option<usize>], n: usize| v[n].and_then(|k| remap[k]);
-        let mut blocks = Vec::new();
-        for j in 0..gy - 1 {
-            for i in 0..gx - 1 {
-                let c = [id(i, j), id(i + 1, j), id(i + 1, j + 1), id(i, j + 1)];
-                let streets = [
-                    look(&hedge, id(i, j)),
-                    look(&vedge, id(i + 1, j)),
-                    look(&hedge, id(i, j + 1)),
-                    look(&vedge, id(i, j)),
-                ];
-                let inner = (1..=nx).contains(&i) && (1..=ny).contains(&j);
-                let r = rng.random_range(0.0..1.0);
-                let style = if inner && r < 0.12 {
-                    BlockStyle::Park
-                } else if r < 0.42 {
-                    BlockStyle::Downtown
-                } else if r < 0.8 {
-                    BlockStyle::Residential
-                } else {
-                    BlockStyle::Industrial
-                };
-                blocks.push(Block {
-                    corners: c.map(|n| nodes[n]),
-                    nodes: c,
-                    streets,
-                    style,
-                    sidewalk: rng.random_range(2.5..4.0),
-                });
-            }
-        }
+        let nodes = jittered_nodes(&grid, &xs, &ys, cfg, rng);
+        let rows: Vec<_> = (0..grid.gy).map(|_| CrossSection::random(rng)).collect();
+        let columns: Vec<_> = (0..grid.gx).map(|_| CrossSection::random(rng)).collect();
+        let (candidates, index) = grid_streets(&grid, &rows, &columns);
+        let alive = prune_streets(&grid, &candidates, nodes.len(), cfg, rng);
+        let (edges, remap) = keep_alive(candidates, &alive);
+        let adjacency = adjacency(&edges, nodes.len());
+        let blocks = grid_blocks(&grid, &nodes, &index, &remap, rng);
         let terrain = Terrain::random(rng, cfg);
-        let extent = [xs[0], ys[0], xs[gx - 1], ys[gy - 1]];
+        let extent = [xs[0], ys[0], xs[grid.gx - 1], ys[grid.gy - 1]];
         Layout {
             nodes,
             edges,
@@ -332,6 +203,240 @@ impl Layout {
             }
         }
         best
+    }
+}
+
+/// The node grid: lines `0..gx` along x and `0..gy` along y. Streets run on lines `1..=nx + 1`
+/// and `1..=ny + 1`; the first and last cells are outskirts blocks, so the town does not end at
+/// the last street.
+struct Grid {
+    nx: usize,
+    ny: usize,
+    gx: usize,
+    gy: usize,
+}
+
+impl Grid {
+    fn id(&self, i: usize, j: usize) -> usize {
+        j * self.gx + i
+    }
+
+    fn on_ring(&self, n: usize) -> bool {
+        let (i, j) = (n % self.gx, n / self.gx);
+        i == 1 || i == self.nx + 1 || j == 1 || j == self.ny + 1
+    }
+}
+
+/// Positions of the `n + 3` grid lines along one axis, centred on 0.
+fn grid_lines(n: usize, cfg: &TownConfig, rng: &mut ChaCha8Rng) -> Vec<f64> {
+    let mut v = vec![0.0];
+    for _ in 0..n + 2 {
+        let last = *v.last().unwrap();
+        v.push(last + rng.random_range(cfg.block_min..=cfg.block_max.max(cfg.block_min)));
+    }
+    let mid = 0.5 * (v[0] + v[v.len() - 1]);
+    v.iter().map(|x| x - mid).collect::<Vec<f64>>()
+}
+
+fn jittered_nodes(
+    grid: &Grid,
+    xs: &[f64],
+    ys: &[f64],
+    cfg: &TownConfig,
+    rng: &mut ChaCha8Rng,
+) -> Vec<[f64; 2]> {
+    let mut nodes = vec![[0.0; 2]; grid.gx * grid.gy];
+    let jit = cfg.jitter.max(0.0);
+    for j in 0..grid.gy {
+        for i in 0..grid.gx {
+            let (dx, dy) = if jit > 0.0 {
+                (rng.random_range(-jit..=jit), rng.random_range(-jit..=jit))
+            } else {
+                (0.0, 0.0)
+            };
+            nodes[grid.id(i, j)] = [xs[i] + dx, ys[j] + dy];
+        }
+    }
+    nodes
+}
+
+/// The cross-section shared by all streets of one grid line.
+#[derive(Clone, Copy)]
+struct CrossSection {
+    lanes: usize,
+    lane_width: f64,
+    parking: f64,
+    street_trees: bool,
+    lamps: bool,
+}
+
+impl CrossSection {
+    fn random(rng: &mut ChaCha8Rng) -> CrossSection {
+        let lanes = if rng.random_bool(0.25) { 2 } else { 1 };
+        let lane_width = rng.random_range(2.9..3.5);
+        let parking = if rng.random_bool(0.8) { 2.2 } else { 0.0 };
+        let street_trees = rng.random_bool(0.5);
+        let lamps = rng.random_bool(0.6);
+        CrossSection {
+            lanes,
+            lane_width,
+            parking,
+            street_trees,
+            lamps,
+        }
+    }
+
+    fn edge(self, a: usize, b: usize) -> Edge {
+        Edge {
+            a,
+            b,
+            half_width: self.lanes as f64 * self.lane_width + self.parking,
+            lanes: self.lanes,
+            lane_width: self.lane_width,
+            parking: self.parking,
+            street_trees: self.street_trees,
+            lamps: self.lamps,
+        }
+    }
+}
+
+/// Candidate streets keyed by the grid position of their first node, so blocks can find the
+/// street along each side.
+struct StreetIndex {
+    along_x: Vec<Option<usize>>,
+    along_y: Vec<Option<usize>>,
+}
+
+/// Every candidate street of the grid.
+fn grid_streets(
+    grid: &Grid,
+    rows: &[CrossSection],
+    columns: &[CrossSection],
+) -> (Vec<Edge>, StreetIndex) {
+    let (nx, ny) = (grid.nx, grid.ny);
+    let id = |i: usize, j: usize| grid.id(i, j);
+    let mut along_x = vec![None; grid.gx * grid.gy];
+    let mut along_y = vec![None; grid.gx * grid.gy];
+    let mut edges = Vec::new();
+    for j in 1..=ny + 1 {
+        for i in 1..=nx {
+            along_x[id(i, j)] = Some(edges.len());
+            edges.push(rows[j].edge(id(i, j), id(i + 1, j)));
+        }
+    }
+    for i in 1..=nx + 1 {
+        for j in 1..=ny {
+            along_y[id(i, j)] = Some(edges.len());
+            edges.push(columns[i].edge(id(i, j), id(i, j + 1)));
+        }
+    }
+    (edges, StreetIndex { along_x, along_y })
+}
+
+/// Which candidate streets survive: some inner ones are removed, keeping every node at degree
+/// ≥ 3 (or 2 on the ring) and the network connected.
+fn prune_streets(
+    grid: &Grid,
+    edges: &[Edge],
+    n_nodes: usize,
+    cfg: &TownConfig,
+    rng: &mut ChaCha8Rng,
+) -> Vec<bool> {
+    let mut alive = vec![true; edges.len()];
+    let mut order: Vec<usize> = (0..edges.len()).collect();
+    for k in (1..order.len()).rev() {
+        order.swap(k, rng.random_range(0..=k));
+    }
+    for &e in &order {
+        let on_ring = grid.on_ring(edges[e].a) && grid.on_ring(edges[e].b);
+        if on_ring || !rng.random_bool(cfg.remove_edge_prob.clamp(0.0, 1.0)) {
+            continue;
+        }
+        alive[e] = false;
+        if degree(edges, &alive, edges[e].a) < 3
+            || degree(edges, &alive, edges[e].b) < 3
+            || !connected(edges, &alive, n_nodes)
+        {
+            alive[e] = true;
+        }
+    }
+    alive
+}
+
+fn degree(edges: &[Edge], alive: &[bool], n: usize) -> usize {
+    edges
+        .iter()
+        .enumerate()
+        .filter(|(k, x)| alive[*k] && (x.a == n || x.b == n))
+        .count()
+}
+
+/// The surviving edges, and for each candidate its index among them.
+fn keep_alive(edges: Vec<Edge>, alive: &[bool]) -> (Vec<Edge>, Vec<Option<usize>>) {
+    let mut remap = vec![None; edges.len()];
+    let mut kept = Vec::new();
+    for (k, e) in edges.into_iter().enumerate() {
+        if alive[k] {
+            remap[k] = Some(kept.len());
+            kept.push(e);
+        }
+    }
+    (kept, remap)
+}
+
+fn adjacency(edges: &[Edge], n_nodes: usize) -> Vec<Vec<usize>> {
+    let mut adjacency = vec![Vec::new(); n_nodes];
+    for (k, e) in edges.iter().enumerate() {
+        adjacency[e.a].push(k);
+        adjacency[e.b].push(k);
+    }
+    adjacency
+}
+
+fn grid_blocks(
+    grid: &Grid,
+    nodes: &[[f64; 2]],
+    index: &StreetIndex,
+    remap: &[Option<usize>],
+    rng: &mut ChaCha8Rng,
+) -> Vec<Block> {
+    let id = |i: usize, j: usize| grid.id(i, j);
+    let look = |v: &[Option<usize>], n: usize| v[n].and_then(|k| remap[k]);
+    let mut blocks = Vec::new();
+    for j in 0..grid.gy - 1 {
+        for i in 0..grid.gx - 1 {
+            let c = [id(i, j), id(i + 1, j), id(i + 1, j + 1), id(i, j + 1)];
+            let sides = [
+                look(&index.along_x, id(i, j)),
+                look(&index.along_y, id(i + 1, j)),
+                look(&index.along_x, id(i, j + 1)),
+                look(&index.along_y, id(i, j)),
+            ];
+            let inner = (1..=grid.nx).contains(&i) && (1..=grid.ny).contains(&j);
+            let style = random_style(inner, rng);
+            blocks.push(Block {
+                corners: c.map(|n| nodes[n]),
+                nodes: c,
+                streets: sides,
+                style,
+                sidewalk: rng.random_range(2.5..4.0),
+            });
+        }
+    }
+    blocks
+}
+
+/// Parks only inside the ring road.
+fn random_style(inner: bool, rng: &mut ChaCha8Rng) -> BlockStyle {
+    let r = rng.random_range(0.0..1.0);
+    if inner && r < 0.12 {
+        BlockStyle::Park
+    } else if r < 0.42 {
+        BlockStyle::Downtown
+    } else if r < 0.8 {
+        BlockStyle::Residential
+    } else {
+        BlockStyle::Industrial
     }
 }
 

@@ -14,6 +14,7 @@
 //! Frames: the town frame has z up (the road near z = 0); the dataset's world frame is the first
 //! camera of the mapping run, as in KITTI odometry (see [`Runs`]).
 
+mod buildings;
 pub mod bvh;
 pub mod dataset;
 pub mod geom;

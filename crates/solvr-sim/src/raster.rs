@@ -4,6 +4,7 @@
 //! so the ground-truth depth is as exact as the LiDAR's ray casting.
 
 use crate::geom::{Tri, V3};
+use nalgebra::Matrix4;
 use rayon::prelude::*;
 use solvr_core::{Calibration, Iso3};
 
@@ -22,78 +23,19 @@ struct ScreenTri {
 /// For each pixel (row-major), the index into `tris` of the visible triangle, or `u32::MAX`.
 pub fn visible_triangles(tris: &[Tri], town_from_cam: &Iso3, calib: &Calibration) -> Vec<u32> {
     let (w, h) = (calib.width, calib.height);
-    let cam_from_town = town_from_cam.inverse().to_homogeneous();
-    let m = |r: usize, c: usize| cam_from_town[(r, c)];
-    let to_cam = |p: V3| {
-        let (x, y, z) = (p.x as f64, p.y as f64, p.z as f64);
-        [
-            m(0, 0) * x + m(0, 1) * y + m(0, 2) * z + m(0, 3),
-            m(1, 0) * x + m(1, 1) * y + m(1, 2) * z + m(1, 3),
-            m(2, 0) * x + m(2, 1) * y + m(2, 2) * z + m(2, 3),
-        ]
-    };
-    let (fx, fy, cx, cy) = (calib.fx, calib.fy, calib.cx, calib.cy);
-    let project = |c: [f64; 3]| [fx * c[0] / c[2] + cx, fy * c[1] / c[2] + cy, 1.0 / c[2]];
+    let camera = Projector::new(town_from_cam, calib);
     let screen: Vec<ScreenTri> = tris
         .par_chunks(2048)
         .enumerate()
         .flat_map_iter(|(chunk, ts)| {
             let mut out = Vec::new();
             for (i, t) in ts.iter().enumerate() {
-                let k = (chunk * 2048 + i) as u32;
-                let c = t.vertices().map(to_cam);
-                if c.iter().all(|p| p[2] < NEAR) {
-                    continue;
-                }
-                // Frustum rejection in camera space (all corners beyond one side plane).
-                let outside = |f: &dyn Fn(&[f64; 3]) -> bool| c.iter().all(f);
-                let (ul, ur) = (-cx / fx, (w as f64 - cx) / fx);
-                let (vt, vb) = (-cy / fy, (h as f64 - cy) / fy);
-                if outside(&|p| p[0] < ul * p[2] - 0.5)
-                    || outside(&|p| p[0] > ur * p[2] + 0.5)
-                    || outside(&|p| p[1] < vt * p[2] - 0.5)
-                    || outside(&|p| p[1] > vb * p[2] + 0.5)
-                {
-                    continue;
-                }
-                // Clip against the near plane (Sutherland–Hodgman, one plane).
-                let mut poly: Vec<[f64; 3]> = Vec::with_capacity(4);
-                for j in 0..3 {
-                    let (a, b) = (c[j], c[(j + 1) % 3]);
-                    if a[2] >= NEAR {
-                        poly.push(a);
-                    }
-                    if (a[2] >= NEAR) != (b[2] >= NEAR) {
-                        let s = (NEAR - a[2]) / (b[2] - a[2]);
-                        poly.push([a[0] + s * (b[0] - a[0]), a[1] + s * (b[1] - a[1]), NEAR]);
-                    }
-                }
-                let q: Vec<[f64; 3]> = poly.into_iter().map(project).collect();
-                for j in 1..q.len().saturating_sub(1) {
-                    let p = [q[0], q[j], q[j + 1]];
-                    let vmin = p[0][1].min(p[1][1]).min(p[2][1]);
-                    let vmax = p[0][1].max(p[1][1]).max(p[2][1]);
-                    let umin = p[0][0].min(p[1][0]).min(p[2][0]);
-                    let umax = p[0][0].max(p[1][0]).max(p[2][0]);
-                    if vmax < -0.5 || vmin > h as f64 || umax < -0.5 || umin > w as f64 {
-                        continue;
-                    }
-                    out.push(ScreenTri { p, k, vmin, vmax });
-                }
+                camera.screen_triangles(t, (chunk * 2048 + i) as u32, &mut out);
             }
             out
         })
         .collect();
-    // Bin the triangles by the bands of rows they touch, so each band reads only its own.
-    let n_bands = h.div_ceil(BAND);
-    let mut bins: Vec<Vec<u32>> = vec![Vec::new(); n_bands];
-    for (i, st) in screen.iter().enumerate() {
-        let b0 = ((st.vmin.max(0.0) / BAND as f64) as usize).min(n_bands - 1);
-        let b1 = ((st.vmax.max(0.0) / BAND as f64) as usize).min(n_bands - 1);
-        for bin in &mut bins[b0..=b1] {
-            bin.push(i as u32);
-        }
-    }
+    let bins = bin_by_band(&screen, h);
     let mut ids = vec![u32::MAX; w * h];
     ids.par_chunks_mut(w * BAND)
         .enumerate()
@@ -106,6 +48,130 @@ pub fn visible_triangles(tris: &[Tri], town_from_cam: &Iso3, calib: &Calibration
             }
         });
     ids
+}
+
+/// One camera's view: town frame to camera frame to pixels.
+struct Projector {
+    cam_from_town: Matrix4<f64>,
+    fx: f64,
+    fy: f64,
+    cx: f64,
+    cy: f64,
+    w: usize,
+    h: usize,
+    /// The frustum's side planes as slopes: u/z at the left and right image edges, v/z at the
+    /// top and bottom.
+    u_left: f64,
+    u_right: f64,
+    v_top: f64,
+    v_bottom: f64,
+}
+
+impl Projector {
+    fn new(town_from_cam: &Iso3, calib: &Calibration) -> Projector {
+        let (w, h) = (calib.width, calib.height);
+        let (fx, fy, cx, cy) = (calib.fx, calib.fy, calib.cx, calib.cy);
+        Projector {
+            cam_from_town: town_from_cam.inverse().to_homogeneous(),
+            fx,
+            fy,
+            cx,
+            cy,
+            w,
+            h,
+            u_left: -cx / fx,
+            u_right: (w as f64 - cx) / fx,
+            v_top: -cy / fy,
+            v_bottom: (h as f64 - cy) / fy,
+        }
+    }
+
+    #[inline]
+    fn to_cam(&self, p: V3) -> [f64; 3] {
+        let m = |r: usize, c: usize| self.cam_from_town[(r, c)];
+        let (x, y, z) = (p.x as f64, p.y as f64, p.z as f64);
+        [
+            m(0, 0) * x + m(0, 1) * y + m(0, 2) * z + m(0, 3),
+            m(1, 0) * x + m(1, 1) * y + m(1, 2) * z + m(1, 3),
+            m(2, 0) * x + m(2, 1) * y + m(2, 2) * z + m(2, 3),
+        ]
+    }
+
+    /// (u, v, 1/z) of a camera-frame point.
+    #[inline]
+    fn project(&self, c: [f64; 3]) -> [f64; 3] {
+        [
+            self.fx * c[0] / c[2] + self.cx,
+            self.fy * c[1] / c[2] + self.cy,
+            1.0 / c[2],
+        ]
+    }
+
+    /// Whether all corners (camera frame) are beyond one side plane of the frustum.
+    #[inline]
+    fn outside_frustum(&self, c: &[[f64; 3]; 3]) -> bool {
+        let outside = |f: &dyn Fn(&[f64; 3]) -> bool| c.iter().all(f);
+        outside(&|p| p[0] < self.u_left * p[2] - 0.5)
+            || outside(&|p| p[0] > self.u_right * p[2] + 0.5)
+            || outside(&|p| p[1] < self.v_top * p[2] - 0.5)
+            || outside(&|p| p[1] > self.v_bottom * p[2] + 0.5)
+    }
+
+    /// Appends to `out` the screen triangles of the part of `t` (index `k`) in front of the
+    /// near plane, unless it is out of view.
+    #[inline]
+    fn screen_triangles(&self, t: &Tri, k: u32, out: &mut Vec<ScreenTri>) {
+        let c = t.vertices().map(|p| self.to_cam(p));
+        if c.iter().all(|p| p[2] < NEAR) || self.outside_frustum(&c) {
+            return;
+        }
+        let q: Vec<[f64; 3]> = clip_near(&c).into_iter().map(|p| self.project(p)).collect();
+        let (w, h) = (self.w as f64, self.h as f64);
+        for j in 1..q.len().saturating_sub(1) {
+            let p = [q[0], q[j], q[j + 1]];
+            let vmin = p[0][1].min(p[1][1]).min(p[2][1]);
+            let vmax = p[0][1].max(p[1][1]).max(p[2][1]);
+            let umin = p[0][0].min(p[1][0]).min(p[2][0]);
+            let umax = p[0][0].max(p[1][0]).max(p[2][0]);
+            if vmax < -0.5 || vmin > h || umax < -0.5 || umin > w {
+                continue;
+            }
+            out.push(ScreenTri { p, k, vmin, vmax });
+        }
+    }
+}
+
+/// The triangle `c` (camera frame) clipped against the near plane (Sutherland–Hodgman, one
+/// plane): a polygon of 0, 3 or 4 corners.
+#[inline]
+fn clip_near(c: &[[f64; 3]; 3]) -> Vec<[f64; 3]> {
+    let mut poly: Vec<[f64; 3]> = Vec::with_capacity(4);
+    for j in 0..3 {
+        let (a, b) = (c[j], c[(j + 1) % 3]);
+        if a[2] >= NEAR {
+            poly.push(a);
+        }
+        if (a[2] >= NEAR) != (b[2] >= NEAR) {
+            let s = (NEAR - a[2]) / (b[2] - a[2]);
+            poly.push([a[0] + s * (b[0] - a[0]), a[1] + s * (b[1] - a[1]), NEAR]);
+        }
+    }
+    poly
+}
+
+/// Indices of the screen triangles touching each band of `BAND` rows, so each band reads only
+/// its own.
+fn bin_by_band(screen: &[ScreenTri], h: usize) -> Vec<Vec<u32>> {
+    let n_bands = h.div_ceil(BAND);
+    let mut bins: Vec<Vec<u32>> = vec![Vec::new(); n_bands];
+    for (i, st) in screen.iter().enumerate() {
+        let b0 = ((st.vmin.max(0.0) / BAND as f64) as usize).min(n_bands - 1);
+        let b1 = ((st.vmax.max(0.0) / BAND as f64) as usize).min(n_bands - 1);
+        for bin in &mut bins[b0..=b1] {
+            bin.push(i as u32);
+        }
+    }
+    bins
 }
 
 fn raster(st: &ScreenTri, v0: usize, v1: usize, w: usize, zbuf: &mut [f64], out: &mut [u32]) {

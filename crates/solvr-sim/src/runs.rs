@@ -76,6 +76,17 @@ struct Leg {
     offset: (f64, f64),
 }
 
+impl Leg {
+    /// Along `edge` from node `from` in the inner lane.
+    fn inner(l: &Layout, edge: usize, from: usize) -> Leg {
+        Leg {
+            edge,
+            from,
+            offset: (inner_lane(l, edge), inner_lane(l, edge)),
+        }
+    }
+}
+
 pub fn plan_runs(town: &Town, cfg: &RunConfig, cam_from_velo: &Iso3) -> Result<Runs> {
     if cfg.frames_mapping == 0 {
         invalid!("the mapping run needs at least one frame");
@@ -118,6 +129,12 @@ pub fn plan_runs(town: &Town, cfg: &RunConfig, cam_from_velo: &Iso3) -> Result<R
 
 fn inner_lane(l: &Layout, e: usize) -> f64 {
     0.5 * l.edges[e].lane_width
+}
+
+/// Offset of the centre of the outermost lane.
+fn outer_lane(l: &Layout, e: usize) -> f64 {
+    let e = &l.edges[e];
+    (e.lanes as f64 - 0.5) * e.lane_width
 }
 
 fn pick_start(l: &Layout, rng: &mut ChaCha8Rng) -> Leg {
@@ -190,10 +207,43 @@ fn choose_next(
 
 fn plan_query(l: &Layout, m: &[Leg], need: f64, rng: &mut ChaCha8Rng) -> Vec<Leg> {
     let m_edges: Vec<usize> = m.iter().map(|g| g.edge).collect();
-    let mut q: Vec<Leg> = Vec::new();
     // The distance the frames actually cover (`need` carries a safety margin).
     let budget = ((need - 60.0) / 1.25).max(10.0);
-    // Part A: a stretch of the mapping route in the same direction, drifting across the lane.
+    let (mut q, end) = drift_along(l, m, budget, rng);
+    // Diverge into streets the mapping run did not take, then come back to a mapping node from
+    // which the route can be driven backwards.
+    let part_a = q.len();
+    let mut used = vec![0usize; l.edges.len()];
+    let here = detour(l, &m_edges, &mut q, &mut used);
+    let dist = dijkstra(l, here);
+    match return_node(l, m, &dist, end, budget) {
+        Some(j) => {
+            let here = drive_to(l, &mut q, here, m[j].from, &dist);
+            drive_back(l, m, &mut q, here, j, budget);
+        }
+        None => {
+            q.truncate(part_a);
+            reverse_legs(l, &mut q);
+        }
+    }
+    // Then anywhere, preferring streets the mapping run has not seen.
+    if leg_len(l, &q) < need {
+        let last = *q.last().unwrap();
+        let node = l.other(last.edge, last.from);
+        let next = choose_next(l, node, last.edge, &used, &m_edges, rng);
+        let first = Leg::inner(l, next, node);
+        let rest = walk(l, first, need - leg_len(l, &q), rng, &m_edges, |e| {
+            inner_lane(l, e)
+        });
+        q.extend(rest);
+    }
+    q
+}
+
+/// Part A of the query: a stretch of the mapping route in the same direction, drifting across
+/// the lane. Also returns the index of the first mapping leg after it.
+fn drift_along(l: &Layout, m: &[Leg], budget: f64, rng: &mut ChaCha8Rng) -> (Vec<Leg>, usize) {
+    let mut q: Vec<Leg> = Vec::new();
     let start = rng.random_range(0..m.len().div_ceil(3).max(1));
     let mut i = start;
     while i < m.len() && leg_len(l, &q) < 0.3 * budget {
@@ -206,93 +256,82 @@ fn plan_query(l: &Layout, m: &[Leg], need: f64, rng: &mut ChaCha8Rng) -> Vec<Leg
         });
         i += 1;
     }
-    // Diverge into streets the mapping run did not take, then come back to a mapping node from
-    // which the route can be driven backwards.
-    let node = l.other(q.last().unwrap().edge, q.last().unwrap().from);
-    let mut used = vec![0usize; l.edges.len()];
+    (q, i)
+}
+
+/// Turns into a street off the mapping route at the end of `q`, if there is one; returns the
+/// node where the query then is.
+fn detour(l: &Layout, m_edges: &[usize], q: &mut Vec<Leg>, used: &mut [usize]) -> usize {
+    let last = *q.last().unwrap();
+    let node = l.other(last.edge, last.from);
     let detour = l.adjacency[node]
         .iter()
         .copied()
-        .find(|e| !m_edges.contains(e) && *e != q.last().unwrap().edge);
-    let part_a = q.len();
-    let mut here = node;
-    if let Some(e) = detour {
-        used[e] += 1;
-        q.push(Leg {
-            edge: e,
-            from: here,
-            offset: (inner_lane(l, e), inner_lane(l, e)),
-        });
-        here = l.other(e, here);
-    }
-    // Mapping nodes: m[j].from is node j; the route reaches node j via legs 0..j.
+        .find(|e| !m_edges.contains(e) && *e != last.edge);
+    let Some(e) = detour else {
+        return node;
+    };
+    used[e] += 1;
+    q.push(Leg::inner(l, e, node));
+    l.other(e, node)
+}
+
+/// The mapping node to rejoin the route at (`m[j].from` for the returned `j`; the route reaches
+/// it via legs `0..j`), given the distances `dist` from where the query is: close, with enough
+/// of the route behind it to drive backwards. None if the nearest such node is far away.
+fn return_node(l: &Layout, m: &[Leg], dist: &[f64], end: usize, budget: f64) -> Option<usize> {
     let nodes: Vec<usize> = m.iter().map(|g| g.from).collect();
-    let dist = dijkstra(l, here);
     let reverse_len = |j: usize| leg_len(l, &m[..j]);
     let target = (1..nodes.len())
-        .filter(|&j| dist[nodes[j]].is_finite() && j > i.min(nodes.len() - 1) / 2)
+        .filter(|&j| dist[nodes[j]].is_finite() && j > end.min(nodes.len() - 1) / 2)
         .min_by(|&a, &b| {
             let score = |j: usize| dist[nodes[j]] + 3.0 * (0.35 * budget - reverse_len(j)).max(0.0);
             score(a).total_cmp(&score(b))
         });
-    // A mapping node far away would spend the query's frames getting there: turn round instead
-    // and drive part A backwards.
-    let target =
-        target.filter(|&j| dist[nodes[j]] <= 0.2 * budget && reverse_len(j) >= 0.1 * budget);
-    if target.is_none() {
-        q.truncate(part_a);
-        for k in (0..part_a).rev() {
-            let g = q[k];
-            let e = &l.edges[g.edge];
-            let o = (e.lanes as f64 - 0.5) * e.lane_width;
-            q.push(Leg {
-                edge: g.edge,
-                from: l.other(g.edge, g.from),
-                offset: (o, o),
-            });
-        }
+    // A mapping node far away would spend the query's frames getting there.
+    target.filter(|&j| dist[nodes[j]] <= 0.2 * budget && reverse_len(j) >= 0.1 * budget)
+}
+
+/// Follows the shortest path from `here` to `target` (`dist`: the distances from `here`);
+/// returns the node reached.
+fn drive_to(l: &Layout, q: &mut Vec<Leg>, here: usize, target: usize, dist: &[f64]) -> usize {
+    let mut here = here;
+    for e in path(l, here, target, dist) {
+        q.push(Leg::inner(l, e, here));
+        here = l.other(e, here);
     }
-    if let Some(j) = target {
-        for e in path(l, here, nodes[j], &dist) {
-            q.push(Leg {
-                edge: e,
-                from: here,
-                offset: (inner_lane(l, e), inner_lane(l, e)),
-            });
-            here = l.other(e, here);
-        }
-        // Part B: the mapping route backwards, on the other side of the street (the outer lane of
-        // wide streets, so some reverse revisits are 5–10 m away).
-        let mut k = j;
-        let stop = leg_len(l, &q) + 0.35 * budget;
-        while k > 0 && leg_len(l, &q) < stop {
-            k -= 1;
-            let e = &l.edges[m[k].edge];
-            let o = (e.lanes as f64 - 0.5) * e.lane_width;
-            q.push(Leg {
-                edge: m[k].edge,
-                from: here,
-                offset: (o, o),
-            });
-            here = l.other(m[k].edge, here);
-        }
-    }
-    // Then anywhere, preferring streets the mapping run has not seen.
-    if leg_len(l, &q) < need {
-        let last = *q.last().unwrap();
-        let node = l.other(last.edge, last.from);
-        let next = choose_next(l, node, last.edge, &used, &m_edges, rng);
-        let first = Leg {
-            edge: next,
-            from: node,
-            offset: (inner_lane(l, next), inner_lane(l, next)),
-        };
-        let rest = walk(l, first, need - leg_len(l, &q), rng, &m_edges, |e| {
-            inner_lane(l, e)
+    here
+}
+
+/// Part B: the mapping route backwards from its node `j`, on the other side of the street (the
+/// outer lane of wide streets, so some reverse revisits are 5–10 m away).
+fn drive_back(l: &Layout, m: &[Leg], q: &mut Vec<Leg>, here: usize, j: usize, budget: f64) {
+    let mut here = here;
+    let mut k = j;
+    let stop = leg_len(l, q) + 0.35 * budget;
+    while k > 0 && leg_len(l, q) < stop {
+        k -= 1;
+        let o = outer_lane(l, m[k].edge);
+        q.push(Leg {
+            edge: m[k].edge,
+            from: here,
+            offset: (o, o),
         });
-        q.extend(rest);
+        here = l.other(m[k].edge, here);
     }
-    q
+}
+
+/// Turns round at the end of `q` and drives all of it backwards in the outer lane.
+fn reverse_legs(l: &Layout, q: &mut Vec<Leg>) {
+    for k in (0..q.len()).rev() {
+        let g = q[k];
+        let o = outer_lane(l, g.edge);
+        q.push(Leg {
+            edge: g.edge,
+            from: l.other(g.edge, g.from),
+            offset: (o, o),
+        });
+    }
 }
 
 fn dijkstra(l: &Layout, src: usize) -> Vec<f64> {

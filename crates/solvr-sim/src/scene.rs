@@ -265,6 +265,40 @@ impl SceneBuilder {
     }
 }
 
+/// A straight line from `a`, `len` long, with unit direction `u` and left normal `n`.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Span {
+    pub a: [f64; 2],
+    pub u: [f64; 2],
+    pub n: [f64; 2],
+    pub len: f64,
+}
+
+impl Span {
+    pub fn new(a: [f64; 2], b: [f64; 2]) -> Span {
+        let len = crate::layout::dist(a, b);
+        let u = [(b[0] - a[0]) / len, (b[1] - a[1]) / len];
+        Span {
+            a,
+            u,
+            n: [-u[1], u[0]],
+            len,
+        }
+    }
+
+    /// The point `s` along the line and `t` to its left.
+    pub fn at(&self, s: f64, t: f64) -> [f64; 2] {
+        [
+            self.a[0] + self.u[0] * s + self.n[0] * t,
+            self.a[1] + self.u[1] * s + self.n[1] * t,
+        ]
+    }
+
+    pub fn yaw(&self) -> f64 {
+        self.u[1].atan2(self.u[0])
+    }
+}
+
 pub fn lerp2(a: [f64; 2], b: [f64; 2], t: f64) -> [f64; 2] {
     [a[0] + (b[0] - a[0]) * t, a[1] + (b[1] - a[1]) * t]
 }

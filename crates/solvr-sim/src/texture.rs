@@ -142,52 +142,9 @@ fn mix(a: f32, b: f32, k: f32) -> f32 {
 /// The look of surface `surf` at (s, t) with pixel footprint `f` (use a small value for the LiDAR).
 pub fn shade(surf: &Surface, s: f32, t: f32, f: f32) -> Look {
     let sd = surf.seed;
-    let p = &surf.params;
     let base = surf.tone;
-    let look = |albedo: f32, reflectance: f32, dropout: f32| Look {
-        albedo: albedo.clamp(0.02, 0.95),
-        reflectance: reflectance.clamp(0.0, 1.0),
-        dropout,
-    };
     match surf.material {
-        Material::Road => {
-            // params: length, half width, node radius at s=0, at s=L, lanes per direction,
-            // lane width, zebra at start (1/0), zebra at end.
-            let (len, half, ra, rb, lanes, lane_w) = (p[0], p[1], p[2], p[3], p[4], p[5]);
-            let grain = fbm(sd, s, t, 0.08, 3, f) * 0.10;
-            let patches = fbm(sd ^ 0x55, s, t, 6.0, 3, f) * 0.18;
-            let mut a = base * (1.0 + patches + grain);
-            let mut mark = 0.0f32;
-            let inside = s > ra && s < len - rb && t.abs() < half;
-            if inside && lanes > 0.0 {
-                // Dashed centre line (3 m dash, 9 m period) or a solid double line on wide roads.
-                if lanes >= 2.0 {
-                    mark += pulse(t, 1e6, -0.25, 0.12, f) + pulse(t, 1e6, 0.13, 0.12, f);
-                    for k in [-1.0f32, 1.0] {
-                        mark +=
-                            pulse(t, 1e6, k * lane_w - 0.06, 0.12, f) * pulse(s, 9.0, 0.0, 3.0, f);
-                    }
-                } else {
-                    mark += pulse(t, 1e6, -0.06, 0.12, f) * pulse(s, 9.0, 0.0, 3.0, f);
-                }
-                // Edge lines where the driving lanes meet the parking strips.
-                let edge = lanes * lane_w;
-                mark += pulse(t, 1e6, edge - 0.06, 0.12, f) + pulse(t, 1e6, -edge - 0.06, 0.12, f);
-                // Stop line before the far node, right half only.
-                if t < 0.0 {
-                    mark += pulse(s, 1e6, len - rb - 0.6, 0.4, f);
-                }
-                // Zebra crossings: stripes along the road, 0.5 m on / 0.5 m off.
-                for (on, s0) in [(p[6], ra + 0.5), (p[7], len - rb - 4.0)] {
-                    if on > 0.5 && s > s0 && s < s0 + 3.0 {
-                        mark += pulse(t, 1.0, 0.0, 0.5, f);
-                    }
-                }
-            }
-            let mark = mark.clamp(0.0, 1.0);
-            a = mix(a, 0.75 + grain * 0.5, mark * 0.85);
-            look(a, mix(0.27 + grain * 0.3, 0.6, mark), 0.0)
-        }
+        Material::Road => road_look(surf, s, t, f),
         Material::Sidewalk => {
             let joints = pulse(s, 0.4, 0.0, 0.015, f).max(pulse(t, 0.4, 0.0, 0.015, f));
             let tile = mix(
@@ -238,6 +195,66 @@ pub fn shade(surf: &Surface, s: f32, t: f32, f: f32) -> Look {
         Material::CarGlass => look(0.08 + base * 0.2, 0.03, 0.5),
         Material::Facade => facade_look(surf, s, t, f),
     }
+}
+
+#[inline]
+fn look(albedo: f32, reflectance: f32, dropout: f32) -> Look {
+    Look {
+        albedo: albedo.clamp(0.02, 0.95),
+        reflectance: reflectance.clamp(0.0, 1.0),
+        dropout,
+    }
+}
+
+/// Road params: length, half width, node radius at s=0, at s=L, lanes per direction, lane width,
+/// zebra at start (1/0), zebra at end.
+#[inline]
+fn road_look(surf: &Surface, s: f32, t: f32, f: f32) -> Look {
+    let (sd, p) = (surf.seed, &surf.params);
+    let (len, half, ra, rb, lanes) = (p[0], p[1], p[2], p[3], p[4]);
+    let grain = fbm(sd, s, t, 0.08, 3, f) * 0.10;
+    let patches = fbm(sd ^ 0x55, s, t, 6.0, 3, f) * 0.18;
+    let mut a = surf.tone * (1.0 + patches + grain);
+    let inside = s > ra && s < len - rb && t.abs() < half;
+    let mark = if inside && lanes > 0.0 {
+        road_markings(p, s, t, f)
+    } else {
+        0.0
+    };
+    let mark = mark.clamp(0.0, 1.0);
+    a = mix(a, 0.75 + grain * 0.5, mark * 0.85);
+    look(a, mix(0.27 + grain * 0.3, 0.6, mark), 0.0)
+}
+
+/// Coverage of the paint on the roadway between the intersections (unclamped; see
+/// [`road_look`] for `p`).
+#[inline]
+fn road_markings(p: &[f32; 8], s: f32, t: f32, f: f32) -> f32 {
+    let (len, ra, rb, lanes, lane_w) = (p[0], p[2], p[3], p[4], p[5]);
+    let mut mark = 0.0f32;
+    // Dashed centre line (3 m dash, 9 m period) or a solid double line on wide roads.
+    if lanes >= 2.0 {
+        mark += pulse(t, 1e6, -0.25, 0.12, f) + pulse(t, 1e6, 0.13, 0.12, f);
+        for k in [-1.0f32, 1.0] {
+            mark += pulse(t, 1e6, k * lane_w - 0.06, 0.12, f) * pulse(s, 9.0, 0.0, 3.0, f);
+        }
+    } else {
+        mark += pulse(t, 1e6, -0.06, 0.12, f) * pulse(s, 9.0, 0.0, 3.0, f);
+    }
+    // Edge lines where the driving lanes meet the parking strips.
+    let edge = lanes * lane_w;
+    mark += pulse(t, 1e6, edge - 0.06, 0.12, f) + pulse(t, 1e6, -edge - 0.06, 0.12, f);
+    // Stop line before the far node, right half only.
+    if t < 0.0 {
+        mark += pulse(s, 1e6, len - rb - 0.6, 0.4, f);
+    }
+    // Zebra crossings: stripes along the road, 0.5 m on / 0.5 m off.
+    for (on, s0) in [(p[6], ra + 0.5), (p[7], len - rb - 4.0)] {
+        if on > 0.5 && s > s0 && s < s0 + 3.0 {
+            mark += pulse(t, 1.0, 0.0, 0.5, f);
+        }
+    }
+    mark
 }
 
 /// Facade params: style, floor height, window period, window width, window height, wall length,

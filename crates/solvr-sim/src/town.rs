@@ -1,12 +1,13 @@
 //! The procedural town: streets, kerbs, sidewalks, lots, buildings, trees, poles, signs and parked
 //! cars, all triangles in one BVH. The town frame has z up and the ground near z = 0.
 
+use crate::buildings::buildings_along;
 use crate::bvh::Bvh;
 use crate::geom::{V3, v3};
 use crate::layout::{BlockStyle, Layout, TownConfig, dist, rng_for};
 use crate::props::{car, street_furniture, tree};
-use crate::scene::{Frame, SceneBuilder, TriInfo, lerp2, p3};
-use crate::texture::{Material, Surface, facade};
+use crate::scene::{Frame, SceneBuilder, Span, TriInfo, lerp2, p3};
+use crate::texture::{Material, Surface};
 use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
@@ -145,13 +146,7 @@ fn terrain(b: &mut SceneBuilder, l: &Layout, cfg: &TownConfig, rng: &mut ChaCha8
                 grass
             };
             let (pa, pb) = (l.nodes[e_.a], l.nodes[e_.b]);
-            let len = dist(pa, pb);
-            let dir = [(pb[0] - pa[0]) / len, (pb[1] - pa[1]) / len];
-            let frame = Frame {
-                o: p3(pa, 0.0),
-                ts: v3(dir[0] as f32, dir[1] as f32, 0.0),
-                tt: v3(-dir[1] as f32, dir[0] as f32, 0.0),
-            };
+            let frame = ground_frame_along(pa, Span::new(pa, pb).u);
             let h = |p: [f64; 2]| p3(p, l.terrain.height(p[0], p[1]));
             b.quad(h(q[0]), h(q[1]), h(q[2]), h(q[3]), surf, frame);
         }
@@ -208,28 +203,6 @@ pub fn inside(poly: &[[f64; 2]], p: [f64; 2]) -> bool {
     })
 }
 
-/// Separating-axis test for two convex polygons.
-fn overlap(a: &[[f64; 2]; 4], b: &[[f64; 2]; 4]) -> bool {
-    for poly in [a, b] {
-        for k in 0..4 {
-            let (p, q) = (poly[k], poly[(k + 1) % 4]);
-            let n = [-(q[1] - p[1]), q[0] - p[0]];
-            let proj = |x: &[[f64; 2]; 4]| {
-                x.iter()
-                    .map(|v| v[0] * n[0] + v[1] * n[1])
-                    .fold((f64::INFINITY, f64::NEG_INFINITY), |m, d| {
-                        (m.0.min(d), m.1.max(d))
-                    })
-            };
-            let (ra, rb) = (proj(a), proj(b));
-            if ra.1 < rb.0 + 1e-6 || rb.1 < ra.0 + 1e-6 {
-                return false;
-            }
-        }
-    }
-    true
-}
-
 fn build_block(
     b: &mut SceneBuilder,
     l: &Layout,
@@ -237,53 +210,13 @@ fn build_block(
     rng: &mut ChaCha8Rng,
     stats: &mut TownStats,
 ) {
-    let h = |x: f64, y: f64| l.terrain.height(x, y);
     let outer = outer_polygon(l, bk);
     let walk = bk
         .streets
         .map(|s| if s.is_some() { bk.sidewalk } else { 0.0 });
     let inner = inset(&outer, walk);
-    let kerb = b.surface(Surface::new(
-        Material::Kerb,
-        rng.random(),
-        rng.random_range(0.45..0.6),
-    ));
-    let paving = b.surface(Surface::new(
-        Material::Sidewalk,
-        rng.random(),
-        rng.random_range(0.4..0.6),
-    ));
-    let lot_surface = match bk.style {
-        BlockStyle::Park | BlockStyle::Residential => {
-            Surface::new(Material::Grass, rng.random(), rng.random_range(0.22..0.35))
-        }
-        _ => Surface::new(
-            Material::Concrete,
-            rng.random(),
-            rng.random_range(0.35..0.55),
-        ),
-    };
-    let lot = b.surface(lot_surface);
-    let insets = block_insets(l, bk);
-    for k in 0..4 {
-        let (o0, o1, i0, i1) = (outer[k], outer[(k + 1) % 4], inner[k], inner[(k + 1) % 4]);
-        if insets[k] > 0.0 {
-            b.kerb(o0, o1, 3.0, &h, KERB, kerb);
-        }
-        if bk.streets[k].is_none() {
-            continue;
-        }
-        let len = dist(o0, o1);
-        let dir = [(o1[0] - o0[0]) / len, (o1[1] - o0[1]) / len];
-        let frame = Frame {
-            o: p3(o0, 0.0),
-            ts: v3(dir[0] as f32, dir[1] as f32, 0.0),
-            tt: v3(-dir[1] as f32, dir[0] as f32, 0.0),
-        };
-        b.patch([o0, o1, i1, i0], 3.0, &h, KERB, paving, frame);
-    }
-    b.patch(inner, 4.0, &h, KERB, lot, Frame::GROUND);
-
+    let surfaces = BlockSurfaces::random(b, bk.style, rng);
+    block_ground(b, l, bk, &outer, &inner, &surfaces);
     let mut footprints: Vec<[[f64; 2]; 4]> = Vec::new();
     if bk.style != BlockStyle::Park {
         for k in 0..4 {
@@ -299,84 +232,181 @@ fn build_block(
             if bk.streets[k].is_none() || !rng.random_bool(0.75) {
                 continue;
             }
-            let (a, e) = (inner[k], inner[(k + 1) % 4]);
-            let len = dist(a, e);
-            let u = [(e[0] - a[0]) / len, (e[1] - a[1]) / len];
-            let n = [-u[1], u[0]];
-            let material = if rng.random_bool(0.5) {
-                Material::Hedge
-            } else {
-                Material::Concrete
-            };
-            let surf = b.surface(Surface::new(
-                material,
-                rng.random(),
-                rng.random_range(0.25..0.5),
-            ));
-            let height = rng.random_range(0.8..1.8);
-            let mut s = rng.random_range(1.0..4.0);
-            while s < len - 3.0 {
-                let seg = rng.random_range(6.0..15.0f64).min(len - 1.0 - s);
-                let c = [
-                    a[0] + u[0] * (s + 0.5 * seg) + n[0] * 0.4,
-                    a[1] + u[1] * (s + 0.5 * seg) + n[1] * 0.4,
-                ];
-                let z0 = h(c[0], c[1]) + KERB - 0.1;
-                let yaw = u[1].atan2(u[0]);
-                b.oriented_box(c, yaw, [0.5 * seg, 0.3], [z0, z0 + height], surf, surf);
-                s += seg + rng.random_range(2.5..5.0);
-            }
+            front_fence(b, l, &Span::new(inner[k], inner[(k + 1) % 4]), rng);
         }
     }
-    // Trees in parks and yards: rejection sampling, clear of buildings.
-    let (tries, min_gap) = match bk.style {
+    yard_trees(b, l, bk.style, &inner, &footprints, rng, stats);
+    if bk.style == BlockStyle::Industrial {
+        parking_lot(b, l, &inner, &footprints, rng, stats);
+    }
+}
+
+/// The ground surfaces of one block.
+struct BlockSurfaces {
+    kerb: u32,
+    paving: u32,
+    lot: u32,
+}
+
+impl BlockSurfaces {
+    fn random(b: &mut SceneBuilder, style: BlockStyle, rng: &mut ChaCha8Rng) -> BlockSurfaces {
+        let kerb = b.surface(Surface::new(
+            Material::Kerb,
+            rng.random(),
+            rng.random_range(0.45..0.6),
+        ));
+        let paving = b.surface(Surface::new(
+            Material::Sidewalk,
+            rng.random(),
+            rng.random_range(0.4..0.6),
+        ));
+        let lot_surface = match style {
+            BlockStyle::Park | BlockStyle::Residential => {
+                Surface::new(Material::Grass, rng.random(), rng.random_range(0.22..0.35))
+            }
+            _ => Surface::new(
+                Material::Concrete,
+                rng.random(),
+                rng.random_range(0.35..0.55),
+            ),
+        };
+        let lot = b.surface(lot_surface);
+        BlockSurfaces { kerb, paving, lot }
+    }
+}
+
+/// Kerbs along the block's `outer` kerb line, sidewalks between it and the lot `inner` on the
+/// sides with a street, and the lot.
+fn block_ground(
+    b: &mut SceneBuilder,
+    l: &Layout,
+    bk: &crate::layout::Block,
+    outer: &[[f64; 2]; 4],
+    inner: &[[f64; 2]; 4],
+    surfaces: &BlockSurfaces,
+) {
+    let h = |x: f64, y: f64| l.terrain.height(x, y);
+    let insets = block_insets(l, bk);
+    for k in 0..4 {
+        let (o0, o1, i0, i1) = (outer[k], outer[(k + 1) % 4], inner[k], inner[(k + 1) % 4]);
+        if insets[k] > 0.0 {
+            b.kerb(o0, o1, 3.0, &h, KERB, surfaces.kerb);
+        }
+        if bk.streets[k].is_none() {
+            continue;
+        }
+        let frame = ground_frame_along(o0, Span::new(o0, o1).u);
+        b.patch([o0, o1, i1, i0], 3.0, &h, KERB, surfaces.paving, frame);
+    }
+    b.patch(*inner, 4.0, &h, KERB, surfaces.lot, Frame::GROUND);
+}
+
+/// Texture frame of a horizontal surface whose s axis runs from `o` along `dir` (unit).
+fn ground_frame_along(o: [f64; 2], dir: [f64; 2]) -> Frame {
+    Frame {
+        o: p3(o, 0.0),
+        ts: v3(dir[0] as f32, dir[1] as f32, 0.0),
+        tt: v3(-dir[1] as f32, dir[0] as f32, 0.0),
+    }
+}
+
+/// A fence, hedge or low wall in segments along the front of the lot side `side`.
+fn front_fence(b: &mut SceneBuilder, l: &Layout, side: &Span, rng: &mut ChaCha8Rng) {
+    let material = if rng.random_bool(0.5) {
+        Material::Hedge
+    } else {
+        Material::Concrete
+    };
+    let surf = b.surface(Surface::new(
+        material,
+        rng.random(),
+        rng.random_range(0.25..0.5),
+    ));
+    let height = rng.random_range(0.8..1.8);
+    let len = side.len;
+    let mut s = rng.random_range(1.0..4.0);
+    while s < len - 3.0 {
+        let seg = rng.random_range(6.0..15.0f64).min(len - 1.0 - s);
+        let c = side.at(s + 0.5 * seg, 0.4);
+        let z0 = l.terrain.height(c[0], c[1]) + KERB - 0.1;
+        b.oriented_box(
+            c,
+            side.yaw(),
+            [0.5 * seg, 0.3],
+            [z0, z0 + height],
+            surf,
+            surf,
+        );
+        s += seg + rng.random_range(2.5..5.0);
+    }
+}
+
+/// Trees in parks and yards: rejection sampling, clear of buildings.
+fn yard_trees(
+    b: &mut SceneBuilder,
+    l: &Layout,
+    style: BlockStyle,
+    inner: &[[f64; 2]; 4],
+    footprints: &[[[f64; 2]; 4]],
+    rng: &mut ChaCha8Rng,
+    stats: &mut TownStats,
+) {
+    let (tries, min_gap) = match style {
         BlockStyle::Park => (160, 6.0),
         BlockStyle::Residential => (40, 7.0),
         BlockStyle::Downtown => (6, 8.0),
         BlockStyle::Industrial => (10, 8.0),
     };
-    let (lo, hi) = bbox(&inner);
+    let (lo, hi) = bbox(inner);
     let mut trees: Vec<[f64; 2]> = Vec::new();
     for _ in 0..tries {
         let p = [
             rng.random_range(lo[0]..hi[0]),
             rng.random_range(lo[1]..hi[1]),
         ];
-        let clear = inside(&inset(&inner, [1.5; 4]), p)
+        let clear = inside(&inset(inner, [1.5; 4]), p)
             && trees.iter().all(|t| dist(*t, p) > min_gap)
             && footprints.iter().all(|f| !inside(&inset(f, [-2.5; 4]), p));
         if clear {
             trees.push(p);
-            tree(b, p, h(p[0], p[1]) + KERB, rng);
+            tree(b, p, l.terrain.height(p[0], p[1]) + KERB, rng);
             stats.trees += 1;
         }
     }
-    if bk.style == BlockStyle::Industrial {
-        // A parking lot: rows of cars on the concrete, clear of buildings.
-        let c = lerp2(inner[0], inner[2], 0.5);
-        let yaw = (inner[1][1] - inner[0][1]).atan2(inner[1][0] - inner[0][0]);
-        for row in -2..=2 {
-            for col in -6..=6 {
-                if rng.random_bool(0.45) {
-                    continue;
-                }
-                let (a, bb) = (col as f64 * 2.7, row as f64 * 6.0);
-                let p = [
-                    c[0] + a * yaw.cos() - bb * yaw.sin(),
-                    c[1] + a * yaw.sin() + bb * yaw.cos(),
-                ];
-                let clear = inside(&inset(&inner, [3.0; 4]), p)
-                    && footprints.iter().all(|f| !inside(&inset(f, [-3.0; 4]), p));
-                if clear {
-                    car(
-                        b,
-                        p,
-                        yaw + std::f64::consts::FRAC_PI_2,
-                        h(p[0], p[1]) + KERB,
-                        rng,
-                    );
-                    stats.cars += 1;
-                }
+}
+
+/// A parking lot: rows of cars on the concrete, clear of buildings.
+fn parking_lot(
+    b: &mut SceneBuilder,
+    l: &Layout,
+    inner: &[[f64; 2]; 4],
+    footprints: &[[[f64; 2]; 4]],
+    rng: &mut ChaCha8Rng,
+    stats: &mut TownStats,
+) {
+    let c = lerp2(inner[0], inner[2], 0.5);
+    let yaw = (inner[1][1] - inner[0][1]).atan2(inner[1][0] - inner[0][0]);
+    for row in -2..=2 {
+        for col in -6..=6 {
+            if rng.random_bool(0.45) {
+                continue;
+            }
+            let (a, bb) = (col as f64 * 2.7, row as f64 * 6.0);
+            let p = [
+                c[0] + a * yaw.cos() - bb * yaw.sin(),
+                c[1] + a * yaw.sin() + bb * yaw.cos(),
+            ];
+            let clear = inside(&inset(inner, [3.0; 4]), p)
+                && footprints.iter().all(|f| !inside(&inset(f, [-3.0; 4]), p));
+            if clear {
+                car(
+                    b,
+                    p,
+                    yaw + std::f64::consts::FRAC_PI_2,
+                    l.terrain.height(p[0], p[1]) + KERB,
+                    rng,
+                );
+                stats.cars += 1;
             }
         }
     }
@@ -392,220 +422,6 @@ fn bbox(q: &[[f64; 2]; 4]) -> ([f64; 2], [f64; 2]) {
         }
     }
     (lo, hi)
-}
-
-#[allow(clippy::too_many_arguments)]
-fn buildings_along(
-    b: &mut SceneBuilder,
-    l: &Layout,
-    style: BlockStyle,
-    inner: &[[f64; 2]; 4],
-    k: usize,
-    rng: &mut ChaCha8Rng,
-    footprints: &mut Vec<[[f64; 2]; 4]>,
-    stats: &mut TownStats,
-) {
-    let (a, e) = (inner[k], inner[(k + 1) % 4]);
-    let len = dist(a, e);
-    let u = [(e[0] - a[0]) / len, (e[1] - a[1]) / len];
-    let n = [-u[1], u[0]];
-    let mut s = rng.random_range(0.0..3.0);
-    let hedge_side = style == BlockStyle::Residential && rng.random_bool(0.5);
-    while s < len - 6.0 {
-        let (w, d, setback, height, gap): (f64, f64, f64, f64, f64) = match style {
-            BlockStyle::Downtown => (
-                rng.random_range(10.0..26.0),
-                rng.random_range(10.0..20.0),
-                if rng.random_bool(0.75) {
-                    0.0
-                } else {
-                    rng.random_range(0.0..3.0)
-                },
-                if rng.random_bool(0.2) {
-                    rng.random_range(20.0..32.0)
-                } else {
-                    rng.random_range(9.0..20.0)
-                },
-                if rng.random_bool(0.2) {
-                    rng.random_range(2.0..6.0)
-                } else {
-                    0.0
-                },
-            ),
-            BlockStyle::Residential => (
-                rng.random_range(8.0..14.0),
-                rng.random_range(8.0..12.0),
-                rng.random_range(3.0..7.0),
-                rng.random_range(5.0..9.0),
-                rng.random_range(3.0..9.0),
-            ),
-            _ => (
-                rng.random_range(18.0..40.0),
-                rng.random_range(14.0..28.0),
-                rng.random_range(2.0..10.0),
-                rng.random_range(6.0..13.0),
-                rng.random_range(5.0..15.0),
-            ),
-        };
-        let w = w.min(len - s);
-        let mut placed = false;
-        let mut dd = d;
-        for _ in 0..3 {
-            let p = |x: f64, y: f64| [a[0] + u[0] * x + n[0] * y, a[1] + u[1] * x + n[1] * y];
-            let fp = [
-                p(s, setback),
-                p(s + w, setback),
-                p(s + w, setback + dd),
-                p(s, setback + dd),
-            ];
-            if w > 5.0
-                && fp.iter().all(|q| inside(inner, *q))
-                && footprints.iter().all(|f| !overlap(f, &fp))
-            {
-                building(b, l, &fp, style, height, rng);
-                footprints.push(fp);
-                stats.buildings += 1;
-                placed = true;
-                break;
-            }
-            dd *= 0.65;
-        }
-        if hedge_side && setback > 2.0 && placed {
-            let hedge = b.surface(Surface::new(
-                Material::Hedge,
-                rng.random(),
-                rng.random_range(0.15..0.3),
-            ));
-            let c = [
-                a[0] + u[0] * (s + 0.5 * w) + n[0] * 0.6,
-                a[1] + u[1] * (s + 0.5 * w) + n[1] * 0.6,
-            ];
-            let z0 = l.terrain.height(c[0], c[1]) + KERB - 0.1;
-            let hh = rng.random_range(0.8..1.6);
-            b.oriented_box(
-                c,
-                u[1].atan2(u[0]),
-                [0.5 * w - 1.0, 0.35],
-                [z0, z0 + hh],
-                hedge,
-                hedge,
-            );
-        }
-        s += w + gap + if placed { 0.0 } else { 2.0 };
-    }
-}
-
-/// A building on footprint `fp` (CCW; side 0 faces the street).
-fn building(
-    b: &mut SceneBuilder,
-    l: &Layout,
-    fp: &[[f64; 2]; 4],
-    style: BlockStyle,
-    height: f64,
-    rng: &mut ChaCha8Rng,
-) {
-    let hs: Vec<f64> = fp.iter().map(|p| l.terrain.height(p[0], p[1])).collect();
-    let base = hs.iter().cloned().fold(f64::INFINITY, f64::min) - 0.5;
-    let ground = hs.iter().cloned().fold(f64::NEG_INFINITY, f64::max) + KERB;
-    let top = ground + height;
-    let kind = {
-        let r: f64 = rng.random_range(0.0..1.0);
-        match style {
-            BlockStyle::Downtown if r < 0.45 => facade::WINDOWS,
-            BlockStyle::Downtown if r < 0.65 => facade::BRICK,
-            BlockStyle::Downtown if r < 0.82 => facade::GLASS,
-            BlockStyle::Downtown => facade::PLAIN,
-            BlockStyle::Residential if r < 0.4 => facade::PLAIN,
-            BlockStyle::Residential if r < 0.7 => facade::BRICK,
-            BlockStyle::Residential => facade::WINDOWS,
-            _ if r < 0.6 => facade::PANELS,
-            _ => facade::PLAIN,
-        }
-    };
-    let floor_h = if style == BlockStyle::Residential {
-        rng.random_range(2.7..3.1)
-    } else {
-        rng.random_range(3.0..3.8)
-    };
-    let period = rng.random_range(2.2..4.0);
-    let win_w = rng.random_range(0.35..0.7) * period;
-    let win_h = rng.random_range(0.4..0.65) * floor_h;
-    let ground_floor = if style == BlockStyle::Downtown {
-        rng.random_range(3.5..4.8)
-    } else {
-        rng.random_range(0.6..1.0)
-    };
-    let tone = rng.random_range(0.3..0.75);
-    let seed: u32 = rng.random();
-    let panel = rng.random_range(0.8..3.0);
-    let industrial_windows = if rng.random_bool(0.5) { win_h } else { 0.0 };
-    for k in 0..4 {
-        let (p0, p1) = (fp[k], fp[(k + 1) % 4]);
-        // Side walls of a terrace are often blank; the street face always carries the style.
-        let kind_k = if k == 0 || rng.random_bool(0.6) {
-            kind
-        } else {
-            facade::PLAIN
-        };
-        let wh = if kind == facade::PANELS {
-            industrial_windows
-        } else {
-            win_h
-        };
-        let s = Surface::new(Material::Facade, seed.wrapping_add(k as u32), tone).with([
-            kind_k,
-            floor_h as f32,
-            period as f32,
-            win_w as f32,
-            wh as f32,
-            dist(p0, p1) as f32,
-            ground_floor as f32,
-            panel as f32,
-        ]);
-        let id = b.surface(s);
-        b.wall(p0, p1, base, top, id, ground);
-    }
-    let roof = b.surface(Surface::new(
-        Material::Roof,
-        rng.random(),
-        rng.random_range(0.15..0.35),
-    ));
-    let gabled = style == BlockStyle::Residential && rng.random_bool(0.6);
-    if gabled {
-        // Ridge parallel to the street, gables on the two short sides.
-        let rise = 0.35 * dist(fp[1], fp[2]);
-        let m0 = lerp2(fp[0], fp[3], 0.5);
-        let m1 = lerp2(fp[1], fp[2], 0.5);
-        b.quad(
-            p3(fp[0], top),
-            p3(fp[1], top),
-            p3(m1, top + rise),
-            p3(m0, top + rise),
-            roof,
-            Frame::GROUND,
-        );
-        b.quad(
-            p3(fp[2], top),
-            p3(fp[3], top),
-            p3(m0, top + rise),
-            p3(m1, top + rise),
-            roof,
-            Frame::GROUND,
-        );
-        let gable = b.surface(Surface::new(Material::Facade, seed ^ 0xFF, tone));
-        let f = Frame::wall(fp[1], [0.0, 0.0], ground, 0.0);
-        b.tri(p3(fp[1], top), p3(fp[2], top), p3(m1, top + rise), gable, f);
-        b.tri(p3(fp[3], top), p3(fp[0], top), p3(m0, top + rise), gable, f);
-    } else {
-        b.quad(
-            p3(fp[0], top),
-            p3(fp[1], top),
-            p3(fp[2], top),
-            p3(fp[3], top),
-            roof,
-            Frame::GROUND,
-        );
-    }
 }
 
 #[cfg(test)]
