@@ -2,6 +2,7 @@
 //! so DejaVu Sans (free licence, from Debian's fonts-dejavu-core) is compiled in and registered once.
 
 use crate::protocol::{DistanceBin, Recall};
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use plotters::style::FontStyle;
 use serde::Serialize;
@@ -353,33 +354,14 @@ pub fn top_view(
     map_xy: &[[f64; 2]],
     queries: &[([f64; 2], Outcome)],
 ) -> Result<()> {
-    let all = map_xy.iter().chain(queries.iter().map(|q| &q.0));
-    let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
-    for p in all {
-        for a in 0..2 {
-            lo[a] = lo[a].min(p[a]);
-            hi[a] = hi[a].max(p[a]);
-        }
-    }
-    if !lo[0].is_finite() {
-        lo = [0.0, 0.0];
-        hi = [1.0, 1.0];
-    }
-    // Equal scale on both axes, so the map is not distorted.
-    let span = ((hi[0] - lo[0]) / W as f64)
-        .max((hi[1] - lo[1]) / H as f64)
-        .max(1e-3)
-        * 1.1;
-    let cx = 0.5 * (lo[0] + hi[0]);
-    let cy = 0.5 * (lo[1] + hi[1]);
-    let (hx, hy) = (0.5 * span * W as f64, 0.5 * span * H as f64);
+    let (xs, ys) = top_view_extent(map_xy, queries);
     render(path, |root| {
         let mut chart = ChartBuilder::on(&root)
             .caption(caption, ("sans-serif", 20))
             .margin(15)
             .x_label_area_size(40)
             .y_label_area_size(55)
-            .build_cartesian_2d(cx - hx..cx + hx, cy - hy..cy + hy)
+            .build_cartesian_2d(xs, ys)
             .map_err(|e| err(path, e))?;
         chart
             .configure_mesh()
@@ -398,37 +380,69 @@ pub fn top_view(
             .map_err(|e| err(path, e))?
             .label("map scan")
             .legend(move |(x, y)| Circle::new((x + 10, y), 4, grey.filled()));
-        for o in [
-            Outcome::Localised,
-            Outcome::RegistrationFailed,
-            Outcome::WrongPlace,
-            Outcome::NoMapNearby,
-            Outcome::Accepted,
-            Outcome::Rejected,
-        ] {
-            let (c, label) = o.style();
-            let pts: Vec<(f64, f64)> = queries
-                .iter()
-                .filter(|q| q.1 == o)
-                .map(|q| (q.0[0], q.0[1]))
-                .collect();
-            if pts.is_empty() {
-                continue;
-            }
-            chart
-                .draw_series(pts.into_iter().map(|p| Circle::new(p, 4, c.filled())))
-                .map_err(|e| err(path, e))?
-                .label(label)
-                .legend(move |(x, y)| Circle::new((x + 10, y), 4, c.filled()));
+        draw_outcomes(&mut chart, queries, path)?;
+        draw_key(&mut chart, SeriesLabelPosition::MiddleRight, path)
+    })
+}
+
+/// The x and y ranges of the top view: every point inside, at equal scale on both axes (so the
+/// map is not distorted), with a margin.
+fn top_view_extent(
+    map_xy: &[[f64; 2]],
+    queries: &[([f64; 2], Outcome)],
+) -> (std::ops::Range<f64>, std::ops::Range<f64>) {
+    let all = map_xy.iter().chain(queries.iter().map(|q| &q.0));
+    let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+    for p in all {
+        for a in 0..2 {
+            lo[a] = lo[a].min(p[a]);
+            hi[a] = hi[a].max(p[a]);
+        }
+    }
+    if !lo[0].is_finite() {
+        lo = [0.0, 0.0];
+        hi = [1.0, 1.0];
+    }
+    let span = ((hi[0] - lo[0]) / W as f64)
+        .max((hi[1] - lo[1]) / H as f64)
+        .max(1e-3)
+        * 1.1;
+    let cx = 0.5 * (lo[0] + hi[0]);
+    let cy = 0.5 * (lo[1] + hi[1]);
+    let (hx, hy) = (0.5 * span * W as f64, 0.5 * span * H as f64);
+    (cx - hx..cx + hx, cy - hy..cy + hy)
+}
+
+/// The queries, one series (and legend entry) per outcome that occurs.
+fn draw_outcomes<'a, DB: DrawingBackend + 'a>(
+    chart: &mut ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
+    queries: &[([f64; 2], Outcome)],
+    path: &Path,
+) -> Result<()> {
+    for o in [
+        Outcome::Localised,
+        Outcome::RegistrationFailed,
+        Outcome::WrongPlace,
+        Outcome::NoMapNearby,
+        Outcome::Accepted,
+        Outcome::Rejected,
+    ] {
+        let (c, label) = o.style();
+        let pts: Vec<(f64, f64)> = queries
+            .iter()
+            .filter(|q| q.1 == o)
+            .map(|q| (q.0[0], q.0[1]))
+            .collect();
+        if pts.is_empty() {
+            continue;
         }
         chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .draw()
-            .map_err(|e| err(path, e))?;
-        Ok(())
-    })
+            .draw_series(pts.into_iter().map(|p| Circle::new(p, 4, c.filled())))
+            .map_err(|e| err(path, e))?
+            .label(label)
+            .legend(move |(x, y)| Circle::new((x + 10, y), 4, c.filled()));
+    }
+    Ok(())
 }
 
 #[cfg(test)]

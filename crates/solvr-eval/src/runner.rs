@@ -11,6 +11,8 @@ use solvr_localize::{Describer, Place, RegistrationConfig, Timings};
 use solvr_net::Branch;
 use solvr_place::MapDb;
 use solvr_submap::Submap;
+use std::collections::HashMap;
+use std::sync::atomic::{AtomicUsize, Ordering};
 
 /// Recall@1…25, as the paper's curve.
 pub const MAX_N: usize = 25;
@@ -139,58 +141,16 @@ pub fn score(
     let geo = Geometry::new(&world_from_q, db.poses());
     let r5 = protocol::recall(&geo, &d.ranked, 5.0, MAX_N);
     let r20 = protocol::recall(&geo, &d.ranked, RADIUS_M, MAX_N);
-    let top1 = protocol::top1_pairs(&geo, &d.ranked, RADIUS_M);
-    let comp = protocol::comprehensive_pairs(&geo, RADIUS_M);
-
-    // Top-1 pairs are a subset of the Comprehensive ones: register each pair once.
-    let done = std::sync::atomic::AtomicUsize::new(0);
-    let run = |&(q, j): &(usize, usize)| -> PairResult {
-        let gt = db.world_from_velo(j).inverse() * submaps[q].world_from_vvelo;
-        let est = reg
-            .register(&d.places[q], db.keypoints(j), db.structure(j))
-            .ok();
-        progress(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1);
-        protocol::score(
-            q,
-            j,
-            geo.distance(q, j),
-            est.as_ref()
-                .map(|r| (&r.target_from_source, r.inliers, r.ms)),
-            &gt,
-        )
+    let pairs = Pairs {
+        db,
+        submaps,
+        d,
+        reg,
+        geo: &geo,
+        progress,
+        done: AtomicUsize::new(0),
     };
-    let comp_res: Vec<PairResult> = comp.par_iter().map(run).collect();
-    let lookup: std::collections::HashMap<(usize, usize), &PairResult> =
-        comp_res.iter().map(|p| ((p.query, p.db), p)).collect();
-    let registered = |k: &(usize, usize)| {
-        lookup
-            .get(k)
-            .map(|p| (*p).clone())
-            .unwrap_or_else(|| run(k))
-    };
-    let top1_res: Vec<PairResult> = top1.iter().map(registered).collect();
-    // Every query's top-1, however far: what `localize` would have answered.
-    let mut localised: Vec<PairResult> = d
-        .ranked
-        .iter()
-        .enumerate()
-        .filter_map(|(q, r)| Some((q, *r.first()?)))
-        .collect::<Vec<_>>()
-        .par_iter()
-        .map(|k| {
-            // Only these are verified: the Comprehensive pairs' verdicts would go unread.
-            let p = registered(k);
-            let verdict = p
-                .estimate
-                .map(|t| reg.verdict(&d.places[p.query], db.structure(p.db), &t));
-            PairResult {
-                confidence: verdict.map(|v| v.confidence),
-                localized: verdict.is_some_and(|v| v.localized),
-                ..p
-            }
-        })
-        .collect();
-    verify_along_the_run(&mut localised, db, submaps);
+    let (top1_res, comp_res, localised) = pairs.register_all();
 
     let mut timings = d.timings.clone();
     for p in comp_res.iter().filter(|p| !p.failed) {
@@ -225,6 +185,93 @@ pub fn score(
     })
 }
 
+/// What registering a (query, map scan) pair needs, and the count of pairs done for `progress`.
+struct Pairs<'a> {
+    db: &'a MapDb,
+    submaps: &'a [Submap],
+    d: &'a Described,
+    reg: &'a RegistrationConfig,
+    geo: &'a Geometry,
+    progress: &'a (dyn Fn(usize) + Sync),
+    done: AtomicUsize,
+}
+
+impl Pairs<'_> {
+    /// The Top-1 pairs, the Comprehensive pairs and every query's top-1 (verified), scored.
+    fn register_all(&self) -> (Vec<PairResult>, Vec<PairResult>, Vec<PairResult>) {
+        let top1 = protocol::top1_pairs(self.geo, &self.d.ranked, RADIUS_M);
+        let comp = protocol::comprehensive_pairs(self.geo, RADIUS_M);
+        // Top-1 pairs are a subset of the Comprehensive ones: register each pair once.
+        let comp_res: Vec<PairResult> = comp.par_iter().map(|k| self.run(k)).collect();
+        let lookup: HashMap<(usize, usize), &PairResult> =
+            comp_res.iter().map(|p| ((p.query, p.db), p)).collect();
+        let top1_res: Vec<PairResult> = top1.iter().map(|k| self.registered(&lookup, k)).collect();
+        let mut localised = self.localised(&lookup);
+        verify_along_the_run(&mut localised, self.db, self.submaps);
+        (top1_res, comp_res, localised)
+    }
+
+    /// Registers query `q` to map scan `j` and scores it.
+    fn run(&self, &(q, j): &(usize, usize)) -> PairResult {
+        let gt = self.db.world_from_velo(j).inverse() * self.submaps[q].world_from_vvelo;
+        let est = self
+            .reg
+            .register(
+                &self.d.places[q],
+                self.db.keypoints(j),
+                self.db.structure(j),
+            )
+            .ok();
+        (self.progress)(self.done.fetch_add(1, Ordering::Relaxed) + 1);
+        protocol::score(
+            q,
+            j,
+            self.geo.distance(q, j),
+            est.as_ref()
+                .map(|r| (&r.target_from_source, r.inliers, r.ms)),
+            &gt,
+        )
+    }
+
+    /// The pair's result from `lookup` when it was registered already, else registered now.
+    fn registered(
+        &self,
+        lookup: &HashMap<(usize, usize), &PairResult>,
+        k: &(usize, usize),
+    ) -> PairResult {
+        lookup
+            .get(k)
+            .map(|p| (*p).clone())
+            .unwrap_or_else(|| self.run(k))
+    }
+
+    /// Every query's top-1, however far (what `localize` would have answered), with
+    /// verification's verdict.
+    fn localised(&self, lookup: &HashMap<(usize, usize), &PairResult>) -> Vec<PairResult> {
+        self.d
+            .ranked
+            .iter()
+            .enumerate()
+            .filter_map(|(q, r)| Some((q, *r.first()?)))
+            .collect::<Vec<_>>()
+            .par_iter()
+            .map(|k| {
+                // Only these are verified: the Comprehensive pairs' verdicts would go unread.
+                let p = self.registered(lookup, k);
+                let verdict = p.estimate.map(|t| {
+                    self.reg
+                        .verdict(&self.d.places[p.query], self.db.structure(p.db), &t)
+                });
+                PairResult {
+                    confidence: verdict.map(|v| v.confidence),
+                    localized: verdict.is_some_and(|v| v.localized),
+                    ..p
+                }
+            })
+            .collect()
+    }
+}
+
 /// verify, across the run: a fitting top-1 result is accepted when a neighbouring query's
 /// estimate, carried over by the query run's trajectory, agrees with it.
 fn verify_along_the_run(localised: &mut [PairResult], db: &MapDb, submaps: &[Submap]) {
@@ -253,9 +300,8 @@ fn query_rows(
     top1_res: &[PairResult],
     localised: &[PairResult],
 ) -> Vec<QueryRow> {
-    let top1_by_q: std::collections::HashMap<usize, &PairResult> =
-        top1_res.iter().map(|p| (p.query, p)).collect();
-    let localised_by_q: std::collections::HashMap<usize, &PairResult> =
+    let top1_by_q: HashMap<usize, &PairResult> = top1_res.iter().map(|p| (p.query, p)).collect();
+    let localised_by_q: HashMap<usize, &PairResult> =
         localised.iter().map(|p| (p.query, p)).collect();
     (0..submaps.len())
         .map(|q| {

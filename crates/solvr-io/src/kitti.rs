@@ -2,12 +2,13 @@
 //! and `ROOT/poses/XX.txt` (docs/DESIGN.md, Frames). Also the writers the simulator uses to produce it.
 
 use crate::Format;
-use crate::seq::{FrameSeq, ranges};
-use crate::text::{KeyFile, list_names};
+use crate::seq::{FrameSeq, lidar_files};
+use crate::text::{KeyFile, exact_numbers, list_names};
 use crate::trajectory::write_text;
 use solvr_core::calib::kitti_cam_from_velo;
 use solvr_core::se3::{iso_from_3x4, iso_to_3x4};
 use solvr_core::{Calibration, Error, Iso3, Result};
+use std::collections::HashSet;
 use std::path::{Path, PathBuf};
 
 /// Writes `calib.txt` with `P0:`..`P3:` and `Tr:`. P2/P3 repeat P0/P1 (the project has no colour
@@ -16,22 +17,9 @@ pub fn write_calib(path: &Path, calib: &Calibration) -> Result<()> {
     calib
         .validate()
         .map_err(|e| Error::invalid(format!("{}: {e}", path.display())))?;
-    let p = |tx: f64| -> [f64; 12] {
-        [
-            calib.fx, 0.0, calib.cx, tx, 0.0, calib.fy, calib.cy, 0.0, 0.0, 0.0, 1.0, 0.0,
-        ]
-    };
-    let p0 = p(0.0);
-    let p1 = p(-calib.fx * calib.baseline);
-    let line = |k: &str, v: &[f64]| {
-        format!(
-            "{k}: {}\n",
-            v.iter()
-                .map(|x| format!("{x:e}"))
-                .collect::<Vec<_>>()
-                .join(" ")
-        )
-    };
+    let p0 = projection(calib, 0.0);
+    let p1 = projection(calib, -calib.fx * calib.baseline);
+    let line = |k: &str, v: &[f64]| format!("{k}: {}\n", exact_numbers(v));
     let text = [
         line("P0", &p0),
         line("P1", &p1),
@@ -41,6 +29,57 @@ pub fn write_calib(path: &Path, calib: &Calibration) -> Result<()> {
     ]
     .concat();
     write_text(path, &text)
+}
+
+/// The row-major 3×4 projection of a rectified camera of `calib` shifted by `tx` (= −fx·x, x
+/// the camera's offset along the baseline), as KITTI writes `P0`..`P3`.
+pub(crate) fn projection(calib: &Calibration, tx: f64) -> [f64; 12] {
+    [
+        calib.fx, 0.0, calib.cx, tx, 0.0, calib.fy, calib.cy, 0.0, 0.0, 0.0, 1.0, 0.0,
+    ]
+}
+
+/// The calibration of a rectified pair from its projections: intrinsics from `p0`, the
+/// baseline from the two cameras' shifts (`P[3] = −fx·x` for a camera at x along the baseline).
+pub(crate) fn stereo_calibration(
+    p0: &[f64],
+    p1: &[f64],
+    (width, height): (usize, usize),
+    cam_from_velo: Iso3,
+    cam_from_velo_is_default: bool,
+) -> Calibration {
+    Calibration {
+        fx: p0[0],
+        fy: p0[5],
+        cx: p0[2],
+        cy: p0[6],
+        baseline: (p0[3] - p1[3]) / p1[0],
+        width,
+        height,
+        cam_from_velo,
+        cam_from_velo_is_default,
+    }
+}
+
+/// [`stereo_calibration`] with the image size of `S_rect_00` (KITTI raw and KITTI-360 give it as
+/// two reals), checked; a bad value is an error naming `kf`'s file.
+pub(crate) fn rectified_calibration(
+    kf: &KeyFile,
+    p0: &[f64],
+    p1: &[f64],
+    size: &[f64],
+    cam_from_velo: Iso3,
+    is_default: bool,
+) -> Result<Calibration> {
+    let size = (
+        size[0].round().max(0.0) as usize,
+        size[1].round().max(0.0) as usize,
+    );
+    let calib = stereo_calibration(p0, p1, size, cam_from_velo, is_default);
+    calib
+        .validate()
+        .map_err(|e| Error::file(&kf.path, e.to_string()))?;
+    Ok(calib)
 }
 
 /// Writes `times.txt`, one timestamp (s) a line.
@@ -97,17 +136,7 @@ pub fn read_calib(path: &Path) -> Result<(Calibration, bool)> {
         ),
         None => (kitti_cam_from_velo(), false),
     };
-    let calib = Calibration {
-        fx: p0[0],
-        fy: p0[5],
-        cx: p0[2],
-        cy: p0[6],
-        baseline: (p0[3] - p1[3]) / p1[0],
-        width: 0,
-        height: 0,
-        cam_from_velo,
-        cam_from_velo_is_default: !has_tr,
-    };
+    let calib = stereo_calibration(&p0, &p1, (0, 0), cam_from_velo, !has_tr);
     if !(calib.fx > 0.0 && calib.fy > 0.0) {
         return Err(Error::parse(
             path,
@@ -208,25 +237,64 @@ pub(crate) fn open_odometry(path: &Path, seq: Option<&str>) -> Result<FrameSeq> 
     crate::text::require_stereo_dirs([&img0, &img1])?;
     let names0 = list_names(&img0)?;
     let names1 = list_names(&img1)?;
-    let times_path = dir.join("times.txt");
+    let times = sequence_times(&dir.join("times.txt"), &names0, &mut notes)?;
+    let n = times.len();
+    let (left, right) = stereo_images([(&img0, &names0), (&img1, &names1)], n)?;
+    let (w, h) = crate::png::image_size(&left[0])?;
+    calib.width = w;
+    calib.height = h;
+    let poses = sequence_poses(&pose_candidates, n, &mut notes)?;
+    let lidar = lidar_files(&dir.join("velodyne"), 0..n, 6, "velodyne/", &mut notes)?;
+    FrameSeq {
+        format: Format::KittiOdometry,
+        name: format!("kitti/{name}"),
+        calib,
+        ids: (0..n).collect(),
+        times,
+        world_from_cam: poses,
+        cam_from_pose_sensor: Iso3::identity(),
+        left,
+        right,
+        lidar,
+        frames_found: n,
+        notes,
+    }
+    .finish()
+}
+
+/// The sequence's timestamps from `times.txt`, or 0.1 s apart over the left images when it is
+/// missing (said in `notes`); no frame at all is an error.
+fn sequence_times(
+    times_path: &Path,
+    left_names: &HashSet<String>,
+    notes: &mut Vec<String>,
+) -> Result<Vec<f64>> {
     let times = if times_path.is_file() {
-        read_times(&times_path)?
+        read_times(times_path)?
     } else {
-        let n = names0.iter().filter(|n| n.ends_with(".png")).count();
+        let n = left_names.iter().filter(|n| n.ends_with(".png")).count();
         notes.push(format!(
             "no times.txt: timestamps assumed 0.1 s apart for {n} frames"
         ));
         (0..n).map(|i| i as f64 * 0.1).collect()
     };
-    let n = times.len();
-    if n == 0 {
-        return Err(Error::file(&times_path, "no frames"));
+    if times.is_empty() {
+        return Err(Error::file(times_path, "no frames"));
     }
+    Ok(times)
+}
+
+/// The left and right images of frames 0..n, each (folder, names in it); the first missing one,
+/// frame by frame and left before right, is the error.
+fn stereo_images(
+    cams: [(&Path, &HashSet<String>); 2],
+    n: usize,
+) -> Result<(Vec<PathBuf>, Vec<PathBuf>)> {
     let mut left = Vec::with_capacity(n);
     let mut right = Vec::with_capacity(n);
     for i in 0..n {
         let f = format!("{i:06}.png");
-        for (d, names, out) in [(&img0, &names0, &mut left), (&img1, &names1, &mut right)] {
+        for ((d, names), out) in cams.into_iter().zip([&mut left, &mut right]) {
             if !names.contains(&f) {
                 return Err(Error::file(
                     d.join(&f),
@@ -236,19 +304,18 @@ pub(crate) fn open_odometry(path: &Path, seq: Option<&str>) -> Result<FrameSeq> 
             out.push(d.join(&f));
         }
     }
-    let (w, h) = crate::png::image_size(&left[0])?;
-    calib.width = w;
-    calib.height = h;
+    Ok((left, right))
+}
 
-    let pose_path = pose_candidates
-        .iter()
-        .find(|p| p.is_file())
-        .ok_or_else(|| {
-            Error::file(
-                &pose_candidates[0],
-                "no poses file (also looked for sequence/poses.txt)",
-            )
-        })?;
+/// The poses in the first of `candidates` that exists, one for each of the `n` frames: fewer is
+/// an error, more are dropped (and said in `notes`).
+fn sequence_poses(candidates: &[PathBuf], n: usize, notes: &mut Vec<String>) -> Result<Vec<Iso3>> {
+    let pose_path = candidates.iter().find(|p| p.is_file()).ok_or_else(|| {
+        Error::file(
+            &candidates[0],
+            "no poses file (also looked for sequence/poses.txt)",
+        )
+    })?;
     let mut poses = read_kitti_poses(pose_path)?;
     if poses.len() < n {
         return Err(Error::parse(
@@ -268,31 +335,7 @@ pub(crate) fn open_odometry(path: &Path, seq: Option<&str>) -> Result<FrameSeq> 
         ));
         poses.truncate(n);
     }
-
-    let velo = dir.join("velodyne");
-    let vnames = list_names(&velo)?;
-    let lidar: Vec<Option<PathBuf>> = (0..n)
-        .map(|i| {
-            let f = format!("{i:06}.bin");
-            vnames.contains(&f).then(|| velo.join(f))
-        })
-        .collect();
-    lidar_notes(&mut notes, &lidar, velo.is_dir(), "velodyne/");
-    FrameSeq {
-        format: Format::KittiOdometry,
-        name: format!("kitti/{name}"),
-        calib,
-        ids: (0..n).collect(),
-        times,
-        world_from_cam: poses,
-        cam_from_pose_sensor: Iso3::identity(),
-        left,
-        right,
-        lidar,
-        frames_found: n,
-        notes,
-    }
-    .finish()
+    Ok(poses)
 }
 
 fn read_kitti_poses(path: &Path) -> Result<Vec<Iso3>> {
@@ -304,27 +347,4 @@ fn read_kitti_poses(path: &Path) -> Result<Vec<Iso3>> {
         ));
     }
     Ok(traj.into_iter().map(|p| p.1).collect())
-}
-
-pub(crate) fn lidar_notes(
-    notes: &mut Vec<String>,
-    lidar: &[Option<PathBuf>],
-    dir_exists: bool,
-    what: &str,
-) {
-    let missing: Vec<usize> = (0..lidar.len()).filter(|&i| lidar[i].is_none()).collect();
-    if !dir_exists {
-        notes.push(format!("no LiDAR (no {what} folder)"));
-    } else if missing.len() == lidar.len() {
-        notes.push(format!(
-            "no LiDAR (the {what} folder has no scan for any frame)"
-        ));
-    } else if !missing.is_empty() {
-        notes.push(format!(
-            "LiDAR scans for {} of {} frames; none for frames {}",
-            lidar.len() - missing.len(),
-            lidar.len(),
-            ranges(&missing)
-        ));
-    }
 }

@@ -4,9 +4,11 @@
 //! Also a writer for a small tree in this layout (no real sample is available to test on).
 
 use crate::Format;
-use crate::kitti::lidar_notes;
-use crate::seq::{FrameSeq, ranges};
-use crate::text::{KeyFile, list_names, numbers};
+use crate::kitti::{projection, rectified_calibration};
+use crate::seq::{
+    FrameSeq, image_paths, lidar_files, ranges, require_right_images, stereo_frame_ids,
+};
+use crate::text::{KeyFile, exact_numbers, list_names, numbers, read_increasing_stamps};
 use crate::trajectory::write_text;
 use nalgebra::{Matrix3, Vector3};
 use solvr_core::calib::kitti_cam_from_velo;
@@ -105,20 +107,7 @@ fn read_calib(root: &Path, notes: &mut Vec<String>) -> Result<Calib360> {
     } else {
         None
     };
-    let calib = Calibration {
-        fx: p0[0],
-        fy: p0[5],
-        cx: p0[2],
-        cy: p0[6],
-        baseline: (p0[3] - p1[3]) / p1[0],
-        width: size[0].round().max(0.0) as usize,
-        height: size[1].round().max(0.0) as usize,
-        cam_from_velo,
-        cam_from_velo_is_default: default,
-    };
-    calib
-        .validate()
-        .map_err(|e| Error::file(&kf.path, e.to_string()))?;
+    let calib = rectified_calibration(&kf, &p0, &p1, &size, cam_from_velo, default)?;
     Ok(Calib360 {
         calib,
         rect_from_cam0,
@@ -126,33 +115,74 @@ fn read_calib(root: &Path, notes: &mut Vec<String>) -> Result<Calib360> {
     })
 }
 
+/// Where one drive's files are in a KITTI-360 tree.
+struct DriveDirs {
+    calibration: PathBuf,
+    left: PathBuf,
+    right: PathBuf,
+    timestamps: PathBuf,
+    velo: PathBuf,
+    poses: PathBuf,
+}
+
+impl DriveDirs {
+    fn new(root: &Path, drive: &str) -> Self {
+        let images = root.join("data_2d_raw").join(drive);
+        Self {
+            calibration: root.join("calibration"),
+            left: images.join("image_00/data_rect"),
+            right: images.join("image_01/data_rect"),
+            timestamps: images.join("image_00/timestamps.txt"),
+            velo: root
+                .join("data_3d_raw")
+                .join(drive)
+                .join("velodyne_points/data"),
+            poses: root.join("data_poses").join(drive),
+        }
+    }
+}
+
 pub(crate) fn open_kitti360(root: &Path, seq: Option<&str>) -> Result<FrameSeq> {
     let drive = resolve(root, seq)?;
     let mut notes = Vec::new();
     let c = read_calib(root, &mut notes)?;
-    let img0 = root
-        .join("data_2d_raw")
-        .join(&drive)
-        .join("image_00/data_rect");
-    let img1 = root
-        .join("data_2d_raw")
-        .join(&drive)
-        .join("image_01/data_rect");
-    crate::text::require_stereo_dirs([&img0, &img1])?;
-    let names1 = list_names(&img1)?;
-    let mut found: Vec<usize> = list_names(&img0)?
-        .iter()
-        .filter_map(|n| n.strip_suffix(".png")?.parse().ok())
-        .collect();
-    found.sort_unstable();
-    if found.is_empty() {
-        return Err(Error::file(&img0, "no images"));
+    let dirs = DriveDirs::new(root, &drive);
+    let (names1, found) = stereo_frame_ids(&dirs.left, &dirs.right)?;
+    let poses = read_poses(&dirs, &c)?;
+    let ids = posed_frames(&found, &poses, &dirs.poses, &mut notes)?;
+    require_right_images(&dirs.right, &names1, &ids)?;
+    let stamps = read_increasing_stamps(&dirs.timestamps, &ids, &mut notes)?;
+    let t0 = stamps[ids[0]];
+    let lidar = lidar_files(
+        &dirs.velo,
+        ids.iter().copied(),
+        10,
+        "velodyne_points/data/",
+        &mut notes,
+    )?;
+    FrameSeq {
+        format: Format::Kitti360,
+        name: format!("kitti360/{drive}"),
+        calib: c.calib,
+        times: ids.iter().map(|&id| stamps[id] - t0).collect(),
+        world_from_cam: ids.iter().map(|id| poses[id]).collect(),
+        cam_from_pose_sensor: Iso3::identity(),
+        left: image_paths(&dirs.left, &ids),
+        right: image_paths(&dirs.right, &ids),
+        ids,
+        lidar,
+        frames_found: found.len(),
+        notes,
     }
+    .finish()
+}
 
-    let pose_dir = root.join("data_poses").join(&drive);
-    let c2w = pose_dir.join("cam0_to_world.txt");
-    let imu = pose_dir.join("poses.txt");
-    let poses: BTreeMap<usize, Iso3> = if c2w.is_file() {
+/// `world_from_cam` by frame number: from `cam0_to_world.txt`, else from `poses.txt`
+/// (world_from_imu) and the camera's mounting.
+fn read_poses(dirs: &DriveDirs, c: &Calib360) -> Result<BTreeMap<usize, Iso3>> {
+    let c2w = dirs.poses.join("cam0_to_world.txt");
+    let imu = dirs.poses.join("poses.txt");
+    if c2w.is_file() {
         read_indexed(&c2w, 16)?
             .into_iter()
             .map(|(f, (line, v))| {
@@ -161,11 +191,11 @@ pub(crate) fn open_kitti360(root: &Path, seq: Option<&str>) -> Result<FrameSeq> 
                     iso_from_4x4(&v).map_err(|e| Error::parse(&c2w, line, e.to_string()))?,
                 ))
             })
-            .collect::<Result<_>>()?
+            .collect()
     } else if imu.is_file() {
         let imu_from_cam0 = c.imu_from_cam0.ok_or_else(|| {
             Error::file(
-                root.join("calibration/calib_cam_to_pose.txt"),
+                dirs.calibration.join("calib_cam_to_pose.txt"),
                 "missing (needed to use poses.txt)",
             )
         })?;
@@ -176,17 +206,27 @@ pub(crate) fn open_kitti360(root: &Path, seq: Option<&str>) -> Result<FrameSeq> 
                 let w = iso_from_3x4(&v).map_err(|e| Error::parse(&imu, line, e.to_string()))?;
                 Ok((f, w * imu_from_rect))
             })
-            .collect::<Result<_>>()?
+            .collect()
     } else {
-        return Err(Error::file(
+        Err(Error::file(
             &c2w,
             "no poses (neither cam0_to_world.txt nor poses.txt)",
-        ));
-    };
+        ))
+    }
+}
+
+/// The frames of `found` that have a pose; the others are said in `notes`, and none at all is
+/// an error.
+fn posed_frames(
+    found: &[usize],
+    poses: &BTreeMap<usize, Iso3>,
+    pose_dir: &Path,
+    notes: &mut Vec<String>,
+) -> Result<Vec<usize>> {
     let (ids, without): (Vec<usize>, Vec<usize>) =
         found.iter().partition(|id| poses.contains_key(id));
     if ids.is_empty() {
-        return Err(Error::file(&pose_dir, "no frame with an image has a pose"));
+        return Err(Error::file(pose_dir, "no frame with an image has a pose"));
     }
     if !without.is_empty() {
         notes.push(format!(
@@ -196,56 +236,7 @@ pub(crate) fn open_kitti360(root: &Path, seq: Option<&str>) -> Result<FrameSeq> 
             ranges(&without)
         ));
     }
-    for &id in &ids {
-        let f = format!("{id:010}.png");
-        if !names1.contains(&f) {
-            return Err(Error::file(
-                img1.join(f),
-                format!("missing image (frame {id})"),
-            ));
-        }
-    }
-    let ts = root
-        .join("data_2d_raw")
-        .join(&drive)
-        .join("image_00/timestamps.txt");
-    let stamps = crate::text::read_frame_stamps(&ts, *ids.last().expect("non-empty"), &mut notes)?;
-    crate::text::check_increasing(&ts, ids.iter().map(|&id| (id + 1, stamps[id])))?;
-    let t0 = stamps[ids[0]];
-    let velo = root
-        .join("data_3d_raw")
-        .join(&drive)
-        .join("velodyne_points/data");
-    let vnames = list_names(&velo)?;
-    let lidar: Vec<Option<PathBuf>> = ids
-        .iter()
-        .map(|id| {
-            let f = format!("{id:010}.bin");
-            vnames.contains(&f).then(|| velo.join(f))
-        })
-        .collect();
-    lidar_notes(&mut notes, &lidar, velo.is_dir(), "velodyne_points/data/");
-    FrameSeq {
-        format: Format::Kitti360,
-        name: format!("kitti360/{drive}"),
-        calib: c.calib,
-        times: ids.iter().map(|&id| stamps[id] - t0).collect(),
-        world_from_cam: ids.iter().map(|id| poses[id]).collect(),
-        cam_from_pose_sensor: Iso3::identity(),
-        left: ids
-            .iter()
-            .map(|id| img0.join(format!("{id:010}.png")))
-            .collect(),
-        right: ids
-            .iter()
-            .map(|id| img1.join(format!("{id:010}.png")))
-            .collect(),
-        ids,
-        lidar,
-        frames_found: found.len(),
-        notes,
-    }
-    .finish()
+    Ok(ids)
 }
 
 /// One frame of a KITTI-360 tree to write.
@@ -260,13 +251,6 @@ pub struct Kitti360Frame<'a> {
     pub lidar: Option<&'a PointCloud>,
 }
 
-fn line(v: &[f64]) -> String {
-    v.iter()
-        .map(|x| format!("{x:e}"))
-        .collect::<Vec<_>>()
-        .join(" ")
-}
-
 /// Writes a KITTI-360 tree under `root` for `drive`. `rect_from_cam0` is R_rect_00 (a pure
 /// rotation) and `imu_from_cam0` the camera's mounting; both pose files are written, so either
 /// reading path can be tested.
@@ -278,69 +262,79 @@ pub fn write_kitti360(
     imu_from_cam0: &Iso3,
     frames: &[Kitti360Frame],
 ) -> Result<()> {
-    let mk = |p: &Path| std::fs::create_dir_all(p).map_err(|e| Error::io(p, e));
-    let cal = root.join("calibration");
-    let img0 = root
-        .join("data_2d_raw")
-        .join(drive)
-        .join("image_00/data_rect");
-    let img1 = root
-        .join("data_2d_raw")
-        .join(drive)
-        .join("image_01/data_rect");
-    let velo = root
-        .join("data_3d_raw")
-        .join(drive)
-        .join("velodyne_points/data");
-    let poses = root.join("data_poses").join(drive);
-    for d in [&cal, &img0, &img1, &velo, &poses] {
-        mk(d)?;
+    let dirs = DriveDirs::new(root, drive);
+    for d in [
+        &dirs.calibration,
+        &dirs.left,
+        &dirs.right,
+        &dirs.velo,
+        &dirs.poses,
+    ] {
+        std::fs::create_dir_all(d).map_err(|e| Error::io(d, e))?;
     }
-    let p = |tx: f64| {
-        [
-            calib.fx, 0.0, calib.cx, tx, 0.0, calib.fy, calib.cy, 0.0, 0.0, 0.0, 1.0, 0.0,
-        ]
-    };
+    write_calibration(&dirs.calibration, calib, rect_from_cam0, imu_from_cam0)?;
+    let imu_from_rect = imu_from_cam0 * rect_from_cam0.inverse();
+    let (c2w, imu, ts) = write_frames(&dirs, frames, &imu_from_rect)?;
+    write_text(&dirs.poses.join("cam0_to_world.txt"), &c2w)?;
+    write_text(&dirs.poses.join("poses.txt"), &imu)?;
+    write_text(&dirs.timestamps, &timestamps_text(&ts))
+}
+
+/// `perspective.txt`, `calib_cam_to_velo.txt` and `calib_cam_to_pose.txt` in `dir`.
+fn write_calibration(
+    dir: &Path,
+    calib: &Calibration,
+    rect_from_cam0: &Iso3,
+    imu_from_cam0: &Iso3,
+) -> Result<()> {
     let r = rect_from_cam0.rotation.to_rotation_matrix().into_inner();
     let r_row: Vec<f64> = (0..9).map(|k| r[(k / 3, k % 3)]).collect();
     write_text(
-        &cal.join("perspective.txt"),
+        &dir.join("perspective.txt"),
         &format!(
             "calib_time: written by solvr\nS_rect_00: {} {}\nR_rect_00: {}\nP_rect_00: {}\nS_rect_01: {} {}\nP_rect_01: {}\n",
             calib.width,
             calib.height,
-            line(&r_row),
-            line(&p(0.0)),
+            exact_numbers(&r_row),
+            exact_numbers(&projection(calib, 0.0)),
             calib.width,
             calib.height,
-            line(&p(-calib.fx * calib.baseline)),
+            exact_numbers(&projection(calib, -calib.fx * calib.baseline)),
         ),
     )?;
     // cam_from_velo = R_rect · (velo_from_cam0)⁻¹, so velo_from_cam0 = (cam_from_velo)⁻¹ · R_rect.
     let velo_from_cam0 = calib.cam_from_velo.inverse() * rect_from_cam0;
     write_text(
-        &cal.join("calib_cam_to_velo.txt"),
-        &format!("{}\n", line(&iso_to_3x4(&velo_from_cam0))),
+        &dir.join("calib_cam_to_velo.txt"),
+        &format!("{}\n", exact_numbers(&iso_to_3x4(&velo_from_cam0))),
     )?;
     write_text(
-        &cal.join("calib_cam_to_pose.txt"),
-        &format!("image_00: {}\n", line(&iso_to_3x4(imu_from_cam0))),
-    )?;
+        &dir.join("calib_cam_to_pose.txt"),
+        &format!("image_00: {}\n", exact_numbers(&iso_to_3x4(imu_from_cam0))),
+    )
+}
+
+/// Writes each frame's images and scan; returns the text of `cam0_to_world.txt` and of
+/// `poses.txt` (world_from_imu), and the frames' times.
+fn write_frames(
+    dirs: &DriveDirs,
+    frames: &[Kitti360Frame],
+    imu_from_rect: &Iso3,
+) -> Result<(String, String, BTreeMap<usize, f64>)> {
     let (mut c2w, mut imu, mut ts) = (String::new(), String::new(), BTreeMap::new());
-    let imu_from_rect = imu_from_cam0 * rect_from_cam0.inverse();
     for f in frames {
         let name = format!("{:010}", f.frame);
-        crate::png::write_gray8(&img0.join(format!("{name}.png")), f.left)?;
-        crate::png::write_gray8(&img1.join(format!("{name}.png")), f.right)?;
+        crate::png::write_gray8(&dirs.left.join(format!("{name}.png")), f.left)?;
+        crate::png::write_gray8(&dirs.right.join(format!("{name}.png")), f.right)?;
         if let Some(c) = f.lidar {
-            crate::bin::write_bin(&velo.join(format!("{name}.bin")), c)?;
+            crate::bin::write_bin(&dirs.velo.join(format!("{name}.bin")), c)?;
         }
         if let Some(w) = f.world_from_cam {
-            c2w.push_str(&format!("{} {}\n", f.frame, line(&iso_to_4x4(&w))));
+            c2w.push_str(&format!("{} {}\n", f.frame, exact_numbers(&iso_to_4x4(&w))));
             imu.push_str(&format!(
                 "{} {}\n",
                 f.frame,
-                line(&iso_to_3x4(&(w * imu_from_rect.inverse())))
+                exact_numbers(&iso_to_3x4(&(w * imu_from_rect.inverse())))
             ));
         }
         if !(0.0..86000.0).contains(&f.time) {
@@ -351,9 +345,11 @@ pub fn write_kitti360(
         }
         ts.insert(f.frame, f.time);
     }
-    write_text(&poses.join("cam0_to_world.txt"), &c2w)?;
-    write_text(&poses.join("poses.txt"), &imu)?;
-    // The timestamps file is indexed by line = frame number; frames not written repeat the last time.
+    Ok((c2w, imu, ts))
+}
+
+/// `timestamps.txt`, one line per frame number: frames not written repeat the last time.
+fn timestamps_text(ts: &BTreeMap<usize, f64>) -> String {
     let last = ts.keys().next_back().copied().unwrap_or(0);
     let mut text = String::new();
     let mut t = 0.0;
@@ -368,11 +364,5 @@ pub fn write_kitti360(
             h as u32, m as u32, s
         ));
     }
-    write_text(
-        &root
-            .join("data_2d_raw")
-            .join(drive)
-            .join("image_00/timestamps.txt"),
-        &text,
-    )
+    text
 }

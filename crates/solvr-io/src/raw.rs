@@ -2,9 +2,11 @@
 //! `<date>_drive_NNNN_sync/`). Poses come from OXTS by the devkit's rule (docs/DESIGN.md, Frames).
 
 use crate::Format;
-use crate::kitti::lidar_notes;
-use crate::seq::{FrameSeq, ranges};
-use crate::text::{KeyFile, list_names};
+use crate::kitti::rectified_calibration;
+use crate::seq::{
+    FrameSeq, image_paths, lidar_files, ranges, require_right_images, stereo_frame_ids,
+};
+use crate::text::{KeyFile, list_names, read_increasing_stamps};
 use nalgebra::{Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use solvr_core::calib::kitti_cam_from_velo;
 use solvr_core::se3::iso_from_rt;
@@ -124,20 +126,7 @@ pub(crate) fn read_raw_calib(date: &Path, notes: &mut Vec<String>) -> Result<(Ca
         (kitti_cam_from_velo(), true)
     };
     let velo_from_imu = read_rt(&date.join("calib_imu_to_velo.txt"))?;
-    let calib = Calibration {
-        fx: p0[0],
-        fy: p0[5],
-        cx: p0[2],
-        cy: p0[6],
-        baseline: (p0[3] - p1[3]) / p1[0],
-        width: size[0].round().max(0.0) as usize,
-        height: size[1].round().max(0.0) as usize,
-        cam_from_velo,
-        cam_from_velo_is_default: default,
-    };
-    calib
-        .validate()
-        .map_err(|e| Error::file(&c2c.path, e.to_string()))?;
+    let calib = rectified_calibration(&c2c, &p0, &p1, &size, cam_from_velo, default)?;
     Ok((calib, velo_from_imu))
 }
 
@@ -192,94 +181,28 @@ pub(crate) fn open_raw(path: &Path, seq: Option<&str>) -> Result<FrameSeq> {
     let (calib, velo_from_imu) = read_raw_calib(&date, &mut notes)?;
     let img0 = drive.join("image_00/data");
     let img1 = drive.join("image_01/data");
-    crate::text::require_stereo_dirs([&img0, &img1])?;
-    let names1 = list_names(&img1)?;
-    let mut found: Vec<usize> = list_names(&img0)?
-        .iter()
-        .filter_map(|n| n.strip_suffix(".png")?.parse().ok())
-        .collect();
-    found.sort_unstable();
-    if found.is_empty() {
-        return Err(Error::file(&img0, "no images"));
-    }
-    for &id in &found {
-        let f = format!("{id:010}.png");
-        if !names1.contains(&f) {
-            return Err(Error::file(
-                img1.join(f),
-                format!("missing image (frame {id})"),
-            ));
-        }
-    }
+    let (names1, found) = stereo_frame_ids(&img0, &img1)?;
+    require_right_images(&img1, &names1, &found)?;
     let ts_path = drive.join("image_00/timestamps.txt");
-    let stamps =
-        crate::text::read_frame_stamps(&ts_path, *found.last().expect("non-empty"), &mut notes)?;
-    crate::text::check_increasing(&ts_path, found.iter().map(|&id| (id + 1, stamps[id])))?;
+    let stamps = read_increasing_stamps(&ts_path, &found, &mut notes)?;
     let t0 = stamps[found[0]];
-
-    let oxts_dir = drive.join("oxts/data");
-    let oxts_names = list_names(&oxts_dir)?;
-    let mut with_pose = Vec::new();
-    let mut without = Vec::new();
-    let mut packets = Vec::new();
-    for &id in &found {
-        let f = format!("{id:010}.txt");
-        if oxts_names.contains(&f) {
-            packets.push(read_oxts(&oxts_dir.join(f))?);
-            with_pose.push(id);
-        } else {
-            without.push(id);
-        }
-    }
-    if with_pose.is_empty() {
-        return Err(Error::file(
-            &oxts_dir,
-            "no OXTS packet for any frame: no poses",
-        ));
-    }
-    if !without.is_empty() {
-        notes.push(format!(
-            "no OXTS pose for frames {}: skipped",
-            ranges(&without)
-        ));
-    }
-    let scale = packets[0][0].to_radians().cos();
-    let raw: Vec<Iso3> = packets
-        .iter()
-        .map(|p| oxts_pose(p[0], p[1], p[2], p[3], p[4], p[5], scale))
-        .collect();
-    let first_inv = raw[0].inverse();
-    let velo_from_cam = calib.cam_from_velo.inverse();
-    let imu_from_velo = velo_from_imu.inverse();
+    let (with_pose, packets) = read_oxts_packets(&drive.join("oxts/data"), &found, &mut notes)?;
+    let world_from_cam = oxts_trajectory(&packets, &calib.cam_from_velo, &velo_from_imu);
     let calib_cam_from_imu = calib.cam_from_velo * velo_from_imu;
-    let world_from_cam: Vec<Iso3> = raw
-        .iter()
-        .map(|w| first_inv * w * imu_from_velo * velo_from_cam)
-        .collect();
-
-    let velo = drive.join("velodyne_points/data");
-    let vnames = list_names(&velo)?;
-    let lidar: Vec<Option<PathBuf>> = with_pose
-        .iter()
-        .map(|id| {
-            let f = format!("{id:010}.bin");
-            vnames.contains(&f).then(|| velo.join(f))
-        })
-        .collect();
-    lidar_notes(&mut notes, &lidar, velo.is_dir(), "velodyne_points/data/");
+    let lidar = lidar_files(
+        &drive.join("velodyne_points/data"),
+        with_pose.iter().copied(),
+        10,
+        "velodyne_points/data/",
+        &mut notes,
+    )?;
     FrameSeq {
         format: Format::KittiRaw,
         name: format!("kitti-raw/{drive_name}"),
         calib,
         times: with_pose.iter().map(|&id| stamps[id] - t0).collect(),
-        left: with_pose
-            .iter()
-            .map(|id| img0.join(format!("{id:010}.png")))
-            .collect(),
-        right: with_pose
-            .iter()
-            .map(|id| img1.join(format!("{id:010}.png")))
-            .collect(),
+        left: image_paths(&img0, &with_pose),
+        right: image_paths(&img1, &with_pose),
         ids: with_pose,
         world_from_cam,
         cam_from_pose_sensor: calib_cam_from_imu,
@@ -288,4 +211,52 @@ pub(crate) fn open_raw(path: &Path, seq: Option<&str>) -> Result<FrameSeq> {
         notes,
     }
     .finish()
+}
+
+/// The frames of `frames` with a packet in `dir`, and their packets; the others are said in
+/// `notes`, and none at all is an error.
+fn read_oxts_packets(
+    dir: &Path,
+    frames: &[usize],
+    notes: &mut Vec<String>,
+) -> Result<(Vec<usize>, Vec<[f64; 6]>)> {
+    let names = list_names(dir)?;
+    let mut with_pose = Vec::new();
+    let mut without = Vec::new();
+    let mut packets = Vec::new();
+    for &id in frames {
+        let f = format!("{id:010}.txt");
+        if names.contains(&f) {
+            packets.push(read_oxts(&dir.join(f))?);
+            with_pose.push(id);
+        } else {
+            without.push(id);
+        }
+    }
+    if with_pose.is_empty() {
+        return Err(Error::file(dir, "no OXTS packet for any frame: no poses"));
+    }
+    if !without.is_empty() {
+        notes.push(format!(
+            "no OXTS pose for frames {}: skipped",
+            ranges(&without)
+        ));
+    }
+    Ok((with_pose, packets))
+}
+
+/// The camera's poses of (non-empty) `packets` relative to the first packet's, which also sets
+/// the Mercator scale (the devkit's rule).
+fn oxts_trajectory(packets: &[[f64; 6]], cam_from_velo: &Iso3, velo_from_imu: &Iso3) -> Vec<Iso3> {
+    let scale = packets[0][0].to_radians().cos();
+    let raw: Vec<Iso3> = packets
+        .iter()
+        .map(|p| oxts_pose(p[0], p[1], p[2], p[3], p[4], p[5], scale))
+        .collect();
+    let first_inv = raw[0].inverse();
+    let velo_from_cam = cam_from_velo.inverse();
+    let imu_from_velo = velo_from_imu.inverse();
+    raw.iter()
+        .map(|w| first_inv * w * imu_from_velo * velo_from_cam)
+        .collect()
 }

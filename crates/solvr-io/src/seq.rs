@@ -1,8 +1,10 @@
 //! The one in-memory form every reader produces: per-frame paths and poses, read lazily.
 
+use crate::text::list_names;
 use crate::{Format, Sequence};
 use solvr_core::{Calibration, Error, Gray8, Iso3, PointCloud, Result};
-use std::path::PathBuf;
+use std::collections::HashSet;
+use std::path::{Path, PathBuf};
 
 pub(crate) struct FrameSeq {
     pub format: Format,
@@ -143,4 +145,85 @@ pub(crate) fn ranges(ids: &[usize]) -> String {
         i = j + 1;
     }
     out.join(", ")
+}
+
+/// The frame numbers of the left camera's images (`NNNNNNNNNN.png`, as KITTI raw and KITTI-360
+/// name them), sorted, and the names in the right camera's folder; no left image is an error.
+pub(crate) fn stereo_frame_ids(left: &Path, right: &Path) -> Result<(HashSet<String>, Vec<usize>)> {
+    crate::text::require_stereo_dirs([left, right])?;
+    let right_names = list_names(right)?;
+    let mut found: Vec<usize> = list_names(left)?
+        .iter()
+        .filter_map(|n| n.strip_suffix(".png")?.parse().ok())
+        .collect();
+    found.sort_unstable();
+    if found.is_empty() {
+        return Err(Error::file(left, "no images"));
+    }
+    Ok((right_names, found))
+}
+
+/// Refuses the first frame of `ids` without an image among `right_names` (the names in `right`).
+pub(crate) fn require_right_images(
+    right: &Path,
+    right_names: &HashSet<String>,
+    ids: &[usize],
+) -> Result<()> {
+    for &id in ids {
+        let f = format!("{id:010}.png");
+        if !right_names.contains(&f) {
+            return Err(Error::file(
+                right.join(f),
+                format!("missing image (frame {id})"),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// The image file of each frame of `ids` in `dir`, named as [`stereo_frame_ids`] reads them.
+pub(crate) fn image_paths(dir: &Path, ids: &[usize]) -> Vec<PathBuf> {
+    ids.iter()
+        .map(|id| dir.join(format!("{id:010}.png")))
+        .collect()
+}
+
+/// The scan of each frame of `ids` in `dir` (`<id>.bin`, zero-padded to `digits`), `None` for a
+/// frame without one; what is missing is said in `notes`, `what` naming the folder.
+pub(crate) fn lidar_files(
+    dir: &Path,
+    ids: impl IntoIterator<Item = usize>,
+    digits: usize,
+    what: &str,
+    notes: &mut Vec<String>,
+) -> Result<Vec<Option<PathBuf>>> {
+    let names = list_names(dir)?;
+    let lidar: Vec<Option<PathBuf>> = ids
+        .into_iter()
+        .map(|id| {
+            let f = format!("{id:0digits$}.bin");
+            names.contains(&f).then(|| dir.join(f))
+        })
+        .collect();
+    lidar_notes(notes, &lidar, dir.is_dir(), what);
+    Ok(lidar)
+}
+
+/// Says in `notes` that there is no LiDAR folder, no scan at all, or which frames lack one.
+fn lidar_notes(notes: &mut Vec<String>, lidar: &[Option<PathBuf>], dir_exists: bool, what: &str) {
+    let missing: Vec<usize> = (0..lidar.len()).filter(|&i| lidar[i].is_none()).collect();
+    if !dir_exists {
+        notes.push(format!("no LiDAR (no {what} folder)"));
+    } else if missing.len() == lidar.len() {
+        notes.push(format!(
+            "no LiDAR (the {what} folder has no scan for any frame)"
+        ));
+    } else if !missing.is_empty() {
+        notes.push(format!(
+            "LiDAR scans for {} of {} frames; none for frames {}",
+            lidar.len() - missing.len(),
+            lidar.len(),
+            ranges(&missing)
+        ));
+    }
 }

@@ -192,11 +192,7 @@ pub(crate) fn require_stereo_dirs(dirs: [&Path; 2]) -> Result<()> {
 /// Timestamps (s) indexed by frame number from `image_00/timestamps.txt` (KITTI raw and
 /// KITTI-360 share the format), which must cover frame `last`; a missing file is said in `notes`
 /// and stands in as 10 Hz, the rate of both datasets.
-pub(crate) fn read_frame_stamps(
-    path: &Path,
-    last: usize,
-    notes: &mut Vec<String>,
-) -> Result<Vec<f64>> {
+fn read_frame_stamps(path: &Path, last: usize, notes: &mut Vec<String>) -> Result<Vec<f64>> {
     if !path.is_file() {
         // `last` comes from file names; a stray huge number must not size an allocation.
         if last > MAX_FRAME {
@@ -219,6 +215,26 @@ pub(crate) fn read_frame_stamps(
         ));
     }
     Ok(s)
+}
+
+/// [`read_frame_stamps`] up to the last of `frames` (sorted, not empty), checked to increase
+/// over `frames`; indexed by frame number.
+pub(crate) fn read_increasing_stamps(
+    path: &Path,
+    frames: &[usize],
+    notes: &mut Vec<String>,
+) -> Result<Vec<f64>> {
+    let stamps = read_frame_stamps(path, *frames.last().expect("non-empty"), notes)?;
+    check_increasing(path, frames.iter().map(|&id| (id + 1, stamps[id])))?;
+    Ok(stamps)
+}
+
+/// Numbers in `{:e}` form (which reads back to the same bits), space-separated.
+pub(crate) fn exact_numbers(v: &[f64]) -> String {
+    v.iter()
+        .map(|x| format!("{x:e}"))
+        .collect::<Vec<_>>()
+        .join(" ")
 }
 
 /// Frames' timestamps must increase: a pose file evo or a TUM tool reads is ascending, and a

@@ -305,19 +305,7 @@ fn pose(yaw: f32, tx: f32, ty: f32) -> Iso3 {
 /// number of occupied source cells that land on occupied target cells at the estimate.
 pub fn csm(source: &[[f32; 3]], target: &[[f32; 3]], cfg: &CsmConfig) -> Result<RegResult> {
     let t0 = Instant::now();
-    let positive = |v: f32| v > 0.0 && v.is_finite();
-    if !(positive(cfg.cell)
-        && positive(cfg.yaw_step_deg)
-        && cfg.search_xy >= 0.0
-        && cfg.search_xy.is_finite())
-    {
-        invalid!(
-            "csm: cell {}, yaw step {}° and search {} m must be positive and finite",
-            cfg.cell,
-            cfg.yaw_step_deg,
-            cfg.search_xy
-        );
-    }
+    check_search(cfg)?;
     let tgt_cells = cells_of(target, cfg);
     let src = above_ground(source, cfg);
     if src.len() < cfg.min_points || tgt_cells.len() < cfg.min_points {
@@ -332,20 +320,61 @@ pub fn csm(source: &[[f32; 3]], target: &[[f32; 3]], cfg: &CsmConfig) -> Result<
     let reach = (cfg.search_xy / cfg.cell).ceil() as i32;
     let n_yaw = (360.0 / cfg.yaw_step_deg).round().max(1.0) as usize;
     let step = std::f32::consts::TAU / n_yaw as f32;
-
-    // Coarse: every yaw, every whole-cell shift, by branch and bound over a max-pooled pyramid
-    // of the grid (Olson 2009): the same optimum as the exhaustive search (`exhaustive` in the
-    // tests), tie-breaking included, at a fraction of the lookups. Shifting cells by whole cells
-    // is exact, so each yaw quantises the source once. Ties go to the smaller shift, then the
-    // smaller yaw.
     let pyramid = Pyramid::new(grid, reach);
+    let (best_sx, best_sy, best_k) = coarse_search(&src, &pyramid, reach, n_yaw, step, cfg)?;
+    let coarse = (
+        best_k as f32 * step,
+        best_sx as f32 * cfg.cell,
+        best_sy as f32 * cfg.cell,
+    );
+    let (fine_s, yaw, tx, ty) = fine_search(&src, &pyramid.levels[0], coarse, cfg);
+    let (target_from_source, inliers) =
+        refine_by_icp(&src, target, pose(yaw, tx, ty), fine_s as usize, cfg);
+    Ok(RegResult {
+        target_from_source,
+        inliers,
+        ms: t0.elapsed().as_secs_f64() * 1e3,
+    })
+}
+
+fn check_search(cfg: &CsmConfig) -> Result<()> {
+    let positive = |v: f32| v > 0.0 && v.is_finite();
+    if !(positive(cfg.cell)
+        && positive(cfg.yaw_step_deg)
+        && cfg.search_xy >= 0.0
+        && cfg.search_xy.is_finite())
+    {
+        invalid!(
+            "csm: cell {}, yaw step {}° and search {} m must be positive and finite",
+            cfg.cell,
+            cfg.yaw_step_deg,
+            cfg.search_xy
+        );
+    }
+    Ok(())
+}
+
+/// The best (whole-cell shift x, y, yaw index) of every yaw step and every whole-cell shift.
+///
+/// By branch and bound over a max-pooled pyramid of the grid (Olson 2009): the same optimum as
+/// the exhaustive search (`exhaustive` in the tests), tie-breaking included, at a fraction of the
+/// lookups. Shifting cells by whole cells is exact, so each yaw quantises the source once. Ties go
+/// to the smaller shift, then the smaller yaw.
+fn coarse_search(
+    src: &[[f32; 3]],
+    pyramid: &Pyramid,
+    reach: i32,
+    n_yaw: usize,
+    step: f32,
+    cfg: &CsmConfig,
+) -> Result<(i32, i32, usize)> {
     // The best score any yaw has reached so far: a block bounded below it cannot hold the
     // optimum, whichever yaw it belongs to.
     let global = AtomicU32::new(0);
     let (best_s, best_sx, best_sy, best_k) = (0..n_yaw)
         .into_par_iter()
         .map(|k| {
-            let cols = columns(moved_cells(&src, k as f32 * step, 0.0, 0.0, cfg));
+            let cols = columns(moved_cells(src, k as f32 * step, 0.0, 0.0, cfg));
             pyramid.best_shift(&cols, reach, k, &global)
         })
         .reduce(
@@ -361,13 +390,17 @@ pub fn csm(source: &[[f32; 3]], target: &[[f32; 3]], cfg: &CsmConfig) -> Result<
     if best_s == 0 || best_k == usize::MAX {
         invalid!("csm: no pose puts a source point on the target");
     }
+    Ok((best_sx, best_sy, best_k))
+}
 
-    // Fine: ±1 coarse yaw step at 1°, ±1 cell at quarter cells.
-    let (yaw0, tx0, ty0) = (
-        best_k as f32 * step,
-        best_sx as f32 * cfg.cell,
-        best_sy as f32 * cfg.cell,
-    );
+/// The best (hits, yaw, tx, ty) within ±1 coarse yaw step at 1° and ±1 cell at quarter cells of
+/// the coarse pose `(yaw0, tx0, ty0)`, which stands when nothing scores more.
+fn fine_search(
+    src: &[[f32; 3]],
+    grid: &Grid,
+    (yaw0, tx0, ty0): (f32, f32, f32),
+    cfg: &CsmConfig,
+) -> (u32, f32, f32, f32) {
     let fine_yaw = cfg.yaw_step_deg.ceil() as i32;
     let hyps: Vec<(f32, f32, f32)> = (-fine_yaw..=fine_yaw)
         .flat_map(|dy| {
@@ -382,43 +415,43 @@ pub fn csm(source: &[[f32; 3]], target: &[[f32; 3]], cfg: &CsmConfig) -> Result<
             })
         })
         .collect();
-    let (fine_s, yaw, tx, ty) = hyps
-        .par_iter()
-        .map(|&(yaw, tx, ty)| {
-            (
-                point_hits(&src, yaw, tx, ty, &pyramid.levels[0], cfg),
-                yaw,
-                tx,
-                ty,
-            )
-        })
-        .reduce(|| (0, yaw0, tx0, ty0), |a, b| if b.0 > a.0 { b } else { a });
-    let mut target_from_source = pose(yaw, tx, ty);
-    let mut inliers = fine_s as usize;
+    hyps.par_iter()
+        .map(|&(yaw, tx, ty)| (point_hits(src, yaw, tx, ty, grid, cfg), yaw, tx, ty))
+        .reduce(|| (0, yaw0, tx0, ty0), |a, b| if b.0 > a.0 { b } else { a })
+}
 
-    if let Some(icfg) = &cfg.icp {
-        // ICP may wander off in a degenerate scene; keep the grid estimate when it moves farther
-        // than the grid could be wrong by.
-        if let Ok(r) = icp(
-            &PointCloud::new(src.clone()),
-            &PointCloud::new(above_ground(target, cfg)),
-            &target_from_source,
-            icfg,
-        ) {
-            let d = r.target_from_source * target_from_source.inverse();
-            if d.translation.vector.norm() <= 2.0 * cfg.cell as f64
-                && d.rotation.angle() <= (2.0 * cfg.yaw_step_deg as f64).to_radians()
-            {
-                target_from_source = r.target_from_source;
-                inliers = (r.fitness * src.len() as f64).round() as usize;
-            }
-        }
+/// `cfg.icp` from the grid estimate, with its fitness as the inliers; the grid estimate and
+/// `grid_hits` stand when ICP fails or moves farther than the grid could be wrong by (ICP may
+/// wander off in a degenerate scene).
+fn refine_by_icp(
+    src: &[[f32; 3]],
+    target: &[[f32; 3]],
+    grid_estimate: Iso3,
+    grid_hits: usize,
+    cfg: &CsmConfig,
+) -> (Iso3, usize) {
+    let Some(icfg) = &cfg.icp else {
+        return (grid_estimate, grid_hits);
+    };
+    let Ok(r) = icp(
+        &PointCloud::new(src.to_vec()),
+        &PointCloud::new(above_ground(target, cfg)),
+        &grid_estimate,
+        icfg,
+    ) else {
+        return (grid_estimate, grid_hits);
+    };
+    let d = r.target_from_source * grid_estimate.inverse();
+    if d.translation.vector.norm() <= 2.0 * cfg.cell as f64
+        && d.rotation.angle() <= (2.0 * cfg.yaw_step_deg as f64).to_radians()
+    {
+        (
+            r.target_from_source,
+            (r.fitness * src.len() as f64).round() as usize,
+        )
+    } else {
+        (grid_estimate, grid_hits)
     }
-    Ok(RegResult {
-        target_from_source,
-        inliers,
-        ms: t0.elapsed().as_secs_f64() * 1e3,
-    })
 }
 
 #[cfg(test)]

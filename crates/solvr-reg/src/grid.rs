@@ -48,74 +48,119 @@ pub(crate) fn for_each_neighbourhood<T: Send>(
     if n == 0 {
         return Vec::new();
     }
-    let inv = 1.0 / radius;
-    let keys: Vec<[i32; 3]> = points.iter().map(|p| cell_of(p, inv)).collect();
-    let mut order: Vec<u32> = (0..n as u32).collect();
-    order.sort_unstable_by_key(|&i| (keys[i as usize], i));
-    let mut cells: FxHashMap<[i32; 3], (usize, usize)> = FxHashMap::default();
-    let mut starts = Vec::new();
-    let mut s = 0;
-    while s < n {
-        let k = keys[order[s] as usize];
-        let mut e = s + 1;
-        while e < n && keys[order[e] as usize] == k {
-            e += 1;
-        }
-        cells.insert(k, (s, e));
-        starts.push((k, s, e));
-        s = e;
-    }
+    let cells = Cells::new(points, 1.0 / radius);
     let r2 = radius * radius;
     let isa = crate::consistency::Isa::detect();
-    let per_cell: Vec<Vec<(u32, T)>> = starts
+    let per_cell: Vec<Vec<(u32, T)>> = cells
+        .runs
         .par_iter()
         .map_init(Scratch::default, |sc, &(k, s, e)| {
-            sc.x.clear();
-            sc.y.clear();
-            sc.z.clear();
-            sc.idx.clear();
-            for dz in -1..=1 {
-                for dy in -1..=1 {
-                    for dx in -1..=1 {
-                        let Some(&(cs, ce)) = cells.get(&[k[0] + dx, k[1] + dy, k[2] + dz]) else {
-                            continue;
-                        };
-                        for &j in &order[cs..ce] {
-                            let p = points[j as usize];
-                            sc.x.push(p[0]);
-                            sc.y.push(p[1]);
-                            sc.z.push(p[2]);
-                            sc.idx.push(j);
-                        }
-                    }
-                }
-            }
-            sc.d2.resize(sc.idx.len(), 0.0);
-            order[s..e]
+            sc.gather(points, &cells, k);
+            cells.order[s..e]
                 .iter()
                 .map(|&i| {
-                    let p = points[i as usize];
-                    match isa {
-                        // SAFETY: the variants are only constructed after detection.
-                        #[cfg(target_arch = "x86_64")]
-                        crate::consistency::Isa::Avx512 => unsafe {
-                            d2_avx512(p, &sc.x, &sc.y, &sc.z, &mut sc.d2)
-                        },
-                        _ => squared_distances(p, &sc.x, &sc.y, &sc.z, &mut sc.d2),
-                    }
-                    // Branch-free: every candidate is written, the cursor passes only hits
-                    // (~15 % of candidates, so a branch per candidate mispredicts).
-                    sc.hits.resize(sc.idx.len(), (0, 0.0));
-                    let mut w = 0;
-                    for (k, &d2) in sc.d2.iter().enumerate() {
-                        sc.hits[w] = (sc.idx[k], d2);
-                        w += (d2 <= r2) as usize;
-                    }
-                    (i, f(i as usize, &sc.hits[..w]))
+                    let hits = sc.within(points[i as usize], isa, r2);
+                    (i, f(i as usize, hits))
                 })
                 .collect()
         })
         .collect();
+    in_point_order(per_cell, n)
+}
+
+/// The points sorted by cell, and where each cell's run of them is.
+struct Cells {
+    /// Point indices by (cell, index).
+    order: Vec<u32>,
+    /// Cell → its run `order[start..end]`.
+    runs_by_cell: FxHashMap<[i32; 3], (usize, usize)>,
+    /// (cell, start, end) of every occupied cell, in `order`'s order.
+    runs: Vec<([i32; 3], usize, usize)>,
+}
+
+impl Cells {
+    fn new(points: &[[f32; 3]], inv: f32) -> Self {
+        let n = points.len();
+        let keys: Vec<[i32; 3]> = points.iter().map(|p| cell_of(p, inv)).collect();
+        let mut order: Vec<u32> = (0..n as u32).collect();
+        order.sort_unstable_by_key(|&i| (keys[i as usize], i));
+        let mut runs_by_cell: FxHashMap<[i32; 3], (usize, usize)> = FxHashMap::default();
+        let mut runs = Vec::new();
+        let mut s = 0;
+        while s < n {
+            let k = keys[order[s] as usize];
+            let mut e = s + 1;
+            while e < n && keys[order[e] as usize] == k {
+                e += 1;
+            }
+            runs_by_cell.insert(k, (s, e));
+            runs.push((k, s, e));
+            s = e;
+        }
+        Self {
+            order,
+            runs_by_cell,
+            runs,
+        }
+    }
+}
+
+impl Scratch {
+    /// Loads the points of cell `k` and its 26 neighbours as the candidates.
+    #[inline]
+    fn gather(&mut self, points: &[[f32; 3]], cells: &Cells, k: [i32; 3]) {
+        self.x.clear();
+        self.y.clear();
+        self.z.clear();
+        self.idx.clear();
+        for dz in -1..=1 {
+            for dy in -1..=1 {
+                for dx in -1..=1 {
+                    let Some(&(cs, ce)) =
+                        cells.runs_by_cell.get(&[k[0] + dx, k[1] + dy, k[2] + dz])
+                    else {
+                        continue;
+                    };
+                    for &j in &cells.order[cs..ce] {
+                        let p = points[j as usize];
+                        self.x.push(p[0]);
+                        self.y.push(p[1]);
+                        self.z.push(p[2]);
+                        self.idx.push(j);
+                    }
+                }
+            }
+        }
+        self.d2.resize(self.idx.len(), 0.0);
+    }
+
+    /// The candidates within `r2` (squared) of `p`, with their squared distances.
+    // Always inlined: it runs once per point, and outlined it would be one call per point shared
+    // by every instantiation of the caller.
+    #[inline(always)]
+    fn within(&mut self, p: [f32; 3], isa: crate::consistency::Isa, r2: f32) -> &[(u32, f32)] {
+        match isa {
+            // SAFETY: the variants are only constructed after detection.
+            #[cfg(target_arch = "x86_64")]
+            crate::consistency::Isa::Avx512 => unsafe {
+                d2_avx512(p, &self.x, &self.y, &self.z, &mut self.d2)
+            },
+            _ => squared_distances(p, &self.x, &self.y, &self.z, &mut self.d2),
+        }
+        // Branch-free: every candidate is written, the cursor passes only hits
+        // (~15 % of candidates, so a branch per candidate mispredicts).
+        self.hits.resize(self.idx.len(), (0, 0.0));
+        let mut w = 0;
+        for (k, &d2) in self.d2.iter().enumerate() {
+            self.hits[w] = (self.idx[k], d2);
+            w += (d2 <= r2) as usize;
+        }
+        &self.hits[..w]
+    }
+}
+
+/// The per-cell results, (point index, result), in point order.
+fn in_point_order<T>(per_cell: Vec<Vec<(u32, T)>>, n: usize) -> Vec<T> {
     let mut out: Vec<Option<T>> = (0..n).map(|_| None).collect();
     for (i, t) in per_cell.into_iter().flatten() {
         out[i as usize] = Some(t);

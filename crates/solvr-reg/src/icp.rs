@@ -65,15 +65,7 @@ pub fn icp(
     init: &Iso3,
     cfg: &IcpConfig,
 ) -> Result<IcpResult> {
-    let prep = |c: &PointCloud| {
-        let f = c.finite();
-        if cfg.voxel > 0.0 {
-            voxel_downsample(&f, cfg.voxel).points
-        } else {
-            f.points
-        }
-    };
-    let (src, dst) = (prep(source), prep(target));
+    let (src, dst) = (prepared(source, cfg), prepared(target, cfg));
     if src.len() < 3 || dst.len() < 3 {
         return Err(Error::invalid(format!(
             "icp: {} source and {} target points, at least 3 each are needed",
@@ -82,48 +74,15 @@ pub fn icp(
         )));
     }
     let tree = KdTree3::new(&dst);
-    let normals = match cfg.method {
-        IcpMethod::PointToPlane => {
-            estimate_normals(
-                &dst,
-                &tree,
-                cfg.normal_radius,
-                30,
-                &NormalOrientation::Arbitrary,
-            )
-            .0
-        }
-        IcpMethod::PointToPoint => Vec::new(),
-    };
+    let normals = target_normals(&dst, &tree, cfg);
     let mut t = *init;
     let mut iters = 0;
     let (mut fitness, mut rmse) = (0.0, 0.0);
     for it in 0..cfg.max_iters.max(1) {
         iters = it + 1;
-        let tf = t.to_homogeneous().cast::<f32>();
-        let pairs: Vec<(usize, usize, f32)> = src
-            .par_iter()
-            .enumerate()
-            .filter_map(|(i, p)| {
-                let q = tf.transform_point(&Point3::from(*p));
-                let (j, d) = tree.nearest(&[q.x, q.y, q.z])?;
-                (d <= cfg.max_corr_dist).then_some((i, j, d))
-            })
-            .collect();
-        fitness = pairs.len() as f64 / src.len() as f64;
-        rmse = (pairs.iter().map(|p| (p.2 as f64).powi(2)).sum::<f64>()
-            / pairs.len().max(1) as f64)
-            .sqrt();
-        let step = match cfg.method {
-            IcpMethod::PointToPoint => {
-                let a: Vec<[f32; 3]> = pairs.iter().map(|&(i, _, _)| src[i]).collect();
-                let b: Vec<[f32; 3]> = pairs.iter().map(|&(_, j, _)| dst[j]).collect();
-                // Solved from the original source points: the new estimate itself, not a step.
-                weighted_kabsch(&a, &b, None)
-            }
-            IcpMethod::PointToPlane => point_to_plane_step(&src, &dst, &normals, &pairs, &t),
-        };
-        let step = match step {
+        let pairs = nearest_pairs(&src, &tree, &t, cfg.max_corr_dist);
+        (fitness, rmse) = pair_fit(&pairs, src.len());
+        let step = match solve(cfg.method, &src, &dst, &normals, &pairs, &t) {
             Ok(s) => s,
             Err(e) if it == 0 => return Err(Error::invalid(format!("icp: {e}"))),
             Err(_) => break,
@@ -146,6 +105,81 @@ pub fn icp(
         rmse,
         iters,
     })
+}
+
+/// The finite points of `c`, downsampled at `cfg.voxel` when it is positive.
+fn prepared(c: &PointCloud, cfg: &IcpConfig) -> Vec<[f32; 3]> {
+    let f = c.finite();
+    if cfg.voxel > 0.0 {
+        voxel_downsample(&f, cfg.voxel).points
+    } else {
+        f.points
+    }
+}
+
+/// The target's normals for point-to-plane (none for point-to-point).
+fn target_normals(dst: &[[f32; 3]], tree: &KdTree3, cfg: &IcpConfig) -> Vec<[f32; 3]> {
+    match cfg.method {
+        IcpMethod::PointToPlane => {
+            estimate_normals(
+                dst,
+                tree,
+                cfg.normal_radius,
+                30,
+                &NormalOrientation::Arbitrary,
+            )
+            .0
+        }
+        IcpMethod::PointToPoint => Vec::new(),
+    }
+}
+
+/// (source index, nearest target index, distance) of every source point moved by `t` whose
+/// nearest target point is within `max_dist`.
+fn nearest_pairs(
+    src: &[[f32; 3]],
+    tree: &KdTree3,
+    t: &Iso3,
+    max_dist: f32,
+) -> Vec<(usize, usize, f32)> {
+    let tf = t.to_homogeneous().cast::<f32>();
+    src.par_iter()
+        .enumerate()
+        .filter_map(|(i, p)| {
+            let q = tf.transform_point(&Point3::from(*p));
+            let (j, d) = tree.nearest(&[q.x, q.y, q.z])?;
+            (d <= max_dist).then_some((i, j, d))
+        })
+        .collect()
+}
+
+/// (fitness, RMSE) of `pairs` among `n_src` source points.
+fn pair_fit(pairs: &[(usize, usize, f32)], n_src: usize) -> (f64, f64) {
+    let fitness = pairs.len() as f64 / n_src as f64;
+    let rmse = (pairs.iter().map(|p| (p.2 as f64).powi(2)).sum::<f64>()
+        / pairs.len().max(1) as f64)
+        .sqrt();
+    (fitness, rmse)
+}
+
+/// One iteration's solve on `pairs`: point-to-point's is the new estimate itself (solved from
+/// the original source points), point-to-plane's a step to compose with `t`.
+fn solve(
+    method: IcpMethod,
+    src: &[[f32; 3]],
+    dst: &[[f32; 3]],
+    normals: &[[f32; 3]],
+    pairs: &[(usize, usize, f32)],
+    t: &Iso3,
+) -> Result<Iso3> {
+    match method {
+        IcpMethod::PointToPoint => {
+            let a: Vec<[f32; 3]> = pairs.iter().map(|&(i, _, _)| src[i]).collect();
+            let b: Vec<[f32; 3]> = pairs.iter().map(|&(_, j, _)| dst[j]).collect();
+            weighted_kabsch(&a, &b, None)
+        }
+        IcpMethod::PointToPlane => point_to_plane_step(src, dst, normals, pairs, t),
+    }
 }
 
 /// One Gauss–Newton step of Σ ((R p + t − q)·n)² about the current estimate.

@@ -121,64 +121,14 @@ pub fn ransac(
     let t0 = Instant::now();
     check_pairs(src, dst)?;
     let n = src.len();
-    let (s, d) = (soa(src), soa(dst));
-    let thr2 = cfg.inlier_dist * cfg.inlier_dist;
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut best: Option<(usize, f64, Iso3)> = None;
-    let mut est_k = cfg.max_iters;
-    let mut it = 0;
-    while it < est_k.min(cfg.max_iters) {
-        it += 1;
-        let i0 = rng.random_range(0..n);
-        let mut i1 = rng.random_range(0..n - 1);
-        i1 += (i1 >= i0) as usize;
-        let mut i2 = rng.random_range(0..n - 2);
-        let (lo, hi) = (i0.min(i1), i0.max(i1));
-        i2 += (i2 >= lo) as usize;
-        i2 += (i2 >= hi) as usize;
-        let idx = [i0, i1, i2];
-        if let Some(sim) = cfg.edge_similarity {
-            let ok = [(0, 1), (0, 2), (1, 2)].iter().all(|&(a, b)| {
-                let ls = dist(&src[idx[a]], &src[idx[b]]);
-                let lt = dist(&dst[idx[a]], &dst[idx[b]]);
-                ls >= sim * lt && lt >= sim * ls
-            });
-            if !ok {
-                continue;
-            }
-        }
-        if collinear(src, &idx) || collinear(dst, &idx) {
-            continue;
-        }
-        let Ok(t) = kabsch_sample(src, dst, &idx) else {
-            continue;
-        };
-        if cfg.distance_check {
-            let m = t.to_homogeneous().cast::<f32>();
-            let ok = idx.iter().all(|&i| {
-                let p = m.transform_point(&nalgebra::Point3::from(src[i]));
-                dist(&[p.x, p.y, p.z], &dst[i]) < cfg.inlier_dist
-            });
-            if !ok {
-                continue;
-            }
-        }
-        let (count, sse) = evaluate(&t, &s, &d, thr2);
-        let better = match &best {
-            None => count > 0,
-            Some((bc, bsse, _)) => count > *bc || (count == *bc && sse < *bsse),
-        };
-        if better {
-            best = Some((count, sse, t));
-            if cfg.confidence < 1.0 {
-                let w = count as f64 / n as f64;
-                let k = (1.0 - cfg.confidence).ln() / (1.0 - w * w * w).ln();
-                if k.is_finite() && k >= 0.0 {
-                    est_k = est_k.min(k.ceil() as usize);
-                }
-            }
-        }
-    }
+    let pairs = Pairs {
+        src,
+        dst,
+        s: soa(src),
+        d: soa(dst),
+        thr2: cfg.inlier_dist * cfg.inlier_dist,
+    };
+    let (best, it) = pairs.best_hypothesis(cfg, seed);
     let Some((count, _, t)) = best else {
         solvr_core::invalid!(
             "ransac: no hypothesis passed the checkers in {it} iterations ({n} correspondences)"
@@ -189,23 +139,133 @@ pub fn ransac(
             "ransac: the best hypothesis has {count} inliers, at least 3 are needed"
         );
     }
-    let m = t.to_homogeneous().cast::<f32>();
-    let inliers: Vec<usize> = (0..n)
-        .filter(|&i| {
-            let p = m.transform_point(&nalgebra::Point3::from(src[i]));
-            let e = [p.x - dst[i][0], p.y - dst[i][1], p.z - dst[i][2]];
-            e[0] * e[0] + e[1] * e[1] + e[2] * e[2] < thr2
-        })
-        .collect();
-    // The refit can only fail on a degenerate inlier set; the sample's transform stands then.
-    let refit = kabsch_indexed(src, dst, &inliers).unwrap_or(t);
-    let (final_count, _) = evaluate(&refit, &s, &d, thr2);
-    let target_from_source = if final_count >= count { refit } else { t };
+    let (target_from_source, inliers) = pairs.refit(&t, count);
     Ok(RegResult {
         target_from_source,
-        inliers: final_count.max(count),
+        inliers,
         ms: t0.elapsed().as_secs_f64() * 1e3,
     })
+}
+
+/// The correspondences, also as arrays for [`evaluate`], and the squared inlier distance.
+struct Pairs<'a> {
+    src: &'a [[f32; 3]],
+    dst: &'a [[f32; 3]],
+    s: Soa,
+    d: Soa,
+    thr2: f32,
+}
+
+impl Pairs<'_> {
+    /// The best (inliers, their squared residual, transform) of the samples, and how many
+    /// samples were drawn; `None` when no sample passed the checkers with an inlier.
+    fn best_hypothesis(
+        &self,
+        cfg: &RansacConfig,
+        seed: u64,
+    ) -> (Option<(usize, f64, Iso3)>, usize) {
+        let n = self.src.len();
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut best: Option<(usize, f64, Iso3)> = None;
+        let mut est_k = cfg.max_iters;
+        let mut it = 0;
+        while it < est_k.min(cfg.max_iters) {
+            it += 1;
+            let idx = draw_sample(&mut rng, n);
+            let Some(t) = self.checked_hypothesis(&idx, cfg) else {
+                continue;
+            };
+            let (count, sse) = evaluate(&t, &self.s, &self.d, self.thr2);
+            let better = match &best {
+                None => count > 0,
+                Some((bc, bsse, _)) => count > *bc || (count == *bc && sse < *bsse),
+            };
+            if better {
+                best = Some((count, sse, t));
+                if let Some(k) = iterations_needed(count, n, cfg.confidence) {
+                    est_k = est_k.min(k);
+                }
+            }
+        }
+        (best, it)
+    }
+
+    /// The sample's transform, unless a checker rejects the sample or the fit.
+    #[inline]
+    fn checked_hypothesis(&self, idx: &[usize; 3], cfg: &RansacConfig) -> Option<Iso3> {
+        let (src, dst) = (self.src, self.dst);
+        if let Some(sim) = cfg.edge_similarity {
+            let ok = [(0, 1), (0, 2), (1, 2)].iter().all(|&(a, b)| {
+                let ls = dist(&src[idx[a]], &src[idx[b]]);
+                let lt = dist(&dst[idx[a]], &dst[idx[b]]);
+                ls >= sim * lt && lt >= sim * ls
+            });
+            if !ok {
+                return None;
+            }
+        }
+        if collinear(src, idx) || collinear(dst, idx) {
+            return None;
+        }
+        let t = kabsch_sample(src, dst, idx).ok()?;
+        if cfg.distance_check {
+            let m = t.to_homogeneous().cast::<f32>();
+            let ok = idx.iter().all(|&i| {
+                let p = m.transform_point(&nalgebra::Point3::from(src[i]));
+                dist(&[p.x, p.y, p.z], &dst[i]) < cfg.inlier_dist
+            });
+            if !ok {
+                return None;
+            }
+        }
+        Some(t)
+    }
+
+    /// The least-squares refit of `t` on its inliers when it keeps at least the `count` inliers
+    /// of `t`, else `t`; and the inliers of the one returned.
+    fn refit(&self, t: &Iso3, count: usize) -> (Iso3, usize) {
+        let (src, dst, thr2) = (self.src, self.dst, self.thr2);
+        let m = t.to_homogeneous().cast::<f32>();
+        let inliers: Vec<usize> = (0..src.len())
+            .filter(|&i| {
+                let p = m.transform_point(&nalgebra::Point3::from(src[i]));
+                let e = [p.x - dst[i][0], p.y - dst[i][1], p.z - dst[i][2]];
+                e[0] * e[0] + e[1] * e[1] + e[2] * e[2] < thr2
+            })
+            .collect();
+        // The refit can only fail on a degenerate inlier set; the sample's transform stands then.
+        let refit = kabsch_indexed(src, dst, &inliers).unwrap_or(*t);
+        let (final_count, _) = evaluate(&refit, &self.s, &self.d, thr2);
+        let target_from_source = if final_count >= count { refit } else { *t };
+        (target_from_source, final_count.max(count))
+    }
+}
+
+/// Three distinct indices below `n`, uniformly.
+#[inline]
+fn draw_sample(rng: &mut ChaCha8Rng, n: usize) -> [usize; 3] {
+    let i0 = rng.random_range(0..n);
+    let mut i1 = rng.random_range(0..n - 1);
+    i1 += (i1 >= i0) as usize;
+    let mut i2 = rng.random_range(0..n - 2);
+    let (lo, hi) = (i0.min(i1), i0.max(i1));
+    i2 += (i2 >= lo) as usize;
+    i2 += (i2 >= hi) as usize;
+    [i0, i1, i2]
+}
+
+/// Open3D's early stop for a hypothesis with `count` of `n` inliers: the iterations that draw an
+/// all-inlier sample with probability `confidence`; `None` when it does not stop early.
+#[inline]
+fn iterations_needed(count: usize, n: usize, confidence: f64) -> Option<usize> {
+    if confidence < 1.0 {
+        let w = count as f64 / n as f64;
+        let k = (1.0 - confidence).ln() / (1.0 - w * w * w).ln();
+        if k.is_finite() && k >= 0.0 {
+            return Some(k.ceil() as usize);
+        }
+    }
+    None
 }
 
 #[cfg(test)]

@@ -48,54 +48,7 @@ pub(crate) fn best_seeded(src: &[[f32; 3]], dst: &[[f32; 3]], d_thr: f32) -> Opt
             &mut row,
         );
         row[s] = 0.0;
-        let mut nb: Vec<usize> = (0..n).filter(|&j| row[j] > 0.0).collect();
-        if nb.len() < 2 {
-            continue;
-        }
-        nb.push(s);
-        let k = nb.len();
-        let (ns, nd): (Vec<[f32; 3]>, Vec<[f32; 3]>) = nb.iter().map(|&j| (src[j], dst[j])).unzip();
-        let (nb_src, nb_dst) = (Soa::new(&ns), Soa::new(&nd));
-        let mut m = vec![0f32; k * k];
-        for a in 0..k {
-            values(
-                isa,
-                ns[a],
-                nd[a],
-                nb_src.all(),
-                nb_dst.all(),
-                inv_thr2,
-                &mut m[a * k..(a + 1) * k],
-            );
-            m[a * k + a] = 0.0;
-        }
-        // Power iteration from ones on the neighbourhood (as the global method does).
-        let mut e = vec![1f32; k];
-        for _ in 0..10 {
-            let next: Vec<f32> = (0..k)
-                .map(|a| {
-                    m[a * k..(a + 1) * k]
-                        .iter()
-                        .zip(&e)
-                        .map(|(x, y)| x * y)
-                        .sum()
-                })
-                .collect();
-            let norm = next.iter().map(|v| v * v).sum::<f32>().sqrt();
-            if norm <= 0.0 {
-                break;
-            }
-            e = next.into_iter().map(|v| v / norm).collect();
-        }
-        let top = e.iter().copied().fold(0.0, f32::max);
-        let clique: Vec<usize> = (0..k).filter(|&a| e[a] > 0.5 * top).collect();
-        if clique.len() < 3 {
-            continue;
-        }
-        let cs: Vec<[f32; 3]> = clique.iter().map(|&a| ns[a]).collect();
-        let cd: Vec<[f32; 3]> = clique.iter().map(|&a| nd[a]).collect();
-        let w: Vec<f64> = clique.iter().map(|&a| e[a] as f64).collect();
-        let Ok(t) = weighted_kabsch(&cs, &cd, Some(&w)) else {
+        let Some(t) = seed_hypothesis(s, &row, src, dst, isa, inv_thr2) else {
             continue;
         };
         let count = support(src, dst, &t, d_thr);
@@ -104,7 +57,83 @@ pub(crate) fn best_seeded(src: &[[f32; 3]], dst: &[[f32; 3]], d_thr: f32) -> Opt
         }
     }
     let (t, _) = best?;
-    // Refit on everything the winner explains.
+    Some(refit_on_support(src, dst, t, d_thr))
+}
+
+/// The weighted fit of seed `s`'s clique: among the seed and its consistent neighbours (`row`
+/// is M's row of the seed), those the leading eigenvector of their consistency matrix weighs at
+/// more than half its top, weighted by it; `None` below 3 of them or when the fit fails.
+fn seed_hypothesis(
+    s: usize,
+    row: &[f32],
+    src: &[[f32; 3]],
+    dst: &[[f32; 3]],
+    isa: Isa,
+    inv_thr2: f32,
+) -> Option<Iso3> {
+    let mut nb: Vec<usize> = (0..src.len()).filter(|&j| row[j] > 0.0).collect();
+    if nb.len() < 2 {
+        return None;
+    }
+    nb.push(s);
+    let (ns, nd): (Vec<[f32; 3]>, Vec<[f32; 3]>) = nb.iter().map(|&j| (src[j], dst[j])).unzip();
+    let e = leading_eigenvector(&consistency_matrix(&ns, &nd, isa, inv_thr2), nb.len());
+    let top = e.iter().copied().fold(0.0, f32::max);
+    let clique: Vec<usize> = (0..nb.len()).filter(|&a| e[a] > 0.5 * top).collect();
+    if clique.len() < 3 {
+        return None;
+    }
+    let cs: Vec<[f32; 3]> = clique.iter().map(|&a| ns[a]).collect();
+    let cd: Vec<[f32; 3]> = clique.iter().map(|&a| nd[a]).collect();
+    let w: Vec<f64> = clique.iter().map(|&a| e[a] as f64).collect();
+    weighted_kabsch(&cs, &cd, Some(&w)).ok()
+}
+
+/// The k × k consistency matrix (row-major, zero diagonal) of the k pairs `ns[a] ↔ nd[a]`.
+fn consistency_matrix(ns: &[[f32; 3]], nd: &[[f32; 3]], isa: Isa, inv_thr2: f32) -> Vec<f32> {
+    let k = ns.len();
+    let (nb_src, nb_dst) = (Soa::new(ns), Soa::new(nd));
+    let mut m = vec![0f32; k * k];
+    for a in 0..k {
+        values(
+            isa,
+            ns[a],
+            nd[a],
+            nb_src.all(),
+            nb_dst.all(),
+            inv_thr2,
+            &mut m[a * k..(a + 1) * k],
+        );
+        m[a * k + a] = 0.0;
+    }
+    m
+}
+
+/// Ten power iterations on the k × k matrix `m` from ones (as the global method does).
+fn leading_eigenvector(m: &[f32], k: usize) -> Vec<f32> {
+    let mut e = vec![1f32; k];
+    for _ in 0..10 {
+        let next: Vec<f32> = (0..k)
+            .map(|a| {
+                m[a * k..(a + 1) * k]
+                    .iter()
+                    .zip(&e)
+                    .map(|(x, y)| x * y)
+                    .sum()
+            })
+            .collect();
+        let norm = next.iter().map(|v| v * v).sum::<f32>().sqrt();
+        if norm <= 0.0 {
+            break;
+        }
+        e = next.into_iter().map(|v| v / norm).collect();
+    }
+    e
+}
+
+/// `t` refitted on every correspondence it explains (`t` itself when that fit fails), and the
+/// refit's support.
+fn refit_on_support(src: &[[f32; 3]], dst: &[[f32; 3]], t: Iso3, d_thr: f32) -> (Iso3, usize) {
     let m = t.to_homogeneous().cast::<f32>();
     let (is, id): (Vec<[f32; 3]>, Vec<[f32; 3]>) = src
         .iter()
@@ -114,7 +143,7 @@ pub(crate) fn best_seeded(src: &[[f32; 3]], dst: &[[f32; 3]], d_thr: f32) -> Opt
         .unzip();
     let refit = weighted_kabsch(&is, &id, None).unwrap_or(t);
     let count = support(src, dst, &refit, d_thr);
-    Some((refit, count))
+    (refit, count)
 }
 
 #[cfg(test)]

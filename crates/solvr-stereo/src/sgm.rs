@@ -443,6 +443,9 @@ fn start<const ADD: bool>(c: &[i16], out: &mut [i16], sum: &mut [i16]) -> i16 {
     m
 }
 
+/// One row of one pass: its matching cost, then the paths that run left to right and down
+/// (they need the row above), then those that run right to left, where winner-take-all reads
+/// the finished sums.
 #[inline(always)]
 fn sweep_row(
     p: &Problem,
@@ -455,9 +458,26 @@ fn sweep_row(
     wta: Option<usize>,
     out: &mut RowOut,
 ) {
+    cost_row(p, y, &mut s.rev_right, &mut s.cache, &mut s.cost);
+    forward_paths(p, pass, s, y, prev_row, sum, fresh);
+    if pass.rl || wta.is_some() {
+        backward_paths(p, pass, s, y, sum, wta, out);
+    }
+}
+
+/// The left-to-right path and the vertical paths of row `y` into `sum`.
+#[inline(always)]
+fn forward_paths(
+    p: &Problem,
+    pass: &Pass,
+    s: &mut Scratch,
+    y: usize,
+    prev_row: Option<usize>,
+    sum: &mut [i16],
+    fresh: bool,
+) {
     let (w, nd) = (p.w, p.nd);
     let dp = nd + 2;
-    cost_row(p, y, &mut s.rev_right, &mut s.cache, &mut s.cost);
     let grey = &p.left[y * w..(y + 1) * w];
     let grey_prev = prev_row.map(|yp| &p.left[yp * w..(yp + 1) * w]);
     let mut h_min = 0i16;
@@ -513,14 +533,28 @@ fn sweep_row(
         std::mem::swap(&mut s.v_prev[k], &mut s.v_cur[k]);
         std::mem::swap(&mut s.vmin_prev[k], &mut s.vmin_cur[k]);
     }
-    if !pass.rl && wta.is_none() {
-        return;
-    }
+}
+
+/// The right-to-left path of row `y` into `sum`, and with `wta` the row's disparities from
+/// the finished sums (written to output row `wta`).
+#[inline(always)]
+fn backward_paths(
+    p: &Problem,
+    pass: &Pass,
+    s: &mut Scratch,
+    y: usize,
+    sum: &mut [i16],
+    wta: Option<usize>,
+    out: &mut RowOut,
+) {
+    let (w, nd) = (p.w, p.nd);
+    let grey = &p.left[y * w..(y + 1) * w];
     let row_out = wta.map(|r| (r * w, (r + 1) * w));
     if row_out.is_some() {
         s.disp2.fill(-1);
         s.disp2_cost.fill(i16::MAX);
     }
+    let mut h_min = 0i16;
     for x in (0..w).rev() {
         let c = &s.cost[x * nd..(x + 1) * nd];
         let sx = &mut sum[x * nd..(x + 1) * nd];

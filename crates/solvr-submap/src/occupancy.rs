@@ -255,84 +255,34 @@ impl OccupancyMap {
         model: &SensorModel,
     ) -> IntegrateStats {
         let view = View::new(world_from_cam, calib);
-        let voxel = self.voxel;
-        let block_size = voxel * BLOCK as f32;
-        let far = model.max_depth + model.tau_max_vox * voxel;
-
-        // Allocate the blocks of the band around each measured surface point.
-        let world_from_cam_f = world_from_cam.to_homogeneous().cast::<f32>();
+        let far = model.max_depth + model.tau_max_vox * self.voxel;
         let t_alloc = std::time::Instant::now();
-        let m = world_from_cam_f;
-        let inv_block = 1.0 / block_size;
-        // A block (0.8 m at 0.1 m voxels) spans many pixels even at the far limit (a KITTI pixel
-        // is ~5.5 cm at 40 m), so a sparse pixel grid still finds every block of the band.
-        let pixel_at_far = model.max_depth / view.fx.max(view.fy);
-        let stride =
-            ((ALLOC_SPACING_BLOCKS * block_size / pixel_at_far).floor() as usize).clamp(1, 8);
-        let existing = &self.blocks;
+        let band = BandRays::new(self.voxel, world_from_cam, &view, model);
         let row_keys: Vec<Vec<[i32; 3]>> = (0..depth.height)
             .into_par_iter()
-            .step_by(stride)
-            .map(|v| {
-                let mut keys = Vec::new();
-                let mut last = [i32::MIN; 3];
-                for u in (0..depth.width).step_by(stride) {
-                    let z = depth.depth[v * depth.width + u];
-                    if !(z >= model.near && z <= model.max_depth) {
-                        continue;
-                    }
-                    let s = depth.sigma[v * depth.width + u];
-                    let (sigma, tau) = model.sigma_tau(z, s, voxel);
-                    let p = [
-                        (u as f32 - view.cx) * z / view.fx,
-                        (v as f32 - view.cy) * z / view.fy,
-                        z,
-                    ];
-                    let range = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
-                    // The ray in the world: origin t, point at scale f is t + f·R·p.
-                    let rp = [
-                        m[(0, 0)] * p[0] + m[(0, 1)] * p[1] + m[(0, 2)] * p[2],
-                        m[(1, 0)] * p[0] + m[(1, 1)] * p[1] + m[(1, 2)] * p[2],
-                        m[(2, 0)] * p[0] + m[(2, 1)] * p[1] + m[(2, 2)] * p[2],
-                    ];
-                    let (lo, hi) = (-3.0 * sigma, tau);
-                    let steps = ((hi - lo) / (0.5 * block_size)).ceil().max(1.0) as usize;
-                    for k in 0..=steps {
-                        let delta = lo + (hi - lo) * k as f32 / steps as f32;
-                        let f = 1.0 + delta / range;
-                        let key = [
-                            floor_i32((m[(0, 3)] + f * rp[0]) * inv_block),
-                            floor_i32((m[(1, 3)] + f * rp[1]) * inv_block),
-                            floor_i32((m[(2, 3)] + f * rp[2]) * inv_block),
-                        ];
-                        if key != last {
-                            keys.push(key);
-                            last = key;
-                        }
-                    }
-                }
-                // Neighbouring rays hit the same few blocks over and over: a small direct-mapped
-                // cache drops most repeats without a sort. Within a partial most of the band's
-                // blocks exist already; dropping them here, in parallel, leaves the serial
-                // insertion below only the new ones.
-                let mut seen = [[i32::MIN; 3]; 64];
-                keys.retain(|k| {
-                    let h = (k[0].wrapping_mul(73_856_093)
-                        ^ k[1].wrapping_mul(19_349_663)
-                        ^ k[2].wrapping_mul(83_492_791)) as u32
-                        as usize
-                        % seen.len();
-                    if seen[h] == *k {
-                        return false;
-                    }
-                    seen[h] = *k;
-                    !existing.contains_key(k)
-                });
-                keys
-            })
+            .step_by(band.stride)
+            .map(|v| band.new_keys_of_row(depth, v, &self.blocks))
             .collect();
+        let allocated = self.allocate(&row_keys);
+        // Visit every allocated block the frustum touches (old ones too: that is how free space
+        // seen by a later frame carves voxels an earlier frame got wrong).
+        let alloc_ms = t_alloc.elapsed().as_secs_f64() * 1e3;
+        let t_update = std::time::Instant::now();
+        let (visited, updated) = self.update_visible(depth, &view, model, far);
+        let update_ms = t_update.elapsed().as_secs_f64() * 1e3;
+        IntegrateStats {
+            blocks_allocated: allocated,
+            blocks_visited: visited,
+            voxels_updated: updated,
+            alloc_ms,
+            update_ms,
+        }
+    }
+
+    /// Allocates the blocks of `keys` (each row's new keys); returns how many were new.
+    fn allocate(&mut self, row_keys: &[Vec<[i32; 3]>]) -> usize {
         let mut new_keys: FxHashSet<[i32; 3]> = FxHashSet::default();
-        for keys in &row_keys {
+        for keys in row_keys {
             new_keys.extend(keys.iter().copied());
         }
         let allocated = new_keys.len();
@@ -344,12 +294,21 @@ impl OccupancyMap {
             .collect();
         self.blocks.reserve(allocated);
         self.blocks.extend(new_blocks);
+        allocated
+    }
 
-        // Visit every allocated block the frustum touches (old ones too: that is how free space
-        // seen by a later frame carves voxels an earlier frame got wrong).
-        let alloc_ms = t_alloc.elapsed().as_secs_f64() * 1e3;
-        let t_update = std::time::Instant::now();
-        // Inverse depth once per pixel: the interpolation below works on it (linear on planes).
+    /// Fuses the frame into every allocated block within the frustum (parallel over blocks);
+    /// returns (blocks visited, voxels updated).
+    fn update_visible(
+        &mut self,
+        depth: &DepthImage,
+        view: &View,
+        model: &SensorModel,
+        far: f32,
+    ) -> (usize, usize) {
+        let voxel = self.voxel;
+        let block_size = voxel * BLOCK as f32;
+        // Inverse depth once per pixel: the interpolation works on it (linear on planes).
         let inv_depth: Vec<f32> = depth.depth.par_iter().map(|z| 1.0 / z).collect();
         let half_diag = 0.5 * block_size * 3f32.sqrt();
         let mut visit: Vec<(&[i32; 3], &mut Box<Block>)> = self
@@ -366,7 +325,7 @@ impl OccupancyMap {
             .collect();
         let visited = visit.len();
         let frame = Frame {
-            view: &view,
+            view,
             depth,
             inv_depth: &inv_depth,
             model,
@@ -378,14 +337,7 @@ impl OccupancyMap {
             .par_iter_mut()
             .map(|(key, block)| update_block(key, block, &frame))
             .sum();
-        let update_ms = t_update.elapsed().as_secs_f64() * 1e3;
-        IntegrateStats {
-            blocks_allocated: allocated,
-            blocks_visited: visited,
-            voxels_updated: updated,
-            alloc_ms,
-            update_ms,
-        }
+        (visited, updated)
     }
 
     /// Centres of the occupied voxels (`occ·w > 0`), in the world frame.
@@ -506,6 +458,116 @@ impl OccupancyMap {
             voxel,
             blocks: blocks.into_iter().collect(),
         })
+    }
+}
+
+/// The blocks of the band around each measured surface point (−3σ in front of it to τ
+/// behind), found along the rays of a sparse pixel grid.
+struct BandRays<'a> {
+    view: &'a View,
+    model: &'a SensorModel,
+    voxel: f32,
+    block_size: f32,
+    /// world_from_cam: a ray's origin is its translation, its point at scale f is t + f·R·p.
+    m: nalgebra::Matrix4<f32>,
+    /// Pixel grid step in both directions.
+    stride: usize,
+}
+
+impl<'a> BandRays<'a> {
+    fn new(voxel: f32, world_from_cam: &Iso3, view: &'a View, model: &'a SensorModel) -> Self {
+        let block_size = voxel * BLOCK as f32;
+        // A block (0.8 m at 0.1 m voxels) spans many pixels even at the far limit (a KITTI pixel
+        // is ~5.5 cm at 40 m), so a sparse pixel grid still finds every block of the band.
+        let pixel_at_far = model.max_depth / view.fx.max(view.fy);
+        let stride =
+            ((ALLOC_SPACING_BLOCKS * block_size / pixel_at_far).floor() as usize).clamp(1, 8);
+        BandRays {
+            view,
+            model,
+            voxel,
+            block_size,
+            m: world_from_cam.to_homogeneous().cast::<f32>(),
+            stride,
+        }
+    }
+
+    /// The band's block keys along pixel row `v` that `existing` does not hold yet.
+    fn new_keys_of_row(
+        &self,
+        depth: &DepthImage,
+        v: usize,
+        existing: &FxHashMap<[i32; 3], Box<Block>>,
+    ) -> Vec<[i32; 3]> {
+        let mut keys = Vec::new();
+        let mut last = [i32::MIN; 3];
+        for u in (0..depth.width).step_by(self.stride) {
+            let z = depth.depth[v * depth.width + u];
+            if !(z >= self.model.near && z <= self.model.max_depth) {
+                continue;
+            }
+            let s = depth.sigma[v * depth.width + u];
+            self.ray_keys(u, v, z, s, &mut keys, &mut last);
+        }
+        // Neighbouring rays hit the same few blocks over and over: a small direct-mapped
+        // cache drops most repeats without a sort. Within a partial most of the band's
+        // blocks exist already; dropping them here, in parallel, leaves the serial
+        // insertion only the new ones.
+        let mut seen = [[i32::MIN; 3]; 64];
+        keys.retain(|k| {
+            let h = (k[0].wrapping_mul(73_856_093)
+                ^ k[1].wrapping_mul(19_349_663)
+                ^ k[2].wrapping_mul(83_492_791)) as u32 as usize
+                % seen.len();
+            if seen[h] == *k {
+                return false;
+            }
+            seen[h] = *k;
+            !existing.contains_key(k)
+        });
+        keys
+    }
+
+    /// The block keys along pixel (u, v)'s ray through its band, consecutive repeats dropped.
+    #[inline]
+    fn ray_keys(
+        &self,
+        u: usize,
+        v: usize,
+        z: f32,
+        sigma_px: f32,
+        keys: &mut Vec<[i32; 3]>,
+        last: &mut [i32; 3],
+    ) {
+        let (view, m) = (self.view, &self.m);
+        let inv_block = 1.0 / self.block_size;
+        let (sigma, tau) = self.model.sigma_tau(z, sigma_px, self.voxel);
+        let p = [
+            (u as f32 - view.cx) * z / view.fx,
+            (v as f32 - view.cy) * z / view.fy,
+            z,
+        ];
+        let range = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
+        let rp = [
+            m[(0, 0)] * p[0] + m[(0, 1)] * p[1] + m[(0, 2)] * p[2],
+            m[(1, 0)] * p[0] + m[(1, 1)] * p[1] + m[(1, 2)] * p[2],
+            m[(2, 0)] * p[0] + m[(2, 1)] * p[1] + m[(2, 2)] * p[2],
+        ];
+        let (lo, hi) = (-3.0 * sigma, tau);
+        let steps = ((hi - lo) / (0.5 * self.block_size)).ceil().max(1.0) as usize;
+        for k in 0..=steps {
+            let delta = lo + (hi - lo) * k as f32 / steps as f32;
+            let f = 1.0 + delta / range;
+            let key = [
+                floor_i32((m[(0, 3)] + f * rp[0]) * inv_block),
+                floor_i32((m[(1, 3)] + f * rp[1]) * inv_block),
+                floor_i32((m[(2, 3)] + f * rp[2]) * inv_block),
+            ];
+            if key != *last {
+                keys.push(key);
+                *last = key;
+            }
+        }
     }
 }
 

@@ -92,6 +92,28 @@ impl Partial {
         self.closing_intersection = closing_intersection;
     }
 
+    /// Adds a frame's world points to what `mode` keeps besides the occupancy map.
+    fn accumulate(&mut self, world: Vec<[f32; 3]>, mode: Mode, voxel: f32) {
+        match mode {
+            Mode::Naive => {
+                for (p, k) in world
+                    .iter()
+                    .map(|p| (p, solvr_core::voxel::voxel_key(p, voxel)))
+                {
+                    let e = self.sums.entry(k).or_insert(([0.0; 3], 0));
+                    for a in 0..3 {
+                        e.0[a] += p[a] as f64;
+                    }
+                    e.1 += 1;
+                }
+            }
+            Mode::Single => self
+                .frame_clouds
+                .push(solvr_core::voxel::voxel_downsample(&PointCloud::new(world), voxel).points),
+            Mode::Bayes => {}
+        }
+    }
+
     fn info(&self) -> PartialInfo {
         PartialInfo {
             frames: self.frames.clone(),
@@ -235,6 +257,24 @@ pub fn build_submaps_report(
     config: &SubmapConfig,
     progress: &dyn Fn(usize),
 ) -> Result<BuildReport> {
+    check_build(n_frames, world_from_cam, calib, config)?;
+    let mut builder = Builder::new(world_from_cam, calib, config);
+    for i in 0..n_frames {
+        let depth = depth_frames(i)?;
+        builder.add_frame(i, &depth)?;
+        progress(i + 1);
+    }
+    builder.finish()
+}
+
+/// Refuses a run before any work: bad settings or calibration, more memory than there is, no
+/// frames, a frame without a valid pose, or a window longer than the frames can fill.
+fn check_build(
+    n_frames: usize,
+    world_from_cam: &[Iso3],
+    calib: &Calibration,
+    config: &SubmapConfig,
+) -> Result<()> {
     config.validate()?;
     calib.validate()?;
     config.check_memory(
@@ -264,96 +304,124 @@ pub fn build_submaps_report(
             largest_odd(max_partials)
         );
     }
+    Ok(())
+}
 
-    let voxel = config.voxel;
-    let half = config.window / 2;
-    let mut report = BuildReport::default();
-    let mut window: VecDeque<Partial> = VecDeque::new();
-    let mut current = Partial::new(0, voxel);
-    let need_sigma = config.sensor.sigma_source == crate::SigmaSource::Stereo;
+/// The partial being fused, the window of closed ones and what was measured, frame by frame.
+struct Builder<'a> {
+    world_from_cam: &'a [Iso3],
+    calib: &'a Calibration,
+    config: &'a SubmapConfig,
+    half: usize,
+    need_sigma: bool,
+    window: VecDeque<Partial>,
+    current: Partial,
+    report: BuildReport,
+}
 
-    for i in 0..n_frames {
-        let depth = depth_frames(i)?;
+impl<'a> Builder<'a> {
+    fn new(world_from_cam: &'a [Iso3], calib: &'a Calibration, config: &'a SubmapConfig) -> Self {
+        Self {
+            world_from_cam,
+            calib,
+            config,
+            half: config.window / 2,
+            need_sigma: config.sensor.sigma_source == crate::SigmaSource::Stereo,
+            window: VecDeque::new(),
+            current: Partial::new(0, config.voxel),
+            report: BuildReport::default(),
+        }
+    }
+
+    /// Segments frame `i` (closing the current partial when the frame does not join it), then
+    /// fuses it into the current partial.
+    fn add_frame(&mut self, i: usize, depth: &DepthImage) -> Result<()> {
         let t0 = Instant::now();
+        let (config, calib) = (self.config, self.calib);
         let what = format!("frame {i}");
-        check_depth(&depth, calib, &what, need_sigma)?;
-        let pose = &world_from_cam[i];
+        check_depth(depth, calib, &what, self.need_sigma)?;
+        let pose = &self.world_from_cam[i];
         let (near, far) = (config.sensor.near, config.sensor.max_depth);
-        let world = frame_in_world(&depth, calib, pose, near, far);
+        let world = frame_in_world(depth, calib, pose, near, far);
 
-        let intersection = window
+        let intersection = self
+            .window
             .back()
             .map(|prev| volumetric_intersection(&world, &prev.map));
-        report.intersections.push(intersection);
-        let joins = current.frames.len() < config.min_partial_frames
+        self.report.intersections.push(intersection);
+        let joins = self.current.frames.len() < config.min_partial_frames
             || intersection.is_some_and(|f| f > config.min_intersection);
         if !joins {
-            let mut done = std::mem::replace(&mut current, Partial::new(i, voxel));
+            let mut done = std::mem::replace(&mut self.current, Partial::new(i, config.voxel));
             done.close(intersection);
-            report.partials.push(done.info());
+            self.report.partials.push(done.info());
             push_partial(
-                &mut window,
+                &mut self.window,
                 done,
                 config,
-                world_from_cam,
+                self.world_from_cam,
                 calib,
-                half,
-                &mut report,
+                self.half,
+                &mut self.report,
             )?;
         }
 
         let t1 = Instant::now();
         // Pose and depth were checked above (poses all at the start, this depth at the top).
-        current
+        self.current
             .map
-            .integrate_checked(&depth, pose, calib, &config.sensor);
-        report.integrate_ms.push(t1.elapsed().as_secs_f64() * 1e3);
-        match config.mode {
-            Mode::Naive => {
-                for (p, k) in world
-                    .iter()
-                    .map(|p| (p, solvr_core::voxel::voxel_key(p, voxel)))
-                {
-                    let e = current.sums.entry(k).or_insert(([0.0; 3], 0));
-                    for a in 0..3 {
-                        e.0[a] += p[a] as f64;
-                    }
-                    e.1 += 1;
-                }
-            }
-            Mode::Single => current
-                .frame_clouds
-                .push(solvr_core::voxel::voxel_downsample(&PointCloud::new(world), voxel).points),
-            Mode::Bayes => {}
+            .integrate_checked(depth, pose, calib, &config.sensor);
+        self.report
+            .integrate_ms
+            .push(t1.elapsed().as_secs_f64() * 1e3);
+        self.current.accumulate(world, config.mode, config.voxel);
+        self.current.frames.end = i + 1;
+        let live: usize = self
+            .window
+            .iter()
+            .map(|p| p.map.memory_bytes())
+            .sum::<usize>()
+            + self.current.map.memory_bytes();
+        self.report.peak_bytes = self.report.peak_bytes.max(live);
+        self.report.frame_ms.push(t0.elapsed().as_secs_f64() * 1e3);
+        Ok(())
+    }
+
+    /// Closes the last partial, emits the last submap and refuses a window longer than the
+    /// partials.
+    fn finish(self) -> Result<BuildReport> {
+        let Builder {
+            world_from_cam,
+            calib,
+            config,
+            half,
+            mut window,
+            mut current,
+            mut report,
+            ..
+        } = self;
+        current.close(None);
+        report.partials.push(current.info());
+        let total = report.partials.len();
+        push_partial(
+            &mut window,
+            current,
+            config,
+            world_from_cam,
+            calib,
+            half,
+            &mut report,
+        )?;
+        if total < config.window {
+            invalid!(
+                "window {} is longer than the sequence allows: it gave {total} partial submaps, so the \
+                 largest window is {}",
+                config.window,
+                largest_odd(total)
+            );
         }
-        current.frames.end = i + 1;
-        let live: usize =
-            window.iter().map(|p| p.map.memory_bytes()).sum::<usize>() + current.map.memory_bytes();
-        report.peak_bytes = report.peak_bytes.max(live);
-        report.frame_ms.push(t0.elapsed().as_secs_f64() * 1e3);
-        progress(i + 1);
+        Ok(report)
     }
-    current.close(None);
-    report.partials.push(current.info());
-    let total = report.partials.len();
-    push_partial(
-        &mut window,
-        current,
-        config,
-        world_from_cam,
-        calib,
-        half,
-        &mut report,
-    )?;
-    if total < config.window {
-        invalid!(
-            "window {} is longer than the sequence allows: it gave {total} partial submaps, so the \
-             largest window is {}",
-            config.window,
-            largest_odd(total)
-        );
-    }
-    Ok(report)
 }
 
 /// Adds a closed partial to the sliding window and emits the complete submap centred in it once

@@ -241,6 +241,7 @@ mod avx2 {
 
     /// [`super::row_samples_scalar`] for 8 lanes: the same operations in the same order (so the
     /// same bits), with every `continue` turned into a lane mask and the pixel reads gathered.
+    /// Each stage is a function of its own, inlined here (they share the target feature).
     #[target_feature(enable = "avx2")]
     pub(super) unsafe fn row_samples(
         row: [f32; 3],
@@ -248,19 +249,75 @@ mod avx2 {
         fr: &Frame,
         out: &mut [f32; 8],
     ) -> u32 {
-        let (view, depth, model) = (fr.view, fr.depth, fr.model);
-        let set = |x: f32| _mm256_set1_ps(x);
         let f = _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0);
-        let px = _mm256_add_ps(set(row[0]), _mm256_mul_ps(f, set(ax[0])));
-        let py = _mm256_add_ps(set(row[1]), _mm256_mul_ps(f, set(ax[1])));
-        let pz = _mm256_add_ps(set(row[2]), _mm256_mul_ps(f, set(ax[2])));
-        let and = |a, b| _mm256_and_ps(a, b);
-        let mut m = and(
+        let lane = |k: usize| _mm256_add_ps(set(row[k]), _mm256_mul_ps(f, set(ax[k])));
+        let p = [lane(0), lane(1), lane(2)];
+        let Some(px) = project(fr, p) else {
+            return 0;
+        };
+        let nearest = gather(&fr.depth.depth, px.pix, px.m);
+        let model = fr.model;
+        let m = and(
+            px.m,
+            and(
+                _mm256_cmp_ps::<_CMP_GE_OQ>(nearest, set(model.near)),
+                _mm256_cmp_ps::<_CMP_LE_OQ>(nearest, set(model.max_depth)),
+            ),
+        );
+        if _mm256_movemask_ps(m) == 0 {
+            return 0;
+        }
+        let zm = interpolated_depth(fr, m, px.uf, px.vf, nearest);
+        let (s, seen) = sample(fr, p, px.inv_z, zm, px.pix, m);
+        // A free lane is also `seen` (−3σ < τ), so `seen` alone decides the update.
+        let m = and(m, seen);
+        // SAFETY: `out` holds exactly 8 f32.
+        unsafe { _mm256_storeu_ps(out.as_mut_ptr(), s) };
+        _mm256_movemask_ps(m) as u32
+    }
+
+    /// The lanes that project into the image within the depth limits: mask, 1/z, the
+    /// projection and the nearest pixel's index (0 for masked-off lanes, so no lane leaves the
+    /// image).
+    struct Projected {
+        m: __m256,
+        inv_z: __m256,
+        uf: __m256,
+        vf: __m256,
+        pix: __m256i,
+    }
+
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    fn set(x: f32) -> __m256 {
+        _mm256_set1_ps(x)
+    }
+
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    fn and(a: __m256, b: __m256) -> __m256 {
+        _mm256_and_ps(a, b)
+    }
+
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    fn gather(src: &[f32], idx: __m256i, mask: __m256) -> __m256 {
+        // SAFETY: every lane the mask keeps indexes inside `src` (checked against the image
+        // size by the caller), and masked-off lanes are not read.
+        unsafe { _mm256_mask_i32gather_ps::<4>(_mm256_setzero_ps(), src.as_ptr(), idx, mask) }
+    }
+
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    fn project(fr: &Frame, p: [__m256; 3]) -> Option<Projected> {
+        let (view, model) = (fr.view, fr.model);
+        let [px, py, pz] = p;
+        let m = and(
             _mm256_cmp_ps::<_CMP_GE_OQ>(pz, set(model.near)),
             _mm256_cmp_ps::<_CMP_LE_OQ>(pz, set(fr.far)),
         );
         if _mm256_movemask_ps(m) == 0 {
-            return 0;
+            return None;
         }
         let inv_z = _mm256_div_ps(set(1.0), pz);
         let uf = _mm256_add_ps(
@@ -273,7 +330,7 @@ mod avx2 {
         );
         let (u, v) = (_mm256_add_ps(uf, set(0.5)), _mm256_add_ps(vf, set(0.5)));
         let (w, h) = (view.width as f32, view.height as f32);
-        m = and(
+        let m = and(
             m,
             and(
                 and(
@@ -287,39 +344,41 @@ mod avx2 {
             ),
         );
         if _mm256_movemask_ps(m) == 0 {
-            return 0;
+            return None;
         }
         let width = _mm256_set1_epi32(view.width as i32);
-        let zero_i = _mm256_setzero_si256();
-        let mi = _mm256_castps_si256(m);
-        // Masked-off lanes read pixel 0, so no lane leaves the image.
         let pix = _mm256_blendv_epi8(
-            zero_i,
+            _mm256_setzero_si256(),
             _mm256_add_epi32(
                 _mm256_mullo_epi32(_mm256_cvttps_epi32(v), width),
                 _mm256_cvttps_epi32(u),
             ),
-            mi,
+            _mm256_castps_si256(m),
         );
-        let zero = _mm256_setzero_ps();
-        // SAFETY: every lane the mask keeps indexes inside `src` (checked against the image
-        // size above), and masked-off lanes are not read.
-        let gather = |src: &[f32], idx: __m256i, mask: __m256| unsafe {
-            _mm256_mask_i32gather_ps::<4>(zero, src.as_ptr(), idx, mask)
-        };
-        let nearest = gather(&depth.depth, pix, m);
-        m = and(
+        Some(Projected {
             m,
-            and(
-                _mm256_cmp_ps::<_CMP_GE_OQ>(nearest, set(model.near)),
-                _mm256_cmp_ps::<_CMP_LE_OQ>(nearest, set(model.max_depth)),
-            ),
-        );
-        if _mm256_movemask_ps(m) == 0 {
-            return 0;
-        }
+            inv_z,
+            uf,
+            vf,
+            pix,
+        })
+    }
 
-        // interpolated_depth, lane-wise.
+    /// [`super::interpolated_depth`], lane-wise: the bilinear depth where the four pixels
+    /// around the projection agree, else the nearest pixel's.
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    fn interpolated_depth(
+        fr: &Frame,
+        m: __m256,
+        uf: __m256,
+        vf: __m256,
+        nearest: __m256,
+    ) -> __m256 {
+        let depth = fr.depth;
+        let zero = _mm256_setzero_ps();
+        let zero_i = _mm256_setzero_si256();
+        let width = _mm256_set1_epi32(fr.view.width as i32);
         let mut mq = and(
             m,
             and(
@@ -365,12 +424,27 @@ mod avx2 {
         let top = _mm256_add_ps(_mm256_mul_ps(na, q0), _mm256_mul_ps(a, q1));
         let bottom = _mm256_add_ps(_mm256_mul_ps(na, q2), _mm256_mul_ps(a, q3));
         let inv = _mm256_add_ps(_mm256_mul_ps(nb, top), _mm256_mul_ps(b, bottom));
-        let zm = _mm256_blendv_ps(nearest, _mm256_div_ps(one, inv), mq);
+        _mm256_blendv_ps(nearest, _mm256_div_ps(one, inv), mq)
+    }
 
-        // SensorModel::sigma_tau (clamp = max then min for the non-NaN values here).
+    /// `SensorModel::sigma_tau` and `sample()`, lane-wise: the log-odds sample of each lane
+    /// and the mask of the lanes the measurement has seen.
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    fn sample(
+        fr: &Frame,
+        p: [__m256; 3],
+        inv_z: __m256,
+        zm: __m256,
+        pix: __m256i,
+        m: __m256,
+    ) -> (__m256, __m256) {
+        let model = fr.model;
+        let [px, py, pz] = p;
+        // Clamp = max then min for the non-NaN values here.
         let raw = match model.sigma_source {
             SigmaSource::Linear => _mm256_mul_ps(set(model.k_sigma), zm),
-            SigmaSource::Stereo => gather(&depth.sigma, pix, m),
+            SigmaSource::Stereo => gather(&fr.depth.sigma, pix, m),
         };
         let clamp = |x, lo: f32, hi: f32| _mm256_min_ps(_mm256_max_ps(x, set(lo)), set(hi));
         let sigma = clamp(
@@ -388,8 +462,6 @@ mod avx2 {
             _mm256_mul_ps(pz, pz),
         ));
         let delta = _mm256_mul_ps(_mm256_mul_ps(_mm256_sub_ps(pz, zm), range), inv_z);
-
-        // sample(), all three pieces then blended.
         let three_sigma = _mm256_mul_ps(set(3.0), sigma);
         let free = _mm256_cmp_ps::<_CMP_LT_OQ>(delta, _mm256_mul_ps(set(-3.0), sigma));
         let ramp_zone = _mm256_cmp_ps::<_CMP_LT_OQ>(delta, _mm256_div_ps(tau, set(2.0)));
@@ -412,11 +484,7 @@ mod avx2 {
             set(L_MAX),
         );
         let s = _mm256_blendv_ps(_mm256_blendv_ps(plateau, ramp, ramp_zone), set(L_MIN), free);
-        // A free lane is also `seen` (−3σ < τ), so `seen` alone decides the update.
-        m = and(m, seen);
-        // SAFETY: `out` holds exactly 8 f32.
-        unsafe { _mm256_storeu_ps(out.as_mut_ptr(), s) };
-        _mm256_movemask_ps(m) as u32
+        (s, seen)
     }
 }
 
