@@ -18,7 +18,7 @@
 use clap::Parser;
 use solvr_core::{Calibration, DepthImage, Iso3, KdTree3, PointCloud};
 use solvr_stereo::{DepthEstimator, Sgm, SgmConfig};
-use solvr_submap::{Mode, SigmaSource, SubmapConfig, build_submaps_report, metrics};
+use solvr_submap::{Mode, SigmaSource, SubmapConfig, build_submaps_report};
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -169,19 +169,10 @@ fn real(data: &std::path::Path, args: &Args) -> Result<()> {
     let n = seq.len();
     let poses: Vec<Iso3> = (0..n).map(|i| seq.world_from_cam(i)).collect();
     let depths = stereo_depths(n, |i| seq.stereo(i).expect("stereo pair"), &calib);
-    let scans: Vec<(usize, Iso3, PointCloud)> = (0..n)
-        .filter(|&j| seq.has_lidar(j))
-        .filter_map(|j| {
-            seq.lidar(j)
-                .ok()
-                .flatten()
-                .map(|s| (j, seq.world_from_velo(j), s))
-        })
-        .collect();
+    let scans = (0..n).filter(|&j| seq.has_lidar(j)).count();
     header(&format!(
-        "{} ({n} frames), reference: its {} LiDAR scans",
-        seq.name(),
-        scans.len()
+        "{} ({n} frames), reference: its {scans} LiDAR scans",
+        seq.name()
     ));
     for v in variants(voxels, real_window, extra) {
         let t = Instant::now();
@@ -194,28 +185,8 @@ fn real(data: &std::path::Path, args: &Args) -> Result<()> {
             &|_| {},
         )?;
         let _ = t;
-        let mut evals = Vec::new();
-        for s in &r.submaps {
-            let sc: Vec<(Iso3, PointCloud)> = scans
-                .iter()
-                .filter(|(j, _, _)| s.frames.contains(j))
-                .map(|(_, p, c)| (*p, c.clone()))
-                .collect();
-            if sc.is_empty() {
-                continue;
-            }
-            evals.push(metrics::against_scans(
-                &s.cloud,
-                &s.world_from_vvelo,
-                &sc,
-                &poses[s.frames.clone()],
-                &calib,
-                v.config.sensor.near,
-                v.config.sensor.max_depth,
-                v.config.radius,
-                0.3,
-            ));
-        }
+        let evals =
+            solvr_eval::cleanliness::against_lidar(seq.as_ref(), &r.submaps, &poses, &v.config)?;
         let k = evals.len().max(1) as f64;
         row(
             &v,
