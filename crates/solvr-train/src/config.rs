@@ -317,6 +317,11 @@ impl TrainConfig {
                 "train config: town seed {s} is in both sim_seeds and sim_val_seeds"
             );
         }
+        if d.source.lidar_only && d.anchors != Anchors::Scans {
+            solvr_core::invalid!(
+                "train config: data.source.lidar_only builds no submaps: it needs data.anchors = \"scans\""
+            );
+        }
         Ok(())
     }
 }
@@ -324,6 +329,15 @@ impl TrainConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn lidar_only_sets_need_scan_anchors() {
+        let mut cfg: TrainConfig = toml::from_str("[data.source]\nlidar_only = true").unwrap();
+        let e = cfg.validate().unwrap_err().to_string();
+        assert!(e.contains("lidar_only") && e.contains("scans"), "{e}");
+        cfg.data.anchors = Anchors::Scans;
+        cfg.validate().unwrap();
+    }
 
     #[test]
     fn loss_weights_default_to_the_spec_sum_and_are_checked() {

@@ -54,6 +54,11 @@ pub struct SourceConfig {
     /// between one another, from the same depth images (computed once). 1 is the segmentation
     /// localisation uses.
     pub anchor_phases: usize,
+    /// Build the scans only, no stereo submaps: what LiDAR-to-LiDAR training
+    /// (`data.anchors = "scans"`) uses, at a fraction of a town's cost (no stereo matching or
+    /// fusion). Left out of the cache key when off, so other sets keep their caches.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub lidar_only: bool,
 }
 
 impl Default for SourceConfig {
@@ -69,6 +74,7 @@ impl Default for SourceConfig {
             scan_voxel: 0.1,
             submap_voxel: 0.2,
             anchor_phases: 1,
+            lidar_only: false,
         }
     }
 }
@@ -229,7 +235,9 @@ fn build(
             })
             .collect::<Result<_>>()?;
         set.scans.extend(scans.into_iter().flatten());
-
+        if cfg.lidar_only {
+            continue;
+        }
         let subs = run_submaps(*run, &sgm, cfg, progress)?;
         set.submaps.extend(subs.into_iter().map(|s| PosedCloud {
             cloud: s.cloud,
@@ -428,6 +436,31 @@ mod tests {
         assert_eq!(serde_json::to_value(&wide).unwrap()["sim_blocks_y"], 3);
         let back: SourceConfig = toml::from_str("sim_blocks = 4\nsim_blocks_y = 3").unwrap();
         assert_eq!(back, wide);
+    }
+
+    /// A LiDAR-only set has the scans a full set has and no submaps; off, the option leaves
+    /// the cache key as it was.
+    #[test]
+    fn lidar_only_sets_keep_the_scans_and_skip_the_submaps() {
+        let key = serde_json::to_value(SourceConfig::default()).unwrap();
+        assert!(key.get("lidar_only").is_none(), "{key}");
+        let cfg = SourceConfig {
+            sim_frames: 12,
+            window: 1,
+            ..SourceConfig::default()
+        };
+        let (_, mapping, _) = solvr_sim::town_runs(1, &one_block(), cfg.sim_frames).unwrap();
+        let full = build("full", &[&mapping], &cfg, &|_, _, _| {}).unwrap();
+        let lidar_cfg = SourceConfig {
+            lidar_only: true,
+            ..cfg
+        };
+        let lidar = build("lidar", &[&mapping], &lidar_cfg, &|_, _, _| {}).unwrap();
+        assert!(!full.submaps.is_empty() && lidar.submaps.is_empty());
+        assert_eq!(lidar.scans.len(), full.scans.len());
+        for (a, b) in lidar.scans.iter().zip(&full.scans) {
+            assert_eq!(a.cloud.points, b.cloud.points);
+        }
     }
 
     #[test]
