@@ -13,9 +13,11 @@ pub mod protocol;
 pub mod report;
 pub mod runner;
 pub mod table;
+pub mod towns;
 
-pub use plan::{Evaluated, Observer, Plan, QuerySource, Quiet, run};
+pub use plan::{Evaluated, Observer, Plan, QuerySource, Quiet, Setup, run};
 pub use plot::Outcome;
 pub use protocol::{Geometry, PairResult, Recall, RegSummary};
 pub use report::{EvalReport, write_outputs};
 pub use table::Table;
+pub use towns::{SimTowns, TownsEvaluated, run_towns};

@@ -73,6 +73,15 @@ pub struct Plan<'a> {
     pub map: &'a dyn Sequence,
     pub query: &'a dyn Sequence,
     pub same: bool,
+    /// Fuse the query submaps from this simulated run's exact depth instead of stereo.
+    pub true_depth: Option<&'a solvr_sim::SimSequence>,
+    pub setup: Setup<'a>,
+}
+
+/// How a plan evaluates, whatever its runs: descriptors, submap modes, registrations and the
+/// rest. One setup serves every town of a pooled evaluation ([`crate::towns`]).
+#[derive(Clone)]
+pub struct Setup<'a> {
     pub descriptors: DescriptorKind,
     pub model: Option<&'a Path>,
     pub keypoints: Option<usize>,
@@ -87,8 +96,6 @@ pub struct Plan<'a> {
     pub fov_crop: bool,
     /// Keep the query submaps here (a folder per configuration).
     pub cache: Option<PathBuf>,
-    /// Fuse the query submaps from this simulated run's exact depth instead of stereo.
-    pub true_depth: Option<&'a solvr_sim::SimSequence>,
 }
 
 /// One report and the per-query hits at 5 m it was scored from.
@@ -98,11 +105,16 @@ pub struct Evaluated {
 }
 
 fn describer_for(p: &Plan) -> Result<Box<dyn Describer>> {
-    let mut classical = p.settings.classical.clone();
-    if !p.fov_crop {
+    let mut classical = p.setup.settings.classical.clone();
+    if !p.setup.fov_crop {
         classical.submap_elevation_deg = None;
     }
-    make_describer(p.descriptors, p.model, p.keypoints, &classical)
+    make_describer(
+        p.setup.descriptors,
+        p.setup.model,
+        p.setup.keypoints,
+        &classical,
+    )
 }
 
 fn build_db(
@@ -130,29 +142,29 @@ fn queries(
     cfg: &SubmapConfig,
     obs: &dyn Observer,
 ) -> Result<Vec<Submap>> {
-    if p.query_source == QuerySource::Lidar {
+    if p.setup.query_source == QuerySource::Lidar {
         return pooled::lidar_queries(p.query, q, 2.0);
     }
     let make = || {
         obs.start(&format!("{} submaps", cfg.mode), q.len());
         let subs = match p.true_depth {
             Some(sim) => {
-                let max = p.settings.stereo.max_depth;
+                let max = p.setup.settings.stereo.max_depth;
                 true_depth_submaps(sim, q.clone(), max, cfg, &|k| obs.progress(k + 1))
             }
             None => {
-                let sgm = Sgm::new(p.settings.stereo.clone());
+                let sgm = Sgm::new(p.setup.settings.stereo.clone());
                 SubmapStream::from_sequence(p.query, q.clone(), &sgm, cfg, &|k| obs.progress(k + 1))
             }
         };
         obs.finish();
         subs
     };
-    let Some(cache) = &p.cache else {
+    let Some(cache) = &p.setup.cache else {
         return make();
     };
     let mut key = serde_json::json!({
-        "query": p.query.name(), "frames": [q.start, q.end], "submap": cfg, "sgm": p.settings.stereo,
+        "query": p.query.name(), "frames": [q.start, q.end], "submap": cfg, "sgm": p.setup.settings.stereo,
         "layout": "posed",
     });
     if p.true_depth.is_some() {
@@ -190,10 +202,10 @@ pub fn run(p: &Plan, obs: &dyn Observer) -> Result<Vec<Evaluated>> {
     let describer = describer_for(p)?;
     let say = |s: &str| obs.say(s);
     say(&format!("descriptors: {}", describer.describe_self()));
-    if p.query_source == QuerySource::Lidar && p.same {
+    if p.setup.query_source == QuerySource::Lidar && p.same {
         solvr_core::invalid!("--query-source lidar needs a query run other than the map run");
     }
-    let split = runner::split(p.map, p.query, p.same, p.split_seconds)?;
+    let split = runner::split(p.map, p.query, p.same, p.setup.split_seconds)?;
     say(&split.note);
     let mut notes: Vec<String> = vec![split.note.clone()];
     notes.extend(p.map.notes().iter().cloned());
@@ -206,16 +218,16 @@ pub fn run(p: &Plan, obs: &dyn Observer) -> Result<Vec<Evaluated>> {
         db.len()
     ));
     let mut q = split.query_frames.clone();
-    if let Some(n) = p.max_query_frames {
+    if let Some(n) = p.setup.max_query_frames {
         q.end = q.end.min(q.start + n);
     }
-    let branch = match p.query_source {
+    let branch = match p.setup.query_source {
         QuerySource::Stereo => Branch::Submap,
         QuerySource::Lidar => Branch::Lidar,
     };
     let mut out = Vec::new();
-    for &mode in p.modes {
-        let cfg = describer.submap_config(&p.settings.submap, mode, p.window);
+    for &mode in p.setup.modes {
+        let cfg = describer.submap_config(&p.setup.settings.submap, mode, p.setup.window);
         let run = ModeRun {
             db: &db,
             describer: describer.as_ref(),
@@ -253,7 +265,7 @@ impl ModeRun<'_> {
         say(&format!(
             "{} {} queries ({mode}, window {}) from {} frames in {submap_s:.1} s",
             subs.len(),
-            p.query_source,
+            p.setup.query_source,
             cfg.window,
             q.len()
         ));
@@ -278,7 +290,7 @@ impl ModeRun<'_> {
         let labels = Labels {
             map: p.map.name().to_string(),
             query: p.query.name().to_string(),
-            descriptors: p.descriptors.to_string(),
+            descriptors: p.setup.descriptors.to_string(),
             mode: mode.to_string(),
             window: cfg.window,
             notes: self.notes.to_vec(),
@@ -286,8 +298,8 @@ impl ModeRun<'_> {
         let world_from_q: Vec<Iso3> = subs.iter().map(|s| s.world_from_vvelo).collect();
         let hits = pooled::hits_at_5m(&world_from_q, db.poses(), &described.ranked);
         let mut out = Vec::new();
-        for &method in p.registrations {
-            let mut reg = p.settings.registration.clone();
+        for &method in p.setup.registrations {
+            let mut reg = p.setup.settings.registration.clone();
             reg.solver.method = method;
             obs.start(&format!("{method}"), 0);
             let report = runner::score(db, &subs, &described, &reg, &labels, &|k| obs.progress(k))?;

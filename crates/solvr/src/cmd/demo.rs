@@ -6,7 +6,7 @@
 
 use super::eval::{Bars, print_tables};
 use anyhow::Context;
-use solvr_eval::{Plan, QuerySource};
+use solvr_eval::{Plan, QuerySource, Setup};
 use solvr_io::Sequence;
 use solvr_place::DescriptorKind;
 use solvr_sim::TownConfig;
@@ -98,19 +98,21 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             map: &mapping,
             query: &query,
             same: false,
-            descriptors,
-            model: weights.as_deref(),
-            keypoints: args.keypoints,
-            modes: &modes,
-            registrations: &registrations(&args),
-            settings: &solvr_localize::Settings::default(),
-            window: Some(args.window.unwrap_or(window)),
-            split_seconds: None,
-            max_query_frames: None,
-            query_source: QuerySource::Stereo,
-            fov_crop: true,
-            cache: None,
             true_depth: None,
+            setup: Setup {
+                descriptors,
+                model: weights.as_deref(),
+                keypoints: args.keypoints,
+                modes: &modes,
+                registrations: &registrations(&args),
+                settings: &solvr_localize::Settings::default(),
+                window: Some(args.window.unwrap_or(window)),
+                split_seconds: None,
+                max_query_frames: None,
+                query_source: QuerySource::Stereo,
+                fov_crop: true,
+                cache: None,
+            },
         },
         &Bars::new(false),
     )?

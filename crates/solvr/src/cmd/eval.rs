@@ -2,7 +2,9 @@
 
 use crate::progress::bar;
 use anyhow::Context;
-use solvr_eval::{EvalReport, Observer, Plan, QuerySource, pooled, report};
+use solvr_eval::{
+    EvalReport, Observer, Plan, QuerySource, Setup, SimTowns, TownsEvaluated, report,
+};
 use solvr_io::{DatasetSpec, Sequence};
 use solvr_localize::Method;
 use solvr_place::DescriptorKind;
@@ -31,8 +33,8 @@ pub struct Args {
     /// breakdown, e.g. `--sim-seeds 7,11,12,13`.
     #[arg(long, value_delimiter = ',', conflicts_with_all = ["map", "query"])]
     pub sim_seeds: Vec<u64>,
-    /// Frames of each simulated run (with --sim-seeds).
-    #[arg(long, default_value_t = 400)]
+    /// Frames of each simulated run (with --sim-seeds; 20–100000).
+    #[arg(long, default_value_t = 400, value_parser = super::range::within(20usize, 100_000))]
     pub sim_frames: usize,
     /// Where --sim-seeds keeps the towns' query submaps between runs (they do not depend on
     /// the descriptors). Default: $XDG_CACHE_HOME/solvr or ~/.cache/solvr.
@@ -182,17 +184,8 @@ impl Chosen {
     }
 }
 
-fn plan<'a>(
-    args: &'a Args,
-    chosen: &'a Chosen,
-    map: &'a dyn Sequence,
-    query: &'a dyn Sequence,
-    same: bool,
-) -> Plan<'a> {
-    Plan {
-        map,
-        query,
-        same,
+fn setup<'a>(args: &'a Args, chosen: &'a Chosen) -> Setup<'a> {
+    Setup {
         descriptors: args.descriptors.unwrap_or(match args.model {
             Some(_) => DescriptorKind::Learned,
             None => DescriptorKind::ScanContext,
@@ -208,46 +201,23 @@ fn plan<'a>(
         query_source: args.query_source,
         fov_crop: !args.no_fov_crop,
         cache: None,
-        true_depth: None,
     }
 }
 
 /// `--sim-seeds`: every town evaluated alone, then pooled per registration method.
 fn run_towns(args: &Args) -> anyhow::Result<()> {
-    if args.sim_frames < 20 {
-        anyhow::bail!("--sim-frames must be at least 20, got {}", args.sim_frames);
-    }
-    let cache = args.cache.clone().or_else(default_cache);
     let chosen = Chosen::of(args)?;
-    let mut rows: Vec<Vec<pooled::TownRow>> = vec![Vec::new(); chosen.registrations.len()];
-    for &seed in &args.sim_seeds {
-        let (_, mapping, query) =
-            solvr_sim::simulated_runs(seed, &solvr_sim::TownConfig::default(), args.sim_frames)?;
-        if !args.json {
-            eprintln!("town {seed}: {} + {} frames", mapping.len(), query.len());
-        }
-        let mut p = plan(args, &chosen, &mapping, &query, false);
-        p.modes = &chosen.modes[..1];
-        p.cache = cache.clone();
-        if args.depth == DepthSource::True {
-            p.true_depth = Some(&query);
-        }
-        for (k, e) in solvr_eval::run(&p, &Bars::new(args.json))?
-            .into_iter()
-            .enumerate()
-        {
-            rows[k].push(pooled::TownRow {
-                seed,
-                report: e.report,
-                hits: e.hits,
-            });
-        }
-    }
-    let source = args.query_source.to_string();
-    let pooled: Vec<pooled::Pooled> = rows
-        .iter()
-        .map(|r| pooled::pool(r, &source))
-        .collect::<solvr_core::Result<_>>()?;
+    let setup = Setup {
+        cache: args.cache.clone().or_else(default_cache),
+        ..setup(args, &chosen)
+    };
+    let towns = SimTowns {
+        seeds: &args.sim_seeds,
+        frames: args.sim_frames,
+        true_depth: args.depth == DepthSource::True,
+    };
+    let TownsEvaluated { rows, pooled } =
+        solvr_eval::run_towns(&towns, &setup, &Bars::new(args.json))?;
     if let Some(dir) = &args.out {
         let all: Vec<EvalReport> = rows.iter().flatten().map(|r| r.report.clone()).collect();
         solvr_eval::write_outputs(dir, &all)?;
@@ -281,7 +251,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let query = if same { None } else { Some(open(query_spec)?) };
     let query_ref: &dyn Sequence = query.as_deref().unwrap_or(map.as_ref());
     let chosen = Chosen::of(&args)?;
-    let plan = plan(&args, &chosen, map.as_ref(), query_ref, same);
+    let plan = Plan {
+        map: map.as_ref(),
+        query: query_ref,
+        same,
+        true_depth: None,
+        setup: setup(&args, &chosen),
+    };
     let reports: Vec<EvalReport> = solvr_eval::run(&plan, &Bars::new(args.json))?
         .into_iter()
         .map(|e| e.report)
