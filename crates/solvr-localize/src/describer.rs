@@ -4,7 +4,7 @@
 use serde::{Deserialize, Serialize};
 use solvr_core::{PointCloud, Result};
 use solvr_net::Branch;
-use solvr_place::{DescriptorKind, Keypoints, Query, ScanContext, ScanContextConfig};
+use solvr_place::{DescriptorKind, Keypoints, MapDb, Query, ScanContext, ScanContextConfig};
 use solvr_reg::CsmConfig;
 use solvr_reg::fpfh::FpfhConfig;
 use solvr_submap::SubmapConfig;
@@ -53,6 +53,30 @@ pub trait Describer: Send + Sync {
     /// stores it).
     fn scancontext(&self) -> Option<&ScanContextConfig> {
         None
+    }
+    /// Refuses a map whose scans were described otherwise than this describer describes
+    /// queries (another kind, another ScanContext layout): retrieval would compare
+    /// incomparable descriptors.
+    fn check_map(&self, db: &MapDb) -> Result<()> {
+        if db.describer.kind != self.kind() {
+            solvr_core::invalid!(
+                "the map holds {} descriptors, the queries would be {}",
+                db.describer.kind,
+                self.kind()
+            );
+        }
+        if let Some(sc) = self.scancontext()
+            && (sc.rings, sc.sectors) != (db.sc_rings, db.sc_sectors)
+        {
+            solvr_core::invalid!(
+                "indexed with ScanContext {}×{}, the settings give {}×{}: give localize the settings file index was given",
+                db.sc_rings,
+                db.sc_sectors,
+                sc.rings,
+                sc.sectors
+            );
+        }
+        Ok(())
     }
     /// One line for the user: which descriptors these are.
     fn describe_self(&self) -> String;
@@ -218,6 +242,19 @@ pub fn make_describer(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_map_of_another_scancontext_layout_is_refused() {
+        let default = Classical::default();
+        let db = MapDb::new(DescriptorKind::ScanContext, "m", &default.scancontext);
+        default.check_map(&db).unwrap();
+        let mut fewer = Classical::default();
+        fewer.scancontext.rings = 10;
+        let e = fewer.check_map(&db).unwrap_err().to_string();
+        assert!(e.contains("20×60") && e.contains("10×60"), "{e}");
+        let learned = MapDb::new(DescriptorKind::Learned, "m", &default.scancontext);
+        assert!(default.check_map(&learned).is_err());
+    }
 
     #[test]
     fn keypoints_override_caps_the_learned_keypoints() {

@@ -163,24 +163,22 @@ struct Chosen {
 impl Chosen {
     fn of(args: &Args) -> anyhow::Result<Self> {
         let settings = solvr_localize::Settings::load_or_default(args.config.as_deref())?;
-        let or = |given: &[Mode], v: Mode| {
-            if given.is_empty() {
-                vec![v]
-            } else {
-                given.to_vec()
-            }
-        };
-        let modes = or(&args.mode, settings.submap.mode);
-        let registrations = if args.registration.is_empty() {
-            vec![settings.registration.solver.method]
-        } else {
-            args.registration.clone()
-        };
+        let modes = given_or(&args.mode, settings.submap.mode);
+        let registrations = given_or(&args.registration, settings.registration.solver.method);
         Ok(Chosen {
             settings,
             modes,
             registrations,
         })
+    }
+}
+
+/// The values given on the command line, else the settings' one.
+fn given_or<T: Clone>(given: &[T], setting: T) -> Vec<T> {
+    if given.is_empty() {
+        vec![setting]
+    } else {
+        given.to_vec()
     }
 }
 

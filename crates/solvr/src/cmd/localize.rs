@@ -9,7 +9,7 @@ use solvr_localize::{
     Describer, Localization, Localizer, Method, RegistrationConfig, Settings, SubmapStream,
     make_describer,
 };
-use solvr_place::{DescriptorKind, MapDb};
+use solvr_place::MapDb;
 use solvr_stereo::Sgm;
 use solvr_submap::Mode;
 use solvr_submap::Submap;
@@ -146,25 +146,16 @@ fn describer_of(
         .model
         .clone()
         .or_else(|| spec.model.as_ref().map(PathBuf::from));
-    let sc = &settings.classical.scancontext;
-    if spec.kind == DescriptorKind::ScanContext
-        && (sc.rings, sc.sectors) != (db.sc_rings, db.sc_sectors)
-    {
-        anyhow::bail!(
-            "{}: indexed with ScanContext {}×{}, the settings give {}×{}: give localize the settings file index was given",
-            args.map.display(),
-            db.sc_rings,
-            db.sc_sectors,
-            sc.rings,
-            sc.sectors
-        );
-    }
-    Ok(make_describer(
+    let describer = make_describer(
         spec.kind,
         model.as_deref(),
         spec.keypoints,
         &settings.classical,
-    )?)
+    )?;
+    describer
+        .check_map(db)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", args.map.display()))?;
+    Ok(describer)
 }
 
 /// depth → fuse, the submaps made the way the weights' training submaps were unless told otherwise.
