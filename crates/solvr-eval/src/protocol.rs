@@ -103,8 +103,12 @@ pub struct PairResult {
     /// Verification accepted the pose: it fits, and (for a query's top-1) it agrees with a
     /// neighbouring query's estimate carried over by the trajectory.
     pub localized: bool,
-    /// The estimate agrees with a neighbouring query's (set for each query's top-1 only).
+    /// The estimate has the support verification asks for along the run (set for each query's
+    /// top-1 only).
     pub agrees: bool,
+    /// The queries near it along the run whose estimates, carried over by the trajectory, agree
+    /// with this one (each query's top-1 only).
+    pub agreeing: Vec<usize>,
     /// The estimated `velo_db_from_vvelo`.
     #[serde(skip)]
     pub estimate: Option<Iso3>,
@@ -142,6 +146,7 @@ pub fn score(
         confidence: None,
         localized: false,
         agrees: false,
+        agreeing: Vec::new(),
         estimate: est.map(|e| *e.0),
     }
 }

@@ -86,6 +86,7 @@ fn pr(rre: f64, rte: f64, success: bool, d: f64) -> PairResult {
         confidence: None,
         localized: false,
         agrees: false,
+        agreeing: Vec::new(),
         estimate: None,
     }
 }

@@ -207,7 +207,7 @@ impl Pairs<'_> {
             comp_res.iter().map(|p| ((p.query, p.db), p)).collect();
         let top1_res: Vec<PairResult> = top1.iter().map(|k| self.registered(&lookup, k)).collect();
         let mut localised = self.localised(&lookup);
-        verify_along_the_run(&mut localised, self.db, self.submaps);
+        verify_along_the_run(&mut localised, self.db, self.submaps, &self.reg.agreement);
         (top1_res, comp_res, localised)
     }
 
@@ -272,22 +272,34 @@ impl Pairs<'_> {
     }
 }
 
-/// verify, across the run: a fitting top-1 result is accepted when a neighbouring query's
-/// estimate, carried over by the query run's trajectory, agrees with it.
-fn verify_along_the_run(localised: &mut [PairResult], db: &MapDb, submaps: &[Submap]) {
+/// verify, across the run: a fitting top-1 result is accepted when enough queries near it along
+/// the run have estimates that, carried over by the query run's trajectory, agree with it; each
+/// answer becomes the run's consensus of them, and is scored as that.
+fn verify_along_the_run(
+    localised: &mut [PairResult],
+    db: &MapDb,
+    submaps: &[Submap],
+    tol: &solvr_localize::Agreement,
+) {
     let mut estimates = vec![None; submaps.len()];
     for p in localised.iter() {
         estimates[p.query] = p.estimate.map(|e| db.world_from_velo(p.db) * e);
     }
     let trajectory: Vec<Iso3> = submaps.iter().map(|s| s.world_from_vvelo).collect();
-    let agrees = solvr_localize::agreeing_neighbours(
-        &estimates,
-        &trajectory,
-        &solvr_localize::Agreement::default(),
-    );
+    let agreeing = solvr_localize::agreeing(&estimates, &trajectory, tol);
+    let fused = solvr_localize::consensus(&estimates, &trajectory, &agreeing);
     for p in localised.iter_mut() {
-        p.agrees = agrees[p.query];
+        p.agreeing = agreeing[p.query].clone();
+        p.agrees = p.agreeing.len() >= tol.min_support;
         p.localized &= p.agrees;
+        if let (Some(world_from_vvelo), false) = (fused[p.query], p.failed) {
+            let velo_from_world = db.world_from_velo(p.db).inverse();
+            let est = velo_from_world * world_from_vvelo;
+            let gt = velo_from_world * submaps[p.query].world_from_vvelo;
+            (p.rre_deg, p.rte_m) = protocol::pose_error(&est, &gt);
+            p.success = protocol::is_success(p.rre_deg, p.rte_m);
+            p.estimate = Some(est);
+        }
     }
 }
 

@@ -5,15 +5,29 @@
 //! fused along the same trajectory, so their estimates, moved by the trajectory's own motion
 //! between them, must land on this one's.
 
+use serde::{Deserialize, Serialize};
 use solvr_core::Iso3;
 
-/// How far two estimates of one pose, one carried over from a neighbour by the trajectory's
-/// motion, may differ and still agree: 1.5× the success rule (5°, 2 m), as each may be off by
-/// up to the rule.
-#[derive(Clone, Copy, Debug, PartialEq)]
+/// When estimates of one pose agree, and how many must. Two estimates agree when one, carried
+/// over from its submap by the trajectory's motion, lands within 3 m and 7.5° of the other: 1.5×
+/// the success rule (5°, 2 m), as each may be off by up to the rule.
+///
+/// Asking for 2 agreeing submaps among the 12 either side, where an adjacent one used to be
+/// enough, was chosen on simulated towns 101, 102, 201 and 202 (csm, committed weights; 143
+/// queries, 28 correct): a correct result's immediate neighbours are correct only as often as
+/// retrieval is (11 of 28 accepted), a wider window finds the correct ones further along (25 of
+/// 28), and the second agreeing submap rejects the consecutive pairs placed one block along a
+/// street, which agree with each other (docs/DESIGN.md, verification).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
 pub struct Agreement {
     pub max_m: f64,
     pub max_deg: f64,
+    /// Submaps up to this many places before or after along the run are asked.
+    pub window: usize,
+    /// An estimate is accepted when at least this many of them agree with it (0: its fit
+    /// alone decides).
+    pub min_support: usize,
 }
 
 impl Default for Agreement {
@@ -21,37 +35,88 @@ impl Default for Agreement {
         Self {
             max_m: 3.0,
             max_deg: 7.5,
+            window: 12,
+            min_support: 2,
         }
     }
 }
 
-/// `agrees[k]`: estimate k (a `world_from_submap` of the map's world) agrees with the estimate of
-/// submap k − 1 or k + 1 carried over by the trajectory (`trajectory[k]`: the submap's pose in
-/// the frame of the poses it was fused with). Submaps without an estimate agree with nothing.
-pub fn agreeing_neighbours(
+/// `agreeing[k]`: the submaps m within `tol.window` places of k whose estimate (a
+/// `world_from_submap` of the map's world), carried over to k by the trajectory
+/// (`trajectory[k]`: the submap's pose in the frame of the poses it was fused with), lands on
+/// k's own. Submaps without an estimate agree with nothing.
+pub fn agreeing(
     estimates: &[Option<Iso3>],
     trajectory: &[Iso3],
     tol: &Agreement,
-) -> Vec<bool> {
+) -> Vec<Vec<usize>> {
     let n = estimates.len().min(trajectory.len());
     (0..n)
         .map(|k| {
             let Some(est) = estimates[k] else {
-                return false;
+                return Vec::new();
             };
-            [k.checked_sub(1), Some(k + 1)]
-                .into_iter()
-                .flatten()
-                .filter(|&m| m < n)
-                .any(|m| {
+            (k.saturating_sub(tol.window)..n.min(k + tol.window + 1))
+                .filter(|&m| m != k)
+                .filter(|&m| {
                     estimates[m].is_some_and(|other| {
                         let carried = other * trajectory[m].inverse() * trajectory[k];
                         let (rre_deg, rte_m) = solvr_core::se3::pose_error(&est, &carried);
                         rte_m <= tol.max_m && rre_deg <= tol.max_deg
                     })
                 })
+                .collect()
         })
         .collect()
+}
+
+/// Whether each estimate has the support `tol` asks for along the run.
+pub fn agreeing_neighbours(
+    estimates: &[Option<Iso3>],
+    trajectory: &[Iso3],
+    tol: &Agreement,
+) -> Vec<bool> {
+    agreeing(estimates, trajectory, tol)
+        .iter()
+        .map(|a| a.len() >= tol.min_support)
+        .collect()
+}
+
+/// The run's estimate of each submap: its own estimate averaged with the agreeing ones
+/// (`agreeing`, from [`agreeing`]) carried over to it — the mean translation and the normalised
+/// mean of the quaternions, signs aligned to its own. A lone estimate is its own; a submap
+/// without one has none. Each estimate may be off by up to the success rule; those agreeing
+/// with it are off independently, so their mean is nearer the truth (simulated towns 101, 102,
+/// 201, 202: an accepted result 2.43 m off, among agreeing ones 1–2 m off).
+pub fn consensus(
+    estimates: &[Option<Iso3>],
+    trajectory: &[Iso3],
+    agreeing: &[Vec<usize>],
+) -> Vec<Option<Iso3>> {
+    (0..estimates.len())
+        .map(|k| {
+            let own = estimates[k]?;
+            let carried = agreeing.get(k).into_iter().flatten().filter_map(|&m| {
+                Some(estimates[m]? * trajectory.get(m)?.inverse() * trajectory.get(k)?)
+            });
+            let all: Vec<Iso3> = std::iter::once(own).chain(carried).collect();
+            Some(mean_pose(&all, &own))
+        })
+        .collect()
+}
+
+fn mean_pose(poses: &[Iso3], reference: &Iso3) -> Iso3 {
+    let n = poses.len() as f64;
+    let t = poses.iter().fold(nalgebra::Vector3::zeros(), |acc, p| {
+        acc + p.translation.vector
+    }) / n;
+    let r0 = reference.rotation.coords;
+    let q = poses.iter().fold(nalgebra::Vector4::zeros(), |acc, p| {
+        let c = p.rotation.coords;
+        if c.dot(&r0) < 0.0 { acc - c } else { acc + c }
+    });
+    let rotation = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::from(q));
+    Iso3::from_parts(nalgebra::Translation3::from(t), rotation)
 }
 
 #[cfg(test)]
@@ -73,18 +138,93 @@ mod tests {
         let world_from_odo = pose(100.0, -50.0, 0.7);
         let truth: Vec<Iso3> = trajectory.iter().map(|t| world_from_odo * t).collect();
         let mut estimates: Vec<Option<Iso3>> = truth.iter().map(|t| Some(*t)).collect();
+        let adjacent = Agreement {
+            window: 1,
+            min_support: 1,
+            ..Agreement::default()
+        };
         // Submap 1 off by 1 m (within the rule): still agrees. Submap 3 at a wrong crossing.
         estimates[1] = Some(pose(1.0, 0.0, 0.0) * truth[1]);
         estimates[3] = Some(pose(-40.0, 30.0, 1.57) * truth[3]);
-        let a = agreeing_neighbours(&estimates, &trajectory, &Agreement::default());
+        let a = agreeing_neighbours(&estimates, &trajectory, &adjacent);
         assert_eq!(a, vec![true, true, true, false]);
         // Alone, or with its only neighbour missing, nothing agrees.
         estimates[2] = None;
-        let a = agreeing_neighbours(&estimates, &trajectory, &Agreement::default());
+        let a = agreeing_neighbours(&estimates, &trajectory, &adjacent);
         assert_eq!(a, vec![true, true, false, false]);
         assert_eq!(
-            agreeing_neighbours(&[Some(truth[0])], &trajectory[..1], &Agreement::default()),
+            agreeing_neighbours(&[Some(truth[0])], &trajectory[..1], &adjacent),
             vec![false]
         );
+    }
+
+    #[test]
+    fn a_wider_window_reaches_past_wrong_neighbours_and_support_rejects_a_wrong_pair() {
+        let trajectory: Vec<Iso3> = (0..7).map(|k| pose(10.0 * k as f64, 0.0, 0.0)).collect();
+        let world_from_odo = pose(100.0, -50.0, 0.7);
+        let truth: Vec<Iso3> = trajectory.iter().map(|t| world_from_odo * t).collect();
+        let mut estimates: Vec<Option<Iso3>> = truth.iter().map(|t| Some(*t)).collect();
+        // 1 and 2: one block along the street, consistently (they agree with each other); 4 and
+        // 5 lost. 0, 3 and 6 are right but none has a right neighbour next to it.
+        let block = pose(0.0, 60.0, 0.0);
+        estimates[1] = Some(block * truth[1]);
+        estimates[2] = Some(block * truth[2]);
+        estimates[4] = None;
+        estimates[5] = None;
+        let near = Agreement {
+            window: 1,
+            min_support: 1,
+            ..Agreement::default()
+        };
+        assert_eq!(
+            agreeing_neighbours(&estimates, &trajectory, &near),
+            vec![false, true, true, false, false, false, false]
+        );
+        let wide = Agreement {
+            window: 3,
+            min_support: 2,
+            ..near
+        };
+        assert_eq!(agreeing(&estimates, &trajectory, &wide)[3], vec![0, 6]);
+        assert_eq!(
+            agreeing_neighbours(&estimates, &trajectory, &wide),
+            vec![false, false, false, true, false, false, false]
+        );
+        // The default asks two of the twelve either side: the three right ones support each
+        // other, the wrong pair has only itself.
+        assert_eq!(
+            agreeing_neighbours(&estimates, &trajectory, &Agreement::default()),
+            vec![true, false, false, true, false, false, true]
+        );
+    }
+
+    #[test]
+    fn the_consensus_averages_agreeing_estimates_and_leaves_lone_ones() {
+        let trajectory: Vec<Iso3> = (0..4).map(|k| pose(10.0 * k as f64, 0.0, 0.0)).collect();
+        let world_from_odo = pose(100.0, -50.0, 0.7);
+        let truth: Vec<Iso3> = trajectory.iter().map(|t| world_from_odo * t).collect();
+        let mut estimates: Vec<Option<Iso3>> = truth.iter().map(|t| Some(*t)).collect();
+        // 0 is 2.4 m and 2° off, 1 and 2 right, 3 elsewhere.
+        estimates[0] = Some(truth[0] * pose(2.4, 0.0, 2f64.to_radians()));
+        estimates[3] = Some(pose(-40.0, 30.0, 1.57) * truth[3]);
+        let tol = Agreement::default();
+        let agreeing = agreeing(&estimates, &trajectory, &tol);
+        assert_eq!(agreeing[0], vec![1, 2]);
+        let fused = consensus(&estimates, &trajectory, &agreeing);
+        let (rre_deg, rte_m) = solvr_core::se3::pose_error(&fused[0].unwrap(), &truth[0]);
+        assert!(rte_m < 0.9 && rre_deg < 0.8, "{rte_m} m {rre_deg}°");
+        // Alone, the wrong one stays what it was; a submap without an estimate gets none.
+        assert_eq!(fused[3], estimates[3]);
+        estimates[2] = None;
+        let fused = consensus(
+            &estimates,
+            &trajectory,
+            &agreeing_of(&estimates, &trajectory),
+        );
+        assert!(fused[2].is_none());
+    }
+
+    fn agreeing_of(estimates: &[Option<Iso3>], trajectory: &[Iso3]) -> Vec<Vec<usize>> {
+        agreeing(estimates, trajectory, &Agreement::default())
     }
 }

@@ -22,7 +22,7 @@ pub mod settings;
 pub mod stream;
 pub mod timings;
 
-pub use agreement::{Agreement, agreeing_neighbours};
+pub use agreement::{Agreement, agreeing, agreeing_neighbours, consensus};
 pub use describer::{Classical, Describer, Learned, Place, make_describer};
 pub use localizer::{Localization, Localizer};
 pub use map::build_map;

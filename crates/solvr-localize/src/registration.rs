@@ -1,6 +1,7 @@
 //! register and verify: a query place against a map entry, by the method the localiser was
 //! configured with, and the one test of a registered pose whatever the method.
 
+use crate::agreement::Agreement;
 use crate::describer::Place;
 use serde::{Deserialize, Serialize};
 use solvr_core::{Iso3, Result};
@@ -20,6 +21,8 @@ pub struct RegistrationConfig {
     pub solver: Solver,
     /// How a registered pose is judged: the same test whatever the method produced it.
     pub verify: VerifyConfig,
+    /// How many estimates along the run must agree with a pose for it to be accepted.
+    pub agreement: Agreement,
 }
 
 impl RegistrationConfig {

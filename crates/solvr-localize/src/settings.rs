@@ -62,6 +62,16 @@ impl Settings {
                 line_of(text, key)
             ));
         }
+        let a = &settings.registration.agreement;
+        for (name, v) in [("max_m", a.max_m), ("max_deg", a.max_deg)] {
+            if !(v.is_finite() && v >= 0.0) {
+                let key = format!("registration.agreement.{name}");
+                return Err(format!(
+                    "line {}: {key} must be a finite distance ≥ 0, not {v}",
+                    line_of(text, &key)
+                ));
+            }
+        }
         settings.given = given;
         Ok(settings)
     }
@@ -133,6 +143,7 @@ mod tests {
         assert_eq!(back.submap, SubmapConfig::default());
         assert_eq!(back.registration.solver, solvr_reg::Solver::default());
         assert_eq!(back.registration.verify, solvr_reg::VerifyConfig::default());
+        assert_eq!(back.registration.agreement, crate::Agreement::default());
     }
 
     #[test]
@@ -161,6 +172,14 @@ mod tests {
             e.contains("line 2") && e.contains("registration.methd"),
             "{e}"
         );
+        let e =
+            Settings::parse("[registration.agreement]\nwindow = 4\nmax_m = -1.0\n").unwrap_err();
+        assert!(
+            e.contains("line 3") && e.contains("registration.agreement.max_m"),
+            "{e}"
+        );
+        let s = Settings::parse("[registration.agreement]\nmin_support = 0\n").unwrap();
+        assert_eq!(s.registration.agreement.min_support, 0);
         let e = Settings::parse("[stereoo]\n").unwrap_err();
         assert!(e.contains("line 1") && e.contains("stereoo"), "{e}");
         let e = Settings::parse("[stereo]\nmax_disparity = \"many\"\n").unwrap_err();

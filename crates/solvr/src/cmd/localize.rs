@@ -4,7 +4,7 @@ use crate::progress::bar;
 use solvr_core::{Iso3, se3};
 use solvr_eval::Outcome;
 use solvr_io::Sequence;
-use solvr_localize::{Agreement, agreeing_neighbours};
+use solvr_localize::{Agreement, agreeing, consensus};
 use solvr_localize::{
     Describer, Localization, Localizer, Method, RegistrationConfig, Settings, SubmapStream,
     make_describer,
@@ -95,23 +95,24 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         pb.inc(1);
     }
     pb.finish_and_clear();
-    // verify, across the run: a fitting pose is accepted when a neighbour's agrees with it.
     let trajectory: Vec<Iso3> = subs.iter().map(|s| s.world_from_vvelo).collect();
-    let agrees = agreeing_neighbours(&estimates, &trajectory, &Agreement::default());
-    for (row, agrees) in rows.iter_mut().zip(agrees) {
-        row.agrees = agrees;
-        row.localized &= agrees;
+    let tol = reg.agreement;
+    let cam_from_velo = seq.calib().cam_from_velo;
+    verify_along_the_run(&mut rows, &estimates, &trajectory, &tol, cam_from_velo);
+    for row in &rows {
         if args.json {
             println!("{}", row.json());
         } else {
-            row.print(seq.calib().cam_from_velo);
+            row.print(cam_from_velo);
         }
     }
     let accepted = rows.iter().filter(|r| r.localized).count();
     eprintln!(
-        "{accepted} of {} submaps localised (accepted by verification: fit ≥ {:.2} and a neighbour's estimate agrees)",
+        "{accepted} of {} submaps localised (accepted by verification: fit ≥ {:.2} and the estimates of at least {} submaps within {} places along the run agree)",
         rows.len(),
-        reg.verify.min_fit
+        reg.verify.min_fit,
+        tol.min_support,
+        tol.window
     );
     if same_world {
         let wrong = rows.iter().filter(|r| r.localized && !r.correct()).count();
@@ -123,6 +124,31 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         write_outputs(prefix, &rows, &db)?;
     }
     Ok(())
+}
+
+/// verify, across the run: a fitting pose is accepted when enough submaps near it along the run
+/// have estimates that agree with it; each answer becomes the run's consensus of them.
+fn verify_along_the_run(
+    rows: &mut [Row],
+    world_from_vvelo: &[Option<Iso3>],
+    trajectory: &[Iso3],
+    tol: &Agreement,
+    cam_from_velo: Iso3,
+) {
+    let agreeing = agreeing(world_from_vvelo, trajectory, tol);
+    let fused = consensus(world_from_vvelo, trajectory, &agreeing);
+    for ((row, agreeing), fused) in rows.iter_mut().zip(agreeing).zip(fused) {
+        row.support = agreeing.len();
+        row.agrees = row.support >= tol.min_support;
+        row.localized &= row.agrees;
+        if let Some(p) = fused {
+            let world_from_cam = p * cam_from_velo.inverse();
+            row.world_from_cam = Some(world_from_cam);
+            row.error = row
+                .error
+                .map(|_| solvr_eval::protocol::pose_error(&world_from_cam, &row.gt_world_from_cam));
+        }
+    }
 }
 
 /// The file's registration settings, with the method of `--registration`, else the file's,
@@ -196,7 +222,10 @@ struct Row {
     gt_world_from_cam: Iso3,
     inliers: usize,
     confidence: Option<f64>,
-    /// A neighbouring submap's estimate, carried over by the trajectory, agrees with this one.
+    /// How many submaps near it along the run have estimates that, carried over by the
+    /// trajectory, agree with this one.
+    support: usize,
+    /// The support reaches what verification asks for.
     agrees: bool,
     localized: bool,
     /// (RRE °, RTE m) against the dataset's pose, when it is in the map's world.
@@ -233,6 +262,7 @@ impl Row {
             gt_world_from_cam: gt,
             inliers,
             confidence: l.verdict.map(|v| v.confidence),
+            support: 0,
             agrees: false,
             localized: l.verdict.is_some_and(|v| v.localized),
             error,
@@ -254,7 +284,7 @@ impl Row {
         serde_json::json!({"ref_frame": self.ref_frame, "time": self.time,
             "retrieved_frame": self.retrieved_frame, "descriptor_distance": self.descriptor_distance,
             "world_from_cam": pose, "inliers": self.inliers, "confidence": self.confidence,
-            "agrees": self.agrees, "localized": self.localized, "error_m": self.error.map(|e| e.1),
+            "agrees": self.agrees, "support": self.support, "localized": self.localized, "error_m": self.error.map(|e| e.1),
             "error_deg": self.error.map(|e| e.0), "ms": self.ms, "error": self.note})
     }
 
