@@ -286,13 +286,13 @@ fn verify_along_the_run(
         estimates[p.query] = p.estimate.map(|e| db.world_from_velo(p.db) * e);
     }
     let trajectory: Vec<Iso3> = submaps.iter().map(|s| s.world_from_vvelo).collect();
-    let agreeing = solvr_localize::agreeing(&estimates, &trajectory, tol);
-    let fused = solvr_localize::consensus(&estimates, &trajectory, &agreeing);
+    let run = solvr_localize::along_the_run(&estimates, &trajectory, tol);
     for p in localised.iter_mut() {
-        p.agreeing = agreeing[p.query].clone();
-        p.agrees = p.agreeing.len() >= tol.min_support;
-        p.localized &= p.agrees;
-        if let (Some(world_from_vvelo), false) = (fused[p.query], p.failed) {
+        let v = &run[p.query];
+        p.agreeing = v.agreeing.clone();
+        p.agrees = v.agrees;
+        p.localized &= v.agrees;
+        if let Some(world_from_vvelo) = v.world_from_submap {
             let velo_from_world = db.world_from_velo(p.db).inverse();
             let est = velo_from_world * world_from_vvelo;
             let gt = velo_from_world * submaps[p.query].world_from_vvelo;

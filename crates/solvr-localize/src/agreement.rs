@@ -70,15 +70,34 @@ pub fn agreeing(
         .collect()
 }
 
-/// Whether each estimate has the support `tol` asks for along the run.
-pub fn agreeing_neighbours(
+/// What agreement along the run says of one submap.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RunVerdict {
+    /// The submaps whose estimates agree with this one ([`agreeing`]).
+    pub agreeing: Vec<usize>,
+    /// They are as many as `tol.min_support` asks for.
+    pub agrees: bool,
+    /// The run's answer for this submap ([`consensus`]), `world_from_submap`.
+    pub world_from_submap: Option<Iso3>,
+}
+
+/// verify, across the run: which estimates have the support `tol` asks for, and the run's
+/// consensus pose of each submap. `localize` and the evaluation both judge a run with this.
+pub fn along_the_run(
     estimates: &[Option<Iso3>],
     trajectory: &[Iso3],
     tol: &Agreement,
-) -> Vec<bool> {
-    agreeing(estimates, trajectory, tol)
-        .iter()
-        .map(|a| a.len() >= tol.min_support)
+) -> Vec<RunVerdict> {
+    let agreeing = agreeing(estimates, trajectory, tol);
+    let fused = consensus(estimates, trajectory, &agreeing);
+    agreeing
+        .into_iter()
+        .zip(fused)
+        .map(|(agreeing, world_from_submap)| RunVerdict {
+            agrees: agreeing.len() >= tol.min_support,
+            agreeing,
+            world_from_submap,
+        })
         .collect()
 }
 
@@ -93,12 +112,14 @@ pub fn consensus(
     trajectory: &[Iso3],
     agreeing: &[Vec<usize>],
 ) -> Vec<Option<Iso3>> {
-    (0..estimates.len())
-        .map(|k| {
+    agreeing
+        .iter()
+        .enumerate()
+        .map(|(k, with)| {
             let own = estimates[k]?;
-            let carried = agreeing.get(k).into_iter().flatten().filter_map(|&m| {
-                Some(estimates[m]? * trajectory.get(m)?.inverse() * trajectory.get(k)?)
-            });
+            let carried = with
+                .iter()
+                .filter_map(|&m| Some(estimates[m]? * trajectory[m].inverse() * trajectory[k]));
             let all: Vec<Iso3> = std::iter::once(own).chain(carried).collect();
             Some(mean_pose(&all, &own))
         })
@@ -134,10 +155,7 @@ mod tests {
     #[test]
     fn neighbours_on_the_trajectory_agree_and_a_wrong_place_does_not() {
         // The trajectory in its own (odometry) frame; the map's world is turned and shifted.
-        let trajectory: Vec<Iso3> = (0..4).map(|k| pose(10.0 * k as f64, 0.0, 0.0)).collect();
-        let world_from_odo = pose(100.0, -50.0, 0.7);
-        let truth: Vec<Iso3> = trajectory.iter().map(|t| world_from_odo * t).collect();
-        let mut estimates: Vec<Option<Iso3>> = truth.iter().map(|t| Some(*t)).collect();
+        let (trajectory, truth, mut estimates) = straight_run(4);
         let adjacent = Agreement {
             window: 1,
             min_support: 1,
@@ -146,24 +164,21 @@ mod tests {
         // Submap 1 off by 1 m (within the rule): still agrees. Submap 3 at a wrong crossing.
         estimates[1] = Some(pose(1.0, 0.0, 0.0) * truth[1]);
         estimates[3] = Some(pose(-40.0, 30.0, 1.57) * truth[3]);
-        let a = agreeing_neighbours(&estimates, &trajectory, &adjacent);
+        let a = agrees(&estimates, &trajectory, &adjacent);
         assert_eq!(a, vec![true, true, true, false]);
         // Alone, or with its only neighbour missing, nothing agrees.
         estimates[2] = None;
-        let a = agreeing_neighbours(&estimates, &trajectory, &adjacent);
+        let a = agrees(&estimates, &trajectory, &adjacent);
         assert_eq!(a, vec![true, true, false, false]);
         assert_eq!(
-            agreeing_neighbours(&[Some(truth[0])], &trajectory[..1], &adjacent),
+            agrees(&[Some(truth[0])], &trajectory[..1], &adjacent),
             vec![false]
         );
     }
 
     #[test]
     fn a_wider_window_reaches_past_wrong_neighbours_and_support_rejects_a_wrong_pair() {
-        let trajectory: Vec<Iso3> = (0..7).map(|k| pose(10.0 * k as f64, 0.0, 0.0)).collect();
-        let world_from_odo = pose(100.0, -50.0, 0.7);
-        let truth: Vec<Iso3> = trajectory.iter().map(|t| world_from_odo * t).collect();
-        let mut estimates: Vec<Option<Iso3>> = truth.iter().map(|t| Some(*t)).collect();
+        let (trajectory, truth, mut estimates) = straight_run(7);
         // 1 and 2: one block along the street, consistently (they agree with each other); 4 and
         // 5 lost. 0, 3 and 6 are right but none has a right neighbour next to it.
         let block = pose(0.0, 60.0, 0.0);
@@ -177,7 +192,7 @@ mod tests {
             ..Agreement::default()
         };
         assert_eq!(
-            agreeing_neighbours(&estimates, &trajectory, &near),
+            agrees(&estimates, &trajectory, &near),
             vec![false, true, true, false, false, false, false]
         );
         let wide = Agreement {
@@ -187,23 +202,20 @@ mod tests {
         };
         assert_eq!(agreeing(&estimates, &trajectory, &wide)[3], vec![0, 6]);
         assert_eq!(
-            agreeing_neighbours(&estimates, &trajectory, &wide),
+            agrees(&estimates, &trajectory, &wide),
             vec![false, false, false, true, false, false, false]
         );
         // The default asks two of the twelve either side: the three right ones support each
         // other, the wrong pair has only itself.
         assert_eq!(
-            agreeing_neighbours(&estimates, &trajectory, &Agreement::default()),
+            agrees(&estimates, &trajectory, &Agreement::default()),
             vec![true, false, false, true, false, false, true]
         );
     }
 
     #[test]
     fn the_consensus_averages_agreeing_estimates_and_leaves_lone_ones() {
-        let trajectory: Vec<Iso3> = (0..4).map(|k| pose(10.0 * k as f64, 0.0, 0.0)).collect();
-        let world_from_odo = pose(100.0, -50.0, 0.7);
-        let truth: Vec<Iso3> = trajectory.iter().map(|t| world_from_odo * t).collect();
-        let mut estimates: Vec<Option<Iso3>> = truth.iter().map(|t| Some(*t)).collect();
+        let (trajectory, truth, mut estimates) = straight_run(4);
         // 0 is 2.4 m and 2° off, 1 and 2 right, 3 elsewhere.
         estimates[0] = Some(truth[0] * pose(2.4, 0.0, 2f64.to_radians()));
         estimates[3] = Some(pose(-40.0, 30.0, 1.57) * truth[3]);
@@ -216,15 +228,25 @@ mod tests {
         // Alone, the wrong one stays what it was; a submap without an estimate gets none.
         assert_eq!(fused[3], estimates[3]);
         estimates[2] = None;
-        let fused = consensus(
-            &estimates,
-            &trajectory,
-            &agreeing_of(&estimates, &trajectory),
-        );
-        assert!(fused[2].is_none());
+        let run = along_the_run(&estimates, &trajectory, &tol);
+        assert!(run[2].world_from_submap.is_none() && !run[2].agrees);
+        assert_eq!(run[3].world_from_submap, estimates[3]);
     }
 
-    fn agreeing_of(estimates: &[Option<Iso3>], trajectory: &[Iso3]) -> Vec<Vec<usize>> {
-        agreeing(estimates, trajectory, &Agreement::default())
+    /// A run along x, 10 m between submaps, in its own (odometry) frame; the map's world is
+    /// turned and shifted. The estimates start right.
+    fn straight_run(n: usize) -> (Vec<Iso3>, Vec<Iso3>, Vec<Option<Iso3>>) {
+        let trajectory: Vec<Iso3> = (0..n).map(|k| pose(10.0 * k as f64, 0.0, 0.0)).collect();
+        let world_from_odo = pose(100.0, -50.0, 0.7);
+        let truth: Vec<Iso3> = trajectory.iter().map(|t| world_from_odo * t).collect();
+        let estimates = truth.iter().map(|t| Some(*t)).collect();
+        (trajectory, truth, estimates)
+    }
+
+    fn agrees(estimates: &[Option<Iso3>], trajectory: &[Iso3], tol: &Agreement) -> Vec<bool> {
+        along_the_run(estimates, trajectory, tol)
+            .iter()
+            .map(|v| v.agrees)
+            .collect()
     }
 }

@@ -22,7 +22,7 @@ pub mod settings;
 pub mod stream;
 pub mod timings;
 
-pub use agreement::{Agreement, agreeing, agreeing_neighbours, consensus};
+pub use agreement::{Agreement, RunVerdict, agreeing, along_the_run, consensus};
 pub use describer::{Classical, Describer, Learned, Place, make_describer};
 pub use localizer::{Localization, Localizer};
 pub use map::build_map;

@@ -4,7 +4,7 @@ use crate::progress::bar;
 use solvr_core::{Iso3, se3};
 use solvr_eval::Outcome;
 use solvr_io::Sequence;
-use solvr_localize::{Agreement, agreeing, consensus};
+use solvr_localize::{Agreement, along_the_run};
 use solvr_localize::{
     Describer, Localization, Localizer, Method, RegistrationConfig, Settings, SubmapStream,
     make_describer,
@@ -135,13 +135,12 @@ fn verify_along_the_run(
     tol: &Agreement,
     cam_from_velo: Iso3,
 ) {
-    let agreeing = agreeing(world_from_vvelo, trajectory, tol);
-    let fused = consensus(world_from_vvelo, trajectory, &agreeing);
-    for ((row, agreeing), fused) in rows.iter_mut().zip(agreeing).zip(fused) {
-        row.support = agreeing.len();
-        row.agrees = row.support >= tol.min_support;
-        row.localized &= row.agrees;
-        if let Some(p) = fused {
+    let run = along_the_run(world_from_vvelo, trajectory, tol);
+    for (row, v) in rows.iter_mut().zip(run) {
+        row.support = v.agreeing.len();
+        row.agrees = v.agrees;
+        row.localized &= v.agrees;
+        if let Some(p) = v.world_from_submap {
             let world_from_cam = p * cam_from_velo.inverse();
             row.world_from_cam = Some(world_from_cam);
             row.error = row
