@@ -96,6 +96,8 @@ pub struct Setup<'a> {
     pub fov_crop: bool,
     /// Keep the query submaps here (a folder per configuration).
     pub cache: Option<PathBuf>,
+    /// Score the Comprehensive setup (every map scan within 20 m of a query registered).
+    pub comprehensive: bool,
 }
 
 /// One report and the per-query hits at 5 m it was scored from.
@@ -278,8 +280,11 @@ impl ModeRun<'_> {
             );
         }
         obs.start("describe", subs.len());
+        let depth = p.setup.settings.registration.candidates;
         let mut described =
-            runner::describe_queries(db, &subs, self.describer, self.branch, &|k| obs.progress(k))?;
+            runner::describe_queries(db, &subs, self.describer, self.branch, depth, &|k| {
+                obs.progress(k)
+            })?;
         obs.finish();
         described
             .timings
@@ -302,11 +307,19 @@ impl ModeRun<'_> {
             let mut reg = p.setup.settings.registration.clone();
             reg.solver.method = method;
             obs.start(&format!("{method}"), 0);
-            let report = runner::score(db, &subs, &described, &reg, &labels, &|k| obs.progress(k))?;
+            let report = runner::score(
+                db,
+                &subs,
+                &described,
+                &reg,
+                &labels,
+                p.setup.comprehensive,
+                &|k| obs.progress(k),
+            )?;
             obs.finish();
             out.push(Evaluated {
+                hits: pooled::with_answers(&hits, &report.localisation_pairs),
                 report,
-                hits: hits.clone(),
             });
         }
         Ok(out)

@@ -46,12 +46,27 @@ impl Revisit {
     }
 }
 
-/// One query at 5 m: its revisit type and whether the top 1 and top 5 hold a scan within 5 m.
+/// One query at 5 m: its revisit type, whether the top 1 and top 5 hold a scan within 5 m,
+/// and whether the localiser's answer (the best-fitting candidate) is within 5 m.
 #[derive(Clone, Copy, Debug, Serialize)]
 pub struct QueryHit {
+    pub query: usize,
     pub revisit: Revisit,
     pub hit1: bool,
     pub hit5: bool,
+    pub answer_hit: bool,
+}
+
+/// `hits` with each query's answer from a report's localisation pairs.
+pub fn with_answers(hits: &[QueryHit], localised: &[PairResult]) -> Vec<QueryHit> {
+    hits.iter()
+        .map(|h| QueryHit {
+            answer_hit: localised
+                .iter()
+                .any(|p| p.query == h.query && p.distance_m <= 5.0),
+            ..*h
+        })
+        .collect()
 }
 
 /// The queries evaluated at 5 m (a map scan within 5 m), in query order.
@@ -67,9 +82,11 @@ pub fn hits_at_5m(world_from_query: &[Iso3], map: &[Iso3], ranked: &[Vec<usize>]
             }
             let within = |n: usize| ranked[q].iter().take(n).any(|&j| geo.distance(q, j) <= 5.0);
             Some(QueryHit {
+                query: q,
                 revisit: Revisit::of(&world_from_query[q], &map[nearest.0], &geo.up),
                 hit1: within(1),
                 hit5: within(5),
+                answer_hit: false,
             })
         })
         .collect()
@@ -81,21 +98,24 @@ pub struct GroupRecall {
     pub evaluated: usize,
     pub r1_5m: Option<f64>,
     pub r5_5m: Option<f64>,
+    pub answer_r1_5m: Option<f64>,
 }
 
 impl GroupRecall {
     fn of<'a>(hits: impl Iterator<Item = &'a QueryHit>) -> Self {
-        let (mut n, mut h1, mut h5) = (0, 0, 0);
+        let (mut n, mut h1, mut h5, mut ha) = (0, 0, 0, 0);
         for h in hits {
             n += 1;
             h1 += h.hit1 as usize;
             h5 += h.hit5 as usize;
+            ha += h.answer_hit as usize;
         }
         let frac = |h: usize| (n > 0).then(|| h as f64 / n as f64);
         Self {
             evaluated: n,
             r1_5m: frac(h1),
             r5_5m: frac(h5),
+            answer_r1_5m: frac(ha),
         }
     }
 }
@@ -188,6 +208,9 @@ fn pool_recall(reports: &[&EvalReport]) -> RecallReport {
         curve_20m: curve(&|x| (&x.curve_20m, x.evaluated_20m)),
         chance_r1_5m: r(&|x| (x.chance_r1_5m, x.evaluated_5m)),
         chance_r1_20m: r(&|x| (x.chance_r1_20m, x.evaluated_20m)),
+        answer_r1_5m: r(&|x| (x.answer_r1_5m, x.evaluated_5m)),
+        answer_r1_20m: r(&|x| (x.answer_r1_20m, x.evaluated_20m)),
+        candidates: reports.first().map_or(1, |e| e.recall.candidates),
     }
 }
 
@@ -356,6 +379,14 @@ mod tests {
         );
         let g = GroupRecall::of(hits.iter());
         assert_eq!((g.evaluated, g.r1_5m, g.r5_5m), (2, Some(0.5), Some(1.0)));
+        // The second query's answer, its rank-2 candidate re-ranked first, is within 5 m.
+        let answer = |query, db, distance_m| PairResult {
+            rank: 1,
+            ..protocol::score(query, db, distance_m, None, &Iso3::identity())
+        };
+        let hits = with_answers(&hits, &[answer(0, 1, 29.0), answer(1, 1, 1.0)]);
+        assert!(!hits[0].answer_hit && hits[1].answer_hit);
+        assert_eq!(GroupRecall::of(hits.iter()).answer_r1_5m, Some(0.5));
     }
 }
 

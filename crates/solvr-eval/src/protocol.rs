@@ -109,6 +109,9 @@ pub struct PairResult {
     /// The queries near it along the run whose estimates, carried over by the trajectory, agree
     /// with this one (each query's top-1 only).
     pub agreeing: Vec<usize>,
+    /// The map scan's place in the query's descriptor ranking (0: the top-1); set for each
+    /// query's answer, the best-fitting of its registered candidates.
+    pub rank: usize,
     /// The estimated `velo_db_from_vvelo`.
     #[serde(skip)]
     pub estimate: Option<Iso3>,
@@ -147,6 +150,7 @@ pub fn score(
         localized: false,
         agrees: false,
         agreeing: Vec::new(),
+        rank: 0,
         estimate: est.map(|e| *e.0),
     }
 }

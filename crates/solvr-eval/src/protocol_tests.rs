@@ -87,6 +87,7 @@ fn pr(rre: f64, rte: f64, success: bool, d: f64) -> PairResult {
         localized: false,
         agrees: false,
         agreeing: Vec::new(),
+        rank: 0,
         estimate: None,
     }
 }

@@ -23,6 +23,11 @@ pub struct RecallReport {
     /// Recall@1 of a random pick from the map, for comparison.
     pub chance_r1_5m: Option<f64>,
     pub chance_r1_20m: Option<f64>,
+    /// Recall@1 of the localiser's answer: the best-fitting of the `candidates` nearest by
+    /// descriptor once each is registered and verified (equal to `r1_*` with one candidate).
+    pub answer_r1_5m: Option<f64>,
+    pub answer_r1_20m: Option<f64>,
+    pub candidates: usize,
 }
 
 impl RecallReport {
@@ -38,6 +43,9 @@ impl RecallReport {
             curve_20m: r20.at.clone(),
             chance_r1_5m: None,
             chance_r1_20m: None,
+            answer_r1_5m: None,
+            answer_r1_20m: None,
+            candidates: 1,
         }
     }
     fn curve(&self, radius_m: f64) -> Recall {
@@ -123,6 +131,7 @@ pub fn place_table(reports: &[&EvalReport]) -> Table {
             "R@1 20m",
             "R@5 20m",
             "chance R@1 5m/20m",
+            "answer R@1 5m/20m",
         ],
     );
     for r in reports {
@@ -139,9 +148,20 @@ pub fn place_table(reports: &[&EvalReport]) -> Table {
                 pct(r.recall.chance_r1_5m),
                 pct(r.recall.chance_r1_20m)
             ),
+            answer_cell(&r.recall),
         ]);
     }
     t
+}
+
+/// The answer's R@1 at 5 m / 20 m and how many candidates it was chosen from.
+fn answer_cell(r: &RecallReport) -> String {
+    format!(
+        "{}/{} (of {})",
+        pct(r.answer_r1_5m),
+        pct(r.answer_r1_20m),
+        r.candidates
+    )
 }
 
 fn reg_table(title: &str, reports: &[&EvalReport], pick: fn(&EvalReport) -> &RegSummary) -> Table {
@@ -188,7 +208,7 @@ pub fn comprehensive_table(reports: &[&EvalReport]) -> Table {
 
 pub fn localisation_table(reports: &[&EvalReport]) -> Table {
     let mut t = Table::new(
-        "Localisation (each query registered to its top-1, near or not, then verified)",
+        "Localisation (each query registered to its best-fitting candidate, near or not, then verified along the run)",
         &localisation_columns("mode / descriptors / registration"),
     );
     for r in reports {
@@ -383,6 +403,7 @@ pub fn pooled_tables(pooled: &[crate::pooled::Pooled]) -> Vec<Table> {
             "R@5 5 m",
             "R@1 20 m",
             "R@5 20 m",
+            "answer R@1 5/20 m",
             "at 5 m",
             "Top-1",
             "Comprehensive",
@@ -391,7 +412,14 @@ pub fn pooled_tables(pooled: &[crate::pooled::Pooled]) -> Vec<Table> {
     );
     let mut by_kind = Table::new(
         "Recall at 5 m by revisit type (%)",
-        &["descriptors", "revisit", "queries", "R@1 5 m", "R@5 5 m"],
+        &[
+            "descriptors",
+            "revisit",
+            "queries",
+            "R@1 5 m",
+            "R@5 5 m",
+            "answer R@1 5 m",
+        ],
     );
     let mut towns = Table::new(
         "Per town (%)",
@@ -417,6 +445,7 @@ pub fn pooled_tables(pooled: &[crate::pooled::Pooled]) -> Vec<Table> {
             pct(r.r5_5m),
             pct(r.r1_20m),
             pct(r.r5_20m),
+            answer_cell(r),
             r.evaluated_5m.to_string(),
             pct(p.top1.acc),
             pct(p.comprehensive.acc),
@@ -429,6 +458,7 @@ pub fn pooled_tables(pooled: &[crate::pooled::Pooled]) -> Vec<Table> {
                 k.recall.evaluated.to_string(),
                 pct(k.recall.r1_5m),
                 pct(k.recall.r5_5m),
+                pct(k.recall.answer_r1_5m),
             ]);
         }
         for t in &p.per_town {
@@ -449,7 +479,7 @@ pub fn pooled_tables(pooled: &[crate::pooled::Pooled]) -> Vec<Table> {
 
 fn pooled_localisation_table(pooled: &[crate::pooled::Pooled]) -> Table {
     let mut t = Table::new(
-        "Localisation, pooled (each query registered to its top-1, then verified)",
+        "Localisation, pooled (each query registered to its best-fitting candidate, then verified along the run)",
         &localisation_columns("descriptors / registration"),
     );
     for p in pooled {

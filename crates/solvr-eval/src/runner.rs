@@ -7,7 +7,7 @@ use crate::report::{EvalReport, QueryRow, RecallReport};
 use rayon::prelude::*;
 use solvr_core::{Iso3, Result};
 use solvr_io::Sequence;
-use solvr_localize::{Describer, Place, RegistrationConfig, Timings};
+use solvr_localize::{Describer, MAX_CANDIDATES, Place, RegistrationConfig, Timings};
 use solvr_net::Branch;
 use solvr_place::MapDb;
 use solvr_submap::Submap;
@@ -91,21 +91,24 @@ pub struct Described {
     pub timings: Timings,
 }
 
-/// Describes and retrieves every query; `branch` says which branch sees them (stereo submaps,
-/// or LiDAR scans for the LiDAR-to-LiDAR rung).
+/// Describes and retrieves every query, ranking the `depth` nearest map entries (at least the
+/// Recall@N curve's 25; more when registration re-ranks more candidates); `branch` says which
+/// branch sees them (stereo submaps, or LiDAR scans for the LiDAR-to-LiDAR rung).
 pub fn describe_queries(
     db: &MapDb,
     submaps: &[Submap],
     describer: &dyn Describer,
     branch: Branch,
+    depth: usize,
     progress: &(dyn Fn(usize) + Sync),
 ) -> Result<Described> {
+    let depth = depth.max(MAX_N);
     let mut timings = Timings::default();
     let mut places = Vec::with_capacity(submaps.len());
     let mut ranked = Vec::with_capacity(submaps.len());
     for (k, s) in submaps.iter().enumerate() {
         let place = timings.time("describe query", || describer.place(&s.cloud, branch))?;
-        let r = timings.time("retrieve", || db.retrieve(&place.query, MAX_N));
+        let r = timings.time("retrieve", || db.retrieve(&place.query, depth));
         ranked.push(r.into_iter().map(|x| x.0).collect());
         places.push(place);
         progress(k + 1);
@@ -128,13 +131,16 @@ pub struct Labels {
     pub notes: Vec<String>,
 }
 
-/// Registers every needed pair with `reg` and scores the protocol.
+/// Registers every needed pair with `reg` and scores the protocol; without `comprehensive`
+/// only each query's top-1 and its candidates are registered (the Comprehensive setup, every
+/// map scan within 20 m, is most of a csm evaluation's time).
 pub fn score(
     db: &MapDb,
     submaps: &[Submap],
     d: &Described,
     reg: &RegistrationConfig,
     labels: &Labels,
+    comprehensive: bool,
     progress: &(dyn Fn(usize) + Sync),
 ) -> Result<EvalReport> {
     let world_from_q: Vec<Iso3> = submaps.iter().map(|s| s.world_from_vvelo).collect();
@@ -150,7 +156,17 @@ pub fn score(
         progress,
         done: AtomicUsize::new(0),
     };
-    let (top1_res, comp_res, localised) = pairs.register_all();
+    let (top1_res, comp_res, localised) = pairs.register_all(comprehensive);
+    let answers: Vec<Vec<usize>> = (0..submaps.len())
+        .map(|q| {
+            localised
+                .iter()
+                .filter(|p| p.query == q)
+                .map(|p| p.db)
+                .collect()
+        })
+        .collect();
+    let answer_r1 = |radius_m| protocol::recall(&geo, &answers, radius_m, 1).at_n(1);
 
     let mut timings = d.timings.clone();
     for p in comp_res.iter().filter(|p| !p.failed) {
@@ -169,6 +185,9 @@ pub fn score(
         recall: RecallReport {
             chance_r1_5m: protocol::chance_recall_at_1(&geo, 5.0),
             chance_r1_20m: protocol::chance_recall_at_1(&geo, RADIUS_M),
+            answer_r1_5m: answer_r1(5.0),
+            answer_r1_20m: answer_r1(RADIUS_M),
+            candidates: reg.candidates.clamp(1, MAX_CANDIDATES),
             ..RecallReport::new(&r5, &r20)
         },
         top1: protocol::top1_summary(&top1_res),
@@ -197,10 +216,16 @@ struct Pairs<'a> {
 }
 
 impl Pairs<'_> {
-    /// The Top-1 pairs, the Comprehensive pairs and every query's top-1 (verified), scored.
-    fn register_all(&self) -> (Vec<PairResult>, Vec<PairResult>, Vec<PairResult>) {
+    /// The Top-1 pairs, the Comprehensive pairs and every query's answer (verified), scored.
+    fn register_all(
+        &self,
+        comprehensive: bool,
+    ) -> (Vec<PairResult>, Vec<PairResult>, Vec<PairResult>) {
         let top1 = protocol::top1_pairs(self.geo, &self.d.ranked, RADIUS_M);
-        let comp = protocol::comprehensive_pairs(self.geo, RADIUS_M);
+        let comp = match comprehensive {
+            true => protocol::comprehensive_pairs(self.geo, RADIUS_M),
+            false => Vec::new(),
+        };
         // Top-1 pairs are a subset of the Comprehensive ones: register each pair once.
         let comp_res: Vec<PairResult> = comp.par_iter().map(|k| self.run(k)).collect();
         let lookup: HashMap<(usize, usize), &PairResult> =
@@ -245,30 +270,44 @@ impl Pairs<'_> {
             .unwrap_or_else(|| self.run(k))
     }
 
-    /// Every query's top-1, however far (what `localize` would have answered), with
-    /// verification's verdict.
+    /// Every query's answer, however far (what `localize` would have answered): the best fit
+    /// among its first `candidates` retrievals, each registered and verified.
     fn localised(&self, lookup: &HashMap<(usize, usize), &PairResult>) -> Vec<PairResult> {
-        self.d
-            .ranked
-            .iter()
-            .enumerate()
-            .filter_map(|(q, r)| Some((q, *r.first()?)))
-            .collect::<Vec<_>>()
+        let n = self.reg.candidates.clamp(1, MAX_CANDIDATES);
+        let queries: Vec<usize> = (0..self.d.ranked.len()).collect();
+        queries
             .par_iter()
-            .map(|k| {
-                // Only these are verified: the Comprehensive pairs' verdicts would go unread.
-                let p = self.registered(lookup, k);
-                let verdict = p.estimate.map(|t| {
-                    self.reg
-                        .verdict(&self.d.places[p.query], self.db.structure(p.db), &t)
-                });
-                PairResult {
-                    confidence: verdict.map(|v| v.confidence),
-                    localized: verdict.is_some_and(|v| v.localized),
-                    ..p
-                }
+            .filter_map(|&q| {
+                let fit = |p: &PairResult| p.confidence.unwrap_or(-1.0);
+                let candidates = self.d.ranked[q].iter().take(n).enumerate();
+                candidates
+                    .map(|(rank, &j)| PairResult {
+                        rank,
+                        ..self.verified(lookup, &(q, j))
+                    })
+                    // The earlier rank wins a tie.
+                    .reduce(|best, c| if fit(&c) > fit(&best) { c } else { best })
             })
             .collect()
+    }
+
+    /// The pair registered (or looked up) with verification's verdict on its pose.
+    fn verified(
+        &self,
+        lookup: &HashMap<(usize, usize), &PairResult>,
+        k: &(usize, usize),
+    ) -> PairResult {
+        // Only these are verified: the Comprehensive pairs' verdicts would go unread.
+        let p = self.registered(lookup, k);
+        let verdict = p.estimate.map(|t| {
+            self.reg
+                .verdict(&self.d.places[p.query], self.db.structure(p.db), &t)
+        });
+        PairResult {
+            confidence: verdict.map(|v| v.confidence),
+            localized: verdict.is_some_and(|v| v.localized),
+            ..p
+        }
     }
 }
 

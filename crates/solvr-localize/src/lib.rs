@@ -26,7 +26,7 @@ pub use agreement::{Agreement, RunVerdict, agreeing, along_the_run, consensus};
 pub use describer::{Classical, Describer, Learned, Place, make_describer};
 pub use localizer::{Localization, Localizer};
 pub use map::build_map;
-pub use registration::{Method, RegistrationConfig};
+pub use registration::{MAX_CANDIDATES, Method, RegistrationConfig};
 pub use settings::Settings;
 pub use stream::{Fusion, SubmapStream};
 pub use timings::{StageTime, Timings};

@@ -12,9 +12,19 @@ use std::time::Instant;
 /// The registration a localiser runs: solvr-reg's methods on the map's stored keypoints.
 pub use solvr_reg::Method;
 
-#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+/// The most candidates a localiser registers.
+pub const MAX_CANDIDATES: usize = 100;
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(default)]
 pub struct RegistrationConfig {
+    /// How many of the nearest map entries by descriptor are registered and verified; the
+    /// answer is the one whose registered pose fits best (1: the top-1 alone, the paper's
+    /// pipeline). The descriptor shortlists, geometry chooses: on simulated towns 101, 102,
+    /// 201 and 202 (csm, committed weights, 143 queries) 1 / 5 / 10 / 25 candidates gave 29 /
+    /// 59 / 69 / 88 correct results, none of them wrong once verified along the run
+    /// (docs/DESIGN.md, retrieval).
+    pub candidates: usize,
     /// The method and its settings; mutual matching is on by default, as FPFH's one-way
     /// matches are mostly outliers across modalities.
     #[serde(flatten)]
@@ -23,6 +33,17 @@ pub struct RegistrationConfig {
     pub verify: VerifyConfig,
     /// How many estimates along the run must agree with a pose for it to be accepted.
     pub agreement: Agreement,
+}
+
+impl Default for RegistrationConfig {
+    fn default() -> Self {
+        Self {
+            candidates: 25,
+            solver: Solver::default(),
+            verify: VerifyConfig::default(),
+            agreement: Agreement::default(),
+        }
+    }
 }
 
 impl RegistrationConfig {

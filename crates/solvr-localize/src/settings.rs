@@ -4,7 +4,7 @@
 //! typo never silently leaves a default in place.
 
 use crate::describer::Classical;
-use crate::registration::RegistrationConfig;
+use crate::registration::{MAX_CANDIDATES, RegistrationConfig};
 use serde::{Deserialize, Serialize};
 use solvr_core::{Error, Result};
 use solvr_stereo::SgmConfig;
@@ -71,6 +71,14 @@ impl Settings {
                     line_of(text, &key)
                 ));
             }
+        }
+        let n = settings.registration.candidates;
+        if !(1..=MAX_CANDIDATES).contains(&n) {
+            let key = "registration.candidates";
+            return Err(format!(
+                "line {}: {key} must be 1..={MAX_CANDIDATES} map entries, not {n}",
+                line_of(text, key)
+            ));
         }
         settings.given = given;
         Ok(settings)
@@ -180,6 +188,13 @@ mod tests {
         );
         let s = Settings::parse("[registration.agreement]\nmin_support = 0\n").unwrap();
         assert_eq!(s.registration.agreement.min_support, 0);
+        for bad in ["0", "101"] {
+            let text = format!("[registration]\nmethod = \"csm\"\ncandidates = {bad}\n");
+            let e = Settings::parse(&text).unwrap_err();
+            assert!(e.contains("line 3") && e.contains("candidates"), "{e}");
+        }
+        let s = Settings::parse("[registration]\ncandidates = 1\n").unwrap();
+        assert_eq!(s.registration.candidates, 1);
         let e = Settings::parse("[stereoo]\n").unwrap_err();
         assert!(e.contains("line 1") && e.contains("stereoo"), "{e}");
         let e = Settings::parse("[stereo]\nmax_disparity = \"many\"\n").unwrap_err();

@@ -204,6 +204,41 @@ fn eval_pools_simulated_towns_with_lidar_queries() {
     );
 }
 
+/// `--candidates N` registers each query's N nearest map scans and answers with the best fit
+/// (`recall.answer_r1_5m`, each answer's `rank`); `--no-comprehensive` leaves the
+/// Comprehensive setup out.
+#[test]
+fn eval_answers_with_the_best_fitting_candidate() {
+    let cache = tempfile::tempdir().unwrap();
+    let v = json_of(
+        solvr()
+            .args(["eval", "--sim-seeds", "3", "--sim-frames", "40"])
+            .args(["--query-source", "lidar", "--descriptors", "scancontext"])
+            .args([
+                "--registration",
+                "csm",
+                "--candidates",
+                "3",
+                "--no-comprehensive",
+            ])
+            .args(["--json", "--cache"])
+            .arg(cache.path()),
+    );
+    assert_eq!(f(&v, &["comprehensive", "pairs"]), 0.0, "{v}");
+    assert_eq!(f(&v, &["recall", "candidates"]), 3.0, "{v}");
+    // LiDAR to LiDAR, ScanContext shortlists the right street and csm registers it.
+    assert!(f(&v, &["recall", "answer_r1_5m"]) >= 0.5, "{v}");
+    let pairs = v["localisation_pairs"].as_array().unwrap();
+    assert!(!pairs.is_empty(), "{v}");
+    assert!(pairs.iter().all(|p| f(p, &["rank"]) < 3.0), "{v}");
+    let out = solvr()
+        .args(["eval", "--sim-seeds", "3", "--candidates", "101"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("1..=100"));
+}
+
 /// `--model` alone selects the learned descriptors: what a user with trained weights types.
 #[test]
 fn eval_with_a_model_uses_the_learned_descriptors() {
@@ -231,8 +266,9 @@ fn eval_with_a_model_uses_the_learned_descriptors() {
 
 /// `localize` knows when it failed: on the real raw drive (5 LiDAR scans, the first 5 frames)
 /// the submap 30 m off is rejected and the accepted poses hold; a run from another place
-/// (odometry 06) is accepted nowhere. Measured: 5 of 6 accepted (fits 0.51–0.57, errors 0.3–2.6
-/// m), the rejected one 30.7 m off with fit 0.41; odometry 06: fits 0.33–0.46, none accepted.
+/// (odometry 06) is accepted nowhere. Measured with the default 25 candidates (here all 5
+/// scans): 5 of 6 accepted (fits 0.52–0.57, errors 0.63–0.81 m), the rejected one 29.4 m off
+/// with fit 0.42; odometry 06: fits 0.46–0.50 and no support, none accepted.
 /// A settings file with an unreachable fit threshold accepts none.
 #[test]
 #[ignore = "needs SOLVR_DATA"]

@@ -112,6 +112,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 query_source: QuerySource::Stereo,
                 fov_crop: true,
                 cache: None,
+                comprehensive: true,
             },
         },
         &Bars::new(false),

@@ -59,6 +59,15 @@ pub struct Args {
     /// Default: the settings file's method, else spectral.
     #[arg(long, value_delimiter = ',')]
     pub registration: Vec<Method>,
+    /// How many of each query's nearest map scans by descriptor are registered and verified;
+    /// the answer (`recall.answer_r1_5m`, the localisation table) is the best-fitting (1–100;
+    /// default: the settings file's, else 25); 1 is the paper's pipeline, the top-1 alone.
+    #[arg(long, value_parser = super::range::within(1usize, solvr_localize::MAX_CANDIDATES))]
+    pub candidates: Option<usize>,
+    /// Skip the Comprehensive setup (every map scan within 20 m of a query registered: most of
+    /// a csm evaluation's time); recall, Top-1 and the localisation table are still scored.
+    #[arg(long)]
+    pub no_comprehensive: bool,
     /// Trained weights (safetensors) for `--descriptors learned`.
     #[arg(long)]
     pub model: Option<PathBuf>,
@@ -162,7 +171,10 @@ struct Chosen {
 
 impl Chosen {
     fn of(args: &Args) -> anyhow::Result<Self> {
-        let settings = solvr_localize::Settings::load_or_default(args.config.as_deref())?;
+        let mut settings = solvr_localize::Settings::load_or_default(args.config.as_deref())?;
+        if let Some(n) = args.candidates {
+            settings.registration.candidates = n;
+        }
         let modes = given_or(&args.mode, settings.submap.mode);
         let registrations = given_or(&args.registration, settings.registration.solver.method);
         Ok(Chosen {
@@ -199,6 +211,7 @@ fn setup<'a>(args: &'a Args, chosen: &'a Chosen) -> Setup<'a> {
         query_source: args.query_source,
         fov_crop: !args.no_fov_crop,
         cache: None,
+        comprehensive: !args.no_comprehensive,
     }
 }
 

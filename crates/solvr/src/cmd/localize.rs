@@ -29,6 +29,11 @@ pub struct Args {
     /// the one that registers a stereo submap to a LiDAR scan here; see BENCHMARK.md).
     #[arg(long)]
     pub registration: Option<Method>,
+    /// How many of the nearest map scans by descriptor are registered and verified; the answer
+    /// is the best-fitting (1–100; default: the settings file's, else 25; 1 is the paper's
+    /// pipeline, the top-1 alone).
+    #[arg(long, value_parser = super::range::within(1usize, solvr_localize::MAX_CANDIDATES))]
+    pub candidates: Option<usize>,
     /// Submap mode: bayes (occupancy fusion, the default), naive (concatenation) or single
     /// (one frame).
     #[arg(long)]
@@ -108,8 +113,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     let accepted = rows.iter().filter(|r| r.localized).count();
     eprintln!(
-        "{accepted} of {} submaps localised (accepted by verification: fit ≥ {:.2} and the estimates of at least {} submaps within {} places along the run agree)",
+        "{accepted} of {} submaps localised (each registered to the best-fitting of its {} nearest map scans; accepted by verification: fit ≥ {:.2} and the estimates of at least {} submaps within {} places along the run agree)",
         rows.len(),
+        reg.candidates.min(db.len()),
         reg.verify.min_fit,
         tol.min_support,
         tol.window
@@ -158,6 +164,9 @@ fn registration(args: &Args, settings: &Settings) -> RegistrationConfig {
         .gives("registration.method")
         .then_some(reg.solver.method);
     reg.solver.method = args.registration.or(from_file).unwrap_or(Method::Csm);
+    if let Some(n) = args.candidates {
+        reg.candidates = n;
+    }
     reg
 }
 
@@ -215,6 +224,8 @@ struct Row {
     ref_frame: usize,
     time: f64,
     retrieved_frame: Option<usize>,
+    /// The answer's place in the descriptor ranking (0: the top-1).
+    rank: Option<usize>,
     descriptor_distance: Option<f32>,
     world_from_cam: Option<Iso3>,
     /// The dataset's pose of the reference frame.
@@ -256,7 +267,8 @@ impl Row {
             ref_frame: s.ref_frame,
             time: seq.timestamp(s.ref_frame),
             retrieved_frame: l.retrieved.map(|j| db.frame(j)),
-            descriptor_distance: l.ranked.first().map(|r| r.1),
+            rank: l.rank,
+            descriptor_distance: l.rank.and_then(|k| l.ranked.get(k)).map(|r| r.1),
             world_from_cam: l.world_from_cam,
             gt_world_from_cam: gt,
             inliers,
@@ -281,7 +293,7 @@ impl Row {
             .world_from_cam
             .map(|p| solvr_core::se3::iso_to_3x4(&p).to_vec());
         serde_json::json!({"ref_frame": self.ref_frame, "time": self.time,
-            "retrieved_frame": self.retrieved_frame, "descriptor_distance": self.descriptor_distance,
+            "retrieved_frame": self.retrieved_frame, "rank": self.rank, "descriptor_distance": self.descriptor_distance,
             "world_from_cam": pose, "inliers": self.inliers, "confidence": self.confidence,
             "agrees": self.agrees, "support": self.support, "localized": self.localized, "error_m": self.error.map(|e| e.1),
             "error_deg": self.error.map(|e| e.0), "ms": self.ms, "error": self.note})
