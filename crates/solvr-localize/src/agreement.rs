@@ -75,14 +75,16 @@ pub fn agreeing(
 pub struct RunVerdict {
     /// The submaps whose estimates agree with this one ([`agreeing`]).
     pub agreeing: Vec<usize>,
-    /// They are as many as `tol.min_support` asks for.
+    /// They are as many as `tol.min_support` asks for, and no better-supported estimate near it
+    /// contradicts it.
     pub agrees: bool,
     /// The run's answer for this submap ([`consensus`]), `world_from_submap`.
     pub world_from_submap: Option<Iso3>,
 }
 
-/// verify, across the run: which estimates have the support `tol` asks for, and the run's
-/// consensus pose of each submap. `localize` and the evaluation both judge a run with this.
+/// verify, across the run: which estimates have the support `tol` asks for and are not
+/// contradicted by a better-supported one ([`contradicted`]), and the run's consensus pose of
+/// each submap. `localize` and the evaluation both judge a run with this.
 pub fn along_the_run(
     estimates: &[Option<Iso3>],
     trajectory: &[Iso3],
@@ -90,13 +92,47 @@ pub fn along_the_run(
 ) -> Vec<RunVerdict> {
     let agreeing = agreeing(estimates, trajectory, tol);
     let fused = consensus(estimates, trajectory, &agreeing);
+    let support: Vec<usize> = agreeing.iter().map(Vec::len).collect();
+    let refused = contradicted(estimates, trajectory, &support, tol);
     agreeing
         .into_iter()
         .zip(fused)
-        .map(|(agreeing, world_from_submap)| RunVerdict {
-            agrees: agreeing.len() >= tol.min_support,
+        .zip(refused)
+        .map(|((agreeing, world_from_submap), refused)| RunVerdict {
+            agrees: agreeing.len() >= tol.min_support && !refused,
             agreeing,
             world_from_submap,
+        })
+        .collect()
+}
+
+/// `contradicted[k]`: a submap within `tol.window` places of k has more support than k and an
+/// estimate that, carried over to k, lands more than twice the agreement tolerance from k's —
+/// the run places the same stretch in two places, and k is the weaker. A stretch of a street
+/// that aliases another one block away agrees with itself (simulated town 20: four consecutive
+/// submaps placed 132 m off alike, two of them fitting); the right estimates just after it agree
+/// with each other more. Twice the tolerance, so two right estimates (each within the success
+/// rule) never contradict each other.
+pub fn contradicted(
+    estimates: &[Option<Iso3>],
+    trajectory: &[Iso3],
+    support: &[usize],
+    tol: &Agreement,
+) -> Vec<bool> {
+    let n = estimates.len().min(trajectory.len()).min(support.len());
+    (0..n)
+        .map(|k| {
+            let Some(est) = estimates[k] else {
+                return false;
+            };
+            (k.saturating_sub(tol.window)..n.min(k + tol.window + 1)).any(|m| {
+                support[m] > support[k]
+                    && estimates[m].is_some_and(|other| {
+                        let carried = other * trajectory[m].inverse() * trajectory[k];
+                        let (rre_deg, rte_m) = solvr_core::se3::pose_error(&est, &carried);
+                        rte_m > 2.0 * tol.max_m || rre_deg > 2.0 * tol.max_deg
+                    })
+            })
         })
         .collect()
 }
@@ -210,6 +246,37 @@ mod tests {
         assert_eq!(
             agrees(&estimates, &trajectory, &Agreement::default()),
             vec![true, false, false, true, false, false, true]
+        );
+    }
+
+    #[test]
+    fn a_stretch_placed_a_block_off_alike_yields_to_the_better_supported_run() {
+        let (trajectory, _, mut estimates) = straight_run(9);
+        // 0–2 one block along the street, consistently: each has the other two as support.
+        let block = pose(0.0, 130.0, 0.0);
+        for e in &mut estimates[..3] {
+            *e = Some(block * e.unwrap());
+        }
+        let tol = Agreement::default();
+        let run = along_the_run(&estimates, &trajectory, &tol);
+        assert_eq!(run[0].agreeing, vec![1, 2]);
+        // 3–8 agree with each other (support 5 > 2): the stretch is refused, they are not.
+        let a: Vec<bool> = run.iter().map(|v| v.agrees).collect();
+        assert_eq!(
+            a,
+            vec![false, false, false, true, true, true, true, true, true]
+        );
+        // Alone, the stretch would have been accepted.
+        let alone = agrees(&estimates[..3], &trajectory[..3], &tol);
+        assert_eq!(alone, vec![true, true, true]);
+        // Right estimates 4 m apart (each within the rule) do not contradict each other.
+        let (trajectory, truth, mut estimates) = straight_run(4);
+        estimates[0] = Some(truth[0] * pose(1.9, 0.0, 0.0));
+        estimates[1] = Some(truth[1] * pose(-1.9, 0.0, 0.0));
+        let support = vec![0, 3, 3, 3];
+        assert_eq!(
+            contradicted(&estimates, &trajectory, &support, &tol),
+            vec![false; 4]
         );
     }
 
