@@ -280,7 +280,7 @@ impl ModeRun<'_> {
             );
         }
         obs.start("describe", subs.len());
-        let depth = p.setup.settings.registration.candidates;
+        let depth = p.setup.settings.registration.shortlist();
         let mut described =
             runner::describe_queries(db, &subs, self.describer, self.branch, depth, &|k| {
                 obs.progress(k)

@@ -59,11 +59,13 @@ pub struct QueryHit {
 
 /// `hits` with each query's answer from a report's localisation pairs.
 pub fn with_answers(hits: &[QueryHit], localised: &[PairResult]) -> Vec<QueryHit> {
+    let near: std::collections::HashSet<usize> = (localised.iter())
+        .filter(|p| p.distance_m <= 5.0)
+        .map(|p| p.query)
+        .collect();
     hits.iter()
         .map(|h| QueryHit {
-            answer_hit: localised
-                .iter()
-                .any(|p| p.query == h.query && p.distance_m <= 5.0),
+            answer_hit: near.contains(&h.query),
             ..*h
         })
         .collect()

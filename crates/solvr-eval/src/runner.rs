@@ -7,7 +7,7 @@ use crate::report::{EvalReport, QueryRow, RecallReport};
 use rayon::prelude::*;
 use solvr_core::{Iso3, Result};
 use solvr_io::Sequence;
-use solvr_localize::{Describer, MAX_CANDIDATES, Place, RegistrationConfig, Timings};
+use solvr_localize::{Describer, Place, RegistrationConfig, Timings};
 use solvr_net::Branch;
 use solvr_place::MapDb;
 use solvr_submap::Submap;
@@ -157,15 +157,10 @@ pub fn score(
         done: AtomicUsize::new(0),
     };
     let (top1_res, comp_res, localised) = pairs.register_all(comprehensive);
-    let answers: Vec<Vec<usize>> = (0..submaps.len())
-        .map(|q| {
-            localised
-                .iter()
-                .filter(|p| p.query == q)
-                .map(|p| p.db)
-                .collect()
-        })
-        .collect();
+    let mut answers = vec![Vec::new(); submaps.len()];
+    for p in &localised {
+        answers[p.query].push(p.db);
+    }
     let answer_r1 = |radius_m| protocol::recall(&geo, &answers, radius_m, 1).at_n(1);
 
     let mut timings = d.timings.clone();
@@ -187,7 +182,7 @@ pub fn score(
             chance_r1_20m: protocol::chance_recall_at_1(&geo, RADIUS_M),
             answer_r1_5m: answer_r1(5.0),
             answer_r1_20m: answer_r1(RADIUS_M),
-            candidates: reg.candidates.clamp(1, MAX_CANDIDATES),
+            candidates: reg.shortlist(),
             ..RecallReport::new(&r5, &r20)
         },
         top1: protocol::top1_summary(&top1_res),
@@ -273,20 +268,17 @@ impl Pairs<'_> {
     /// Every query's answer, however far (what `localize` would have answered): the best fit
     /// among its first `candidates` retrievals, each registered and verified.
     fn localised(&self, lookup: &HashMap<(usize, usize), &PairResult>) -> Vec<PairResult> {
-        let n = self.reg.candidates.clamp(1, MAX_CANDIDATES);
+        let n = self.reg.shortlist();
         let queries: Vec<usize> = (0..self.d.ranked.len()).collect();
         queries
             .par_iter()
             .filter_map(|&q| {
-                let fit = |p: &PairResult| p.confidence.unwrap_or(-1.0);
                 let candidates = self.d.ranked[q].iter().take(n).enumerate();
-                candidates
-                    .map(|(rank, &j)| PairResult {
-                        rank,
-                        ..self.verified(lookup, &(q, j))
-                    })
-                    // The earlier rank wins a tie.
-                    .reduce(|best, c| if fit(&c) > fit(&best) { c } else { best })
+                let registered = candidates.map(|(rank, &j)| PairResult {
+                    rank,
+                    ..self.verified(lookup, &(q, j))
+                });
+                RegistrationConfig::best_fitting(registered, |p| p.confidence)
             })
             .collect()
     }

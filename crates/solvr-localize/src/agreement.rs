@@ -53,21 +53,33 @@ pub fn agreeing(
     let n = estimates.len().min(trajectory.len());
     (0..n)
         .map(|k| {
-            let Some(est) = estimates[k] else {
-                return Vec::new();
-            };
-            (k.saturating_sub(tol.window)..n.min(k + tol.window + 1))
-                .filter(|&m| m != k)
-                .filter(|&m| {
-                    estimates[m].is_some_and(|other| {
-                        let carried = other * trajectory[m].inverse() * trajectory[k];
-                        let (rre_deg, rte_m) = solvr_core::se3::pose_error(&est, &carried);
-                        rte_m <= tol.max_m && rre_deg <= tol.max_deg
-                    })
-                })
+            carried_errors(estimates, trajectory, k, tol.window)
+                .filter(|&(_, rre_deg, rte_m)| rte_m <= tol.max_m && rre_deg <= tol.max_deg)
+                .map(|(m, ..)| m)
                 .collect()
         })
         .collect()
+}
+
+/// For submap k with an estimate, each other submap m within `window` places that has one:
+/// (m, RRE °, RTE m) between k's estimate and m's carried over to k by the trajectory. Empty
+/// when k has no estimate.
+fn carried_errors<'a>(
+    estimates: &'a [Option<Iso3>],
+    trajectory: &'a [Iso3],
+    k: usize,
+    window: usize,
+) -> impl Iterator<Item = (usize, f64, f64)> + 'a {
+    let n = estimates.len().min(trajectory.len());
+    let own = estimates.get(k).copied().flatten();
+    (k.saturating_sub(window)..n.min(k + window + 1))
+        .filter(move |&m| m != k)
+        .filter_map(move |m| {
+            let est = own?;
+            let carried = estimates[m]? * trajectory[m].inverse() * trajectory[k];
+            let (rre_deg, rte_m) = solvr_core::se3::pose_error(&est, &carried);
+            Some((m, rre_deg, rte_m))
+        })
 }
 
 /// What agreement along the run says of one submap.
@@ -122,17 +134,12 @@ pub fn contradicted(
     let n = estimates.len().min(trajectory.len()).min(support.len());
     (0..n)
         .map(|k| {
-            let Some(est) = estimates[k] else {
-                return false;
-            };
-            (k.saturating_sub(tol.window)..n.min(k + tol.window + 1)).any(|m| {
-                support[m] > support[k]
-                    && estimates[m].is_some_and(|other| {
-                        let carried = other * trajectory[m].inverse() * trajectory[k];
-                        let (rre_deg, rte_m) = solvr_core::se3::pose_error(&est, &carried);
-                        rte_m > 2.0 * tol.max_m || rre_deg > 2.0 * tol.max_deg
-                    })
-            })
+            carried_errors(&estimates[..n], &trajectory[..n], k, tol.window).any(
+                |(m, rre_deg, rte_m)| {
+                    support[m] > support[k]
+                        && (rte_m > 2.0 * tol.max_m || rre_deg > 2.0 * tol.max_deg)
+                },
+            )
         })
         .collect()
 }

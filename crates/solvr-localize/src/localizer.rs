@@ -38,13 +38,6 @@ struct Candidate {
     verdict: Option<Verdict>,
 }
 
-impl Candidate {
-    /// The fit of its registered pose; a failed registration fits worse than any pose.
-    fn fit(&self) -> f64 {
-        self.verdict.map_or(-1.0, |v| v.confidence)
-    }
-}
-
 /// describe → retrieve → register → verify against one map.
 pub struct Localizer<'a> {
     pub db: &'a MapDb,
@@ -88,7 +81,7 @@ impl Localizer<'_> {
         ranked: &[(usize, f32)],
         timings: &mut Timings,
     ) -> Option<Candidate> {
-        let n = self.registration.candidates.max(1);
+        let n = self.registration.shortlist();
         let shortlist: Vec<(usize, usize)> =
             ranked.iter().take(n).map(|r| r.0).enumerate().collect();
         let candidates: Vec<Candidate> = timings.time("register + verify", || {
@@ -97,9 +90,7 @@ impl Localizer<'_> {
                 .map(|&(rank, entry)| self.candidate(place, rank, entry))
                 .collect()
         });
-        candidates
-            .into_iter()
-            .reduce(|best, c| if c.fit() > best.fit() { c } else { best })
+        RegistrationConfig::best_fitting(candidates, |c| c.verdict.map(|v| v.confidence))
     }
 
     /// Map entry `entry`, registered (a failure is part of the answer, not an error of the
@@ -129,7 +120,7 @@ impl Localizer<'_> {
     }
 
     fn retrieve(&self, place: &Place, timings: &mut Timings) -> Vec<(usize, f32)> {
-        let k = self.top_k.max(self.registration.candidates);
+        let k = self.top_k.max(self.registration.shortlist());
         timings.time("retrieve", || self.db.retrieve(&place.query, k))
     }
 }
@@ -217,7 +208,8 @@ mod tests {
             let mut timings = Timings::default();
             let ranked = loc.retrieve(&place, &mut timings);
             let c = loc.best_candidate(&place, &ranked, &mut timings).unwrap();
-            (c.entry, c.rank, c.fit(), ranked.len())
+            let fit = c.verdict.map_or(-1.0, |v| v.confidence);
+            (c.entry, c.rank, fit, ranked.len())
         };
         let (top1, rank1, fit1, ranked1) = answer(1);
         let (best, rank2, fit2, ranked2) = answer(2);

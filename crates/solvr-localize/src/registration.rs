@@ -47,6 +47,24 @@ impl Default for RegistrationConfig {
 }
 
 impl RegistrationConfig {
+    /// How many retrievals are registered: `candidates` within 1..=`MAX_CANDIDATES`.
+    pub fn shortlist(&self) -> usize {
+        self.candidates.clamp(1, MAX_CANDIDATES)
+    }
+
+    /// The answer among registered candidates, in rank order, each with the fit of its pose
+    /// (`None`: registration failed, which fits worse than any pose): the best fit, the earlier
+    /// rank on a tie. `localize` and the evaluation choose by this one rule.
+    pub fn best_fitting<T>(
+        candidates: impl IntoIterator<Item = T>,
+        fit: impl Fn(&T) -> Option<f64>,
+    ) -> Option<T> {
+        let score = |c: &T| fit(c).unwrap_or(-1.0);
+        candidates
+            .into_iter()
+            .reduce(|best, c| if score(&c) > score(&best) { c } else { best })
+    }
+
     /// The default settings with `method`.
     pub fn with_method(method: Method) -> Self {
         Self {
