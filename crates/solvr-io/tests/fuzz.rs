@@ -1,13 +1,13 @@
-//! Property tests: valid files of every format solvr-io reads, then mutated (bytes flipped or
-//! set, cut, inserted, tokens replaced, header counts edited). A reader must never panic and
-//! must return either a clean one-line error or a valid result; a header whose count alone
-//! was changed must be refused.
+//! Property tests: valid files of every format solvr-io reads (clouds, PNG, calib, times,
+//! poses), then mutated (bytes flipped or set, cut, inserted, tokens replaced, header counts
+//! edited). A reader must never panic and must return either a clean one-line error or a valid
+//! result; a header whose count alone was changed must be refused.
 
 mod common;
 use proptest::prelude::*;
 use proptest::sample::Index;
 use proptest::test_runner::Config;
-use solvr_core::{Iso3, PointCloud};
+use solvr_core::{Gray8, Iso3, PointCloud};
 use solvr_io::{is_sane_point, read_cloud};
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
@@ -491,4 +491,82 @@ proptest! {
             prop_assert!(v.iter().all(|(t, q)| t.is_none_or(f64::is_finite) && finite_pose(q)));
         }
     }
+}
+
+/// PNG `k` of the pool: 8-bit grey, 16-bit grey or RGB, 1–7 × 1–8 pixels.
+fn pool_png(p: &Path, k: usize) {
+    let (w, h) = (1 + k % 7, 1 + k / 3);
+    let v = |j: usize| (j * 37 + k) as u8;
+    match k % 3 {
+        0 => solvr_io::png::write_gray8(p, &Gray8::new(w, h, (0..w * h).map(v).collect())),
+        1 => {
+            let d: Vec<u16> = (0..w * h).map(|j| (j * 4099 + k) as u16).collect();
+            solvr_io::png::write_gray16(p, w, h, &d)
+        }
+        _ => solvr_io::png::write_rgb8(p, w, h, &(0..3 * w * h).map(v).collect::<Vec<u8>>()),
+    }
+    .unwrap()
+}
+
+proptest! {
+    #![proptest_config(config(CLOUD_CASES))]
+
+    #[test]
+    fn png_survives_mutation(pick in any::<Index>(), muts in mutations()) {
+        static PNGS: OnceLock<Vec<Vec<u8>>> = OnceLock::new();
+        let base = pool(&PNGS, |k| written("png", k, |p| pool_png(p, k)));
+        let mut bytes = base[pick.index(POOL)].clone();
+        for m in &muts {
+            apply(&mut bytes, m, &[], 0);
+        }
+        let (p, (r8, r16)) = via_file("png", "image.png", &bytes, |p| {
+            (solvr_io::png::read_gray8(p), solvr_io::png::read_gray16(p))
+        });
+        check_text(&p, &r8)?;
+        check_text(&p, &r16)?;
+        if let Ok(g) = r8 {
+            prop_assert_eq!(g.data.len(), g.width * g.height);
+        }
+        if let Ok((w, h, d)) = r16 {
+            prop_assert_eq!(d.len(), w * h);
+        }
+    }
+}
+
+/// The CRC-32 of a PNG chunk (type and data).
+fn png_crc(bytes: &[u8]) -> u32 {
+    let mut c = !0u32;
+    for &b in bytes {
+        c ^= b as u32;
+        for _ in 0..8 {
+            c = if c & 1 == 1 {
+                0xedb8_8320 ^ (c >> 1)
+            } else {
+                c >> 1
+            };
+        }
+    }
+    !c
+}
+
+/// A header that declares 60000 × 60000 pixels (7.2 GB at 16 bits), with a valid checksum, is
+/// refused before it is allocated.
+#[test]
+fn a_png_declaring_a_huge_image_is_refused_not_allocated() {
+    let mut bytes = written("png-huge", 0, |p| pool_png(p, 1));
+    // IHDR: length (4) and type (4) after the 8-byte signature, then width and height.
+    bytes[16..20].copy_from_slice(&60000u32.to_be_bytes());
+    bytes[20..24].copy_from_slice(&60000u32.to_be_bytes());
+    let crc = png_crc(&bytes[12..29]);
+    bytes[29..33].copy_from_slice(&crc.to_be_bytes());
+    let (p, (r8, r16)) = via_file("png-huge", "huge.png", &bytes, |p| {
+        (solvr_io::png::read_gray8(p), solvr_io::png::read_gray16(p))
+    });
+    for e in [r8.err(), r16.err()] {
+        let e = e.expect("refused").to_string();
+        assert!(e.contains("huge.png") && e.lines().count() == 1, "{e}");
+        // The decoder's memory limit refused it, not a checksum: the header was valid.
+        assert!(e.contains("limit"), "{e}");
+    }
+    assert!(!p.exists(), "the scratch file is removed");
 }
