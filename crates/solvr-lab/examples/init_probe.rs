@@ -9,7 +9,7 @@ use clap::Parser;
 use solvr_net::{Model, ModelConfig};
 use solvr_train::recall::recall_at_1;
 use solvr_train::sources::default_sim_set;
-use solvr_train::trainer::set_globals;
+use solvr_train::validation::set_globals;
 
 fn copy_lidar_into_submap(model: &Model) -> anyhow::Result<()> {
     let vars = model.varmap().data().lock().expect("varmap").clone();

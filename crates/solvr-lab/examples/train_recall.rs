@@ -11,7 +11,7 @@ use clap::Parser;
 use solvr_net::Model;
 use solvr_train::recall::{nearest_l2_among, recall_at_1};
 use solvr_train::sources::default_sim_set;
-use solvr_train::trainer::set_globals;
+use solvr_train::validation::set_globals;
 
 #[derive(Parser)]
 #[command(about = "Recall@1 of a trained model on simulated towns, beside ScanContext")]
@@ -80,12 +80,12 @@ fn main() -> anyhow::Result<()> {
     Ok(())
 }
 
-/// R@1 at 5 m and 20 m over `trainer::validation_splits` (see `trainer::split_hits`).
+/// R@1 at 5 m and 20 m over `validation::validation_splits` (see `validation::split_hits`).
 fn split_recall(
     set: &solvr_train::TrainSet,
     cross_drive: bool,
     retrieve: impl Fn(&[usize], &[usize]) -> Vec<Option<usize>>,
 ) -> [Option<f64>; 2] {
-    solvr_train::trainer::split_hits(set, cross_drive, &[5.0, 20.0], retrieve)
+    solvr_train::validation::split_hits(set, cross_drive, &[5.0, 20.0], retrieve)
         .map(|(h, n)| (n > 0).then(|| h as f64 / n as f64))
 }

@@ -15,7 +15,7 @@ use solvr_net::{Branch, Model};
 use solvr_train::PosedCloud;
 use solvr_train::recall::{l2_sq, recall_at_1, recall_of};
 use solvr_train::sources::default_sim_set;
-use solvr_train::trainer::{globals, set_globals};
+use solvr_train::validation::{globals, set_globals};
 
 fn yaw(rad: f64) -> Iso3 {
     Iso3::from_parts(

@@ -31,7 +31,7 @@ pub struct TrainConfig {
     /// the epoch (same set, no gradient): hard negatives of the whole town without big batches.
     /// Cleared at each epoch's start, so a resumed run is the one it would have been.
     pub memory_negatives: bool,
-    /// Prefer positives of another drive than the anchor's (`trainer::draw_positive`).
+    /// Prefer positives of another drive than the anchor's (`step::draw_positive`).
     pub cross_drive_positives: bool,
     /// The triplet's margin.
     pub margin: f64,
@@ -41,7 +41,7 @@ pub struct TrainConfig {
     /// Recall@1 radius for the per-epoch validation (m).
     pub val_radius: f64,
     /// Validate each town's submaps against the scans of its other drive only (as `solvr eval`
-    /// does), not against every scan of the town; see `trainer::validate_with`.
+    /// does), not against every scan of the town; see `validation::validate_with`.
     pub val_cross_drive: bool,
     /// The local losses run only on pairs whose origins lie within this (m, ground plane):
     /// beyond it, 0.5 m matches between supervoxels are mostly chance.

@@ -7,7 +7,9 @@
 //! - [`losses`]: batch-hard triplet, descriptor, probabilistic chamfer, point-to-point;
 //! - [`augment`]: EgoNN's augmentation, seeded; [`adam`]: Adam with L2 decay and exposed moments;
 //! - [`lidar_pairs`]: the second scan of a place for the optional LiDAR-pair descriptor loss;
-//! - [`trainer::train`]: the loop, [`checkpoint`]: atomic per-epoch state, [`recall`]: Recall@1;
+//! - [`trainer::train`]: the loop, [`step`]: one batch's pairs, losses and update,
+//!   [`validation`]: deployed-mode recall and memorisation, [`checkpoint`]: atomic per-epoch
+//!   state, [`recall`]: Recall@1;
 //! - [`sources`]: training sets from simulated towns and KITTI sequences (SGM submaps + scans,
 //!   cached); [`synthetic`]: a toy world (not the simulator) for tests and smoke training.
 
@@ -21,9 +23,11 @@ pub mod lidar_pairs;
 pub mod losses;
 pub mod recall;
 pub mod sources;
+pub mod step;
 pub mod synthetic;
 pub mod trainer;
 pub mod tuples;
+pub mod validation;
 
 pub use config::TrainConfig;
 pub use dataset::{PosedCloud, TrainSet};

@@ -567,11 +567,11 @@ mod tests {
         set.drives = Some(drives);
         // Cross-drive: each run's submaps against the other run's scans only.
         assert_eq!(
-            crate::trainer::validation_splits(&set, true),
+            crate::validation::validation_splits(&set, true),
             vec![(vec![0], vec![2]), (vec![1, 2], vec![0, 1])]
         );
         assert_eq!(
-            crate::trainer::validation_splits(&set, false),
+            crate::validation::validation_splits(&set, false),
             vec![(vec![0, 1, 2], vec![0, 1, 2])]
         );
         // A place on neither run's trajectory leaves the set unlabelled.

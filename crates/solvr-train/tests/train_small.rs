@@ -100,7 +100,7 @@ fn recall_rises_above_untrained() {
     let model = solvr_net::Model::load(&s.weights).unwrap();
     let fresh = solvr_net::Model::new(solvr_net::Preset::Small.config(), cfg.seed).unwrap();
     let at20 = |m: &solvr_net::Model| {
-        solvr_train::trainer::validate(m, &val, 20.0, 8)
+        solvr_train::validation::validate(m, &val, 20.0, 8)
             .unwrap()
             .unwrap()
     };
@@ -168,7 +168,7 @@ fn memorises_its_training_anchors_in_deployed_mode() {
     )
     .unwrap();
     let model = solvr_net::Model::load(&s.weights).unwrap();
-    let (hits, n) = solvr_train::trainer::anchor_recall(&model, &cfg, vec![set]).unwrap();
+    let (hits, n) = solvr_train::validation::anchor_recall(&model, &cfg, vec![set]).unwrap();
     let r = hits as f64 / n as f64;
     eprintln!(
         "memorised R@1 at 5 m {r:.3} (untrained {:?}) in {:.1} s",
