@@ -115,7 +115,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     eprintln!(
         "{accepted} of {} submaps localised (each registered to the best-fitting of its {} nearest map scans; accepted by verification: fit ≥ {:.2} and the estimates of at least {} submaps within {} places along the run agree, none better supported contradicting it)",
         rows.len(),
-        reg.candidates.min(db.len()),
+        reg.shortlist().min(db.len()),
         reg.verify.min_fit,
         tol.min_support,
         tol.window
