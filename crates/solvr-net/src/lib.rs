@@ -231,6 +231,50 @@ impl Model {
         named
     }
 
+    /// The keypoint head's trainable variables ([`model::LOCAL_HEAD`], in every branch), sorted
+    /// by name as [`Model::trainable_named_vars`].
+    pub fn local_head_named_vars(&self) -> Vec<(String, Var)> {
+        self.trainable_named_vars()
+            .into_iter()
+            .filter(|(k, _)| {
+                k.split('.')
+                    .nth(1)
+                    .is_some_and(|scope| model::LOCAL_HEAD.contains(&scope))
+            })
+            .collect()
+    }
+
+    /// Takes every variable outside the keypoint head ([`model::LOCAL_HEAD`]) — backbone, global
+    /// head, batch-norm statistics — from `other`, which must be the same network up to that
+    /// head: a keypoint head on another grid can then train on a backbone that already
+    /// describes places. Returns how many variables were copied.
+    pub fn copy_backbone_from(&self, other: &Model) -> Result<usize> {
+        if other.config.with_local_head_of(&self.config) != self.config {
+            return Err(Error::invalid(format!(
+                "the `{}` network's backbone does not fit the `{}` network",
+                other.config.name, self.config.name
+            )));
+        }
+        let src = other.varmap.data().lock().expect("varmap lock");
+        let dst = self.varmap.data().lock().expect("varmap lock");
+        let mut copied = 0;
+        for (name, var) in dst.iter() {
+            let in_head = name
+                .split('.')
+                .nth(1)
+                .is_some_and(|scope| model::LOCAL_HEAD.contains(&scope));
+            if in_head {
+                continue;
+            }
+            let from = src.get(name).ok_or_else(|| {
+                Error::invalid(format!("`{}` has no variable {name}", other.config.name))
+            })?;
+            var.set(from.as_tensor()).map_err(ce)?;
+            copied += 1;
+        }
+        Ok(copied)
+    }
+
     /// Number of scalar parameters (trainable ones).
     pub fn num_params(&self) -> usize {
         self.trainable_vars().iter().map(|v| v.elem_count()).sum()

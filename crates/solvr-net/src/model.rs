@@ -72,6 +72,22 @@ impl Default for ModelConfig {
     }
 }
 impl ModelConfig {
+    /// This configuration with the keypoint head's settings and the name set to `other`'s:
+    /// equal to `other` exactly when the two networks differ at most in that head.
+    pub fn with_local_head_of(&self, other: &ModelConfig) -> ModelConfig {
+        ModelConfig {
+            name: other.name.clone(),
+            local_levels: other.local_levels,
+            local_channels: other.local_channels,
+            desc_hidden: other.desc_hidden,
+            desc_dim: other.desc_dim,
+            keypoint_hidden: other.keypoint_hidden,
+            sigma_hidden: other.sigma_hidden,
+            num_keypoints: other.num_keypoints,
+            ..self.clone()
+        }
+    }
+
     pub fn paper() -> Self {
         ModelConfig {
             name: "paper".into(),
@@ -216,6 +232,10 @@ impl Fpn {
 }
 
 /// One branch.
+/// The variables' scopes of the keypoint head (the local FPN and its three MLPs), in each
+/// branch: what a local phase trains while the backbone and the global head stay as they are.
+pub const LOCAL_HEAD: [&str; 4] = ["local_fpn", "desc_mlp", "keypoint_mlp", "sigma_mlp"];
+
 struct Net {
     conv0: SparseConv,
     bn0: BatchNorm,
@@ -281,7 +301,8 @@ impl Net {
         } else {
             None
         };
-        let local = Fpn::new(pb, "local_fpn", cfg, cfg.local_levels, cfg.local_channels)?;
+        let [local_fpn, desc_mlp, keypoint_mlp, sigma_mlp] = LOCAL_HEAD;
+        let local = Fpn::new(pb, local_fpn, cfg, cfg.local_levels, cfg.local_channels)?;
         let lc = cfg.local_channels;
         Ok(Net {
             conv0,
@@ -293,9 +314,9 @@ impl Net {
             ring_proj,
             global_bn,
             local,
-            desc: Mlp::new(pb, "desc_mlp", [lc, cfg.desc_hidden, cfg.desc_dim])?,
-            keypoint: Mlp::new(pb, "keypoint_mlp", [lc, cfg.keypoint_hidden, 3])?,
-            sigma: Mlp::new(pb, "sigma_mlp", [lc, cfg.sigma_hidden, 1])?,
+            desc: Mlp::new(pb, desc_mlp, [lc, cfg.desc_hidden, cfg.desc_dim])?,
+            keypoint: Mlp::new(pb, keypoint_mlp, [lc, cfg.keypoint_hidden, 3])?,
+            sigma: Mlp::new(pb, sigma_mlp, [lc, cfg.sigma_hidden, 1])?,
         })
     }
 

@@ -19,18 +19,23 @@ pub enum Preset {
     /// `small-shared` with the global head pooled per ring (8 bands of 5 m) from the stride-16
     /// level instead of over the whole cloud from stride 32.
     SmallSharedRings,
+    /// `small-shared` with its keypoints on the stride-4 grid (local head on levels 2–3)
+    /// instead of stride 8: cells of 4° × 1.2 m × 0.8 m, which a turn of the cloud moves its
+    /// content across far less than 8° cells (docs/DESIGN.md).
+    SmallSharedS4,
     /// Half the paper's backbone channels.
     Medium,
     MediumShared,
 }
 
 impl Preset {
-    pub const ALL: [Preset; 7] = [
+    pub const ALL: [Preset; 8] = [
         Preset::Paper,
         Preset::Small,
         Preset::SmallShared,
         Preset::SmallSharedK3,
         Preset::SmallSharedRings,
+        Preset::SmallSharedS4,
         Preset::Medium,
         Preset::MediumShared,
     ];
@@ -42,6 +47,7 @@ impl Preset {
             Preset::SmallShared => "small-shared",
             Preset::SmallSharedK3 => "small-shared-k3",
             Preset::SmallSharedRings => "small-shared-rings",
+            Preset::SmallSharedS4 => "small-shared-s4",
             Preset::Medium => "medium",
             Preset::MediumShared => "medium-shared",
         }
@@ -68,6 +74,11 @@ impl Preset {
                 shared_branches: true,
                 global_levels: [4, 7],
                 global_rings: 8,
+                ..ModelConfig::small()
+            }),
+            Preset::SmallSharedS4 => named(ModelConfig {
+                shared_branches: true,
+                local_levels: [2, 3],
                 ..ModelConfig::small()
             }),
             Preset::Medium => ModelConfig::medium(),

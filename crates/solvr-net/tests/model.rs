@@ -356,3 +356,54 @@ fn ring_pooled_global_head_keeps_range_layout() {
     let (rings, gem) = (dist(&model), dist(&gem_model));
     assert!(rings > 2.0 * gem, "rings {rings} vs gem {gem}");
 }
+
+/// The keypoint head's variables are the local FPN and its three MLPs of each branch: nothing
+/// of the backbone or the global head, whose descriptor a local phase must leave as it is.
+#[test]
+fn local_head_is_the_keypoint_head_only() {
+    for shared_branches in [false, true] {
+        let cfg = ModelConfig {
+            shared_branches,
+            ..ModelConfig::small()
+        };
+        let model = Model::new(cfg, 5).unwrap();
+        let head: Vec<String> = model
+            .local_head_named_vars()
+            .into_iter()
+            .map(|(n, _)| n)
+            .collect();
+        let scope = |n: &String| n.split('.').nth(1).unwrap_or("").to_string();
+        for s in solvr_net::model::LOCAL_HEAD {
+            assert!(head.iter().any(|n| scope(n) == s), "{s} missing: {head:?}");
+        }
+        assert!(
+            head.iter()
+                .all(|n| solvr_net::model::LOCAL_HEAD.contains(&scope(n).as_str())),
+            "{head:?}"
+        );
+        let all = model.trainable_named_vars().len();
+        assert!(head.len() < all / 4, "{} of {all}", head.len());
+    }
+}
+
+/// A keypoint head on another grid takes the backbone and global head of trained weights: the
+/// global descriptor is theirs exactly, the keypoints come from the finer grid, and a network
+/// with another backbone is refused.
+#[test]
+fn a_finer_keypoint_head_keeps_the_backbone_it_is_given() {
+    use solvr_net::Preset;
+    let coarse = Model::new(Preset::SmallShared.config(), 3).unwrap();
+    let fine = Model::new(Preset::SmallSharedS4.config(), 4).unwrap();
+    let cloud = scene(9, 4000);
+    let before = fine.describe(&cloud, Branch::Lidar).unwrap();
+    let copied = fine.copy_backbone_from(&coarse).unwrap();
+    assert!(copied > 20, "{copied}");
+    let want = coarse.describe(&cloud, Branch::Lidar).unwrap();
+    let got = fine.describe(&cloud, Branch::Lidar).unwrap();
+    assert_ne!(before.global, want.global);
+    assert_eq!(got.global, want.global);
+    assert_eq!(fine.config().keypoint_stride(), 4);
+    let other = Model::new(Preset::SmallSharedK3.config(), 3).unwrap();
+    let err = fine.copy_backbone_from(&other).unwrap_err().to_string();
+    assert!(err.contains("small-shared-k3"), "{err}");
+}

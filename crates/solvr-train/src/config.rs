@@ -71,6 +71,28 @@ pub struct TrainConfig {
     /// run's input recipe replaces theirs.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub init: Option<PathBuf>,
+    /// What the optimiser updates: `all` (default), or `local_head`, a local phase from `init`.
+    #[serde(skip_serializing_if = "Trainable::is_all")]
+    pub trainable: Trainable,
+}
+
+/// What a run trains.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Trainable {
+    /// Every variable, the batch norms in training mode.
+    #[default]
+    All,
+    /// The keypoint head alone (`solvr_net::model::LOCAL_HEAD`): the backbone runs in the
+    /// deployed mode (running statistics, left as they are), so the global descriptor stays the
+    /// `init` weights' bit for bit while the local losses train the keypoints on its features.
+    LocalHead,
+}
+
+impl Trainable {
+    fn is_all(&self) -> bool {
+        *self == Trainable::All
+    }
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -185,6 +207,7 @@ impl Default for TrainConfig {
             loss_weights: LossWeights::default(),
             data: DataConfig::default(),
             init: None,
+            trainable: Trainable::All,
         }
     }
 }
@@ -310,6 +333,11 @@ impl TrainConfig {
         .any(|v| !(v.is_finite() && *v >= 0.0))
         {
             solvr_core::invalid!("train config: loss weights must be finite and non-negative");
+        }
+        if self.trainable == Trainable::LocalHead && self.init.is_none() {
+            solvr_core::invalid!(
+                "train config: trainable = \"local_head\" trains the keypoint head on given weights: set init"
+            );
         }
         let d = &self.data;
         if let Some(s) = d.sim_val_seeds.iter().find(|s| d.sim_seeds.contains(s)) {

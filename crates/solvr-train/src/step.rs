@@ -4,7 +4,7 @@
 
 use crate::adam::Adam;
 use crate::augment::{augment, pair_motion};
-use crate::config::{GlobalLoss, TrainConfig};
+use crate::config::{GlobalLoss, TrainConfig, Trainable};
 use crate::lidar_pairs;
 use crate::losses::{
     chamfer_loss, descriptor_loss, info_nce_loss, point_to_point_loss, triplet_loss,
@@ -241,7 +241,7 @@ fn lidar_pair_loss(
     if clouds.is_empty() {
         return Ok(None);
     }
-    let out_q = model.forward(&clouds, Branch::Lidar, true)?;
+    let out_q = model.forward(&clouds, Branch::Lidar, bn_training(cfg))?;
     let mut terms = Vec::new();
     for (k, (i, q_from_p)) in partners.iter().enumerate() {
         let (d, n) = descriptor_loss(
@@ -271,6 +271,12 @@ fn lidar_pair_loss(
     ))
 }
 
+/// Whether the batch norms normalise by the batch (and update their running statistics): not
+/// when only the keypoint head trains, whose backbone must stay the deployed one.
+fn bn_training(cfg: &TrainConfig) -> bool {
+    cfg.trainable == Trainable::All
+}
+
 /// One optimisation step on a batch of (set, anchor) pairs; returns its losses.
 pub(crate) fn train_batch(
     cfg: &TrainConfig,
@@ -282,8 +288,9 @@ pub(crate) fn train_batch(
     rng: &mut ChaCha8Rng,
 ) -> Result<Losses> {
     let pairs = draw_pairs(cfg, sets, batch, rng);
-    let out_a = model.forward(&pairs.sub_clouds, Branch::Submap, true)?;
-    let out_p = model.forward(&pairs.scan_clouds, Branch::Lidar, true)?;
+    let bn = bn_training(cfg);
+    let out_a = model.forward(&pairs.sub_clouds, Branch::Submap, bn)?;
+    let out_p = model.forward(&pairs.scan_clouds, Branch::Lidar, bn)?;
     // The pair motion is drawn after the pairs, so that with it off the run is the one it was.
     let moved = if cfg.local_pair_motion {
         let motions: Vec<Iso3> = (0..batch.len())
@@ -295,7 +302,7 @@ pub(crate) fn train_batch(
         let truth: Vec<Iso3> = (motions.iter().zip(&pairs.scan_from_sub))
             .map(|(m, t)| m * t)
             .collect();
-        Some((model.forward(&clouds, Branch::Lidar, true)?, truth))
+        Some((model.forward(&clouds, Branch::Lidar, bn)?, truth))
     } else {
         None
     };

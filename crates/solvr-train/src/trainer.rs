@@ -10,7 +10,7 @@
 use crate::adam::{Adam, AdamParams};
 use crate::checkpoint::{self, State};
 use crate::config::GlobalLoss;
-use crate::config::TrainConfig;
+use crate::config::{TrainConfig, Trainable};
 use crate::dataset::TrainSet;
 use crate::inlier::cached_table;
 use crate::step::{Memory, train_batch};
@@ -124,7 +124,8 @@ pub fn recorded_model_config(cfg: &TrainConfig) -> ModelConfig {
 }
 
 /// The model a run starts from: `cfg.init`'s weights with the run's input recipe, or a seeded
-/// random initialisation.
+/// random initialisation. Weights of a network that differs from the config's only in the
+/// keypoint head give their backbone and global head; the keypoint head starts seeded.
 pub fn initial_model(cfg: &TrainConfig) -> Result<Model> {
     let wanted = recorded_model_config(cfg);
     let Some(path) = &cfg.init else {
@@ -133,6 +134,14 @@ pub fn initial_model(cfg: &TrainConfig) -> Result<Model> {
     let mut model = Model::load(path)?;
     let mut theirs = model.config().clone();
     theirs.recipe = wanted.recipe.clone();
+    if theirs != wanted && theirs.with_local_head_of(&wanted) == wanted {
+        // Another keypoint head on the given backbone: the head starts fresh.
+        let fresh = Model::new(wanted, cfg.seed)?;
+        fresh
+            .copy_backbone_from(&model)
+            .map_err(|e| Error::file(path, format!("init: {e}")))?;
+        return Ok(fresh);
+    }
     if theirs != wanted {
         return Err(Error::file(
             path,
@@ -206,8 +215,11 @@ pub(crate) fn mine_sets(
     Ok((out, stats))
 }
 
-fn named_trainable(model: &Model) -> Vec<(String, Var)> {
-    model.trainable_named_vars()
+fn named_trainable(model: &Model, cfg: &TrainConfig) -> Vec<(String, Var)> {
+    match cfg.trainable {
+        Trainable::All => model.trainable_named_vars(),
+        Trainable::LocalHead => model.local_head_named_vars(),
+    }
 }
 
 fn shuffle<T>(v: &mut [T], rng: &mut ChaCha8Rng) {
@@ -338,13 +350,13 @@ fn start(cfg: &TrainConfig, val: &[TrainSet], resume: bool) -> Result<(Model, Ad
     };
     if let Some(dir) = resume.then(|| checkpoint::latest(&cfg.out)).flatten() {
         let (model, moments, state) = checkpoint::read(&dir, cfg)?;
-        let mut opt = Adam::new(named_trainable(&model), params).map_err(ce)?;
+        let mut opt = Adam::new(named_trainable(&model, cfg), params).map_err(ce)?;
         opt.load_state(&moments, state.step_t)
             .map_err(|e| Error::file(&dir, e.to_string()))?;
         return Ok((model, opt, state));
     }
     let model = initial_model(cfg)?;
-    let opt = Adam::new(named_trainable(&model), params).map_err(ce)?;
+    let opt = Adam::new(named_trainable(&model, cfg), params).map_err(ce)?;
     let state = State {
         config: cfg.clone(),
         epochs_done: 0,

@@ -232,6 +232,15 @@ fn weights_carry_their_input_recipe() {
     let _ = std::fs::remove_dir_all(&root);
 }
 
+/// `initial_model` refuses `cfg.init` with an error that names it.
+fn assert_init_refused(cfg: &TrainConfig) {
+    let err = solvr_train::trainer::initial_model(cfg)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(err.contains("init"), "{err}");
+}
+
 /// A curriculum's second stage starts from the first stage's weights (`init`), takes the new
 /// run's input recipe, and refuses weights of another network.
 #[test]
@@ -254,10 +263,75 @@ fn init_starts_from_given_weights_of_the_same_network() {
     assert_ne!(global(&fresh), global(&trained));
     assert_eq!(started.config().recipe.window, 5);
     second.model = solvr_net::Preset::Paper;
-    let err = solvr_train::trainer::initial_model(&second)
-        .err()
-        .unwrap()
-        .to_string();
+    assert_init_refused(&second);
+    let _ = std::fs::remove_dir_all(&root);
+}
+
+/// `init` from weights whose network differs only in the keypoint head (`small-shared` into
+/// `small-shared-s4`) keeps their backbone and global head and starts the head fresh; weights
+/// of another backbone are still refused.
+#[test]
+fn init_into_another_keypoint_head_keeps_the_backbone() {
+    use solvr_net::{Model, Preset};
+    let root = std::env::temp_dir().join(format!("solvr-train-init-s4-{}", std::process::id()));
+    std::fs::create_dir_all(&root).unwrap();
+    let coarse = Model::new(Preset::SmallShared.config(), 7).unwrap();
+    let path = root.join("coarse.safetensors");
+    coarse.save(&path).unwrap();
+    let mut cfg = config(&root.join("fine"), 1);
+    cfg.model = Preset::SmallSharedS4;
+    cfg.init = Some(path);
+    let fine = solvr_train::trainer::initial_model(&cfg).unwrap();
+    assert_eq!(fine.config().keypoint_stride(), 4);
+    let cloud = toy_town(1, &small_toy()).scans[0].cloud.clone();
+    let global = |m: &Model| m.describe(&cloud, solvr_net::Branch::Lidar).unwrap().global;
+    assert_eq!(global(&fine), global(&coarse));
+    cfg.model = Preset::SmallSharedK3;
+    assert_init_refused(&cfg);
+    let _ = std::fs::remove_dir_all(&root);
+}
+
+/// A local phase (`trainable = "local_head"`, from `init`) trains the keypoint head and leaves
+/// the global descriptor bit for bit as the given weights make it: the backbone runs in the
+/// deployed mode and only the head is updated. The same run training everything moves it.
+#[test]
+fn local_phase_trains_the_keypoint_head_alone() {
+    use solvr_train::config::Trainable;
+    let root = std::env::temp_dir().join(format!("solvr-train-local-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    let mut first = config(&root.join("first"), 1);
+    first.max_batches_per_epoch = 1;
+    let s1 = run(&first, false);
+    let mut local = first.clone();
+    local.init = Some(s1.weights.clone());
+    local.trainable = Trainable::LocalHead;
+    local.loss_weights.descriptor = 1.0;
+    local.loss_weights.chamfer = 1.0;
+    local.loss_weights.point_to_point = 1.0;
+    local.max_batches_per_epoch = 1;
+    local.out = root.join("local");
+    let mut everything = local.clone();
+    everything.trainable = Trainable::All;
+    everything.out = root.join("all");
+    let cloud = toy_town(1, &small_toy()).scans[0].cloud.clone();
+    let described = |w: &Path| {
+        let m = solvr_net::Model::load(w).unwrap();
+        m.describe(&cloud, solvr_net::Branch::Lidar).unwrap()
+    };
+    let before = described(&s1.weights);
+    let after = described(&run(&local, false).weights);
+    assert_eq!(
+        after.global, before.global,
+        "the local phase moved the global descriptor"
+    );
+    assert_ne!(
+        after.descriptors, before.descriptors,
+        "the keypoint head did not learn"
+    );
+    let moved = described(&run(&everything, false).weights);
+    assert_ne!(moved.global, before.global);
+    local.init = None;
+    let err = local.validate().unwrap_err().to_string();
     assert!(err.contains("init"), "{err}");
     let _ = std::fs::remove_dir_all(&root);
 }
