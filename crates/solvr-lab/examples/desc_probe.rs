@@ -16,7 +16,7 @@ use candle_core::{D, Tensor};
 use clap::Parser;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use solvr_core::Iso3;
+use solvr_core::{Iso3, KdTree3};
 use solvr_net::{Branch, Model};
 use solvr_train::adam::{Adam, AdamParams};
 use solvr_train::losses::{chamfer_loss, descriptor_loss, point_to_point_loss, transform_points};
@@ -70,17 +70,18 @@ fn top1(
     b_from_a: &Iso3,
     match_dist: f32,
 ) -> anyhow::Result<(usize, f64)> {
-    let moved: Vec<Vec<f32>> = transform_points(kp_a, b_from_a)?.to_vec2()?;
-    let kb: Vec<Vec<f32>> = kp_b.to_vec2()?;
+    let points = |t: &Tensor| -> anyhow::Result<Vec<[f32; 3]>> {
+        Ok(t.to_vec2::<f32>()?
+            .iter()
+            .map(|r| [r[0], r[1], r[2]])
+            .collect())
+    };
+    let moved = points(&transform_points(kp_a, b_from_a)?)?;
+    let tree = KdTree3::new(&points(kp_b)?);
     let best: Vec<u32> = d_a.matmul(&d_b.t()?)?.argmax(D::Minus1)?.to_vec1()?;
     let (mut n, mut hit) = (0, 0);
     for (i, p) in moved.iter().enumerate() {
-        let nearest = kb
-            .iter()
-            .enumerate()
-            .map(|(j, q)| (j, (0..3).map(|k| (p[k] - q[k]).powi(2)).sum::<f32>().sqrt()))
-            .min_by(|a, b| a.1.total_cmp(&b.1));
-        if let Some((j, d)) = nearest
+        if let Some((j, d)) = tree.nearest(p)
             && d <= match_dist
         {
             n += 1;
@@ -97,6 +98,14 @@ fn motion(shift_x: f64, shift_y: f64, yaw_deg: f64) -> Iso3 {
     )
 }
 
+/// The loss of one scan against its moved copy, its descriptor term, and both outputs.
+struct PairLoss {
+    total: Tensor,
+    descriptor: Tensor,
+    a: solvr_net::BatchOutput,
+    b: solvr_net::BatchOutput,
+}
+
 /// The loss of one scan against its moved copy, and the outputs for the report.
 fn pair_loss(
     model: &Model,
@@ -104,11 +113,11 @@ fn pair_loss(
     scan: &solvr_core::PointCloud,
     b_from_a: &Iso3,
     train: bool,
-) -> anyhow::Result<(Tensor, solvr_net::BatchOutput, solvr_net::BatchOutput)> {
+) -> anyhow::Result<PairLoss> {
     let moved = scan.transformed(b_from_a);
     let oa = model.forward(std::slice::from_ref(scan), Branch::Lidar, train)?;
     let ob = model.forward(std::slice::from_ref(&moved), Branch::Lidar, train)?;
-    let (mut loss, _) = descriptor_loss(
+    let (descriptor, _) = descriptor_loss(
         &oa.keypoints[0],
         &oa.descriptors[0],
         &ob.keypoints[0],
@@ -117,6 +126,7 @@ fn pair_loss(
         a.match_dist,
         a.beta,
     )?;
+    let mut loss = descriptor.clone();
     if a.chamfer > 0.0 {
         let (sa, sb) = (oa.sigma[0].flatten_all()?, ob.sigma[0].flatten_all()?);
         let c = chamfer_loss(&oa.keypoints[0], &sa, &ob.keypoints[0], &sb, b_from_a)?;
@@ -127,7 +137,12 @@ fn pair_loss(
         let pb = point_to_point_loss(&ob.keypoints[0], &ob.inputs[0])?;
         loss = (loss + ((pa + pb)? * (0.5 * a.p2p))?)?;
     }
-    Ok((loss, oa, ob))
+    Ok(PairLoss {
+        total: loss,
+        descriptor,
+        a: oa,
+        b: ob,
+    })
 }
 
 /// The `k` rows of smallest σ (what `describe` keeps) of keypoints and descriptors.
@@ -182,14 +197,18 @@ fn main() -> anyhow::Result<()> {
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     for step in 0..=a.steps {
         if step % 10 == 0 {
-            let (loss, oa, ob) = pair_loss(&model, &a, &scan, &test_motion, false)?;
+            let PairLoss {
+                total: loss,
+                descriptor: d,
+                a: oa,
+                b: ob,
+            } = pair_loss(&model, &a, &scan, &test_motion, false)?;
             let (ka, da, kb, db) = (
                 &oa.keypoints[0],
                 &oa.descriptors[0],
                 &ob.keypoints[0],
                 &ob.descriptors[0],
             );
-            let (d, _) = descriptor_loss(ka, da, kb, db, &test_motion, a.match_dist, a.beta)?;
             let (nm, frac) = top1(ka, da, kb, db, &test_motion, a.match_dist)?;
             let k = ob.keypoints[0].dim(0)?;
             let n = model.config().num_keypoints;
@@ -221,7 +240,7 @@ fn main() -> anyhow::Result<()> {
             );
             (&train_scans[step % train_scans.len()], m)
         };
-        let (loss, _, _) = pair_loss(&model, &a, cloud, &b_from_a, train)?;
+        let loss = pair_loss(&model, &a, cloud, &b_from_a, train)?.total;
         opt.step(&loss.backward()?)?;
     }
     Ok(())

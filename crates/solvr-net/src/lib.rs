@@ -236,11 +236,7 @@ impl Model {
     pub fn local_head_named_vars(&self) -> Vec<(String, Var)> {
         self.trainable_named_vars()
             .into_iter()
-            .filter(|(k, _)| {
-                k.split('.')
-                    .nth(1)
-                    .is_some_and(|scope| model::LOCAL_HEAD.contains(&scope))
-            })
+            .filter(|(k, _)| model::in_local_head(k))
             .collect()
     }
 
@@ -258,14 +254,7 @@ impl Model {
         let src = other.varmap.data().lock().expect("varmap lock");
         let dst = self.varmap.data().lock().expect("varmap lock");
         let mut copied = 0;
-        for (name, var) in dst.iter() {
-            let in_head = name
-                .split('.')
-                .nth(1)
-                .is_some_and(|scope| model::LOCAL_HEAD.contains(&scope));
-            if in_head {
-                continue;
-            }
+        for (name, var) in dst.iter().filter(|(name, _)| !model::in_local_head(name)) {
             let from = src.get(name).ok_or_else(|| {
                 Error::invalid(format!("`{}` has no variable {name}", other.config.name))
             })?;

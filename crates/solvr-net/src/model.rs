@@ -231,11 +231,18 @@ impl Fpn {
     }
 }
 
-/// One branch.
 /// The variables' scopes of the keypoint head (the local FPN and its three MLPs), in each
 /// branch: what a local phase trains while the backbone and the global head stay as they are.
 pub const LOCAL_HEAD: [&str; 4] = ["local_fpn", "desc_mlp", "keypoint_mlp", "sigma_mlp"];
 
+/// Whether the variable `name` (`branch.scope.…`) belongs to the keypoint head.
+pub fn in_local_head(name: &str) -> bool {
+    name.split('.')
+        .nth(1)
+        .is_some_and(|scope| LOCAL_HEAD.contains(&scope))
+}
+
+/// One branch.
 struct Net {
     conv0: SparseConv,
     bn0: BatchNorm,
