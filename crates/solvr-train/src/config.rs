@@ -442,4 +442,20 @@ mod tests {
         }
         assert!(n >= 2, "{n} configs in {}", dir.display());
     }
+
+    #[test]
+    fn the_joint_stage_continues_the_global_stage() {
+        // The committed weights are the two configs run in turn: the second must start from
+        // the first's output, on the same network, towns and input recipe.
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs");
+        let global = TrainConfig::load(&dir.join("train-sim.toml")).unwrap();
+        let joint = TrainConfig::load(&dir.join("train-sim-joint.toml")).unwrap();
+        assert_eq!(joint.init, Some(global.out.join("model.safetensors")));
+        assert_eq!(joint.model, global.model);
+        assert_eq!(joint.data, global.data);
+        assert_eq!(joint.cache, global.cache);
+        assert_ne!(joint.out, global.out);
+        assert_eq!(global.loss_weights.descriptor, 0.0);
+        assert!(joint.loss_weights.descriptor > 0.0 && joint.loss_weights.lidar_pair > 0.0);
+    }
 }
