@@ -240,6 +240,42 @@ fn apply_override(table: &mut toml::Table, o: &str) -> Result<()> {
     Ok(())
 }
 
+/// `table` over the config its `base` key names (relative to `path`'s folder; a base has no
+/// base of its own): a curriculum's later stage states only what it changes.
+fn with_base(path: &Path, mut table: toml::Table) -> Result<toml::Table> {
+    let Some(base) = table.remove("base") else {
+        return Ok(table);
+    };
+    let Some(name) = base.as_str() else {
+        return Err(Error::file(path, "`base` must be a file name"));
+    };
+    let base_path = path.parent().unwrap_or(Path::new(".")).join(name);
+    let text = std::fs::read_to_string(&base_path).map_err(|e| Error::io(&base_path, e))?;
+    let parsed: toml::Table =
+        toml::from_str(&text).map_err(|e| Error::parse(&base_path, 0, e.message().to_string()))?;
+    if parsed.contains_key("base") {
+        return Err(Error::file(
+            &base_path,
+            "a `base` config cannot have a base itself",
+        ));
+    }
+    let mut merged = parsed;
+    merge(&mut merged, table);
+    Ok(merged)
+}
+
+/// `over`'s keys replace `into`'s, table by table.
+fn merge(into: &mut toml::Table, over: toml::Table) {
+    for (k, v) in over {
+        match (into.get_mut(&k), v) {
+            (Some(toml::Value::Table(a)), toml::Value::Table(b)) => merge(a, b),
+            (_, v) => {
+                into.insert(k, v);
+            }
+        }
+    }
+}
+
 impl TrainConfig {
     /// Reads a TOML file; relative `out` / `cache` are resolved against the file's folder.
     pub fn load(path: &Path) -> Result<Self> {
@@ -251,16 +287,18 @@ impl TrainConfig {
     /// TOML is taken as a string (`model=small`).
     pub fn load_with(path: &Path, overrides: &[String]) -> Result<Self> {
         let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-        let mut cfg: TrainConfig = if overrides.is_empty() {
-            toml::from_str(&text).map_err(|e| {
-                let line = e
-                    .span()
-                    .map_or(0, |s| text[..s.start].lines().count().max(1));
-                Error::parse(path, line, e.message().to_string())
-            })?
+        let parse_error = |e: toml::de::Error| {
+            let line = e
+                .span()
+                .map_or(0, |s| text[..s.start].lines().count().max(1));
+            Error::parse(path, line, e.message().to_string())
+        };
+        let mut table: toml::Table = toml::from_str(&text).map_err(parse_error)?;
+        let mut cfg: TrainConfig = if overrides.is_empty() && !table.contains_key("base") {
+            // Typed straight from the text, so an unknown key's error names its line.
+            toml::from_str(&text).map_err(parse_error)?
         } else {
-            let mut table: toml::Table = toml::from_str(&text)
-                .map_err(|e| Error::parse(path, 0, e.message().to_string()))?;
+            table = with_base(path, table)?;
             for o in overrides {
                 apply_override(&mut table, o)?;
             }
@@ -268,9 +306,13 @@ impl TrainConfig {
                 .try_into()
                 .map_err(|e: toml::de::Error| {
                     Error::invalid(format!(
-                        "{} with --set {}: {}",
+                        "{}{}: {}",
                         path.display(),
-                        overrides.join(" --set "),
+                        if overrides.is_empty() {
+                            String::new()
+                        } else {
+                            format!(" with --set {}", overrides.join(" --set "))
+                        },
                         e.message()
                     ))
                 })?
