@@ -3,6 +3,7 @@
 use crate::augment::AugmentConfig;
 use crate::inlier::InlierConfig;
 use crate::sources::SourceConfig;
+use crate::submap_noise::SubmapNoiseConfig;
 use crate::synthetic::ToyConfig;
 use crate::tuples::Thresholds;
 use serde::{Deserialize, Serialize};
@@ -63,6 +64,9 @@ pub struct TrainConfig {
     pub thresholds: Thresholds,
     pub inlier: InlierConfig,
     pub augment: AugmentConfig,
+    /// Real data's coverage and drift given to the training submaps (off by default).
+    #[serde(skip_serializing_if = "SubmapNoiseConfig::is_off")]
+    pub submap_noise: SubmapNoiseConfig,
     /// Weights of the four losses; docs/DESIGN.md, learning sums them unweighted (all 1), the default.
     pub loss_weights: LossWeights,
     pub data: DataConfig,
@@ -204,6 +208,7 @@ impl Default for TrainConfig {
             thresholds: Thresholds::default(),
             inlier: InlierConfig::default(),
             augment: AugmentConfig::default(),
+            submap_noise: SubmapNoiseConfig::default(),
             loss_weights: LossWeights::default(),
             data: DataConfig::default(),
             init: None,
@@ -443,8 +448,11 @@ mod tests {
             "augment.enabled=false",
             "data.sim_seeds=[101, 102]",
             "thresholds.alpha_pr=0.25",
+            "submap_noise.cell_drop_max=0.4",
         ])
         .unwrap();
+        assert_eq!(cfg.submap_noise.cell_drop_max, 0.4);
+        assert!(set(&[]).unwrap().submap_noise.is_off());
         assert_eq!((cfg.epochs, cfg.model), (3, solvr_net::Preset::Medium));
         assert!(!cfg.augment.enabled);
         assert_eq!(cfg.data.sim_seeds, vec![101, 102]);

@@ -5,7 +5,8 @@
 //! - [`tuples`]: place-recognition / registration positives and negatives ([`tuples::Thresholds`],
 //!   `Thresholds::single` for EgoNN's baseline);
 //! - [`losses`]: batch-hard triplet, descriptor, probabilistic chamfer, point-to-point;
-//! - [`augment`]: EgoNN's augmentation, seeded; [`adam`]: Adam with L2 decay and exposed moments;
+//! - [`augment`]: EgoNN's augmentation, seeded; [`submap_noise`]: real data's coverage and
+//!   drift given to training submaps; [`adam`]: Adam with L2 decay and exposed moments;
 //! - [`lidar_pairs`]: the second scan of a place for the optional LiDAR-pair descriptor loss;
 //! - [`trainer::train`]: the loop, [`step`]: one batch's pairs, losses and update,
 //!   [`validation`]: deployed-mode recall and memorisation, [`checkpoint`]: atomic per-epoch
@@ -24,6 +25,7 @@ pub mod losses;
 pub mod recall;
 pub mod sources;
 pub mod step;
+pub mod submap_noise;
 pub mod synthetic;
 pub mod trainer;
 pub mod tuples;

@@ -73,7 +73,9 @@ fn draw_pairs(
         let m = &sets[si];
         let t = &m.tuples[a];
         let s = draw_positive(cfg, m, t, rng);
-        let (sub, sub_aug) = augment(&m.set.submaps[a].cloud, &cfg.augment, rng);
+        let raw = &m.set.submaps[a].cloud;
+        let noisy = crate::submap_noise::apply(raw, &cfg.submap_noise, rng);
+        let (sub, sub_aug) = augment(noisy.as_ref().unwrap_or(raw), &cfg.augment, rng);
         let (scan, scan_aug) = augment(&m.set.scans[s].cloud, &cfg.augment, rng);
         let gt = m.set.scans[s].world_from_frame.inverse() * m.set.submaps[a].world_from_frame;
         let (qa, ds) = (m.sub_xy[a], m.scan_xy[s]);
