@@ -256,8 +256,7 @@ fn with_base(path: &Path, mut table: toml::Table) -> Result<toml::Table> {
     };
     let base_path = path.parent().unwrap_or(Path::new(".")).join(name);
     let text = std::fs::read_to_string(&base_path).map_err(|e| Error::io(&base_path, e))?;
-    let parsed: toml::Table =
-        toml::from_str(&text).map_err(|e| Error::parse(&base_path, 0, e.message().to_string()))?;
+    let parsed: toml::Table = parse_toml(&base_path, &text)?;
     if parsed.contains_key("base") {
         return Err(Error::file(
             &base_path,
@@ -267,6 +266,16 @@ fn with_base(path: &Path, mut table: toml::Table) -> Result<toml::Table> {
     let mut merged = parsed;
     merge(&mut merged, table);
     Ok(merged)
+}
+
+/// `text` (the contents of `path`) as `T`; an error names the line it is on.
+fn parse_toml<T: serde::de::DeserializeOwned>(path: &Path, text: &str) -> Result<T> {
+    toml::from_str(text).map_err(|e: toml::de::Error| {
+        let line = e
+            .span()
+            .map_or(0, |s| text[..s.start].lines().count().max(1));
+        Error::parse(path, line, e.message().to_string())
+    })
 }
 
 /// `over`'s keys replace `into`'s, table by table.
@@ -292,16 +301,10 @@ impl TrainConfig {
     /// TOML is taken as a string (`model=small`).
     pub fn load_with(path: &Path, overrides: &[String]) -> Result<Self> {
         let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-        let parse_error = |e: toml::de::Error| {
-            let line = e
-                .span()
-                .map_or(0, |s| text[..s.start].lines().count().max(1));
-            Error::parse(path, line, e.message().to_string())
-        };
-        let mut table: toml::Table = toml::from_str(&text).map_err(parse_error)?;
+        let mut table: toml::Table = parse_toml(path, &text)?;
         let mut cfg: TrainConfig = if overrides.is_empty() && !table.contains_key("base") {
             // Typed straight from the text, so an unknown key's error names its line.
-            toml::from_str(&text).map_err(parse_error)?
+            parse_toml(path, &text)?
         } else {
             table = with_base(path, table)?;
             for o in overrides {
@@ -507,5 +510,18 @@ mod tests {
         assert_ne!(joint.out, global.out);
         assert_eq!(global.loss_weights.descriptor, 0.0);
         assert!(joint.loss_weights.descriptor > 0.0 && joint.loss_weights.lidar_pair > 0.0);
+    }
+
+    #[test]
+    fn a_broken_base_is_named_with_its_line() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(dir.path().join("base.toml"), "epochs = 3\nlr = [\n").unwrap();
+        let stage = dir.path().join("stage.toml");
+        std::fs::write(&stage, "base = \"base.toml\"\nepochs = 4\n").unwrap();
+        let err = TrainConfig::load(&stage).unwrap_err().to_string();
+        assert!(
+            err.contains("base.toml:2:") || err.contains("base.toml:3:"),
+            "{err}"
+        );
     }
 }
