@@ -28,6 +28,16 @@ pub fn latest(out: &Path) -> Option<PathBuf> {
     dir.join("state.json").is_file().then_some(dir)
 }
 
+/// `a` and `b` train the same weights up to their epoch counts.
+fn same_recipe(a: &TrainConfig, b: &TrainConfig) -> bool {
+    let mut a = a.clone();
+    a.epochs = b.epochs;
+    a.out.clone_from(&b.out);
+    a.cache.clone_from(&b.cache);
+    a.init.clone_from(&b.init);
+    a == *b
+}
+
 pub fn write(out: &Path, model: &Model, opt: &Adam, state: &State) -> Result<()> {
     let name = format!("ckpt-{:04}", state.epochs_done);
     let dir = out.join(&name);
@@ -50,21 +60,22 @@ pub fn write(out: &Path, model: &Model, opt: &Adam, state: &State) -> Result<()>
     Ok(())
 }
 
-/// Reads a checkpoint; refuses one written by a different configuration (other than `epochs`,
-/// which may be raised to train longer).
+/// Reads a checkpoint; refuses one written by a different recipe. `epochs` may be raised to
+/// train longer, and the folders (`out`, `cache`, `init`) may differ: they say where files live
+/// on the machine that wrote it, not what was trained, so a committed checkpoint resumes on
+/// another machine. The state carries `cfg` from here on.
 pub fn read(dir: &Path, cfg: &TrainConfig) -> Result<(Model, HashMap<String, Tensor>, State)> {
     let spath = dir.join("state.json");
     let bytes = std::fs::read(&spath).map_err(|e| Error::io(&spath, e))?;
-    let state: State = serde_json::from_slice(&bytes)
+    let mut state: State = serde_json::from_slice(&bytes)
         .map_err(|e| Error::parse(&spath, e.line(), e.to_string()))?;
-    let mut a = state.config.clone();
-    a.epochs = cfg.epochs;
-    if a != *cfg {
+    if !same_recipe(&state.config, cfg) {
         return Err(Error::file(
             &spath,
             "checkpoint was written with a different training config",
         ));
     }
+    state.config = cfg.clone();
     let model = Model::load(&dir.join("model.safetensors"))?;
     let optim = dir.join("optim.safetensors");
     let moments = candle_core::safetensors::load(&optim, &Device::Cpu)

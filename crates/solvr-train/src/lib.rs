@@ -33,4 +33,4 @@ pub mod validation;
 
 pub use config::TrainConfig;
 pub use dataset::{PosedCloud, TrainSet};
-pub use trainer::{Event, Summary, train};
+pub use trainer::{Event, Resume, Summary, train};

@@ -22,6 +22,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use solvr_core::{Error, Iso3, Result};
 use solvr_net::{Model, ModelConfig};
+use std::path::PathBuf;
 use std::time::Instant;
 
 pub(crate) fn ce(e: candle_core::Error) -> Error {
@@ -254,21 +255,33 @@ fn epoch_batches(
     batches
 }
 
-/// Trains from `cfg` on `train` (validating on `val`), resuming from `cfg.out`'s latest
-/// checkpoint when `resume` is set. Writes `out/model.safetensors` (+ `.json`) and
+/// Where a run starts.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub enum Resume {
+    /// From `init` or a random initialisation.
+    #[default]
+    Fresh,
+    /// From `out`'s latest checkpoint, or fresh when it has none.
+    Latest,
+    /// From this checkpoint folder (`ckpt-NNNN`), e.g. one committed between runs; the run
+    /// continues in `out`.
+    From(PathBuf),
+}
+
+/// Trains from `cfg` on `train` (validating on `val`), starting where `resume` says. Writes `out/model.safetensors` (+ `.json`) and
 /// `out/summary.json`; returns the summary.
 pub fn train(
     cfg: &TrainConfig,
     train: Vec<TrainSet>,
     val: Vec<TrainSet>,
-    resume: bool,
+    resume: Resume,
     progress: &mut dyn FnMut(Event),
 ) -> Result<Summary> {
     cfg.validate()?;
     std::fs::create_dir_all(&cfg.out).map_err(|e| Error::io(&cfg.out, e))?;
     let (sets, tuple_stats) = mine_sets(cfg, train)?;
     let anchors = trained_anchors(cfg, &sets)?;
-    let (model, mut opt, mut state) = start(cfg, &val, resume)?;
+    let (model, mut opt, mut state) = start(cfg, &val, &resume)?;
     let per_epoch = batches_per_epoch(cfg, &anchors);
     progress(Event::Start {
         start_epoch: state.epochs_done,
@@ -340,15 +353,23 @@ fn trained_anchors(cfg: &TrainConfig, sets: &[Mined]) -> Result<Vec<(usize, usiz
     Ok(anchors)
 }
 
-/// The model, optimiser and run state to start from: the latest checkpoint when resuming,
-/// else [`initial_model`] with its validation before any step.
-fn start(cfg: &TrainConfig, val: &[TrainSet], resume: bool) -> Result<(Model, Adam, State)> {
+/// The model, optimiser and run state to start from: the checkpoint `resume` names, else
+/// [`initial_model`] with its validation before any step.
+fn start(cfg: &TrainConfig, val: &[TrainSet], resume: &Resume) -> Result<(Model, Adam, State)> {
     let params = AdamParams {
         lr: cfg.lr,
         weight_decay: cfg.weight_decay,
         ..Default::default()
     };
-    if let Some(dir) = resume.then(|| checkpoint::latest(&cfg.out)).flatten() {
+    let dir = match resume {
+        Resume::Fresh => None,
+        Resume::Latest => checkpoint::latest(&cfg.out),
+        Resume::From(dir) if dir.join("state.json").is_file() => Some(dir.clone()),
+        Resume::From(dir) => {
+            return Err(Error::file(dir, "not a checkpoint folder (no state.json)"));
+        }
+    };
+    if let Some(dir) = dir {
         let (model, moments, state) = checkpoint::read(&dir, cfg)?;
         let mut opt = Adam::new(named_trainable(&model, cfg), params).map_err(ce)?;
         opt.load_state(&moments, state.step_t)

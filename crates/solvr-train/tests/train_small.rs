@@ -5,7 +5,7 @@
 //! only on pairs that can correspond.
 
 use solvr_train::synthetic::{ToyConfig, toy_town};
-use solvr_train::{Event, TrainConfig, train};
+use solvr_train::{Event, Resume, TrainConfig, train};
 use std::path::Path;
 
 fn config(out: &Path, epochs: usize) -> TrainConfig {
@@ -36,6 +36,15 @@ fn small_toy() -> ToyConfig {
 }
 
 fn run(cfg: &TrainConfig, resume: bool) -> solvr_train::Summary {
+    let resume = if resume {
+        Resume::Latest
+    } else {
+        Resume::Fresh
+    };
+    run_from(cfg, resume).unwrap()
+}
+
+fn run_from(cfg: &TrainConfig, resume: Resume) -> solvr_core::Result<solvr_train::Summary> {
     let toy = small_toy();
     let tr = vec![toy_town(1, &toy)];
     let val = vec![toy_town(1001, &toy)];
@@ -47,7 +56,6 @@ fn run(cfg: &TrainConfig, resume: bool) -> solvr_train::Summary {
             );
         }
     })
-    .unwrap()
 }
 
 #[test]
@@ -75,6 +83,27 @@ fn learns_and_resumes_bit_identically() {
     let a = std::fs::read(root.join("full/model.safetensors")).unwrap();
     let b = std::fs::read(part.join("model.safetensors")).unwrap();
     assert!(a == b, "resumed weights differ from the uninterrupted run");
+
+    // A checkpoint moved to another machine: other folders, same recipe, same weights. A
+    // changed recipe is refused.
+    let moved = root.join("moved");
+    let ckpt = moved.join("ckpt-0003");
+    std::fs::create_dir_all(&moved).unwrap();
+    std::fs::rename(part.join("ckpt-0003"), &ckpt).unwrap();
+    let mut cfg = config(&moved.join("out"), epochs + 1);
+    cfg.cache = moved.join("cache");
+    let mut changed = cfg.clone();
+    changed.lr *= 2.0;
+    let err = run_from(&changed, Resume::From(ckpt.clone())).unwrap_err();
+    assert!(
+        err.to_string().contains("different training config"),
+        "{err}"
+    );
+    let on = run_from(&cfg, Resume::From(ckpt)).unwrap();
+    assert_eq!(on.history.len(), epochs + 1);
+    assert_eq!(key(&on)[..epochs], key(&full)[..]);
+    let err = run_from(&cfg, Resume::From(root.join("nowhere"))).unwrap_err();
+    assert!(err.to_string().contains("not a checkpoint folder"), "{err}");
     let _ = std::fs::remove_dir_all(&root);
 }
 
@@ -163,7 +192,7 @@ fn memorises_its_training_anchors_in_deployed_mode() {
         &cfg,
         vec![set.clone()],
         vec![set.clone()],
-        false,
+        Resume::Fresh,
         &mut |_| {},
     )
     .unwrap();

@@ -1,4 +1,4 @@
-//! `solvr train --config FILE [--resume] [--json]`: trains both branches (solvr-train).
+//! `solvr train --config FILE [--resume | --resume-from CKPT] [--json]`: trains both branches (solvr-train).
 
 use anyhow::Context;
 use solvr_train::dataset::TrainSet;
@@ -10,8 +10,12 @@ pub struct Args {
     #[arg(long)]
     config: PathBuf,
     /// Continue from the latest checkpoint in the config's output folder.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "resume_from")]
     resume: bool,
+    /// Continue from this checkpoint folder (`ckpt-NNNN`, e.g. one committed between runs) into
+    /// the config's output folder; its recipe must be the config's, folders aside.
+    #[arg(long, value_name = "CKPT")]
+    resume_from: Option<PathBuf>,
     /// Print the summary as JSON.
     #[arg(long)]
     json: bool,
@@ -36,6 +40,10 @@ pub struct Args {
 
 pub fn run(args: Args) -> anyhow::Result<()> {
     let cfg = config(&args)?;
+    if let Some(dir) = &args.resume_from {
+        // Before the minutes the training sets take: a checkpoint of another recipe is refused.
+        solvr_train::checkpoint::read(dir, &cfg)?;
+    }
     let (train, val) = training_data(&cfg, &args.config)?;
     if args.prepare_only {
         for (role, sets) in [("train", &train), ("val", &val)] {
@@ -52,7 +60,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     let mut bar: Option<indicatif::ProgressBar> = None;
     let pair_on = cfg.loss_weights.lidar_pair > 0.0;
-    let summary = solvr_train::train(&cfg, train, val, args.resume, &mut |ev| {
+    let resume = match (&args.resume_from, args.resume) {
+        (Some(dir), _) => solvr_train::Resume::From(dir.clone()),
+        (None, true) => solvr_train::Resume::Latest,
+        (None, false) => solvr_train::Resume::Fresh,
+    };
+    let summary = solvr_train::train(&cfg, train, val, resume, &mut |ev| {
         on_event(ev, &mut bar, args.json, pair_on)
     })
     .with_context(|| format!("training with {}", args.config.display()))?;
