@@ -111,9 +111,16 @@ fn demo_rejects_an_even_window_before_simulating() {
 
 #[test]
 fn demo_tiny_town_with_the_committed_weights() {
-    // The default: the committed weights exist, so the demo uses them.
-    let (_dir, v) = tiny_demo(&[]);
+    // The default: the committed weights exist, so the demo uses them, with ScanContext beside
+    // them on the same submaps (whose cache it removes).
+    let (dir, v) = tiny_demo(&[]);
     assert_eq!(v["descriptors"], "learned", "{v}");
+    let rows = std::fs::read_to_string(dir.path().join("place_recognition.csv")).unwrap();
+    assert!(
+        rows.contains("learned") && rows.contains("scancontext"),
+        "{rows}"
+    );
+    assert!(!dir.path().join(".query-submaps").exists());
     assert!(f(&v, &["queries"]) >= 3.0, "{v}");
     for k in ["r1_5m", "r5_5m", "r1_20m", "r5_20m"] {
         let x = f(&v, &["recall", k]);

@@ -93,33 +93,33 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     } else {
         vec![Mode::Bayes]
     };
-    let mut reports: Vec<solvr_eval::EvalReport> = solvr_eval::run(
-        &Plan {
-            map: &mapping,
-            query: &query,
-            same: false,
-            true_depth: None,
-            setup: Setup {
-                descriptors,
-                model: weights.as_deref(),
-                keypoints: args.keypoints,
-                modes: &modes,
-                registrations: &registrations(&args),
-                settings: &solvr_localize::Settings::default(),
-                window: Some(args.window.unwrap_or(window)),
-                split_seconds: None,
-                max_query_frames: None,
-                query_source: QuerySource::Stereo,
-                fov_crop: true,
-                cache: None,
-                comprehensive: true,
-            },
-        },
-        &Bars::new(false),
-    )?
-    .into_iter()
-    .map(|e| e.report)
-    .collect();
+    let out = out_dir(&args);
+    // The baseline below reuses the query submaps instead of fusing them a second time.
+    let cache = out.join(".query-submaps");
+    let runs = Runs {
+        mapping: &mapping,
+        query: &query,
+        window: args.window.unwrap_or(window),
+        cache: &cache,
+    };
+    let result = (|| -> anyhow::Result<Vec<solvr_eval::EvalReport>> {
+        let registrations = registrations(&args);
+        let mut reports = runs.evaluate(&Setup {
+            model: weights.as_deref(),
+            keypoints: args.keypoints,
+            modes: &modes,
+            registrations: &registrations,
+            ..runs.setup(descriptors)
+        })?;
+        if descriptors == DescriptorKind::Learned {
+            // ScanContext beside the learned descriptors, on the same submaps and scans: what
+            // the network has to beat (its paper's baseline; BENCHMARK.md, "Learned descriptors").
+            reports.extend(runs.evaluate(&runs.setup(DescriptorKind::ScanContext))?);
+        }
+        Ok(reports)
+    })();
+    let _ = std::fs::remove_dir_all(&cache);
+    let mut reports = result?;
     // The main table row is the paper's configuration (bayes, spectral) whatever the order.
     if let Some(k) = reports
         .iter()
@@ -128,12 +128,61 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let main = reports.remove(k);
         reports.insert(0, main);
     }
-    write_and_print(&args, &reports)?;
+    write_and_print(&out, &reports)?;
     println!("demo finished in {:.0} s", t0.elapsed().as_secs_f64());
     if args.json {
         println!("{}", serde_json::to_string(&reports[0])?);
     }
     Ok(())
+}
+
+/// The demo's two runs through its town, and what every evaluation of them shares.
+struct Runs<'a> {
+    mapping: &'a solvr_sim::SimSequence,
+    query: &'a solvr_sim::SimSequence,
+    window: usize,
+    cache: &'a std::path::Path,
+}
+
+impl Runs<'_> {
+    /// The bayes submaps with spectral registration and `descriptors`' defaults; the caller
+    /// overrides what differs.
+    fn setup(&self, descriptors: DescriptorKind) -> Setup<'static> {
+        Setup {
+            descriptors,
+            model: None,
+            keypoints: None,
+            modes: &[Mode::Bayes],
+            registrations: &[solvr_localize::Method::Spectral],
+            settings: default_settings(),
+            window: Some(self.window),
+            split_seconds: None,
+            max_query_frames: None,
+            query_source: QuerySource::Stereo,
+            fov_crop: true,
+            cache: Some(self.cache.to_path_buf()),
+            comprehensive: true,
+        }
+    }
+
+    fn evaluate(&self, setup: &Setup) -> anyhow::Result<Vec<solvr_eval::EvalReport>> {
+        let plan = Plan {
+            map: self.mapping,
+            query: self.query,
+            same: false,
+            true_depth: None,
+            setup: setup.clone(),
+        };
+        Ok(solvr_eval::run(&plan, &Bars::new(false))?
+            .into_iter()
+            .map(|e| e.report)
+            .collect())
+    }
+}
+
+fn default_settings() -> &'static solvr_localize::Settings {
+    static SETTINGS: std::sync::OnceLock<solvr_localize::Settings> = std::sync::OnceLock::new();
+    SETTINGS.get_or_init(solvr_localize::Settings::default)
 }
 
 fn town(blocks: usize) -> TownConfig {
@@ -197,18 +246,25 @@ fn registrations(args: &Args) -> Vec<solvr_localize::Method> {
     }
 }
 
-/// Tables and plots into `--out` (the repository's target/ when the binary runs from its
-/// build tree, else ./solvr-demo), and the tables on stdout.
-fn write_and_print(args: &Args, reports: &[solvr_eval::EvalReport]) -> anyhow::Result<()> {
-    let out = args.out.clone().unwrap_or_else(|| {
+/// `--out`, or the repository's target/solvr-demo when the binary runs from its build tree,
+/// else ./solvr-demo.
+fn out_dir(args: &Args) -> PathBuf {
+    args.out.clone().unwrap_or_else(|| {
         let repo = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../target");
         if repo.is_dir() {
             repo.join("solvr-demo")
         } else {
             PathBuf::from("solvr-demo")
         }
-    });
-    let files = solvr_eval::write_outputs(&out, reports)?;
+    })
+}
+
+/// Tables and plots into `out`, and the tables on stdout.
+fn write_and_print(
+    out: &std::path::Path,
+    reports: &[solvr_eval::EvalReport],
+) -> anyhow::Result<()> {
+    let files = solvr_eval::write_outputs(out, reports)?;
     println!();
     print_tables(reports);
     println!("plots and tables:");
