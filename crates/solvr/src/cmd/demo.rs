@@ -101,6 +101,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         query: &query,
         window: args.window.unwrap_or(window),
         cache: &cache,
+        settings: solvr_localize::Settings::default(),
     };
     let result = (|| -> anyhow::Result<Vec<solvr_eval::EvalReport>> {
         let registrations = registrations(&args);
@@ -142,19 +143,20 @@ struct Runs<'a> {
     query: &'a solvr_sim::SimSequence,
     window: usize,
     cache: &'a std::path::Path,
+    settings: solvr_localize::Settings,
 }
 
 impl Runs<'_> {
     /// The bayes submaps with spectral registration and `descriptors`' defaults; the caller
     /// overrides what differs.
-    fn setup(&self, descriptors: DescriptorKind) -> Setup<'static> {
+    fn setup(&self, descriptors: DescriptorKind) -> Setup<'_> {
         Setup {
             descriptors,
             model: None,
             keypoints: None,
             modes: &[Mode::Bayes],
             registrations: &[solvr_localize::Method::Spectral],
-            settings: default_settings(),
+            settings: &self.settings,
             window: Some(self.window),
             split_seconds: None,
             max_query_frames: None,
@@ -178,11 +180,6 @@ impl Runs<'_> {
             .map(|e| e.report)
             .collect())
     }
-}
-
-fn default_settings() -> &'static solvr_localize::Settings {
-    static SETTINGS: std::sync::OnceLock<solvr_localize::Settings> = std::sync::OnceLock::new();
-    SETTINGS.get_or_init(solvr_localize::Settings::default)
 }
 
 fn town(blocks: usize) -> TownConfig {
