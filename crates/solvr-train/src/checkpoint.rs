@@ -28,6 +28,26 @@ pub fn latest(out: &Path) -> Option<PathBuf> {
     dir.join("state.json").is_file().then_some(dir)
 }
 
+/// A checkpoint's run state alone, refused as [`read`] refuses it: checks a checkpoint without
+/// loading its model and optimiser moments.
+pub fn read_state(dir: &Path, cfg: &TrainConfig) -> Result<State> {
+    let spath = dir.join("state.json");
+    if !spath.is_file() {
+        return Err(Error::file(dir, "not a checkpoint folder (no state.json)"));
+    }
+    let bytes = std::fs::read(&spath).map_err(|e| Error::io(&spath, e))?;
+    let mut state: State = serde_json::from_slice(&bytes)
+        .map_err(|e| Error::parse(&spath, e.line(), e.to_string()))?;
+    if !same_recipe(&state.config, cfg) {
+        return Err(Error::file(
+            &spath,
+            "checkpoint was written with a different training config",
+        ));
+    }
+    state.config = cfg.clone();
+    Ok(state)
+}
+
 /// `a` and `b` train the same weights up to their epoch counts.
 fn same_recipe(a: &TrainConfig, b: &TrainConfig) -> bool {
     let mut a = a.clone();
@@ -65,17 +85,7 @@ pub fn write(out: &Path, model: &Model, opt: &Adam, state: &State) -> Result<()>
 /// on the machine that wrote it, not what was trained, so a committed checkpoint resumes on
 /// another machine. The state carries `cfg` from here on.
 pub fn read(dir: &Path, cfg: &TrainConfig) -> Result<(Model, HashMap<String, Tensor>, State)> {
-    let spath = dir.join("state.json");
-    let bytes = std::fs::read(&spath).map_err(|e| Error::io(&spath, e))?;
-    let mut state: State = serde_json::from_slice(&bytes)
-        .map_err(|e| Error::parse(&spath, e.line(), e.to_string()))?;
-    if !same_recipe(&state.config, cfg) {
-        return Err(Error::file(
-            &spath,
-            "checkpoint was written with a different training config",
-        ));
-    }
-    state.config = cfg.clone();
+    let state = read_state(dir, cfg)?;
     let model = Model::load(&dir.join("model.safetensors"))?;
     let optim = dir.join("optim.safetensors");
     let moments = candle_core::safetensors::load(&optim, &Device::Cpu)

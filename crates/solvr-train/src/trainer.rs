@@ -268,8 +268,8 @@ pub enum Resume {
     From(PathBuf),
 }
 
-/// Trains from `cfg` on `train` (validating on `val`), starting where `resume` says. Writes `out/model.safetensors` (+ `.json`) and
-/// `out/summary.json`; returns the summary.
+/// Trains from `cfg` on `train` (validating on `val`), starting where `resume` says. Writes
+/// `out/model.safetensors` (+ `.json`) and `out/summary.json`; returns the summary.
 pub fn train(
     cfg: &TrainConfig,
     train: Vec<TrainSet>,
@@ -364,10 +364,7 @@ fn start(cfg: &TrainConfig, val: &[TrainSet], resume: &Resume) -> Result<(Model,
     let dir = match resume {
         Resume::Fresh => None,
         Resume::Latest => checkpoint::latest(&cfg.out),
-        Resume::From(dir) if dir.join("state.json").is_file() => Some(dir.clone()),
-        Resume::From(dir) => {
-            return Err(Error::file(dir, "not a checkpoint folder (no state.json)"));
-        }
+        Resume::From(dir) => Some(dir.clone()),
     };
     if let Some(dir) = dir {
         let (model, moments, state) = checkpoint::read(&dir, cfg)?;

@@ -1,4 +1,5 @@
-//! `solvr train --config FILE [--resume | --resume-from CKPT] [--json]`: trains both branches (solvr-train).
+//! `solvr train --config FILE [--resume | --resume-from CKPT] [--json]`: trains both branches
+//! (solvr-train).
 
 use anyhow::Context;
 use solvr_train::dataset::TrainSet;
@@ -42,7 +43,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let cfg = config(&args)?;
     if let Some(dir) = &args.resume_from {
         // Before the minutes the training sets take: a checkpoint of another recipe is refused.
-        solvr_train::checkpoint::read(dir, &cfg)?;
+        solvr_train::checkpoint::read_state(dir, &cfg)?;
     }
     let (train, val) = training_data(&cfg, &args.config)?;
     if args.prepare_only {
