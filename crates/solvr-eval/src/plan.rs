@@ -137,6 +137,19 @@ fn build_db(
     Ok((db, t.elapsed().as_secs_f64()))
 }
 
+/// Stereo split into the row bands the training sets use when the settings leave the count to
+/// the thread pool: band seams change a few rows of depth, so with one band per thread the
+/// query submaps, and every figure of an evaluation, depended on how many threads ran it (town
+/// 401: 1,277 Comprehensive pairs on one thread, 1,280 on two; R@1 at 5 m 7.1 against 10.7 %),
+/// and a cache built on one thread count was read back on another as if equal.
+fn reproducible(stereo: &solvr_stereo::SgmConfig) -> solvr_stereo::SgmConfig {
+    let mut s = stereo.clone();
+    if s.bands == 0 {
+        s.bands = solvr_stereo::REPRODUCIBLE_BANDS;
+    }
+    s
+}
+
 /// The queries of one mode: stereo submaps (from the cache when it has them) or LiDAR scans.
 fn queries(
     p: &Plan,
@@ -147,6 +160,7 @@ fn queries(
     if p.setup.query_source == QuerySource::Lidar {
         return pooled::lidar_queries(p.query, q, 2.0);
     }
+    let stereo = reproducible(&p.setup.settings.stereo);
     let make = || {
         obs.start(&format!("{} submaps", cfg.mode), q.len());
         let subs = match p.true_depth {
@@ -155,7 +169,7 @@ fn queries(
                 true_depth_submaps(sim, q.clone(), max, cfg, &|k| obs.progress(k + 1))
             }
             None => {
-                let sgm = Sgm::new(p.setup.settings.stereo.clone());
+                let sgm = Sgm::new(stereo.clone());
                 SubmapStream::from_sequence(p.query, q.clone(), &sgm, cfg, &|k| obs.progress(k + 1))
             }
         };
@@ -166,7 +180,7 @@ fn queries(
         return make();
     };
     let mut key = serde_json::json!({
-        "query": p.query.name(), "frames": [q.start, q.end], "submap": cfg, "sgm": p.setup.settings.stereo,
+        "query": p.query.name(), "frames": [q.start, q.end], "submap": cfg, "sgm": stereo,
         "layout": "posed",
     });
     if p.true_depth.is_some() {

@@ -237,6 +237,7 @@ impl Pairs<'_> {
         let est = self
             .reg
             .register(
+                self.db.describer.kind,
                 &self.d.places[q],
                 self.db.keypoints(j),
                 self.db.structure(j),

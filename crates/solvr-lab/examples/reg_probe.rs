@@ -61,7 +61,7 @@ fn main() -> anyhow::Result<()> {
         let ps = describer.place(&s.cloud, Branch::Submap)?;
         let pt = describer.place(&scan.cloud, Branch::Lidar)?;
         let (rs, rt) = (&ps.keypoints, &pt.keypoints);
-        let pairs = solvr_reg::correspondences(rs, rt, true);
+        let pairs = spectral.solver_for(describer.kind()).pairs(rs, rt);
         let m = gt.to_homogeneous().cast::<f32>();
         let gt_in = pairs
             .iter()
@@ -92,15 +92,15 @@ fn main() -> anyhow::Result<()> {
             Err(_) => "   fail        ".into(),
         };
         let a = fmt(
-            &spectral.register(&ps, pt.keypoints.view(), &pt.structure),
+            &spectral.register(describer.kind(), &ps, pt.keypoints.view(), &pt.structure),
             &mut ok_s,
         );
         let b = fmt(
-            &ransac.register(&ps, pt.keypoints.view(), &pt.structure),
+            &ransac.register(describer.kind(), &ps, pt.keypoints.view(), &pt.structure),
             &mut ok_r,
         );
         let c = fmt(
-            &csm.register(&ps, pt.keypoints.view(), &pt.structure),
+            &csm.register(describer.kind(), &ps, pt.keypoints.view(), &pt.structure),
             &mut ok_c,
         );
         n += 1;

@@ -11,7 +11,8 @@
 //!
 //! Descriptors sit behind [`Describer`]: [`Classical`] (ScanContext + FPFH keypoints) before a
 //! trained model exists, [`Learned`] (`solvr_net::Model::describe`) afterwards. Nothing
-//! downstream knows which one it got.
+//! downstream knows which one it got, but the registration's correspondence rule
+//! (`RegistrationConfig::learned`).
 
 pub mod agreement;
 pub mod describer;
@@ -26,7 +27,7 @@ pub use agreement::{Agreement, RunVerdict, agreeing, along_the_run, consensus};
 pub use describer::{Classical, Describer, Learned, Place, make_describer};
 pub use localizer::{Localization, Localizer};
 pub use map::build_map;
-pub use registration::{MAX_CANDIDATES, Method, RegistrationConfig};
+pub use registration::{LearnedMatching, MAX_CANDIDATES, Method, RegistrationConfig};
 pub use settings::Settings;
 pub use stream::{Fusion, SubmapStream};
 pub use timings::{StageTime, Timings};

@@ -98,7 +98,12 @@ impl Localizer<'_> {
     fn candidate(&self, place: &Place, rank: usize, entry: usize) -> Candidate {
         let registration = self
             .registration
-            .register(place, self.db.keypoints(entry), self.db.structure(entry))
+            .register(
+                self.db.describer.kind,
+                place,
+                self.db.keypoints(entry),
+                self.db.structure(entry),
+            )
             .map_err(|e| e.to_string());
         let verdict = registration.as_ref().ok().map(|r| {
             let t = &r.target_from_source;

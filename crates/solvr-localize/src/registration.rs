@@ -5,8 +5,9 @@ use crate::agreement::Agreement;
 use crate::describer::Place;
 use serde::{Deserialize, Serialize};
 use solvr_core::{Iso3, Result};
-use solvr_place::KeypointsRef;
+use solvr_place::{DescriptorKind, KeypointsRef};
 use solvr_reg::{RegResult, Solver, Verdict, VerifyConfig};
+use std::borrow::Cow;
 use std::time::Instant;
 
 /// The registration a localiser runs: solvr-reg's methods on the map's stored keypoints.
@@ -29,6 +30,8 @@ pub struct RegistrationConfig {
     /// matches are mostly outliers across modalities.
     #[serde(flatten)]
     pub solver: Solver,
+    /// How learned keypoints are paired and scored, where FPFH's follow `solver`.
+    pub learned: LearnedMatching,
     /// How a registered pose is judged: the same test whatever the method produced it.
     pub verify: VerifyConfig,
     /// How many estimates along the run must agree with a pose for it to be accepted.
@@ -40,13 +43,54 @@ impl Default for RegistrationConfig {
         Self {
             candidates: 25,
             solver: Solver::default(),
+            learned: LearnedMatching::default(),
             verify: VerifyConfig::default(),
             agreement: Agreement::default(),
         }
     }
 }
 
+/// The correspondence rule and consistency scale of learned keypoints. A stereo submap's
+/// learned keypoints miss their LiDAR partners more often, and by more, than FPFH's miss theirs
+/// between two scans: on the selection towns (201, 202, 301, 302; 4,344 cross-modal
+/// Comprehensive pairs, committed weights) each keypoint with its nearest both ways at d_thr 1 m
+/// registers 36.8 % of the pairs against 27.5 % for mutual matches at 0.5 m, while FPFH loses
+/// with the both-ways rule (0.1 against 0.3 %; docs/DESIGN.md, stage 5).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct LearnedMatching {
+    /// Each keypoint paired with its this many nearest on the other side, both ways
+    /// ([`solvr_reg::knn_correspondences`]); 0: the solver's rule (`mutual`).
+    pub neighbours: usize,
+    /// The distance scale of learned keypoints' matches, m: spectral matching's
+    /// length-consistency d_thr, and RANSAC's inlier distance so the baseline has the same.
+    pub d_thr: f32,
+}
+
+impl Default for LearnedMatching {
+    fn default() -> Self {
+        Self {
+            neighbours: 1,
+            d_thr: 1.0,
+        }
+    }
+}
+
 impl RegistrationConfig {
+    /// The solver for keypoints of `kind`: `solver`, with `learned`'s rule for learned ones.
+    pub fn solver_for(&self, kind: DescriptorKind) -> Cow<'_, Solver> {
+        if kind != DescriptorKind::Learned {
+            return Cow::Borrowed(&self.solver);
+        }
+        let mut s = self.solver.clone();
+        if self.learned.neighbours > 0 {
+            s.neighbours = Some(self.learned.neighbours);
+        }
+        s.spectral.d_thr = self.learned.d_thr;
+        s.ransac.inlier_dist = self.learned.d_thr;
+        Cow::Owned(s)
+    }
+
     /// How many retrievals are registered: `candidates` within 1..=`MAX_CANDIDATES`.
     pub fn shortlist(&self) -> usize {
         self.candidates.clamp(1, MAX_CANDIDATES)
@@ -78,21 +122,23 @@ impl RegistrationConfig {
 }
 
 impl RegistrationConfig {
-    /// `target_from_source` of a query place and a map entry (its keypoints and structure
-    /// points): from descriptor correspondences (docs/DESIGN.md, stage 5), or by correlative matching.
+    /// `target_from_source` of a query place and a map entry (its keypoints, described as
+    /// `kind`, and structure points): from descriptor correspondences (docs/DESIGN.md, stage 5),
+    /// or by correlative matching.
     pub fn register(
         &self,
+        kind: DescriptorKind,
         source: &Place,
         target: KeypointsRef<'_>,
         target_structure: &[[f32; 3]],
     ) -> Result<RegResult> {
         let t = Instant::now();
-        let solver = &self.solver;
+        let solver = self.solver_for(kind);
         if solver.method == Method::Csm {
             return solvr_reg::csm(&source.structure, target_structure, &solver.csm);
         }
         let s = source.keypoints.view();
-        let pairs = solvr_reg::correspondences(s, target, solver.mutual);
+        let pairs = solver.pairs(s, target);
         let (a, b) = solvr_reg::paired_points(s, target, &pairs);
         let mut r = solver.solve_pairs(&a, &b)?;
         // Correspondence search is part of registration time, as in the paper's figure.
@@ -114,5 +160,32 @@ impl RegistrationConfig {
             target_from_source,
             &self.verify,
         )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn learned_keypoints_are_matched_by_their_own_rule() {
+        let reg = RegistrationConfig::default();
+        let fpfh = reg.solver_for(DescriptorKind::ScanContext);
+        assert_eq!(*fpfh, Solver::default());
+        assert!(fpfh.mutual && fpfh.neighbours.is_none());
+        let learned = reg.solver_for(DescriptorKind::Learned);
+        assert_eq!(learned.neighbours, Some(1));
+        assert_eq!(learned.spectral.d_thr, 1.0);
+        assert_eq!(learned.ransac.inlier_dist, 1.0);
+        assert_eq!(learned.method, reg.solver.method);
+        // neighbours = 0 gives learned keypoints the solver's rule back, at their own scale.
+        let back = RegistrationConfig {
+            learned: LearnedMatching {
+                neighbours: 0,
+                d_thr: 0.5,
+            },
+            ..RegistrationConfig::default()
+        };
+        assert_eq!(*back.solver_for(DescriptorKind::Learned), back.solver);
     }
 }

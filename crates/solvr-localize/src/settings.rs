@@ -72,6 +72,14 @@ impl Settings {
                 ));
             }
         }
+        let d = settings.registration.learned.d_thr;
+        if !(d.is_finite() && d > 0.0) {
+            let key = "registration.learned.d_thr";
+            return Err(format!(
+                "line {}: {key} must be a finite distance > 0, not {d}",
+                line_of(text, key)
+            ));
+        }
         let n = settings.registration.candidates;
         if !(1..=MAX_CANDIDATES).contains(&n) {
             let key = "registration.candidates";
@@ -166,6 +174,11 @@ mod tests {
         assert_eq!(s.submap, SubmapConfig::default());
         assert!(s.gives("registration.method") && s.gives("registration.verify.min_fit"));
         assert!(!s.gives("submap.mode"));
+        let s = Settings::parse("[registration.learned]\nneighbours = 0\n").unwrap();
+        assert_eq!(s.registration.learned.neighbours, 0);
+        assert_eq!(s.registration.learned.d_thr, 1.0);
+        let e = Settings::parse("[registration.learned]\nd_thr = -1.0\n").unwrap_err();
+        assert!(e.contains("line 2") && e.contains("learned.d_thr"), "{e}");
     }
 
     #[test]

@@ -310,6 +310,69 @@ pub fn correspondences<'a, 'b>(
     mutual_pairs(src.desc, dst.desc, src.dim)
 }
 
+/// (source index, target index) pairs: each source keypoint with its `k` nearest target
+/// keypoints in descriptor space and each target keypoint with its `k` nearest source keypoints,
+/// the union, sorted. Cross-modal descriptors put the true match second or third often enough
+/// that the one nearest (let alone mutual) pair drops most inliers, and spectral matching
+/// tolerates the extra outliers (docs/DESIGN.md, stage 5). `k` = 1 is the one-way union both
+/// ways; empty under the conditions of [`correspondences`].
+pub fn knn_correspondences<'a, 'b>(
+    src: impl Into<KeypointsRef<'a>>,
+    dst: impl Into<KeypointsRef<'b>>,
+    k: usize,
+) -> Vec<(usize, usize)> {
+    let (src, dst) = (src.into(), dst.into());
+    if k == 0
+        || src.is_empty()
+        || dst.is_empty()
+        || src.dim != dst.dim
+        || !src.is_consistent()
+        || !dst.is_consistent()
+    {
+        return Vec::new();
+    }
+    let fwd = k_nearest_rows(src.desc, dst.desc, src.dim, k);
+    let bwd = k_nearest_rows(dst.desc, src.desc, src.dim, k);
+    let mut pairs: Vec<(usize, usize)> = fwd
+        .into_iter()
+        .enumerate()
+        .flat_map(|(i, js)| js.into_iter().map(move |j| (i, j)))
+        .chain(
+            bwd.into_iter()
+                .enumerate()
+                .flat_map(|(j, is)| is.into_iter().map(move |i| (i, j))),
+        )
+        .collect();
+    pairs.sort_unstable();
+    pairs.dedup();
+    pairs
+}
+
+/// For every row of `queries`, the indices of its `k` nearest rows of `base` in L2, nearest
+/// first, ties to the lower index (parallel over queries; a plain scan, as the keypoint sets it
+/// serves hold hundreds of rows).
+fn k_nearest_rows(queries: &[f32], base: &[f32], dim: usize, k: usize) -> Vec<Vec<usize>> {
+    let rows: Vec<&[f32]> = base.chunks_exact(dim).collect();
+    queries
+        .par_chunks_exact(dim)
+        .map(|q| {
+            let mut d: Vec<(f32, usize)> = rows
+                .iter()
+                .enumerate()
+                .map(|(j, r)| (q.iter().zip(*r).map(|(a, b)| (a - b) * (a - b)).sum(), j))
+                .collect();
+            let k = k.min(d.len());
+            let by = |a: &(f32, usize), b: &(f32, usize)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
+            if k < d.len() {
+                d.select_nth_unstable_by(k - 1, by);
+                d.truncate(k);
+            }
+            d.sort_unstable_by(by);
+            d.into_iter().map(|(_, j)| j).collect()
+        })
+        .collect()
+}
+
 /// The paired coordinate arrays the solvers take.
 pub fn paired_points<'a, 'b>(
     src: impl Into<KeypointsRef<'a>>,
@@ -360,6 +423,38 @@ mod tests {
         let (a, b) = (random_kp(&mut rng, 5, 33), random_kp(&mut rng, 5, 32));
         assert!(correspondences(&a, &b, false).is_empty());
         assert!(correspondences(&a, &Keypoints::default(), false).is_empty());
+    }
+
+    #[test]
+    fn knn_pairs_are_the_k_nearest_both_ways() {
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let (a, b) = (random_kp(&mut rng, 30, 16), random_kp(&mut rng, 45, 16));
+        let d = |i: usize, j: usize| {
+            (0..16)
+                .map(|x| (a.row(i)[x] - b.row(j)[x]).powi(2))
+                .sum::<f32>()
+        };
+        let pairs = knn_correspondences(&a, &b, 3);
+        let mut want = Vec::new();
+        for i in 0..30 {
+            let mut js: Vec<usize> = (0..45).collect();
+            js.sort_by(|&x, &y| d(i, x).total_cmp(&d(i, y)));
+            want.extend(js[..3].iter().map(|&j| (i, j)));
+        }
+        for j in 0..45 {
+            let mut is: Vec<usize> = (0..30).collect();
+            is.sort_by(|&x, &y| d(x, j).total_cmp(&d(y, j)));
+            want.extend(is[..3].iter().map(|&i| (i, j)));
+        }
+        want.sort_unstable();
+        want.dedup();
+        assert_eq!(pairs, want);
+        // Every mutual pair is among them, and k beyond the set's size keeps every pair.
+        for p in correspondences(&a, &b, true) {
+            assert!(pairs.binary_search(&p).is_ok());
+        }
+        assert_eq!(knn_correspondences(&a, &b, 100).len(), 30 * 45);
+        assert!(knn_correspondences(&a, &b, 0).is_empty());
     }
 
     #[test]

@@ -23,7 +23,7 @@ mod spfh;
 pub mod synth;
 pub mod verify;
 
-pub use corr::{correspondences, paired_points, top_n_by_saliency};
+pub use corr::{correspondences, knn_correspondences, paired_points, top_n_by_saliency};
 pub use csm::{CsmConfig, csm, structure_points};
 pub use kabsch::weighted_kabsch;
 pub use solvr_core::{Keypoints, KeypointsRef};

@@ -5,7 +5,8 @@ use crate::csm::{CsmConfig, csm};
 use crate::fpfh::{FpfhConfig, fpfh_keypoints};
 use crate::icp::{IcpConfig, icp};
 use crate::{
-    RansacConfig, RegResult, SpectralConfig, correspondences, paired_points, ransac, spectral,
+    KeypointsRef, RansacConfig, RegResult, SpectralConfig, correspondences, knn_correspondences,
+    paired_points, ransac, spectral,
 };
 use serde::{Deserialize, Serialize};
 use solvr_core::voxel::voxel_downsample;
@@ -54,8 +55,11 @@ impl std::fmt::Display for Method {
 #[serde(default)]
 pub struct Solver {
     pub method: Method,
-    /// Keep only mutual nearest neighbours in descriptor space.
+    /// Keep only mutual nearest neighbours in descriptor space (without `neighbours`).
     pub mutual: bool,
+    /// Pair each keypoint with its this many nearest on the other side, both ways
+    /// ([`crate::knn_correspondences`]), instead of the nearest one way (`mutual` or not).
+    pub neighbours: Option<usize>,
     pub spectral: SpectralConfig,
     pub ransac: RansacConfig,
     pub csm: CsmConfig,
@@ -67,6 +71,7 @@ impl Default for Solver {
         Self {
             method: Method::Spectral,
             mutual: true,
+            neighbours: None,
             spectral: SpectralConfig::default(),
             ransac: RansacConfig::default(),
             csm: CsmConfig::default(),
@@ -76,6 +81,18 @@ impl Default for Solver {
 }
 
 impl Solver {
+    /// The descriptor correspondences this solver registers: (source, target) index pairs.
+    pub fn pairs<'a, 'b>(
+        &self,
+        src: impl Into<KeypointsRef<'a>>,
+        dst: impl Into<KeypointsRef<'b>>,
+    ) -> Vec<(usize, usize)> {
+        match self.neighbours {
+            Some(k) => knn_correspondences(src, dst, k),
+            None => correspondences(src, dst, self.mutual),
+        }
+    }
+
     /// `target_from_source` from paired points (`a[i]` ↔ `b[i]`): RANSAC or spectral matching,
     /// by the method (csm registers without correspondences and is not solved here).
     pub fn solve_pairs(&self, a: &[[f32; 3]], b: &[[f32; 3]]) -> Result<RegResult> {
@@ -147,7 +164,7 @@ fn solve_fpfh(
     );
     let features_ms = ms_since(t0);
     let t1 = Instant::now();
-    let pairs = correspondences(&ks, &kt, cfg.solver.mutual);
+    let pairs = cfg.solver.pairs(&ks, &kt);
     let (a, b) = paired_points(&ks, &kt, &pairs);
     let matching_ms = ms_since(t1);
     let t2 = Instant::now();

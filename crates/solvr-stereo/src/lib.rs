@@ -12,6 +12,10 @@ pub mod speckle;
 pub use census::CensusWindow;
 pub use depth::{SigmaModel, disparity_to_depth};
 
+/// The band count for depth that must not depend on the machine (training sets, evaluation):
+/// two, so a two-core machine still splits each frame across its cores.
+pub const REPRODUCIBLE_BANDS: usize = 2;
+
 use serde::{Deserialize, Serialize};
 use solvr_core::{Calibration, DepthImage, Gray8, Result, invalid};
 
@@ -78,7 +82,8 @@ pub struct SgmConfig {
     pub speckle_range: f32,
     pub subpixel: Subpixel,
     /// Row bands processed in parallel; 0 = one per rayon thread (then the few rows at band
-    /// seams differ slightly between thread counts; set it for bit-identical results).
+    /// seams differ slightly between thread counts; set it for bit-identical results, as the
+    /// training sets and the evaluation do with [`REPRODUCIBLE_BANDS`]).
     pub bands: usize,
     /// Rows of path warm-up before a band that does not start at an image edge.
     pub warmup_rows: usize,

@@ -297,7 +297,7 @@ fn run_submaps(
 /// band per rayon thread, changes the rows at the band seams).
 pub fn training_sgm() -> SgmConfig {
     SgmConfig {
-        bands: 2,
+        bands: solvr_stereo::REPRODUCIBLE_BANDS,
         ..SgmConfig::default()
     }
 }

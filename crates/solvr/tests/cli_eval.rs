@@ -218,6 +218,37 @@ fn eval_pools_simulated_towns_with_lidar_queries() {
     );
 }
 
+/// An evaluation's figures do not depend on how many threads ran it: stereo splits each frame
+/// into a fixed number of row bands, not one per thread, whose seams change a few rows of depth
+/// (and with them the submaps, their partial boundaries and every figure downstream).
+#[test]
+fn eval_gives_the_same_figures_on_one_thread_and_two() {
+    let run = |threads: &str| {
+        let cache = tempfile::tempdir().unwrap();
+        let v = json_of(
+            solvr()
+                .env("RAYON_NUM_THREADS", threads)
+                .args(["eval", "--sim-seeds", "3", "--sim-frames", "60"])
+                .args(["--descriptors", "scancontext", "--window", "3"])
+                .args(["--registration", "spectral", "--candidates", "1"])
+                .args(["--no-comprehensive", "--json", "--cache"])
+                .arg(cache.path()),
+        );
+        let pairs: Vec<String> = (v["localisation_pairs"].as_array().unwrap().iter())
+            .map(|p| {
+                format!(
+                    "{} {} {} {} {}",
+                    p["query"], p["db"], p["rre_deg"], p["rte_m"], p["confidence"]
+                )
+            })
+            .collect();
+        (v["queries"].clone(), v["recall"].clone(), pairs)
+    };
+    let (one, two) = (run("1"), run("2"));
+    assert!(!one.2.is_empty(), "{one:?}");
+    assert_eq!(one, two);
+}
+
 /// `--candidates N` registers each query's N nearest map scans and answers with the best fit
 /// (`recall.answer_r1_5m`, each answer's `rank`); `--no-comprehensive` leaves the
 /// Comprehensive setup out.
