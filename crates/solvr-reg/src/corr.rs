@@ -295,12 +295,7 @@ pub fn correspondences<'a, 'b>(
     mutual: bool,
 ) -> Vec<(usize, usize)> {
     let (src, dst) = (src.into(), dst.into());
-    if src.is_empty()
-        || dst.is_empty()
-        || src.dim != dst.dim
-        || !src.is_consistent()
-        || !dst.is_consistent()
-    {
+    if !matchable(&src, &dst) {
         return Vec::new();
     }
     if !mutual {
@@ -310,25 +305,27 @@ pub fn correspondences<'a, 'b>(
     mutual_pairs(src.desc, dst.desc, src.dim)
 }
 
+/// Both sides hold keypoints whose arrays agree, with descriptors of one dimension.
+fn matchable(src: &KeypointsRef<'_>, dst: &KeypointsRef<'_>) -> bool {
+    !src.is_empty()
+        && !dst.is_empty()
+        && src.dim == dst.dim
+        && src.is_consistent()
+        && dst.is_consistent()
+}
+
 /// (source index, target index) pairs: each source keypoint with its `k` nearest target
 /// keypoints in descriptor space and each target keypoint with its `k` nearest source keypoints,
-/// the union, sorted. Cross-modal descriptors put the true match second or third often enough
-/// that the one nearest (let alone mutual) pair drops most inliers, and spectral matching
-/// tolerates the extra outliers (docs/DESIGN.md, stage 5). `k` = 1 is the one-way union both
-/// ways; empty under the conditions of [`correspondences`].
+/// the union, sorted. With `k` = 1 it keeps the true matches the mutual check drops when a
+/// cross-modal keypoint's partner is nearest one way only (docs/DESIGN.md, "Correspondences");
+/// empty when `k` = 0 and under the conditions of [`correspondences`].
 pub fn knn_correspondences<'a, 'b>(
     src: impl Into<KeypointsRef<'a>>,
     dst: impl Into<KeypointsRef<'b>>,
     k: usize,
 ) -> Vec<(usize, usize)> {
     let (src, dst) = (src.into(), dst.into());
-    if k == 0
-        || src.is_empty()
-        || dst.is_empty()
-        || src.dim != dst.dim
-        || !src.is_consistent()
-        || !dst.is_consistent()
-    {
+    if k == 0 || !matchable(&src, &dst) {
         return Vec::new();
     }
     let fwd = k_nearest_rows(src.desc, dst.desc, src.dim, k);
