@@ -282,6 +282,17 @@ fn eval_answers_with_the_best_fitting_candidate() {
         .unwrap();
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("1..=100"));
+    // A mode ablation over towns is refused at once, not cut to its first mode.
+    let out = solvr()
+        .args(["eval", "--sim-seeds", "3", "--mode", "bayes,naive"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        err.contains("--mode") && err.trim().lines().count() == 1,
+        "{err}"
+    );
 }
 
 /// `--model` alone selects the learned descriptors: what a user with trained weights types.

@@ -75,8 +75,8 @@ pub struct Args {
     /// weights' 128).
     #[arg(long, value_parser = super::range::within(1usize, 10_000))]
     pub keypoints: Option<usize>,
-    /// Submap mode(s), comma-separated for an ablation: bayes, naive, single. Default: the
-    /// settings file's mode, else bayes.
+    /// Submap mode(s), comma-separated for an ablation: bayes, naive, single (one with
+    /// --sim-seeds). Default: the settings file's mode, else bayes.
     #[arg(long, value_delimiter = ',')]
     pub mode: Vec<Mode>,
     /// Partial submaps per complete submap (odd). Default: the window the learned weights were
@@ -218,6 +218,14 @@ fn setup<'a>(args: &'a Args, chosen: &'a Chosen) -> Setup<'a> {
 /// `--sim-seeds`: every town evaluated alone, then pooled per registration method.
 fn run_towns(args: &Args) -> anyhow::Result<()> {
     let chosen = Chosen::of(args)?;
+    // The towns are pooled per registration method; a mode ablation would be silently cut to
+    // its first mode.
+    if chosen.modes.len() > 1 {
+        anyhow::bail!(
+            "--sim-seeds evaluates one submap mode a run, not {} (--mode): run it once per mode",
+            chosen.modes.len()
+        );
+    }
     let setup = Setup {
         cache: args.cache.clone().or_else(default_cache),
         ..setup(args, &chosen)
