@@ -137,19 +137,6 @@ fn build_db(
     Ok((db, t.elapsed().as_secs_f64()))
 }
 
-/// Stereo split into the row bands the training sets use when the settings leave the count to
-/// the thread pool: band seams change a few rows of depth, so with one band per thread the
-/// query submaps, and every figure of an evaluation, depended on how many threads ran it (town
-/// 401: 1,277 Comprehensive pairs on one thread, 1,280 on two; R@1 at 5 m 7.1 against 10.7 %),
-/// and a cache built on one thread count was read back on another as if equal.
-fn reproducible(stereo: &solvr_stereo::SgmConfig) -> solvr_stereo::SgmConfig {
-    let mut s = stereo.clone();
-    if s.bands == 0 {
-        s.bands = solvr_stereo::REPRODUCIBLE_BANDS;
-    }
-    s
-}
-
 /// The queries of one mode: stereo submaps (from the cache when it has them) or LiDAR scans.
 fn queries(
     p: &Plan,
@@ -160,7 +147,10 @@ fn queries(
     if p.setup.query_source == QuerySource::Lidar {
         return pooled::lidar_queries(p.query, q, 2.0);
     }
-    let stereo = reproducible(&p.setup.settings.stereo);
+    // With one band per thread the query submaps, and every figure of an evaluation, depended on
+    // how many threads ran it (town 401: 1,277 Comprehensive pairs on one thread, 1,280 on two;
+    // R@1 at 5 m 7.1 against 10.7 %), and the cache read one thread count's back on another.
+    let stereo = p.setup.settings.stereo.clone().reproducible();
     let make = || {
         obs.start(&format!("{} submaps", cfg.mode), q.len());
         let subs = match p.true_depth {

@@ -256,10 +256,10 @@ pub fn nearest_rows(queries: &[f32], base: &[f32], dim: usize) -> Vec<usize> {
         .collect()
 }
 
-/// Mutual nearest neighbours of `src` rows among `dst` rows and back, from one pass over the
-/// distance matrix (rayon over chunks of source rows, each with its own column minima, merged
-/// by (distance, index) so the result does not depend on the split).
-fn mutual_pairs(src: &[f32], dst: &[f32], dim: usize) -> Vec<(usize, usize)> {
+/// Each `src` row's nearest `dst` row and each `dst` row's nearest `src` row (`u32::MAX`: none),
+/// from one pass over the distance matrix (rayon over chunks of source rows, each with its own
+/// column minima, merged by (distance, index) so the result does not depend on the split).
+fn nearest_both_ways(src: &[f32], dst: &[f32], dim: usize) -> (Vec<u32>, Vec<u32>) {
     let blocked = Blocked::new(dst, dim);
     let isa = Isa::detect();
     let chunk_rows = 256;
@@ -271,19 +271,49 @@ fn mutual_pairs(src: &[f32], dst: &[f32], dim: usize) -> Vec<(usize, usize)> {
     let mut col_best = vec![(f32::INFINITY, u32::MAX); blocked.n];
     let mut row_best = Vec::with_capacity(src.len() / dim);
     for (rows, cols) in parts {
-        row_best.extend(rows);
+        row_best.extend(rows.into_iter().map(|(_, j)| j));
         for (b, c) in col_best.iter_mut().zip(cols) {
             if c.0 < b.0 || (c.0 == b.0 && c.1 < b.1) {
                 *b = c;
             }
         }
     }
-    row_best
+    let n = blocked.n as u32;
+    let rows = row_best
         .into_iter()
+        .map(|j| if j < n { j } else { u32::MAX });
+    (
+        rows.collect(),
+        col_best.into_iter().map(|(_, i)| i).collect(),
+    )
+}
+
+/// Mutual nearest neighbours of `src` rows among `dst` rows and back.
+fn mutual_pairs(src: &[f32], dst: &[f32], dim: usize) -> Vec<(usize, usize)> {
+    let (fwd, back) = nearest_both_ways(src, dst, dim);
+    fwd.into_iter()
         .enumerate()
-        .filter(|&(i, (_, j))| (j as usize) < blocked.n && col_best[j as usize].1 as usize == i)
-        .map(|(i, (_, j))| (i, j as usize))
+        .filter(|&(i, j)| j != u32::MAX && back[j as usize] as usize == i)
+        .map(|(i, j)| (i, j as usize))
         .collect()
+}
+
+/// The union of each `src` row's nearest `dst` row and each `dst` row's nearest `src` row,
+/// sorted: the same pass as the mutual check, so every mutual pair is among them.
+fn nearest_pairs_both_ways(src: &[f32], dst: &[f32], dim: usize) -> Vec<(usize, usize)> {
+    let (fwd, back) = nearest_both_ways(src, dst, dim);
+    let some = |(a, b): (usize, u32)| (b != u32::MAX).then_some((a, b as usize));
+    let mut pairs: Vec<(usize, usize)> = (fwd.into_iter().enumerate().filter_map(some))
+        .chain(
+            back.into_iter()
+                .enumerate()
+                .filter_map(some)
+                .map(|(j, i)| (i, j)),
+        )
+        .collect();
+    pairs.sort_unstable();
+    pairs.dedup();
+    pairs
 }
 
 /// (source index, target index) pairs: each source keypoint with its nearest target keypoint in
@@ -327,6 +357,10 @@ pub fn knn_correspondences<'a, 'b>(
     let (src, dst) = (src.into(), dst.into());
     if k == 0 || !matchable(&src, &dst) {
         return Vec::new();
+    }
+    if k == 1 {
+        // The deployed rule: the vectorised pass, not the plain scan below.
+        return nearest_pairs_both_ways(src.desc, dst.desc, src.dim);
     }
     let fwd = k_nearest_rows(src.desc, dst.desc, src.dim, k);
     let bwd = k_nearest_rows(dst.desc, src.desc, src.dim, k);
@@ -450,6 +484,16 @@ mod tests {
         for p in correspondences(&a, &b, true) {
             assert!(pairs.binary_search(&p).is_ok());
         }
+        // k = 1 (the vectorised pass) is the union of the one-way nearest pairs both ways.
+        let mut one: Vec<(usize, usize)> = correspondences(&a, &b, false);
+        one.extend(
+            correspondences(&b, &a, false)
+                .into_iter()
+                .map(|(j, i)| (i, j)),
+        );
+        one.sort_unstable();
+        one.dedup();
+        assert_eq!(knn_correspondences(&a, &b, 1), one);
         assert_eq!(knn_correspondences(&a, &b, 100).len(), 30 * 45);
         assert!(knn_correspondences(&a, &b, 0).is_empty());
     }

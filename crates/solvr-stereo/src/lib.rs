@@ -12,8 +12,8 @@ pub mod speckle;
 pub use census::CensusWindow;
 pub use depth::{SigmaModel, disparity_to_depth};
 
-/// The band count for depth that must not depend on the machine (training sets, evaluation):
-/// two, so a two-core machine still splits each frame across its cores.
+/// The band count of [`SgmConfig::reproducible`]: two, so a two-core machine still splits each
+/// frame across its cores.
 pub const REPRODUCIBLE_BANDS: usize = 2;
 
 use serde::{Deserialize, Serialize};
@@ -83,7 +83,7 @@ pub struct SgmConfig {
     pub subpixel: Subpixel,
     /// Row bands processed in parallel; 0 = one per rayon thread (then the few rows at band
     /// seams differ slightly between thread counts; set it for bit-identical results, as the
-    /// training sets and the evaluation do with [`REPRODUCIBLE_BANDS`]).
+    /// training sets and the evaluation do, [`SgmConfig::reproducible`]).
     pub bands: usize,
     /// Rows of path warm-up before a band that does not start at an image edge.
     pub warmup_rows: usize,
@@ -116,6 +116,17 @@ impl Default for SgmConfig {
             max_depth: 40.0,
             max_sigma_z: None,
         }
+    }
+}
+
+impl SgmConfig {
+    /// These settings with [`REPRODUCIBLE_BANDS`] where they leave the band count to the thread
+    /// pool: depth, and all that is made from it, is then the same on any machine.
+    pub fn reproducible(mut self) -> Self {
+        if self.bands == 0 {
+            self.bands = REPRODUCIBLE_BANDS;
+        }
+        self
     }
 }
 

@@ -296,10 +296,7 @@ fn run_submaps(
 /// set is the same whatever the thread count of the process that builds it (the default, one
 /// band per rayon thread, changes the rows at the band seams).
 pub fn training_sgm() -> SgmConfig {
-    SgmConfig {
-        bands: solvr_stereo::REPRODUCIBLE_BANDS,
-        ..SgmConfig::default()
-    }
+    SgmConfig::default().reproducible()
 }
 
 const CACHE_VERSION: u32 = 1;
