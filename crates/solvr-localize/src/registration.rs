@@ -65,6 +65,12 @@ pub struct LearnedMatching {
     /// The distance scale of learned keypoints' matches, m: spectral matching's
     /// length-consistency d_thr, and RANSAC's inlier distance so the baseline has the same.
     pub d_thr: f32,
+    /// The solver's answer and up to this many other hypotheses (spectral matching's seeds,
+    /// RANSAC's runners-up) are judged by the fit of the query's structure on the map entry's,
+    /// the verification's measure; 0: the solver's answer alone. The correspondences of a
+    /// street often support a pose shifted along it as well as the true one (docs/DESIGN.md,
+    /// stage 5).
+    pub hypotheses: usize,
 }
 
 impl Default for LearnedMatching {
@@ -72,6 +78,7 @@ impl Default for LearnedMatching {
         Self {
             neighbours: 1,
             d_thr: 1.0,
+            hypotheses: 10,
         }
     }
 }
@@ -140,7 +147,17 @@ impl RegistrationConfig {
         let s = source.keypoints.view();
         let pairs = solver.pairs(s, target);
         let (a, b) = solvr_reg::paired_points(s, target, &pairs);
-        let mut r = solver.solve_pairs(&a, &b)?;
+        let mut r = match self.learned.hypotheses {
+            k if kind == DescriptorKind::Learned && k > 0 => {
+                let hypotheses = solver.hypotheses(&a, &b, k)?;
+                let fit = solvr_reg::FitTarget::new(target_structure, &self.verify);
+                Self::best_fitting(hypotheses, |h| {
+                    Some(fit.fit(&source.structure, &h.target_from_source))
+                })
+                .expect("a solver gives at least one hypothesis or an error")
+            }
+            _ => solver.solve_pairs(&a, &b)?,
+        };
         // Correspondence search is part of registration time, as in the paper's figure.
         r.ms = t.elapsed().as_secs_f64() * 1e3;
         Ok(r)
@@ -183,9 +200,76 @@ mod tests {
             learned: LearnedMatching {
                 neighbours: 0,
                 d_thr: 0.5,
+                hypotheses: 0,
             },
             ..RegistrationConfig::default()
         };
         assert_eq!(*back.solver_for(DescriptorKind::Learned), back.solver);
+    }
+
+    /// A place whose keypoints pair one to one (one-hot descriptors) as `pairs` does, with a
+    /// random structure seen by both sides under the true pose.
+    fn decoy_places(pairs: &solvr_reg::synth::SynthPairs, seed: u64) -> (Place, Place) {
+        use rand::{RngExt, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let structure: Vec<[f32; 3]> = (0..1500)
+            .map(|_| {
+                [
+                    rng.random_range(-30.0..30.0),
+                    rng.random_range(-30.0..30.0),
+                    rng.random_range(-1.0..3.0),
+                ]
+            })
+            .collect();
+        let m = pairs.target_from_source.to_homogeneous().cast::<f32>();
+        let seen = structure
+            .iter()
+            .map(|p| {
+                let q = m.transform_point(&nalgebra::Point3::from(*p));
+                [q.x, q.y, q.z]
+            })
+            .collect();
+        let n = pairs.src.len();
+        let one_hot: Vec<f32> = (0..n * n).map(|k| (k / n == k % n) as u8 as f32).collect();
+        let place = |xyz: &[[f32; 3]], structure| Place {
+            query: solvr_place::Query {
+                global: Vec::new(),
+                scancontext: None,
+            },
+            keypoints: solvr_reg::Keypoints {
+                xyz: xyz.to_vec(),
+                desc: one_hot.clone(),
+                dim: n,
+                sigma: None,
+            },
+            structure,
+        };
+        (place(&pairs.src, structure), place(&pairs.dst, seen))
+    }
+
+    #[test]
+    fn the_pose_the_structure_fits_wins_over_the_best_supported() {
+        use rand::SeedableRng;
+        for trial in 0..5 {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(40 + trial);
+            let pairs = solvr_reg::synth::decoy_pairs(&mut rng, 8, 12, 60, 6.0);
+            let (query, entry) = decoy_places(&pairs, trial);
+            for method in [Method::Spectral, Method::Ransac] {
+                let pose = |hypotheses| {
+                    let mut reg = RegistrationConfig::with_method(method);
+                    reg.learned.hypotheses = hypotheses;
+                    let r = reg.register(
+                        DescriptorKind::Learned,
+                        &query,
+                        entry.keypoints.view(),
+                        &entry.structure,
+                    );
+                    r.unwrap().target_from_source
+                };
+                let ok = |t: &Iso3| solvr_reg::metrics::success(t, &pairs.target_from_source);
+                assert!(!ok(&pose(0)), "{method} trial {trial}: no trap");
+                assert!(ok(&pose(10)), "{method} trial {trial}: the decoy won");
+            }
+        }
     }
 }

@@ -174,9 +174,12 @@ mod tests {
         assert_eq!(s.submap, SubmapConfig::default());
         assert!(s.gives("registration.method") && s.gives("registration.verify.min_fit"));
         assert!(!s.gives("submap.mode"));
-        let s = Settings::parse("[registration.learned]\nneighbours = 0\n").unwrap();
+        let s =
+            Settings::parse("[registration.learned]\nneighbours = 0\nhypotheses = 0\n").unwrap();
         assert_eq!(s.registration.learned.neighbours, 0);
+        assert_eq!(s.registration.learned.hypotheses, 0);
         assert_eq!(s.registration.learned.d_thr, 1.0);
+        assert_eq!(Settings::default().registration.learned.hypotheses, 10);
         let e = Settings::parse("[registration.learned]\nd_thr = -1.0\n").unwrap_err();
         assert!(e.contains("line 2") && e.contains("learned.d_thr"), "{e}");
     }

@@ -28,9 +28,9 @@ pub use csm::{CsmConfig, csm, structure_points};
 pub use kabsch::weighted_kabsch;
 pub use solvr_core::{Keypoints, KeypointsRef};
 
-pub use ransac::{RansacConfig, ransac};
-pub use spectral::{SpectralConfig, power_iteration, spectral};
-pub use verify::{Verdict, VerifyConfig, verify};
+pub use ransac::{RansacConfig, ransac, ransac_hypotheses};
+pub use spectral::{SpectralConfig, power_iteration, spectral, spectral_hypotheses};
+pub use verify::{FitTarget, Verdict, VerifyConfig, verify};
 
 use solvr_core::Iso3;
 

@@ -93,6 +93,16 @@ impl Solver {
         }
     }
 
+    /// [`Solver::solve_pairs`]'s answer first, then up to `k` other hypotheses of the same
+    /// method ([`crate::spectral_hypotheses`], [`crate::ransac_hypotheses`]).
+    pub fn hypotheses(&self, a: &[[f32; 3]], b: &[[f32; 3]], k: usize) -> Result<Vec<RegResult>> {
+        if self.method == Method::Ransac {
+            crate::ransac_hypotheses(a, b, &self.ransac, self.seed, k)
+        } else {
+            crate::spectral_hypotheses(a, b, &self.spectral, k)
+        }
+    }
+
     /// `target_from_source` from paired points (`a[i]` ↔ `b[i]`): RANSAC or spectral matching,
     /// by the method (csm registers without correspondences and is not solved here).
     pub fn solve_pairs(&self, a: &[[f32; 3]], b: &[[f32; 3]]) -> Result<RegResult> {

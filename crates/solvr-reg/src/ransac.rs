@@ -119,6 +119,24 @@ pub fn ransac(
     seed: u64,
 ) -> Result<RegResult> {
     let t0 = Instant::now();
+    let mut best = ransac_hypotheses(src, dst, cfg, seed, 0)?;
+    Ok(RegResult {
+        ms: t0.elapsed().as_secs_f64() * 1e3,
+        ..best.swap_remove(0)
+    })
+}
+
+/// Plain RANSAC's answer and up to `k` other hypotheses (the best-supported samples that differ
+/// from it and from each other, with 3 inliers or more), each refitted on its inliers,
+/// best-supported first: for a caller that can judge them by more than the correspondences
+/// (the clouds' fit).
+pub fn ransac_hypotheses(
+    src: &[[f32; 3]],
+    dst: &[[f32; 3]],
+    cfg: &RansacConfig,
+    seed: u64,
+    k: usize,
+) -> Result<Vec<RegResult>> {
     check_pairs(src, dst)?;
     let n = src.len();
     let pairs = Pairs {
@@ -128,8 +146,8 @@ pub fn ransac(
         d: soa(dst),
         thr2: cfg.inlier_dist * cfg.inlier_dist,
     };
-    let (best, it) = pairs.best_hypothesis(cfg, seed);
-    let Some((count, _, t)) = best else {
+    let (best, it) = pairs.best_hypotheses(cfg, seed, k + 1);
+    let Some(&(count, _, _)) = best.first() else {
         solvr_core::invalid!(
             "ransac: no hypothesis passed the checkers in {it} iterations ({n} correspondences)"
         );
@@ -139,12 +157,18 @@ pub fn ransac(
             "ransac: the best hypothesis has {count} inliers, at least 3 are needed"
         );
     }
-    let (target_from_source, inliers) = pairs.refit(&t, count);
-    Ok(RegResult {
-        target_from_source,
-        inliers,
-        ms: t0.elapsed().as_secs_f64() * 1e3,
-    })
+    Ok(best
+        .iter()
+        .filter(|h| h.0 >= 3)
+        .map(|&(count, _, t)| {
+            let (target_from_source, inliers) = pairs.refit(&t, count);
+            RegResult {
+                target_from_source,
+                inliers,
+                ms: 0.0,
+            }
+        })
+        .collect())
 }
 
 /// The correspondences, also as arrays for [`evaluate`], and the squared inlier distance.
@@ -157,18 +181,22 @@ struct Pairs<'a> {
 }
 
 impl Pairs<'_> {
-    /// The best (inliers, their squared residual, transform) of the samples, and how many
-    /// samples were drawn; `None` when no sample passed the checkers with an inlier.
-    fn best_hypothesis(
+    /// The `keep` best (inliers, their squared residual, transform) of the samples that differ
+    /// (by the inlier distance in translation or 2° in rotation), best first, and how many
+    /// samples were drawn; empty when no sample passed the checkers with an inlier. The early
+    /// stop follows the best alone, so `keep` = 1 is plain RANSAC.
+    fn best_hypotheses(
         &self,
         cfg: &RansacConfig,
         seed: u64,
-    ) -> (Option<(usize, f64, Iso3)>, usize) {
+        keep: usize,
+    ) -> (Vec<(usize, f64, Iso3)>, usize) {
         let n = self.src.len();
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let mut best: Option<(usize, f64, Iso3)> = None;
+        let mut best: Vec<(usize, f64, Iso3)> = Vec::new();
         let mut est_k = cfg.max_iters;
         let mut it = 0;
+        let beats = |c: usize, e: f64, o: &(usize, f64, Iso3)| c > o.0 || (c == o.0 && e < o.1);
         while it < est_k.min(cfg.max_iters) {
             it += 1;
             let idx = draw_sample(&mut rng, n);
@@ -176,15 +204,32 @@ impl Pairs<'_> {
                 continue;
             };
             let (count, sse) = evaluate(&t, &self.s, &self.d, self.thr2);
-            let better = match &best {
-                None => count > 0,
-                Some((bc, bsse, _)) => count > *bc || (count == *bc && sse < *bsse),
-            };
-            if better {
-                best = Some((count, sse, t));
-                if let Some(k) = iterations_needed(count, n, cfg.confidence) {
-                    est_k = est_k.min(k);
+            if count == 0 {
+                continue;
+            }
+            let new_best = best.first().is_none_or(|b| beats(count, sse, b));
+            let similar = best.iter().position(|o| {
+                (o.2.translation.vector - t.translation.vector).norm() < cfg.inlier_dist as f64
+                    && o.2.rotation.angle_to(&t.rotation) < 2f64.to_radians()
+            });
+            let slot = match similar {
+                Some(i) if beats(count, sse, &best[i]) => Some(i),
+                Some(_) => None,
+                None if best.len() < keep.max(1) => {
+                    best.push((count, sse, t));
+                    None
                 }
+                None => best
+                    .iter()
+                    .position(|o| beats(count, sse, o))
+                    .map(|_| best.len() - 1),
+            };
+            if let Some(i) = slot {
+                best[i] = (count, sse, t);
+            }
+            best.sort_by(|a, b| b.0.cmp(&a.0).then(a.1.total_cmp(&b.1)));
+            if let Some(k) = iterations_needed(count, n, cfg.confidence).filter(|_| new_best) {
+                est_k = est_k.min(k);
             }
         }
         (best, it)
@@ -271,6 +316,33 @@ fn iterations_needed(count: usize, n: usize, confidence: f64) -> Option<usize> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use rand_chacha::ChaCha8Rng;
+
+    /// The decoy of `synth::decoy_pairs` wins plain RANSAC; the true pose is among the others,
+    /// and the first hypothesis is plain RANSAC's answer.
+    #[test]
+    fn the_hypotheses_keep_a_pose_the_correspondences_outvote() {
+        let cfg = RansacConfig {
+            inlier_dist: 1.0,
+            ..RansacConfig::default()
+        };
+        for trial in 0..10 {
+            let mut rng = ChaCha8Rng::seed_from_u64(300 + trial);
+            let p = crate::synth::decoy_pairs(&mut rng, 8, 12, 80, 6.0);
+            let ok = |t: &Iso3| crate::metrics::success(t, &p.target_from_source);
+            let answer = ransac(&p.src, &p.dst, &cfg, 7).unwrap();
+            assert!(!ok(&answer.target_from_source), "trial {trial}: no trap");
+            let hyps = ransac_hypotheses(&p.src, &p.dst, &cfg, 7, 5).unwrap();
+            assert_eq!(hyps[0].target_from_source, answer.target_from_source);
+            assert_eq!(hyps[0].inliers, answer.inliers);
+            assert!(hyps.len() <= 6);
+            assert!(
+                hyps.iter().any(|h| ok(&h.target_from_source)),
+                "trial {trial}: the true pose is not among {} hypotheses",
+                hyps.len()
+            );
+        }
+    }
 
     #[test]
     fn sampling_draws_three_distinct_indices_and_errors_are_values() {

@@ -1,13 +1,14 @@
-//! A fallback for spectral matching when very few inliers exist (docs/DESIGN.md, stage 5 extension).
+//! Seeded spectral matching: every correspondence is tried as a seed (docs/DESIGN.md, stage 5).
 //!
 //! With a handful of inliers (6 of 128 at 95 % outliers) the leading eigenvector of the whole
 //! consistency matrix can be taken by a chance clique of outliers, which is as large as the true
-//! one. Locally it is not: every correspondence is tried as a seed, the leading eigenvector of
-//! the consistency matrix restricted to the seed and its consistent neighbours picks the seed's
-//! clique, a weighted fit of that clique is one hypothesis, and the hypothesis that the most
-//! correspondences agree with (residual below d_thr) wins, as in the seeding of SC²-PCR. It runs
-//! only when the global solution is weakly supported and the input is small, so the usual case
-//! keeps the plain method's cost.
+//! one. Locally it is not: the leading eigenvector of the consistency matrix restricted to a seed
+//! and its consistent neighbours picks the seed's clique, and a weighted fit of that clique is one
+//! hypothesis, as in the seeding of SC²-PCR. The hypothesis that the most correspondences agree
+//! with (residual below d_thr) is spectral matching's fallback when its global solution is weakly
+//! supported; the best-supported distinct ones are the alternatives a caller judges by the clouds'
+//! fit (`crate::spectral_hypotheses`), since along a street a shifted pose can gather more
+//! correspondences than the true one.
 
 use crate::consistency::{Isa, Soa, values};
 use crate::kabsch::weighted_kabsch;
@@ -31,10 +32,23 @@ pub(crate) fn support(src: &[[f32; 3]], dst: &[[f32; 3]], t: &Iso3, d_thr: f32) 
 /// The best-supported seeded hypothesis, refitted on the correspondences that support it, and
 /// that support; `None` when no seed has a clique of 3.
 pub(crate) fn best_seeded(src: &[[f32; 3]], dst: &[[f32; 3]], d_thr: f32) -> Option<(Iso3, usize)> {
+    let best = seeded_hypotheses(src, dst, d_thr)
+        .into_iter()
+        .reduce(|a, b| if b.1 > a.1 { b } else { a });
+    let (t, _) = best?;
+    Some(refit_on_support(src, dst, t, d_thr))
+}
+
+/// Every seed's hypothesis and its support, in seed order (first-order consistency).
+pub(crate) fn seeded_hypotheses(
+    src: &[[f32; 3]],
+    dst: &[[f32; 3]],
+    d_thr: f32,
+) -> Vec<(Iso3, usize)> {
     let n = src.len();
     let (isa, inv_thr2) = (Isa::detect(), 1.0 / (d_thr * d_thr));
     let (all_src, all_dst) = (Soa::new(src), Soa::new(dst));
-    let mut best: Option<(Iso3, usize)> = None;
+    let mut out = Vec::new();
     let mut row = vec![0f32; n];
     for s in 0..n {
         // One row of M (the kernel gives the seed m = 1 with itself; M's diagonal is 0).
@@ -51,13 +65,50 @@ pub(crate) fn best_seeded(src: &[[f32; 3]], dst: &[[f32; 3]], d_thr: f32) -> Opt
         let Some(t) = seed_hypothesis(s, &row, src, dst, isa, inv_thr2) else {
             continue;
         };
-        let count = support(src, dst, &t, d_thr);
-        if best.as_ref().is_none_or(|(_, c)| count > *c) {
-            best = Some((t, count));
+        out.push((t, support(src, dst, &t, d_thr)));
+    }
+    out
+}
+
+/// The `k` best-supported seeded hypotheses that differ (by more than d_thr in translation or
+/// 2° in rotation from a better one), each refitted on its support, best first.
+pub(crate) fn distinct_hypotheses(
+    src: &[[f32; 3]],
+    dst: &[[f32; 3]],
+    d_thr: f32,
+    k: usize,
+) -> Vec<(Iso3, usize)> {
+    let mut all = seeded_hypotheses(src, dst, d_thr);
+    all.sort_by_key(|h| std::cmp::Reverse(h.1));
+    let mut out: Vec<(Iso3, usize)> = Vec::new();
+    for (t, _) in all {
+        if out.len() >= k {
+            break;
+        }
+        let r = refit_on_support(src, dst, t, d_thr);
+        let same = |o: &(Iso3, usize)| {
+            (o.0.translation.vector - r.0.translation.vector).norm() < d_thr as f64
+                && o.0.rotation.angle_to(&r.0.rotation) < 2f64.to_radians()
+        };
+        if !out.iter().any(same) {
+            out.push(r);
         }
     }
-    let (t, _) = best?;
-    Some(refit_on_support(src, dst, t, d_thr))
+    out
+}
+
+/// The weighted fit of the correspondences `idx[a]` whose eigenvector weight `e[a]` is more
+/// than half the top one; `None` below 3 of them or when the fit fails.
+fn clique_fit(idx: &[usize], e: &[f32], src: &[[f32; 3]], dst: &[[f32; 3]]) -> Option<Iso3> {
+    let top = e.iter().copied().fold(0.0, f32::max);
+    let clique: Vec<usize> = (0..idx.len()).filter(|&a| e[a] > 0.5 * top).collect();
+    if clique.len() < 3 {
+        return None;
+    }
+    let cs: Vec<[f32; 3]> = clique.iter().map(|&a| src[idx[a]]).collect();
+    let cd: Vec<[f32; 3]> = clique.iter().map(|&a| dst[idx[a]]).collect();
+    let w: Vec<f64> = clique.iter().map(|&a| e[a] as f64).collect();
+    weighted_kabsch(&cs, &cd, Some(&w)).ok()
 }
 
 /// The weighted fit of seed `s`'s clique: among the seed and its consistent neighbours (`row`
@@ -78,15 +129,7 @@ fn seed_hypothesis(
     nb.push(s);
     let (ns, nd): (Vec<[f32; 3]>, Vec<[f32; 3]>) = nb.iter().map(|&j| (src[j], dst[j])).unzip();
     let e = leading_eigenvector(&consistency_matrix(&ns, &nd, isa, inv_thr2), nb.len());
-    let top = e.iter().copied().fold(0.0, f32::max);
-    let clique: Vec<usize> = (0..nb.len()).filter(|&a| e[a] > 0.5 * top).collect();
-    if clique.len() < 3 {
-        return None;
-    }
-    let cs: Vec<[f32; 3]> = clique.iter().map(|&a| ns[a]).collect();
-    let cd: Vec<[f32; 3]> = clique.iter().map(|&a| nd[a]).collect();
-    let w: Vec<f64> = clique.iter().map(|&a| e[a] as f64).collect();
-    weighted_kabsch(&cs, &cd, Some(&w)).ok()
+    clique_fit(&nb, &e, src, dst)
 }
 
 /// The k × k consistency matrix (row-major, zero diagonal) of the k pairs `ns[a] ↔ nd[a]`.
@@ -152,6 +195,28 @@ mod tests {
     use crate::synth::synth_pairs;
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
+
+    /// 8 true correspondences, 12 under a pose 6 m off along a street, 80 outliers: spectral
+    /// matching answers the decoy, and the true pose is among its other hypotheses.
+    #[test]
+    fn the_hypotheses_keep_a_pose_the_correspondences_outvote() {
+        for trial in 0..10 {
+            let mut rng = ChaCha8Rng::seed_from_u64(300 + trial);
+            let p = crate::synth::decoy_pairs(&mut rng, 8, 12, 80, 6.0);
+            let cfg = SpectralConfig::default();
+            let ok = |t: &solvr_core::Iso3| crate::metrics::success(t, &p.target_from_source);
+            let answer = spectral(&p.src, &p.dst, &cfg).unwrap();
+            assert!(!ok(&answer.target_from_source), "trial {trial}: no trap");
+            let hyps = crate::spectral::spectral_hypotheses(&p.src, &p.dst, &cfg, 5).unwrap();
+            assert_eq!(hyps[0].target_from_source, answer.target_from_source);
+            assert!(hyps.len() <= 6);
+            assert!(
+                hyps.iter().any(|h| ok(&h.target_from_source)),
+                "trial {trial}: the true pose is not among {} hypotheses",
+                hyps.len()
+            );
+        }
+    }
 
     /// 6 inliers among 128 (95 % outliers): the plain method loses most of these to chance
     /// cliques of outliers (6 of 20 in the speed benchmark); the seeds solve them.

@@ -285,6 +285,34 @@ pub fn spectral(src: &[[f32; 3]], dst: &[[f32; 3]], cfg: &SpectralConfig) -> Res
     })
 }
 
+/// Spectral matching's answer and up to `k` other seeded hypotheses that differ from it, each
+/// with its support (residual below d_thr): for a caller that can judge them by more than the
+/// correspondences (the clouds' fit).
+pub fn spectral_hypotheses(
+    src: &[[f32; 3]],
+    dst: &[[f32; 3]],
+    cfg: &SpectralConfig,
+    k: usize,
+) -> Result<Vec<RegResult>> {
+    check_pairs(src, dst)?;
+    let mut out: Vec<RegResult> = spectral(src, dst, cfg).into_iter().collect();
+    if src.len() <= cfg.seed_max_n {
+        out.extend(
+            crate::seeds::distinct_hypotheses(src, dst, cfg.d_thr, k)
+                .into_iter()
+                .map(|(t, s)| RegResult {
+                    target_from_source: t,
+                    inliers: s,
+                    ms: 0.0,
+                }),
+        );
+    }
+    if out.is_empty() {
+        return spectral(src, dst, cfg).map(|r| vec![r]);
+    }
+    Ok(out)
+}
+
 /// The paper's spectral matching and weighted fit (+ the optional residual refit); the caller
 /// times the whole call.
 fn spectral_fit(src: &[[f32; 3]], dst: &[[f32; 3]], cfg: &SpectralConfig) -> Result<RegResult> {

@@ -75,3 +75,44 @@ pub fn synth_pairs(rng: &mut impl Rng, n: usize, outlier_ratio: f64, sigma: f64)
         is_inlier,
     }
 }
+
+/// A repeated structure's trap: `true_n` correspondences under `target_from_source`, `decoy_n`
+/// (more of them) under the same pose moved `decoy_shift` m along x, and `outliers` uniform
+/// ones; the pose the correspondences support best is the wrong one.
+pub fn decoy_pairs(
+    rng: &mut impl Rng,
+    true_n: usize,
+    decoy_n: usize,
+    outliers: usize,
+    decoy_shift: f64,
+) -> SynthPairs {
+    let gt = random_transform(rng);
+    let decoy = Iso3::translation(decoy_shift, 0.0, 0.0) * gt;
+    let mut p = SynthPairs {
+        src: Vec::new(),
+        dst: Vec::new(),
+        target_from_source: gt,
+        is_inlier: Vec::new(),
+    };
+    for k in 0..true_n + decoy_n + outliers {
+        let s = box_point(rng);
+        let d = match k {
+            k if k < true_n => gt * s,
+            k if k < true_n + decoy_n => decoy * s,
+            _ => box_point(rng),
+        };
+        p.src.push([s.x as f32, s.y as f32, s.z as f32]);
+        p.dst.push([d.x as f32, d.y as f32, d.z as f32]);
+        p.is_inlier.push(k < true_n);
+    }
+    p
+}
+
+/// Uniform in a 60 × 60 × 6 m box.
+fn box_point(rng: &mut impl Rng) -> Point3<f64> {
+    Point3::new(
+        rng.random_range(-30.0..30.0),
+        rng.random_range(-30.0..30.0),
+        rng.random_range(-3.0..3.0),
+    )
+}

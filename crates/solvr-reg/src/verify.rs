@@ -87,27 +87,52 @@ pub fn fit(
     target_from_source: &Iso3,
     cfg: &VerifyConfig,
 ) -> f64 {
-    let view = View::of(target);
-    let m = target_from_source.to_homogeneous().cast::<f32>();
-    let moved: Vec<[f32; 3]> = source
-        .iter()
-        .filter(|p| p.iter().all(|v| v.is_finite()))
-        .map(|p| {
-            let q = m.transform_point(&nalgebra::Point3::new(p[0], p[1], p[2]));
-            [q.x, q.y, q.z]
-        })
-        .filter(|q| view.sees(q))
-        .collect();
-    if moved.len() < cfg.min_points.max(1) {
-        return 0.0;
+    FitTarget::new(target, cfg).fit(source, target_from_source)
+}
+
+/// A target prepared once for the fit of many poses (its view and search tree).
+pub struct FitTarget {
+    view: View,
+    tree: Option<KdTree3>,
+    radius_m: f32,
+    min_points: usize,
+}
+
+impl FitTarget {
+    pub fn new(target: &[[f32; 3]], cfg: &VerifyConfig) -> Self {
+        Self {
+            view: View::of(target),
+            tree: (!target.is_empty()).then(|| KdTree3::new(target)),
+            radius_m: cfg.radius_m,
+            min_points: cfg.min_points,
+        }
     }
-    let tree = KdTree3::new(target);
-    let fitting = tree
-        .nearest_distances(&moved)
-        .iter()
-        .filter(|&&d| d <= cfg.radius_m)
-        .count();
-    fitting as f64 / moved.len() as f64
+
+    /// [`fit`] of `source` under `target_from_source`.
+    pub fn fit(&self, source: &[[f32; 3]], target_from_source: &Iso3) -> f64 {
+        let m = target_from_source.to_homogeneous().cast::<f32>();
+        let moved: Vec<[f32; 3]> = source
+            .iter()
+            .filter(|p| p.iter().all(|v| v.is_finite()))
+            .map(|p| {
+                let q = m.transform_point(&nalgebra::Point3::new(p[0], p[1], p[2]));
+                [q.x, q.y, q.z]
+            })
+            .filter(|q| self.view.sees(q))
+            .collect();
+        let Some(tree) = &self.tree else {
+            return 0.0;
+        };
+        if moved.len() < self.min_points.max(1) {
+            return 0.0;
+        }
+        let fitting = tree
+            .nearest_distances(&moved)
+            .iter()
+            .filter(|&&d| d <= self.radius_m)
+            .count();
+        fitting as f64 / moved.len() as f64
+    }
 }
 
 /// The verdict on a registered pose.
