@@ -11,6 +11,7 @@ use solvr_localize::{Describer, Place, RegistrationConfig, Timings};
 use solvr_net::Branch;
 use solvr_place::MapDb;
 use solvr_submap::Submap;
+use std::borrow::Cow;
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
@@ -232,10 +233,14 @@ impl Pairs<'_> {
     }
 
     /// Registers query `q` to map scan `j` and scores it.
-    fn run(&self, &(q, j): &(usize, usize)) -> PairResult {
+    fn run(&self, k: &(usize, usize)) -> PairResult {
+        self.run_with(self.reg, k)
+    }
+
+    /// [`Pairs::run`] with registration settings `reg`.
+    fn run_with(&self, reg: &RegistrationConfig, &(q, j): &(usize, usize)) -> PairResult {
         let gt = self.db.world_from_velo(j).inverse() * self.submaps[q].world_from_vvelo;
-        let est = self
-            .reg
+        let est = reg
             .register(
                 self.db.describer.kind,
                 &self.d.places[q],
@@ -274,24 +279,36 @@ impl Pairs<'_> {
         queries
             .par_iter()
             .filter_map(|&q| {
+                // Places are ranked by the solver's answer alone, as `localize` ranks them
+                // (`RegistrationConfig::answer_only`); the chosen one's pose is the full
+                // registration's.
+                let ranking = self.reg.answer_only();
                 let candidates = self.d.ranked[q].iter().take(n).enumerate();
-                let registered = candidates.map(|(rank, &j)| PairResult {
-                    rank,
-                    ..self.verified(lookup, &(q, j))
+                let registered = candidates.map(|(rank, &j)| {
+                    let p = match ranking {
+                        Cow::Borrowed(_) => self.registered(lookup, &(q, j)),
+                        Cow::Owned(ref plain) => self.run_with(plain, &(q, j)),
+                    };
+                    PairResult {
+                        rank,
+                        ..self.verified(p)
+                    }
                 });
-                RegistrationConfig::best_fitting(registered, |p| p.confidence)
+                let best = RegistrationConfig::best_fitting(registered, |p| p.confidence)?;
+                Some(match ranking {
+                    Cow::Borrowed(_) => best,
+                    Cow::Owned(_) => PairResult {
+                        rank: best.rank,
+                        ..self.verified(self.registered(lookup, &(q, best.db)))
+                    },
+                })
             })
             .collect()
     }
 
-    /// The pair registered (or looked up) with verification's verdict on its pose.
-    fn verified(
-        &self,
-        lookup: &HashMap<(usize, usize), &PairResult>,
-        k: &(usize, usize),
-    ) -> PairResult {
+    /// The pair's result with verification's verdict on its pose.
+    fn verified(&self, p: PairResult) -> PairResult {
         // Only these are verified: the Comprehensive pairs' verdicts would go unread.
-        let p = self.registered(lookup, k);
         let verdict = p.estimate.map(|t| {
             self.reg
                 .verdict(&self.d.places[p.query], self.db.structure(p.db), &t)

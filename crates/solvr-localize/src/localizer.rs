@@ -9,6 +9,7 @@ use solvr_net::Branch;
 use solvr_place::MapDb;
 use solvr_reg::{RegResult, Verdict};
 use solvr_submap::Submap;
+use std::borrow::Cow;
 
 /// The result of localising one submap.
 #[derive(Clone, Debug)]
@@ -84,20 +85,31 @@ impl Localizer<'_> {
         let n = self.registration.shortlist();
         let shortlist: Vec<(usize, usize)> =
             ranked.iter().take(n).map(|r| r.0).enumerate().collect();
-        let candidates: Vec<Candidate> = timings.time("register + verify", || {
-            shortlist
+        timings.time("register + verify", || {
+            let ranking = self.registration.answer_only();
+            let candidates: Vec<Candidate> = shortlist
                 .par_iter()
-                .map(|&(rank, entry)| self.candidate(place, rank, entry))
-                .collect()
-        });
-        RegistrationConfig::best_fitting(candidates, |c| c.verdict.map(|v| v.confidence))
+                .map(|&(rank, entry)| self.candidate(&ranking, place, rank, entry))
+                .collect();
+            let best =
+                RegistrationConfig::best_fitting(candidates, |c| c.verdict.map(|v| v.confidence))?;
+            Some(match ranking {
+                Cow::Borrowed(_) => best,
+                Cow::Owned(_) => self.candidate(self.registration, place, best.rank, best.entry),
+            })
+        })
     }
 
-    /// Map entry `entry`, registered (a failure is part of the answer, not an error of the
-    /// call, so the caller can report it per submap) and verified.
-    fn candidate(&self, place: &Place, rank: usize, entry: usize) -> Candidate {
-        let registration = self
-            .registration
+    /// Map entry `entry`, registered with `registration` (a failure is part of the answer, not
+    /// an error of the call, so the caller can report it per submap) and verified.
+    fn candidate(
+        &self,
+        reg: &RegistrationConfig,
+        place: &Place,
+        rank: usize,
+        entry: usize,
+    ) -> Candidate {
+        let registration = reg
             .register(
                 self.db.describer.kind,
                 place,

@@ -71,6 +71,9 @@ pub struct LearnedMatching {
     /// street often support a pose shifted along it as well as the true one (docs/DESIGN.md,
     /// stage 5).
     pub hypotheses: usize,
+    /// An alternative competes only when its correspondences support it at least this share
+    /// as well as the answer (support: residual below d_thr).
+    pub alternative_support: f32,
 }
 
 impl Default for LearnedMatching {
@@ -79,6 +82,7 @@ impl Default for LearnedMatching {
             neighbours: 1,
             d_thr: 1.0,
             hypotheses: 10,
+            alternative_support: 0.0,
         }
     }
 }
@@ -96,6 +100,20 @@ impl RegistrationConfig {
         s.spectral.d_thr = self.learned.d_thr;
         s.ransac.inlier_dist = self.learned.d_thr;
         Cow::Owned(s)
+    }
+
+    /// These settings with the solver's answer alone, no alternatives judged by the fit: the
+    /// evidence that ranks candidate places. Each candidate's best fit over eleven poses would
+    /// favour wrong places, whose fit the choice raises more than a right place's (sixteen
+    /// towns: 242 correct answers against 299 when candidates were ranked so); the chosen
+    /// place's pose then comes from `register` with the alternatives.
+    pub fn answer_only(&self) -> Cow<'_, Self> {
+        if self.learned.hypotheses == 0 {
+            return Cow::Borrowed(self);
+        }
+        let mut plain = self.clone();
+        plain.learned.hypotheses = 0;
+        Cow::Owned(plain)
     }
 
     /// How many retrievals are registered: `candidates` within 1..=`MAX_CANDIDATES`.
@@ -149,7 +167,13 @@ impl RegistrationConfig {
         let (a, b) = solvr_reg::paired_points(s, target, &pairs);
         let mut r = match self.learned.hypotheses {
             k if kind == DescriptorKind::Learned && k > 0 => {
-                let hypotheses = solver.hypotheses(&a, &b, k)?;
+                let mut hypotheses = solver.hypotheses(&a, &b, k)?;
+                let d = solver.spectral.d_thr;
+                let floor = self.learned.alternative_support
+                    * solvr_reg::support(&a, &b, &hypotheses[0].target_from_source, d) as f32;
+                hypotheses.retain(|h| {
+                    solvr_reg::support(&a, &b, &h.target_from_source, d) as f32 >= floor
+                });
                 let fit = solvr_reg::FitTarget::new(target_structure, &self.verify);
                 Self::best_fitting(hypotheses, |h| {
                     Some(fit.fit(&source.structure, &h.target_from_source))
@@ -201,6 +225,7 @@ mod tests {
                 neighbours: 0,
                 d_thr: 0.5,
                 hypotheses: 0,
+                alternative_support: 0.0,
             },
             ..RegistrationConfig::default()
         };
@@ -245,6 +270,19 @@ mod tests {
             structure,
         };
         (place(&pairs.src, structure), place(&pairs.dst, seen))
+    }
+
+    #[test]
+    fn places_are_ranked_by_the_answer_alone() {
+        let reg = RegistrationConfig::default();
+        assert!(reg.learned.hypotheses > 0);
+        let ranking = reg.answer_only();
+        assert!(matches!(ranking, Cow::Owned(_)));
+        assert_eq!(ranking.learned.hypotheses, 0);
+        assert_eq!(ranking.solver, reg.solver);
+        assert_eq!(ranking.verify, reg.verify);
+        assert_eq!(ranking.candidates, reg.candidates);
+        assert!(matches!(ranking.answer_only(), Cow::Borrowed(_)));
     }
 
     #[test]
