@@ -71,9 +71,6 @@ pub struct LearnedMatching {
     /// street often support a pose shifted along it as well as the true one (docs/DESIGN.md,
     /// stage 5).
     pub hypotheses: usize,
-    /// An alternative competes only when its correspondences support it at least this share
-    /// as well as the answer (support: residual below d_thr).
-    pub alternative_support: f32,
 }
 
 impl Default for LearnedMatching {
@@ -82,7 +79,6 @@ impl Default for LearnedMatching {
             neighbours: 1,
             d_thr: 1.0,
             hypotheses: 10,
-            alternative_support: 0.0,
         }
     }
 }
@@ -167,13 +163,7 @@ impl RegistrationConfig {
         let (a, b) = solvr_reg::paired_points(s, target, &pairs);
         let mut r = match self.learned.hypotheses {
             k if kind == DescriptorKind::Learned && k > 0 => {
-                let mut hypotheses = solver.hypotheses(&a, &b, k)?;
-                let d = solver.spectral.d_thr;
-                let floor = self.learned.alternative_support
-                    * solvr_reg::support(&a, &b, &hypotheses[0].target_from_source, d) as f32;
-                hypotheses.retain(|h| {
-                    solvr_reg::support(&a, &b, &h.target_from_source, d) as f32 >= floor
-                });
+                let hypotheses = solver.hypotheses(&a, &b, k)?;
                 let fit = solvr_reg::FitTarget::new(target_structure, &self.verify);
                 Self::best_fitting(hypotheses, |h| {
                     Some(fit.fit(&source.structure, &h.target_from_source))
@@ -225,7 +215,6 @@ mod tests {
                 neighbours: 0,
                 d_thr: 0.5,
                 hypotheses: 0,
-                alternative_support: 0.0,
             },
             ..RegistrationConfig::default()
         };

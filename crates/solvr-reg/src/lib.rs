@@ -18,7 +18,6 @@ pub mod metrics;
 pub mod pipeline;
 pub mod ransac;
 mod seeds;
-pub use seeds::support;
 pub mod spectral;
 mod spfh;
 pub mod synth;

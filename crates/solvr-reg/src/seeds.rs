@@ -21,7 +21,7 @@ fn agrees(m: &nalgebra::Matrix4<f32>, p: &[f32; 3], q: &[f32; 3], d_thr: f32) ->
 }
 
 /// How many correspondences `t` maps to within `d_thr` of their target.
-pub fn support(src: &[[f32; 3]], dst: &[[f32; 3]], t: &Iso3, d_thr: f32) -> usize {
+pub(crate) fn support(src: &[[f32; 3]], dst: &[[f32; 3]], t: &Iso3, d_thr: f32) -> usize {
     let m = t.to_homogeneous().cast::<f32>();
     src.iter()
         .zip(dst)
