@@ -316,7 +316,6 @@ fn iterations_needed(count: usize, n: usize, confidence: f64) -> Option<usize> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use rand_chacha::ChaCha8Rng;
 
     /// The decoy of `synth::decoy_pairs` wins plain RANSAC; the true pose is among the others,
     /// and the first hypothesis is plain RANSAC's answer.
@@ -326,22 +325,10 @@ mod tests {
             inlier_dist: 1.0,
             ..RansacConfig::default()
         };
-        for trial in 0..10 {
-            let mut rng = ChaCha8Rng::seed_from_u64(300 + trial);
-            let p = crate::synth::decoy_pairs(&mut rng, 8, 12, 80, 6.0);
-            let ok = |t: &Iso3| crate::metrics::success(t, &p.target_from_source);
-            let answer = ransac(&p.src, &p.dst, &cfg, 7).unwrap();
-            assert!(!ok(&answer.target_from_source), "trial {trial}: no trap");
-            let hyps = ransac_hypotheses(&p.src, &p.dst, &cfg, 7, 5).unwrap();
-            assert_eq!(hyps[0].target_from_source, answer.target_from_source);
-            assert_eq!(hyps[0].inliers, answer.inliers);
-            assert!(hyps.len() <= 6);
-            assert!(
-                hyps.iter().any(|h| ok(&h.target_from_source)),
-                "trial {trial}: the true pose is not among {} hypotheses",
-                hyps.len()
-            );
-        }
+        crate::synth::check_decoy_traps(
+            |p| ransac(&p.src, &p.dst, &cfg, 7).unwrap(),
+            |p| ransac_hypotheses(&p.src, &p.dst, &cfg, 7, 5).unwrap(),
+        );
     }
 
     #[test]

@@ -200,22 +200,11 @@ mod tests {
     /// matching answers the decoy, and the true pose is among its other hypotheses.
     #[test]
     fn the_hypotheses_keep_a_pose_the_correspondences_outvote() {
-        for trial in 0..10 {
-            let mut rng = ChaCha8Rng::seed_from_u64(300 + trial);
-            let p = crate::synth::decoy_pairs(&mut rng, 8, 12, 80, 6.0);
-            let cfg = SpectralConfig::default();
-            let ok = |t: &solvr_core::Iso3| crate::metrics::success(t, &p.target_from_source);
-            let answer = spectral(&p.src, &p.dst, &cfg).unwrap();
-            assert!(!ok(&answer.target_from_source), "trial {trial}: no trap");
-            let hyps = crate::spectral::spectral_hypotheses(&p.src, &p.dst, &cfg, 5).unwrap();
-            assert_eq!(hyps[0].target_from_source, answer.target_from_source);
-            assert!(hyps.len() <= 6);
-            assert!(
-                hyps.iter().any(|h| ok(&h.target_from_source)),
-                "trial {trial}: the true pose is not among {} hypotheses",
-                hyps.len()
-            );
-        }
+        let cfg = SpectralConfig::default();
+        crate::synth::check_decoy_traps(
+            |p| spectral(&p.src, &p.dst, &cfg).unwrap(),
+            |p| crate::spectral::spectral_hypotheses(&p.src, &p.dst, &cfg, 5).unwrap(),
+        );
     }
 
     /// 6 inliers among 128 (95 % outliers): the plain method loses most of these to chance

@@ -116,3 +116,30 @@ fn box_point(rng: &mut impl Rng) -> Point3<f64> {
         rng.random_range(-3.0..3.0),
     )
 }
+
+/// The check of the solvers' alternatives: over ten of `decoy_pairs`' traps (8 true matches, 12
+/// shifted 6 m, 80 outliers), `answer` takes the decoy, and `hypotheses` (at most six) begin with
+/// that answer and include the true pose.
+#[cfg(test)]
+pub(crate) fn check_decoy_traps(
+    answer: impl Fn(&SynthPairs) -> crate::RegResult,
+    hypotheses: impl Fn(&SynthPairs) -> Vec<crate::RegResult>,
+) {
+    use rand::SeedableRng;
+    for trial in 0..10 {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(300 + trial);
+        let p = decoy_pairs(&mut rng, 8, 12, 80, 6.0);
+        let ok = |t: &Iso3| crate::metrics::success(t, &p.target_from_source);
+        let a = answer(&p);
+        assert!(!ok(&a.target_from_source), "trial {trial}: no trap");
+        let hyps = hypotheses(&p);
+        assert_eq!(hyps[0].target_from_source, a.target_from_source);
+        assert_eq!(hyps[0].inliers, a.inliers);
+        assert!(hyps.len() <= 6);
+        assert!(
+            hyps.iter().any(|h| ok(&h.target_from_source)),
+            "trial {trial}: the true pose is not among {} hypotheses",
+            hyps.len()
+        );
+    }
+}
