@@ -276,13 +276,12 @@ impl Pairs<'_> {
     fn localised(&self, lookup: &HashMap<(usize, usize), &PairResult>) -> Vec<PairResult> {
         let n = self.reg.shortlist();
         let queries: Vec<usize> = (0..self.d.ranked.len()).collect();
+        // Places are ranked by the solver's answer alone, as `localize` ranks them
+        // (`RegistrationConfig::answer_only`); the chosen one's pose is the full registration's.
+        let ranking = self.reg.answer_only();
         queries
             .par_iter()
             .filter_map(|&q| {
-                // Places are ranked by the solver's answer alone, as `localize` ranks them
-                // (`RegistrationConfig::answer_only`); the chosen one's pose is the full
-                // registration's.
-                let ranking = self.reg.answer_only();
                 let candidates = self.d.ranked[q].iter().take(n).enumerate();
                 let registered = candidates.map(|(rank, &j)| {
                     let p = match ranking {

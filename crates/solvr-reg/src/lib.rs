@@ -66,3 +66,10 @@ pub(crate) fn check_pairs(src: &[[f32; 3]], dst: &[[f32; 3]]) -> solvr_core::Res
     Ok(())
 }
 pub use pipeline::{Method, PipelineConfig, PipelineStats, Solver, register_clouds};
+
+/// Two poses a solver would not offer as alternatives to each other: within `dist` (m) in
+/// translation and 2° in rotation.
+pub(crate) fn same_pose(a: &Iso3, b: &Iso3, dist: f32) -> bool {
+    (a.translation.vector - b.translation.vector).norm() < dist as f64
+        && a.rotation.angle_to(&b.rotation) < 2f64.to_radians()
+}

@@ -182,7 +182,7 @@ struct Pairs<'a> {
 
 impl Pairs<'_> {
     /// The `keep` best (inliers, their squared residual, transform) of the samples that differ
-    /// (by the inlier distance in translation or 2° in rotation), best first, and how many
+    /// ([`crate::same_pose`] at the inlier distance), best first, and how many
     /// samples were drawn; empty when no sample passed the checkers with an inlier. The early
     /// stop follows the best alone, so `keep` = 1 is plain RANSAC.
     fn best_hypotheses(
@@ -208,26 +208,23 @@ impl Pairs<'_> {
                 continue;
             }
             let new_best = best.first().is_none_or(|b| beats(count, sse, b));
-            let similar = best.iter().position(|o| {
-                (o.2.translation.vector - t.translation.vector).norm() < cfg.inlier_dist as f64
-                    && o.2.rotation.angle_to(&t.rotation) < 2f64.to_radians()
-            });
-            let slot = match similar {
-                Some(i) if beats(count, sse, &best[i]) => Some(i),
-                Some(_) => None,
+            // A pose near a kept one replaces it when better; another one takes a free place,
+            // or the worst's when better (the list is kept best first).
+            let slot = match best
+                .iter()
+                .position(|o| crate::same_pose(&o.2, &t, cfg.inlier_dist))
+            {
+                Some(i) => Some(i).filter(|&i| beats(count, sse, &best[i])),
                 None if best.len() < keep.max(1) => {
                     best.push((count, sse, t));
-                    None
+                    Some(best.len() - 1)
                 }
-                None => best
-                    .iter()
-                    .position(|o| beats(count, sse, o))
-                    .map(|_| best.len() - 1),
+                None => Some(best.len() - 1).filter(|&i| beats(count, sse, &best[i])),
             };
             if let Some(i) = slot {
                 best[i] = (count, sse, t);
+                best.sort_by(|a, b| b.0.cmp(&a.0).then(a.1.total_cmp(&b.1)));
             }
-            best.sort_by(|a, b| b.0.cmp(&a.0).then(a.1.total_cmp(&b.1)));
             if let Some(k) = iterations_needed(count, n, cfg.confidence).filter(|_| new_best) {
                 est_k = est_k.min(k);
             }

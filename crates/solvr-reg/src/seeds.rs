@@ -32,10 +32,18 @@ pub(crate) fn support(src: &[[f32; 3]], dst: &[[f32; 3]], t: &Iso3, d_thr: f32) 
 /// The best-supported seeded hypothesis, refitted on the correspondences that support it, and
 /// that support; `None` when no seed has a clique of 3.
 pub(crate) fn best_seeded(src: &[[f32; 3]], dst: &[[f32; 3]], d_thr: f32) -> Option<(Iso3, usize)> {
-    let best = seeded_hypotheses(src, dst, d_thr)
-        .into_iter()
-        .reduce(|a, b| if b.1 > a.1 { b } else { a });
-    let (t, _) = best?;
+    best_of(src, dst, &seeded_hypotheses(src, dst, d_thr), d_thr)
+}
+
+/// [`best_seeded`] of hypotheses already tried (the first of the best-supported).
+pub(crate) fn best_of(
+    src: &[[f32; 3]],
+    dst: &[[f32; 3]],
+    seeded: &[(Iso3, usize)],
+    d_thr: f32,
+) -> Option<(Iso3, usize)> {
+    let best = seeded.iter().reduce(|a, b| if b.1 > a.1 { b } else { a });
+    let &(t, _) = best?;
     Some(refit_on_support(src, dst, t, d_thr))
 }
 
@@ -70,27 +78,23 @@ pub(crate) fn seeded_hypotheses(
     out
 }
 
-/// The `k` best-supported seeded hypotheses that differ (by more than d_thr in translation or
-/// 2° in rotation from a better one), each refitted on its support, best first.
+/// The `k` best-supported of the `seeded` hypotheses that differ ([`crate::same_pose`] at d_thr
+/// from a better one), each refitted on its support, best first.
 pub(crate) fn distinct_hypotheses(
     src: &[[f32; 3]],
     dst: &[[f32; 3]],
+    mut seeded: Vec<(Iso3, usize)>,
     d_thr: f32,
     k: usize,
 ) -> Vec<(Iso3, usize)> {
-    let mut all = seeded_hypotheses(src, dst, d_thr);
-    all.sort_by_key(|h| std::cmp::Reverse(h.1));
+    seeded.sort_by_key(|h| std::cmp::Reverse(h.1));
     let mut out: Vec<(Iso3, usize)> = Vec::new();
-    for (t, _) in all {
+    for (t, _) in seeded {
         if out.len() >= k {
             break;
         }
         let r = refit_on_support(src, dst, t, d_thr);
-        let same = |o: &(Iso3, usize)| {
-            (o.0.translation.vector - r.0.translation.vector).norm() < d_thr as f64
-                && o.0.rotation.angle_to(&r.0.rotation) < 2f64.to_radians()
-        };
-        if !out.iter().any(same) {
+        if !out.iter().any(|o| crate::same_pose(&o.0, &r.0, d_thr)) {
             out.push(r);
         }
     }

@@ -21,7 +21,7 @@
 use crate::consistency::{Consistency, Isa, Soa, values};
 use crate::{RegResult, check_pairs, kabsch::weighted_kabsch};
 use serde::{Deserialize, Serialize};
-use solvr_core::{Error, Result};
+use solvr_core::{Error, Iso3, Result};
 use std::time::Instant;
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -252,42 +252,52 @@ fn dot(a: &[f32], b: &[f32]) -> f32 {
 /// Spectral matching + weighted Kabsch over paired correspondences `src[i] ↔ dst[i]`.
 pub fn spectral(src: &[[f32; 3]], dst: &[[f32; 3]], cfg: &SpectralConfig) -> Result<RegResult> {
     let t0 = Instant::now();
-    let plain = spectral_fit(src, dst, cfg);
-    let result = match cfg
-        .seed_fallback_below
-        .filter(|_| src.len() <= cfg.seed_max_n)
-    {
-        None => plain?,
-        Some(below) => {
-            // Bad input (NaN, unequal lengths) is refused; only a weak or failed solution of
-            // valid input goes on to the seeds.
-            check_pairs(src, dst)?;
-            let support = plain.as_ref().map_or(0, |r| {
-                crate::seeds::support(src, dst, &r.target_from_source, cfg.d_thr)
-            });
-            if plain.is_ok() && support >= below {
-                plain?
-            } else {
-                match crate::seeds::best_seeded(src, dst, cfg.d_thr) {
-                    Some((t, s)) if s > support && s >= 3 => RegResult {
-                        target_from_source: t,
-                        inliers: s,
-                        ms: 0.0,
-                    },
-                    _ => plain?,
-                }
-            }
-        }
-    };
+    let result = answer(src, dst, cfg, || {
+        crate::seeds::best_seeded(src, dst, cfg.d_thr)
+    })?;
     Ok(RegResult {
         ms: t0.elapsed().as_secs_f64() * 1e3,
         ..result
     })
 }
 
+/// The paper's fit, or, when it is weakly supported and the input small, the best-supported
+/// seed (`best_seeded`, asked only then) if that one is better supported.
+fn answer(
+    src: &[[f32; 3]],
+    dst: &[[f32; 3]],
+    cfg: &SpectralConfig,
+    best_seeded: impl FnOnce() -> Option<(Iso3, usize)>,
+) -> Result<RegResult> {
+    let plain = spectral_fit(src, dst, cfg);
+    let Some(below) = cfg
+        .seed_fallback_below
+        .filter(|_| src.len() <= cfg.seed_max_n)
+    else {
+        return plain;
+    };
+    // Bad input (NaN, unequal lengths) is refused; only a weak or failed solution of valid
+    // input goes on to the seeds.
+    check_pairs(src, dst)?;
+    let support = plain.as_ref().map_or(0, |r| {
+        crate::seeds::support(src, dst, &r.target_from_source, cfg.d_thr)
+    });
+    if plain.is_ok() && support >= below {
+        return plain;
+    }
+    match best_seeded() {
+        Some((t, s)) if s > support && s >= 3 => Ok(RegResult {
+            target_from_source: t,
+            inliers: s,
+            ms: 0.0,
+        }),
+        _ => plain,
+    }
+}
+
 /// Spectral matching's answer and up to `k` other seeded hypotheses that differ from it, each
 /// with its support (residual below d_thr): for a caller that can judge them by more than the
-/// correspondences (the clouds' fit).
+/// correspondences (the clouds' fit). Above `seed_max_n` correspondences, the answer alone.
 pub fn spectral_hypotheses(
     src: &[[f32; 3]],
     dst: &[[f32; 3]],
@@ -295,22 +305,28 @@ pub fn spectral_hypotheses(
     k: usize,
 ) -> Result<Vec<RegResult>> {
     check_pairs(src, dst)?;
-    let mut out: Vec<RegResult> = spectral(src, dst, cfg).into_iter().collect();
-    if src.len() <= cfg.seed_max_n {
-        out.extend(
-            crate::seeds::distinct_hypotheses(src, dst, cfg.d_thr, k)
-                .into_iter()
-                .map(|(t, s)| RegResult {
-                    target_from_source: t,
-                    inliers: s,
-                    ms: 0.0,
-                }),
-        );
-    }
-    if out.is_empty() {
+    if k == 0 || src.len() > cfg.seed_max_n {
         return spectral(src, dst, cfg).map(|r| vec![r]);
     }
-    Ok(out)
+    // Every seed is tried once, for the answer's fallback and for the alternatives.
+    let seeded = crate::seeds::seeded_hypotheses(src, dst, cfg.d_thr);
+    let answer = answer(src, dst, cfg, || {
+        crate::seeds::best_of(src, dst, &seeded, cfg.d_thr)
+    });
+    let alternatives: Vec<RegResult> =
+        crate::seeds::distinct_hypotheses(src, dst, seeded, cfg.d_thr, k)
+            .into_iter()
+            .map(|(t, s)| RegResult {
+                target_from_source: t,
+                inliers: s,
+                ms: 0.0,
+            })
+            .collect();
+    match answer {
+        Ok(a) => Ok(std::iter::once(a).chain(alternatives).collect()),
+        Err(e) if alternatives.is_empty() => Err(e),
+        Err(_) => Ok(alternatives),
+    }
 }
 
 /// The paper's spectral matching and weighted fit (+ the optional residual refit); the caller
