@@ -215,9 +215,15 @@ impl Describer for Learned {
     }
 }
 
+/// Learned keypoints kept per cloud unless told otherwise, the most salient first: twice the
+/// 128 the weights' local losses trained on. With every pose judged by the structure's fit,
+/// more keypoints give the true pose more matches to be found by: on the selection towns
+/// 128 / 192 / 256 / 384 register 45.9 / 49.7 / 52.0 / 52.3 % of the cross-modal
+/// Comprehensive pairs (docs/DESIGN.md, "Hypotheses").
+pub const LEARNED_KEYPOINTS: usize = 256;
+
 /// The backend for a descriptor kind: classical (with `classical`'s settings) needs nothing,
-/// learned needs weights. `keypoints` overrides the learned model's keypoint count
-/// (docs/DESIGN.md, stage 3: 128 by default).
+/// learned needs weights and keeps `keypoints` per cloud ([`LEARNED_KEYPOINTS`] if `None`).
 pub fn make_describer(
     kind: DescriptorKind,
     model: Option<&std::path::Path>,
@@ -227,11 +233,8 @@ pub fn make_describer(
     match (kind, model) {
         (DescriptorKind::ScanContext, _) => Ok(Box::new(classical.clone())),
         (DescriptorKind::Learned, Some(m)) => {
-            let learned = Learned::load(m)?;
-            Ok(Box::new(match keypoints {
-                Some(n) => learned.with_keypoints(n),
-                None => learned,
-            }))
+            let n = keypoints.unwrap_or(LEARNED_KEYPOINTS);
+            Ok(Box::new(Learned::load(m)?.with_keypoints(n)))
         }
         (DescriptorKind::Learned, None) => {
             solvr_core::invalid!("learned descriptors need --model WEIGHTS.safetensors")
@@ -257,7 +260,7 @@ mod tests {
     }
 
     #[test]
-    fn keypoints_override_caps_the_learned_keypoints() {
+    fn learned_keypoints_default_to_the_products_count_and_follow_the_override() {
         let weights = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
             .join("../../weights/solvr-small.safetensors");
         // Walls on a 40 m square around the sensor: hundreds of stride-8 cells.
@@ -281,7 +284,8 @@ mod tests {
         };
         let (default, few) = (count(None), count(Some(5)));
         assert_eq!(few, 5);
-        assert!(default > 5 && default <= 128, "{default}");
+        // More than the 128 the weights were trained with: the product's own default.
+        assert!(default > 128 && default <= LEARNED_KEYPOINTS, "{default}");
         assert!(
             make_describer(
                 DescriptorKind::Learned,

@@ -24,7 +24,7 @@ pub mod stream;
 pub mod timings;
 
 pub use agreement::{Agreement, RunVerdict, agreeing, along_the_run, consensus};
-pub use describer::{Classical, Describer, Learned, Place, make_describer};
+pub use describer::{Classical, Describer, LEARNED_KEYPOINTS, Learned, Place, make_describer};
 pub use localizer::{Localization, Localizer};
 pub use map::build_map;
 pub use registration::{LearnedMatching, MAX_CANDIDATES, Method, RegistrationConfig};

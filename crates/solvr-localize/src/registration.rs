@@ -95,6 +95,9 @@ impl RegistrationConfig {
         }
         s.spectral.d_thr = self.learned.d_thr;
         s.ransac.inlier_dist = self.learned.d_thr;
+        // The seeds' cap bounds FPFH's thousands of matches; learned ones are at most twice the
+        // keypoint count, and above the cap the alternatives would silently vanish.
+        s.spectral.seed_max_n = usize::MAX;
         Cow::Owned(s)
     }
 
@@ -218,7 +221,9 @@ mod tests {
             },
             ..RegistrationConfig::default()
         };
-        assert_eq!(*back.solver_for(DescriptorKind::Learned), back.solver);
+        let mut own = back.solver.clone();
+        own.spectral.seed_max_n = usize::MAX;
+        assert_eq!(*back.solver_for(DescriptorKind::Learned), own);
     }
 
     /// A place whose keypoints pair one to one (one-hot descriptors) as `pairs` does, with a
@@ -261,6 +266,33 @@ mod tests {
         (place(&pairs.src, structure), place(&pairs.dst, seen))
     }
 
+    fn learned_pose(reg: &RegistrationConfig, query: &Place, entry: &Place) -> Iso3 {
+        let r = reg.register(
+            DescriptorKind::Learned,
+            query,
+            entry.keypoints.view(),
+            &entry.structure,
+        );
+        r.unwrap().target_from_source
+    }
+
+    #[test]
+    fn alternatives_are_judged_however_many_keypoints_match() {
+        use rand::SeedableRng;
+        // 320 matches, past the seeds' cap for FPFH (256): 8 true, 12 shifted by 6 m, 300 noise.
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let pairs = solvr_reg::synth::decoy_pairs(&mut rng, 8, 12, 300, 6.0);
+        let (query, entry) = decoy_places(&pairs, 7);
+        let reg = RegistrationConfig::with_method(Method::Spectral);
+        assert!(pairs.src.len() > reg.solver.spectral.seed_max_n);
+        let ok = |t: Iso3| solvr_reg::metrics::success(&t, &pairs.target_from_source);
+        assert!(
+            !ok(learned_pose(&reg.answer_only(), &query, &entry)),
+            "no trap"
+        );
+        assert!(ok(learned_pose(&reg, &query, &entry)), "the decoy won");
+    }
+
     #[test]
     fn places_are_ranked_by_the_answer_alone() {
         let reg = RegistrationConfig::default();
@@ -285,17 +317,11 @@ mod tests {
                 let pose = |hypotheses| {
                     let mut reg = RegistrationConfig::with_method(method);
                     reg.learned.hypotheses = hypotheses;
-                    let r = reg.register(
-                        DescriptorKind::Learned,
-                        &query,
-                        entry.keypoints.view(),
-                        &entry.structure,
-                    );
-                    r.unwrap().target_from_source
+                    learned_pose(&reg, &query, &entry)
                 };
-                let ok = |t: &Iso3| solvr_reg::metrics::success(t, &pairs.target_from_source);
-                assert!(!ok(&pose(0)), "{method} trial {trial}: no trap");
-                assert!(ok(&pose(10)), "{method} trial {trial}: the decoy won");
+                let ok = |t: Iso3| solvr_reg::metrics::success(&t, &pairs.target_from_source);
+                assert!(!ok(pose(0)), "{method} trial {trial}: no trap");
+                assert!(ok(pose(10)), "{method} trial {trial}: the decoy won");
             }
         }
     }

@@ -129,9 +129,10 @@ fn demo_tiny_town_with_the_committed_weights() {
     assert!(f(&v, &["comprehensive", "pairs"]) >= f(&v, &["queries"]));
     // Trained weights retrieve better than chance and their keypoints register. Measured on
     // this town's 6 queries: R@1 5 m 0.5 (chance 0.13), R@5 20 m 0.83 (chance R@1 0.56);
-    // learned keypoints + spectral register 130 of 267 Comprehensive pairs (48.7 %; 121 with
-    // the solver's answer alone, 76 with mutual matches at 0.5 m), where the global-only weights
-    // whose keypoint head no local loss trained registered 5 (1.9 %).
+    // learned keypoints + spectral register 150 of 267 Comprehensive pairs (56.2 %; 130 with
+    // 128 keypoints a cloud, 121 with the solver's answer alone, 76 with mutual matches at
+    // 0.5 m), where the global-only weights whose keypoint head no local loss trained
+    // registered 5 (1.9 %).
     assert!(
         f(&v, &["recall", "r1_5m"]) > f(&v, &["recall", "chance_r1_5m"]),
         "{v}"

@@ -51,8 +51,8 @@ pub struct Args {
     /// spectral,csm, and with --ablation spectral,ransac,csm.
     #[arg(long, value_delimiter = ',')]
     pub registration: Vec<solvr_localize::Method>,
-    /// Learned keypoints kept per cloud, the most salient first (1–10000; default: the
-    /// weights' 128).
+    /// Learned keypoints kept per cloud, the most salient first (1–10000; default 256,
+    /// twice the weights' 128).
     #[arg(long, value_parser = super::range::within(1usize, 10_000))]
     pub keypoints: Option<usize>,
     /// Partial submaps fused into each complete submap (odd; the sliding window of

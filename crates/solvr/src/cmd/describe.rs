@@ -30,7 +30,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         Some(m) => m.clone(),
         None => super::weights::required()?.display().to_string(),
     };
-    let model = match name.parse::<solvr_net::Preset>() {
+    let mut model = match name.parse::<solvr_net::Preset>() {
         Ok(preset) => {
             let config = preset.config();
             eprintln!(
@@ -42,6 +42,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
         Err(_) => Model::load(std::path::Path::new(&name))?,
     };
+    // The keypoints every other command keeps, so a described cloud matches a map entry.
+    model.set_num_keypoints(solvr_localize::LEARNED_KEYPOINTS);
     let cloud = solvr_io::read_cloud(&args.cloud)
         .with_context(|| format!("reading {}", args.cloud.display()))?;
     let t0 = std::time::Instant::now();

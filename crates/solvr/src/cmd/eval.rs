@@ -71,8 +71,8 @@ pub struct Args {
     /// Trained weights (safetensors) for `--descriptors learned`.
     #[arg(long)]
     pub model: Option<PathBuf>,
-    /// Learned keypoints kept per cloud, the most salient first (1–10000; default: the
-    /// weights' 128).
+    /// Learned keypoints kept per cloud, the most salient first (1–10000; default 256,
+    /// twice the weights' 128).
     #[arg(long, value_parser = super::range::within(1usize, 10_000))]
     pub keypoints: Option<usize>,
     /// Submap mode(s), comma-separated for an ablation: bayes, naive, single (one with

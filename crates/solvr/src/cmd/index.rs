@@ -14,8 +14,8 @@ pub struct Args {
     /// Trained weights for `--descriptors learned` (default: the committed weights).
     #[arg(long)]
     pub model: Option<PathBuf>,
-    /// Learned keypoints kept per scan (1–10000; default: the weights' 128); `localize` uses
-    /// the same.
+    /// Learned keypoints kept per scan (1–10000; default 256, twice the weights'
+    /// 128); `localize` uses the same.
     #[arg(long, value_parser = super::range::within(1usize, 10_000))]
     pub keypoints: Option<usize>,
     /// Only scans of the first T seconds (the map part of a time split).
