@@ -212,7 +212,8 @@ mod tests {
         assert_eq!(learned.spectral.d_thr, 1.0);
         assert_eq!(learned.ransac.inlier_dist, 1.0);
         assert_eq!(learned.method, reg.solver.method);
-        // neighbours = 0 gives learned keypoints the solver's rule back, at their own scale.
+        // neighbours = 0 gives learned keypoints the solver's rule back, at their own scale and
+        // without the seeds' cap, which is FPFH's.
         let back = RegistrationConfig {
             learned: LearnedMatching {
                 neighbours: 0,

@@ -50,7 +50,7 @@ pub enum DescriptorKind {
 
 /// What describes a map's scans, and so must describe the queries localised against it: the
 /// descriptor kind and, for learned descriptors, the weights and the keypoint count (`None`:
-/// the localiser's default, 256).
+/// the localiser's default).
 #[derive(Clone, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct DescriberSpec {
     pub kind: DescriptorKind,
