@@ -150,6 +150,10 @@ pub struct Pooled {
     pub by_revisit: Vec<PooledRevisit>,
     pub top1: RegSummary,
     pub comprehensive: RegSummary,
+    /// The Comprehensive pairs up to [`protocol::NEAR_PAIR_M`] apart.
+    pub comprehensive_10m: RegSummary,
+    /// The Comprehensive pairs by distance, 2 m bins.
+    pub by_distance: Vec<protocol::DistanceBin>,
     pub localisation: AcceptanceSummary,
     pub per_town: Vec<TownSummary>,
     pub localisation_pairs: Vec<PairResult>,
@@ -227,6 +231,7 @@ pub fn pool(rows: &[TownRow], query_source: &str) -> Result<Pooled> {
     let all = |f: &dyn Fn(&EvalReport) -> &Vec<PairResult>| -> Vec<PairResult> {
         reports.iter().flat_map(|e| f(e).iter().cloned()).collect()
     };
+    let comprehensive = all(&|e| &e.comprehensive_pairs);
     Ok(Pooled {
         descriptors: first.report.descriptors.clone(),
         registration: first.report.registration.clone(),
@@ -242,7 +247,9 @@ pub fn pool(rows: &[TownRow], query_source: &str) -> Result<Pooled> {
             })
             .collect(),
         top1: protocol::top1_summary(&all(&|e| &e.top1_pairs)),
-        comprehensive: protocol::comprehensive_summary(&all(&|e| &e.comprehensive_pairs)),
+        comprehensive: protocol::comprehensive_summary(&comprehensive),
+        comprehensive_10m: protocol::comprehensive_within(&comprehensive, protocol::NEAR_PAIR_M),
+        by_distance: protocol::success_by_distance(&comprehensive, 2.0, crate::runner::RADIUS_M),
         localisation: protocol::acceptance_summary(&all(&|e| &e.localisation_pairs)),
         localisation_pairs: all(&|e| &e.localisation_pairs),
         per_town: rows

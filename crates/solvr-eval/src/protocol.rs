@@ -226,6 +226,19 @@ pub fn comprehensive_summary(pairs: &[PairResult]) -> RegSummary {
     summarise(pairs, false)
 }
 
+/// The pairs EgoNN's own task registers, and the LiDAR-to-LiDAR rung asks for: up to 10 m
+/// apart. The Comprehensive setup reaches 20 m, where few keypoints of two clouds repeat.
+pub const NEAR_PAIR_M: f64 = 10.0;
+
+/// [`comprehensive_summary`] of the pairs at most `max_m` apart.
+pub fn comprehensive_within(pairs: &[PairResult], max_m: f64) -> RegSummary {
+    let near: Vec<PairResult> = (pairs.iter())
+        .filter(|p| p.distance_m <= max_m)
+        .cloned()
+        .collect();
+    comprehensive_summary(&near)
+}
+
 #[derive(Clone, Debug, Serialize)]
 pub struct DistanceBin {
     pub lo_m: f64,

@@ -141,6 +141,15 @@ fn summaries_hand_case() {
     assert_eq!(bins[9].pairs, 1);
     assert_eq!(bins[5].acc, None);
     assert_eq!(bins.iter().map(|b| b.pairs).sum::<usize>(), 3);
+
+    let near = comprehensive_within(&pairs, NEAR_PAIR_M);
+    assert_eq!(
+        (near.pairs, near.successes),
+        (2, 1),
+        "the 19.5 m pair is out"
+    );
+    assert!((near.rte_m.unwrap() - 0.35).abs() < 1e-12);
+    assert_eq!(comprehensive_within(&pairs, 0.5).acc, None);
 }
 
 #[test]

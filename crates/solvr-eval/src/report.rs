@@ -408,6 +408,8 @@ pub fn pooled_tables(pooled: &[crate::pooled::Pooled]) -> Vec<Table> {
             "Top-1",
             "Comprehensive",
             "pairs",
+            "≤ 10 m",
+            "pairs ≤ 10 m",
         ],
     );
     let mut by_kind = Table::new(
@@ -450,6 +452,8 @@ pub fn pooled_tables(pooled: &[crate::pooled::Pooled]) -> Vec<Table> {
             pct(p.top1.acc),
             pct(p.comprehensive.acc),
             p.comprehensive.pairs.to_string(),
+            pct(p.comprehensive_10m.acc),
+            p.comprehensive_10m.pairs.to_string(),
         ]);
         for k in &p.by_revisit {
             by_kind.row(vec![
@@ -474,7 +478,30 @@ pub fn pooled_tables(pooled: &[crate::pooled::Pooled]) -> Vec<Table> {
             ]);
         }
     }
-    vec![main, by_kind, pooled_localisation_table(pooled), towns]
+    vec![
+        main,
+        by_kind,
+        pooled_distance_table(pooled),
+        pooled_localisation_table(pooled),
+        towns,
+    ]
+}
+
+/// Comprehensive success by query–scan distance, one row per (descriptors, registration).
+fn pooled_distance_table(pooled: &[crate::pooled::Pooled]) -> Table {
+    let bins = pooled.first().map_or(&[][..], |p| p.by_distance.as_slice());
+    let heads: Vec<String> = (bins.iter())
+        .map(|b| format!("{:.0}–{:.0} m", b.lo_m, b.hi_m))
+        .collect();
+    let mut cols = vec!["descriptors / registration"];
+    cols.extend(heads.iter().map(String::as_str));
+    let mut t = Table::new("Comprehensive success by distance, pooled (%)", &cols);
+    for p in pooled {
+        let mut row = vec![format!("{} / {}", p.descriptors, p.registration)];
+        row.extend(p.by_distance.iter().map(|b| pct(b.acc)));
+        t.row(row);
+    }
+    t
 }
 
 fn pooled_localisation_table(pooled: &[crate::pooled::Pooled]) -> Table {

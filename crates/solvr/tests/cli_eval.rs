@@ -218,6 +218,15 @@ fn eval_pools_simulated_towns_with_lidar_queries() {
         (0.0..=1.0).contains(&f(&v, &["comprehensive", "acc"])),
         "{v}"
     );
+    // The rung's pairs (up to 10 m apart) are some of the Comprehensive ones, and the distance
+    // bins hold every one of those.
+    let all = f(&v, &["comprehensive", "pairs"]);
+    let near = f(&v, &["comprehensive_10m", "pairs"]);
+    assert!(near > 0.0 && near <= all, "{v}");
+    let binned: f64 = (v["by_distance"].as_array().unwrap().iter())
+        .map(|b| b["pairs"].as_f64().unwrap())
+        .sum();
+    assert_eq!(binned, all, "{v}");
 }
 
 /// An evaluation's figures do not depend on how many threads ran it: stereo splits each frame
