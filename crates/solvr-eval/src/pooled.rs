@@ -249,7 +249,7 @@ pub fn pool(rows: &[TownRow], query_source: &str) -> Result<Pooled> {
         top1: protocol::top1_summary(&all(&|e| &e.top1_pairs)),
         comprehensive: protocol::comprehensive_summary(&comprehensive),
         comprehensive_10m: protocol::comprehensive_within(&comprehensive, protocol::NEAR_PAIR_M),
-        by_distance: protocol::success_by_distance(&comprehensive, 2.0, crate::runner::RADIUS_M),
+        by_distance: crate::runner::by_distance(&comprehensive),
         localisation: protocol::acceptance_summary(&all(&|e| &e.localisation_pairs)),
         localisation_pairs: all(&|e| &e.localisation_pairs),
         per_town: rows

@@ -92,6 +92,8 @@ pub struct EvalReport {
     pub recall: RecallReport,
     pub top1: RegSummary,
     pub comprehensive: RegSummary,
+    /// The Comprehensive pairs up to [`crate::protocol::NEAR_PAIR_M`] apart.
+    pub comprehensive_10m: RegSummary,
     /// Each query registered to its top-1 and verified: how many wrong results are accepted.
     pub localisation: AcceptanceSummary,
     pub by_distance: Vec<DistanceBin>,

@@ -20,6 +20,12 @@ pub const MAX_N: usize = 25;
 /// Positives for Top-1 and Comprehensive registration (and the 20 m recall).
 pub const RADIUS_M: f64 = 20.0;
 
+/// Comprehensive pairs in 2 m bins of query–scan distance, to [`RADIUS_M`]: one evaluation's
+/// and many towns' pooled alike.
+pub fn by_distance(pairs: &[PairResult]) -> Vec<protocol::DistanceBin> {
+    protocol::success_by_distance(pairs, 2.0, RADIUS_M)
+}
+
 /// Which frames form the map and which the queries.
 #[derive(Clone, Debug)]
 pub struct Split {
@@ -188,8 +194,9 @@ pub fn score(
         },
         top1: protocol::top1_summary(&top1_res),
         comprehensive: protocol::comprehensive_summary(&comp_res),
+        comprehensive_10m: protocol::comprehensive_within(&comp_res, protocol::NEAR_PAIR_M),
         localisation: protocol::acceptance_summary(&localised),
-        by_distance: protocol::success_by_distance(&comp_res, 2.0, RADIUS_M),
+        by_distance: by_distance(&comp_res),
         timing_ms: timings.summary(),
         notes: labels.notes.clone(),
         map_xy: geo.db_xyz.iter().map(|p| geo.ground_xy(p)).collect(),

@@ -49,8 +49,8 @@ pub enum DescriptorKind {
 }
 
 /// What describes a map's scans, and so must describe the queries localised against it: the
-/// descriptor kind and, for learned descriptors, the weights and the keypoint count (`None`:
-/// the localiser's default).
+/// descriptor kind and, for learned descriptors, the weights and the keypoint count (`index`
+/// records it; `None`, in a map written without one: the localiser's default).
 #[derive(Clone, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct DescriberSpec {
     pub kind: DescriptorKind,

@@ -78,7 +78,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     if let Some(m) = &model {
         db.describer.model = Some(m.display().to_string());
-        db.describer.keypoints = args.keypoints;
+        // The count the entries hold, so a later default cannot mismatch this map's queries.
+        db.describer.keypoints = Some(args.keypoints.unwrap_or(solvr_localize::LEARNED_KEYPOINTS));
     }
     db.save(&args.out)?;
     if args.json {
