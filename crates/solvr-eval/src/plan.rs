@@ -100,6 +100,19 @@ pub struct Setup<'a> {
     pub comprehensive: bool,
 }
 
+/// The registration settings of one method: the settings' own, with a LiDAR query's higher fit
+/// threshold ([`solvr_reg::verify::LIDAR_QUERY_MIN_FIT`]) unless they give `min_fit`.
+fn registration_for(setup: &Setup, method: Method) -> solvr_localize::RegistrationConfig {
+    let mut reg = setup.settings.registration.clone();
+    reg.solver.method = method;
+    if setup.query_source == QuerySource::Lidar
+        && !setup.settings.gives("registration.verify.min_fit")
+    {
+        reg.verify.min_fit = solvr_reg::verify::LIDAR_QUERY_MIN_FIT;
+    }
+    reg
+}
+
 /// One report and the per-query hits at 5 m it was scored from.
 pub struct Evaluated {
     pub report: EvalReport,
@@ -214,6 +227,12 @@ pub fn run(p: &Plan, obs: &dyn Observer) -> Result<Vec<Evaluated>> {
     let split = runner::split(p.map, p.query, p.same, p.setup.split_seconds)?;
     say(&split.note);
     let mut notes: Vec<String> = vec![split.note.clone()];
+    if p.setup.query_source == QuerySource::Lidar {
+        let min_fit = registration_for(&p.setup, Method::Spectral).verify.min_fit;
+        notes.push(format!(
+            "LiDAR queries are accepted at a fit of {min_fit} or more"
+        ));
+    }
     notes.extend(p.map.notes().iter().cloned());
     if !p.same {
         notes.extend(p.query.notes().iter().cloned());
@@ -308,8 +327,7 @@ impl ModeRun<'_> {
         let hits = pooled::hits_at_5m(&world_from_q, db.poses(), &described.ranked);
         let mut out = Vec::new();
         for &method in p.setup.registrations {
-            let mut reg = p.setup.settings.registration.clone();
-            reg.solver.method = method;
+            let reg = registration_for(&p.setup, method);
             obs.start(&format!("{method}"), 0);
             let report = runner::score(
                 db,
@@ -327,5 +345,43 @@ impl ModeRun<'_> {
             });
         }
         Ok(out)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn setup(settings: &Settings, query_source: QuerySource) -> Setup<'_> {
+        Setup {
+            descriptors: DescriptorKind::ScanContext,
+            model: None,
+            keypoints: None,
+            modes: &[],
+            registrations: &[],
+            settings,
+            window: None,
+            split_seconds: None,
+            max_query_frames: None,
+            query_source,
+            fov_crop: true,
+            cache: None,
+            comprehensive: false,
+        }
+    }
+
+    #[test]
+    fn lidar_queries_ask_a_higher_fit_unless_the_settings_give_one() {
+        let defaults = Settings::default();
+        let stereo = registration_for(&setup(&defaults, QuerySource::Stereo), Method::Spectral);
+        let lidar = registration_for(&setup(&defaults, QuerySource::Lidar), Method::Ransac);
+        assert_eq!(stereo.verify.min_fit, defaults.registration.verify.min_fit);
+        assert_eq!(stereo.solver.method, Method::Spectral);
+        assert_eq!(lidar.verify.min_fit, solvr_reg::verify::LIDAR_QUERY_MIN_FIT);
+        assert!(lidar.verify.min_fit > stereo.verify.min_fit);
+        assert_eq!(lidar.solver.method, Method::Ransac);
+        let given = Settings::parse("[registration.verify]\nmin_fit = 0.3\n").unwrap();
+        let lidar = registration_for(&setup(&given, QuerySource::Lidar), Method::Spectral);
+        assert_eq!(lidar.verify.min_fit, 0.3);
     }
 }

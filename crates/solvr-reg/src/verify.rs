@@ -27,6 +27,14 @@ pub struct VerifyConfig {
     pub min_points: usize,
 }
 
+/// The fit a LiDAR query's result must reach (`solvr eval --query-source lidar`) unless the
+/// settings give `min_fit`. A scan sees what the map's sensor sees, so a right result fits far
+/// better than a stereo submap's does (median 0.95): on the selection towns the lowest fit of
+/// the 278 correct LiDAR-query results was 0.571, and at the stereo threshold results a
+/// reverse lane off (fits 0.46) agreed with each other along the run (docs/DESIGN.md,
+/// verification).
+pub const LIDAR_QUERY_MIN_FIT: f64 = 0.55;
+
 impl Default for VerifyConfig {
     fn default() -> Self {
         Self {
