@@ -100,16 +100,23 @@ pub struct Setup<'a> {
     pub comprehensive: bool,
 }
 
-/// The registration settings of one method: the settings' own, with a LiDAR query's higher fit
-/// threshold ([`solvr_reg::verify::LIDAR_QUERY_MIN_FIT`]) unless they give `min_fit`.
+/// The fit a query's result must reach: the settings' `min_fit`, or for LiDAR queries, unless
+/// the settings give one, their own higher threshold ([`solvr_reg::verify::LIDAR_QUERY_MIN_FIT`]).
+fn min_fit(setup: &Setup) -> f64 {
+    let verify = &setup.settings.registration.verify;
+    match setup.query_source {
+        QuerySource::Lidar if !setup.settings.gives("registration.verify.min_fit") => {
+            solvr_reg::verify::LIDAR_QUERY_MIN_FIT
+        }
+        _ => verify.min_fit,
+    }
+}
+
+/// The registration settings of one method: the settings' own, at the queries' [`min_fit`].
 fn registration_for(setup: &Setup, method: Method) -> solvr_localize::RegistrationConfig {
     let mut reg = setup.settings.registration.clone();
     reg.solver.method = method;
-    if setup.query_source == QuerySource::Lidar
-        && !setup.settings.gives("registration.verify.min_fit")
-    {
-        reg.verify.min_fit = solvr_reg::verify::LIDAR_QUERY_MIN_FIT;
-    }
+    reg.verify.min_fit = min_fit(setup);
     reg
 }
 
@@ -228,7 +235,7 @@ pub fn run(p: &Plan, obs: &dyn Observer) -> Result<Vec<Evaluated>> {
     say(&split.note);
     let mut notes: Vec<String> = vec![split.note.clone()];
     if p.setup.query_source == QuerySource::Lidar {
-        let min_fit = registration_for(&p.setup, Method::Spectral).verify.min_fit;
+        let min_fit = min_fit(&p.setup);
         notes.push(format!(
             "LiDAR queries are accepted at a fit of {min_fit} or more"
         ));

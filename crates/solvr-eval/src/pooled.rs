@@ -232,6 +232,7 @@ pub fn pool(rows: &[TownRow], query_source: &str) -> Result<Pooled> {
         reports.iter().flat_map(|e| f(e).iter().cloned()).collect()
     };
     let comprehensive = all(&|e| &e.comprehensive_pairs);
+    let localisation_pairs = all(&|e| &e.localisation_pairs);
     Ok(Pooled {
         descriptors: first.report.descriptors.clone(),
         registration: first.report.registration.clone(),
@@ -250,8 +251,8 @@ pub fn pool(rows: &[TownRow], query_source: &str) -> Result<Pooled> {
         comprehensive: protocol::comprehensive_summary(&comprehensive),
         comprehensive_10m: protocol::comprehensive_within(&comprehensive, protocol::NEAR_PAIR_M),
         by_distance: crate::runner::by_distance(&comprehensive),
-        localisation: protocol::acceptance_summary(&all(&|e| &e.localisation_pairs)),
-        localisation_pairs: all(&|e| &e.localisation_pairs),
+        localisation: protocol::acceptance_summary(&localisation_pairs),
+        localisation_pairs,
         per_town: rows
             .iter()
             .map(|t| {

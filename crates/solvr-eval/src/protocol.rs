@@ -3,6 +3,7 @@
 
 use serde::Serialize;
 use solvr_core::Iso3;
+use std::borrow::Borrow;
 
 /// docs/DESIGN.md, stage 5: a registration succeeds with RRE ≤ 5° and RTE ≤ 2 m.
 pub const SUCCESS_RRE_DEG: f64 = 5.0;
@@ -203,16 +204,19 @@ fn mean(v: impl Iterator<Item = f64>) -> Option<f64> {
     (n > 0).then(|| s / n as f64)
 }
 
-fn summarise(pairs: &[PairResult], errors_over_successes_only: bool) -> RegSummary {
-    let successes = pairs.iter().filter(|p| p.success).count();
+/// Over owned pairs or borrowed ones, so a subset is summarised without copying it.
+fn summarise<P: Borrow<PairResult>>(pairs: &[P], errors_over_successes_only: bool) -> RegSummary {
+    let pairs = || pairs.iter().map(Borrow::borrow);
+    let successes = pairs().filter(|p| p.success).count();
     let pick = |p: &&PairResult| !errors_over_successes_only || p.success;
+    let n = pairs().len();
     RegSummary {
-        pairs: pairs.len(),
+        pairs: n,
         successes,
-        acc: (!pairs.is_empty()).then(|| successes as f64 / pairs.len() as f64),
-        rre_deg: mean(pairs.iter().filter(pick).map(|p| p.rre_deg)),
-        rte_m: mean(pairs.iter().filter(pick).map(|p| p.rte_m)),
-        ms: mean(pairs.iter().filter(|p| !p.failed).map(|p| p.ms)),
+        acc: (n > 0).then(|| successes as f64 / n as f64),
+        rre_deg: mean(pairs().filter(pick).map(|p| p.rre_deg)),
+        rte_m: mean(pairs().filter(pick).map(|p| p.rte_m)),
+        ms: mean(pairs().filter(|p| !p.failed).map(|p| p.ms)),
     }
 }
 
@@ -232,11 +236,8 @@ pub const NEAR_PAIR_M: f64 = 10.0;
 
 /// [`comprehensive_summary`] of the pairs at most `max_m` apart.
 pub fn comprehensive_within(pairs: &[PairResult], max_m: f64) -> RegSummary {
-    let near: Vec<PairResult> = (pairs.iter())
-        .filter(|p| p.distance_m <= max_m)
-        .cloned()
-        .collect();
-    comprehensive_summary(&near)
+    let near: Vec<&PairResult> = pairs.iter().filter(|p| p.distance_m <= max_m).collect();
+    summarise(&near, false)
 }
 
 #[derive(Clone, Debug, Serialize)]
@@ -262,15 +263,15 @@ pub fn success_by_distance(pairs: &[PairResult], width_m: f64, max_m: f64) -> Ve
                     p.distance_m >= lo && (p.distance_m < hi || (b == n - 1 && p.distance_m <= hi))
                 })
                 .collect();
-            let successes = inside.iter().filter(|p| p.success).count();
+            let s = summarise(&inside, false);
             DistanceBin {
                 lo_m: lo,
                 hi_m: hi,
-                pairs: inside.len(),
-                successes,
-                acc: (!inside.is_empty()).then(|| successes as f64 / inside.len() as f64),
-                rre_deg: mean(inside.iter().map(|p| p.rre_deg)),
-                rte_m: mean(inside.iter().map(|p| p.rte_m)),
+                pairs: s.pairs,
+                successes: s.successes,
+                acc: s.acc,
+                rre_deg: s.rre_deg,
+                rte_m: s.rte_m,
             }
         })
         .collect()
