@@ -245,25 +245,33 @@ fn apply_override(table: &mut toml::Table, o: &str) -> Result<()> {
     Ok(())
 }
 
-/// `table` over the config its `base` key names (relative to `path`'s folder; a base has no
-/// base of its own): a curriculum's later stage states only what it changes.
-fn with_base(path: &Path, mut table: toml::Table) -> Result<toml::Table> {
+/// How many `base` links a config may chain: enough for a curriculum's stages, few enough that
+/// a cycle is refused at once.
+const MAX_BASE_DEPTH: usize = 8;
+
+/// `table` over the config its `base` key names (relative to `path`'s folder), which may name
+/// its own base in turn: a curriculum's later stage states only what it changes.
+fn with_base(path: &Path, table: toml::Table) -> Result<toml::Table> {
+    with_base_at(path, table, 0)
+}
+
+fn with_base_at(path: &Path, mut table: toml::Table, depth: usize) -> Result<toml::Table> {
     let Some(base) = table.remove("base") else {
         return Ok(table);
     };
     let Some(name) = base.as_str() else {
         return Err(Error::file(path, "`base` must be a file name"));
     };
+    if depth == MAX_BASE_DEPTH {
+        return Err(Error::file(
+            path,
+            format!("more than {MAX_BASE_DEPTH} `base` links (a cycle?)"),
+        ));
+    }
     let base_path = path.parent().unwrap_or(Path::new(".")).join(name);
     let text = std::fs::read_to_string(&base_path).map_err(|e| Error::io(&base_path, e))?;
     let parsed: toml::Table = parse_toml(&base_path, &text)?;
-    if parsed.contains_key("base") {
-        return Err(Error::file(
-            &base_path,
-            "a `base` config cannot have a base itself",
-        ));
-    }
-    let mut merged = parsed;
+    let mut merged = with_base_at(&base_path, parsed, depth + 1)?;
     merge(&mut merged, table);
     Ok(merged)
 }
@@ -510,6 +518,28 @@ mod tests {
         assert_ne!(joint.out, global.out);
         assert_eq!(global.loss_weights.descriptor, 0.0);
         assert!(joint.loss_weights.descriptor > 0.0 && joint.loss_weights.lidar_pair > 0.0);
+    }
+
+    #[test]
+    fn a_base_may_have_a_base_and_a_cycle_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(dir.path().join("a.toml"), "epochs = 3\nlr = 0.5\n").unwrap();
+        std::fs::write(dir.path().join("b.toml"), "base = \"a.toml\"\nepochs = 4\n").unwrap();
+        let c = dir.path().join("c.toml");
+        std::fs::write(&c, "base = \"b.toml\"\nlr = 0.25\n").unwrap();
+        let table = with_base(
+            &c,
+            parse_toml(&c, &std::fs::read_to_string(&c).unwrap()).unwrap(),
+        )
+        .unwrap();
+        assert_eq!(table["epochs"].as_integer(), Some(4));
+        assert_eq!(table["lr"].as_float(), Some(0.25));
+        let d = dir.path().join("d.toml");
+        std::fs::write(&d, "base = \"d.toml\"\n").unwrap();
+        let err = with_base(&d, parse_toml(&d, "base = \"d.toml\"\n").unwrap())
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("d.toml") && err.contains("cycle"), "{err}");
     }
 
     #[test]
