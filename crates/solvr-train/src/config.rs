@@ -506,7 +506,7 @@ mod tests {
 
     #[test]
     fn the_joint_stage_continues_the_global_stage() {
-        // The committed weights are the two configs run in turn: the second must start from
+        // The sixteen-town recipe is the two configs run in turn: the second must start from
         // the first's output, on the same network, towns and input recipe.
         let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs");
         let global = TrainConfig::load(&dir.join("train-sim.toml")).unwrap();

@@ -385,6 +385,10 @@ fn cached(
     set.submaps
         .par_iter_mut()
         .for_each(|p| p.cloud = recipe.prepare(&p.cloud, Branch::Submap));
+    // The network reads geometry only; a scan's intensities are a quarter of a resident set.
+    for p in set.scans.iter_mut().chain(set.submaps.iter_mut()) {
+        p.cloud.intensity = None;
+    }
     Ok(set)
 }
 
@@ -493,7 +497,10 @@ mod tests {
                 cloud: cloud.clone(),
                 world_from_frame: pose,
             }],
-            scans: vec![],
+            scans: vec![PosedCloud {
+                cloud: PointCloud::with_intensity(cloud.points.clone(), vec![0.5, 0.25]),
+                world_from_frame: pose,
+            }],
             drives: None,
         };
         let dir = std::env::temp_dir().join(format!("solvr-sources-{}", std::process::id()));
@@ -506,7 +513,11 @@ mod tests {
             - b.submaps[0].world_from_frame.translation.vector)
             .norm();
         assert!(d < 1e-6, "{d}");
-        assert!(b.scans.is_empty());
+        // Resident sets hold geometry only, built or read back.
+        for s in [&a, &b] {
+            assert_eq!(s.scans[0].cloud.points, cloud.points);
+            assert!(s.scans[0].cloud.intensity.is_none());
+        }
         std::fs::remove_dir_all(&dir).unwrap();
     }
 

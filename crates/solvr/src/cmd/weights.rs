@@ -6,7 +6,7 @@ use std::path::PathBuf;
 /// The weights file's name inside a `weights/` folder.
 pub const COMMITTED: &str = "solvr-small.safetensors";
 
-/// The committed weights (configs/train-sim.toml, then configs/train-sim-joint.toml), searched
+/// The committed weights (configs/train-sim-43.toml, then configs/train-sim-43-joint.toml), searched
 /// in order: `$SOLVR_WEIGHTS`, then `weights/` in the working folder, beside the binary, and in
 /// the repository the binary was built from (`target/release/solvr` → `../../weights`).
 pub fn committed() -> Option<PathBuf> {
