@@ -381,14 +381,15 @@ fn cached(
         write_set(&dir, &set)?;
         set
     };
+    // The network reads geometry only. Dropped before the submaps are downsampled, so neither
+    // the downsampling nor the resident set carries them (about 25 MB a town).
+    for p in set.scans.iter_mut().chain(set.submaps.iter_mut()) {
+        p.cloud.intensity = None;
+    }
     let recipe = cfg.recipe();
     set.submaps
         .par_iter_mut()
         .for_each(|p| p.cloud = recipe.prepare(&p.cloud, Branch::Submap));
-    // The network reads geometry only; a scan's intensities are a quarter of a resident set.
-    for p in set.scans.iter_mut().chain(set.submaps.iter_mut()) {
-        p.cloud.intensity = None;
-    }
     Ok(set)
 }
 
